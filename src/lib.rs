@@ -1,0 +1,7 @@
+//! Rescue Station: the operator control station for teleoperated rescue robots.
+//!
+//! The library holds every part that knows nothing of the GUI (grid, mapper, logs, link, exports);
+//! the `ui` module is a thin egui layer over it. See ARCHITECTURE.md for the data flow.
+
+pub mod geometry;
+pub mod scan;
