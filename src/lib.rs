@@ -5,3 +5,12 @@
 
 pub mod geometry;
 pub mod scan;
+pub mod grid;
+pub mod mapper;
+pub mod export;
+pub mod fsutil;
+pub mod render;
+pub mod trajectory;
+pub mod cli;
+pub mod annotations;
+pub mod session;

@@ -1,0 +1,514 @@
+//! The operator's annotations: numbered victim markers and labelled feature markers, each with a
+//! note, anchored in the map frame. Plain state with undo/redo; no GUI types in here.
+//!
+//! Every change goes through [`Annotations::apply`] with an [`Edit`], so undo/redo covers all of
+//! them. Victim numbers count up and are never reused, not even after a delete or an undo.
+//! Consecutive note edits of the same marker merge into one undo step, so undo does not go back one
+//! keystroke at a time.
+
+use chrono::{DateTime, Utc};
+use serde::{Deserialize, Serialize};
+
+/// Stable identity of a marker (not its victim number).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+pub struct MarkerId(pub u64);
+
+/// What a feature marker marks.
+#[derive(Clone, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FeatureKind {
+    /// A hazard (fire, gas, unstable structure...).
+    Hazard,
+    /// Stairs.
+    Stairs,
+    /// A blocked passage.
+    Blocked,
+    /// Anything else, with the operator's label.
+    Other(String),
+}
+
+impl FeatureKind {
+    /// Short human label.
+    pub fn label(&self) -> &str {
+        match self {
+            FeatureKind::Hazard => "Hazard",
+            FeatureKind::Stairs => "Stairs",
+            FeatureKind::Blocked => "Blocked",
+            FeatureKind::Other(s) => s,
+        }
+    }
+}
+
+/// Victim or feature.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "type")]
+pub enum MarkerKind {
+    /// A victim with its number (1, 2, 3, ...).
+    Victim {
+        /// Victim number, never reused.
+        number: u32,
+    },
+    /// A feature.
+    Feature {
+        /// What it is.
+        feature: FeatureKind,
+    },
+}
+
+/// One marker.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Marker {
+    /// Identity.
+    pub id: MarkerId,
+    /// Victim or feature.
+    pub kind: MarkerKind,
+    /// Map-frame x (m).
+    pub x: f64,
+    /// Map-frame y (m).
+    pub y: f64,
+    /// Free text, may be multi-line.
+    pub note: String,
+    /// When it was created.
+    pub created: DateTime<Utc>,
+    /// When it was last changed.
+    pub edited: DateTime<Utc>,
+    /// Robot the operator was watching when it was seen, if any.
+    pub robot_id: Option<String>,
+}
+
+impl Marker {
+    /// "Victim 3" or "Hazard".
+    pub fn title(&self) -> String {
+        match &self.kind {
+            MarkerKind::Victim { number } => format!("Victim {number}"),
+            MarkerKind::Feature { feature } => feature.label().to_string(),
+        }
+    }
+
+    /// Victim number, if a victim.
+    pub fn victim_number(&self) -> Option<u32> {
+        match self.kind {
+            MarkerKind::Victim { number } => Some(number),
+            MarkerKind::Feature { .. } => None,
+        }
+    }
+}
+
+/// A change to the annotations.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Edit {
+    /// Drop the next numbered victim at a map position.
+    AddVictim {
+        /// Map x.
+        x: f64,
+        /// Map y.
+        y: f64,
+        /// Robot watched.
+        robot_id: Option<String>,
+    },
+    /// Drop a feature marker.
+    AddFeature {
+        /// What.
+        feature: FeatureKind,
+        /// Map x.
+        x: f64,
+        /// Map y.
+        y: f64,
+        /// Robot watched.
+        robot_id: Option<String>,
+    },
+    /// Replace a marker's note.
+    SetNote {
+        /// Which marker.
+        id: MarkerId,
+        /// The new text.
+        note: String,
+    },
+    /// Move a marker.
+    Move {
+        /// Which marker.
+        id: MarkerId,
+        /// New map x.
+        x: f64,
+        /// New map y.
+        y: f64,
+    },
+    /// Change what a feature marker marks.
+    SetFeature {
+        /// Which marker.
+        id: MarkerId,
+        /// New kind.
+        feature: FeatureKind,
+    },
+    /// Delete a marker.
+    Delete {
+        /// Which marker.
+        id: MarkerId,
+    },
+}
+
+/// Why an edit was refused.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum EditError {
+    /// No such marker.
+    #[error("no marker with id {0}")]
+    NoSuchMarker(u64),
+    /// Position not finite.
+    #[error("marker position must be finite, got ({0}, {1})")]
+    BadPosition(f64, f64),
+    /// SetFeature on a victim.
+    #[error("marker {0} is a victim, not a feature")]
+    NotAFeature(u64),
+    /// Note too long to be a note.
+    #[error("note of {0} characters exceeds the {MAX_NOTE_CHARS}-character limit")]
+    NoteTooLong(usize),
+}
+
+/// Longest note accepted (a paste of a whole document is a mistake, not a note).
+pub const MAX_NOTE_CHARS: usize = 10_000;
+
+/// How many undo steps are kept.
+pub const UNDO_DEPTH: usize = 500;
+
+#[derive(Clone, Debug, PartialEq)]
+struct UndoStep {
+    before: Vec<Marker>,
+    /// Set for note edits, so the next note edit of the same marker merges into this step.
+    note_of: Option<MarkerId>,
+}
+
+/// All markers of a session, with undo/redo.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Annotations {
+    markers: Vec<Marker>,
+    next_victim_number: u32,
+    next_id: u64,
+    #[serde(skip)]
+    undo: Vec<UndoStep>,
+    #[serde(skip)]
+    redo: Vec<UndoStep>,
+    #[serde(skip)]
+    revision: u64,
+}
+
+impl Annotations {
+    /// Empty.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// All markers, in creation order.
+    pub fn markers(&self) -> &[Marker] {
+        &self.markers
+    }
+
+    /// Victims only, by number.
+    pub fn victims(&self) -> Vec<&Marker> {
+        let mut v: Vec<&Marker> = self.markers.iter().filter(|m| m.victim_number().is_some()).collect();
+        v.sort_by_key(|m| m.victim_number());
+        v
+    }
+
+    /// Features only, in creation order.
+    pub fn features(&self) -> Vec<&Marker> {
+        self.markers.iter().filter(|m| m.victim_number().is_none()).collect()
+    }
+
+    /// A marker by id.
+    pub fn get(&self, id: MarkerId) -> Option<&Marker> {
+        self.markers.iter().find(|m| m.id == id)
+    }
+
+    /// The number the next victim will get.
+    pub fn next_victim_number(&self) -> u32 {
+        self.next_victim_number.max(1)
+    }
+
+    /// Increases on every change (including undo/redo): lets autosave and views notice changes.
+    pub fn revision(&self) -> u64 {
+        self.revision
+    }
+
+    /// True if there is something to undo.
+    pub fn can_undo(&self) -> bool {
+        !self.undo.is_empty()
+    }
+
+    /// True if there is something to redo.
+    pub fn can_redo(&self) -> bool {
+        !self.redo.is_empty()
+    }
+
+    /// Applies an edit at time `now`. Returns the id of the marker concerned (new or edited).
+    pub fn apply(&mut self, edit: Edit, now: DateTime<Utc>) -> Result<MarkerId, EditError> {
+        let before = self.markers.clone();
+        let mut note_of = None;
+        let id = match edit {
+            Edit::AddVictim { x, y, robot_id } => {
+                check_pos(x, y)?;
+                let number = self.next_victim_number();
+                self.next_victim_number = number + 1;
+                self.push(MarkerKind::Victim { number }, x, y, robot_id, now)
+            }
+            Edit::AddFeature { feature, x, y, robot_id } => {
+                check_pos(x, y)?;
+                self.push(MarkerKind::Feature { feature }, x, y, robot_id, now)
+            }
+            Edit::SetNote { id, note } => {
+                let chars = note.chars().count();
+                if chars > MAX_NOTE_CHARS {
+                    return Err(EditError::NoteTooLong(chars));
+                }
+                let m = self.marker_mut(id)?;
+                if m.note == note {
+                    return Ok(id);
+                }
+                m.note = note;
+                m.edited = now;
+                note_of = Some(id);
+                id
+            }
+            Edit::Move { id, x, y } => {
+                check_pos(x, y)?;
+                let m = self.marker_mut(id)?;
+                m.x = x;
+                m.y = y;
+                m.edited = now;
+                id
+            }
+            Edit::SetFeature { id, feature } => {
+                let m = self.marker_mut(id)?;
+                match &mut m.kind {
+                    MarkerKind::Feature { feature: f } => *f = feature,
+                    MarkerKind::Victim { .. } => return Err(EditError::NotAFeature(id.0)),
+                }
+                m.edited = now;
+                id
+            }
+            Edit::Delete { id } => {
+                let k = self
+                    .markers
+                    .iter()
+                    .position(|m| m.id == id)
+                    .ok_or(EditError::NoSuchMarker(id.0))?;
+                self.markers.remove(k);
+                id
+            }
+        };
+        let merge = note_of.is_some() && self.undo.last().is_some_and(|s| s.note_of == note_of) && self.redo.is_empty();
+        if !merge {
+            self.undo.push(UndoStep { before, note_of });
+            if self.undo.len() > UNDO_DEPTH {
+                self.undo.remove(0);
+            }
+        }
+        self.redo.clear();
+        self.revision += 1;
+        Ok(id)
+    }
+
+    /// Ends note-edit merging (call when the operator leaves a note field), so the next note edit
+    /// is its own undo step.
+    pub fn seal_note_edit(&mut self) {
+        if let Some(s) = self.undo.last_mut() {
+            s.note_of = None;
+        }
+    }
+
+    /// Undoes the last change. Returns false if there was none.
+    pub fn undo(&mut self) -> bool {
+        let Some(step) = self.undo.pop() else {
+            return false;
+        };
+        let now = std::mem::replace(&mut self.markers, step.before);
+        self.redo.push(UndoStep { before: now, note_of: None });
+        self.revision += 1;
+        true
+    }
+
+    /// Redoes the last undone change. Returns false if there was none.
+    pub fn redo(&mut self) -> bool {
+        let Some(step) = self.redo.pop() else {
+            return false;
+        };
+        let now = std::mem::replace(&mut self.markers, step.before);
+        self.undo.push(UndoStep { before: now, note_of: None });
+        self.revision += 1;
+        true
+    }
+
+    /// The marker nearest to a map point within `radius_m`, if any.
+    pub fn hit_test(&self, x: f64, y: f64, radius_m: f64) -> Option<MarkerId> {
+        self.markers
+            .iter()
+            .map(|m| (m.id, (m.x - x).hypot(m.y - y)))
+            .filter(|&(_, d)| d <= radius_m)
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .map(|(id, _)| id)
+    }
+
+    /// Checks a deserialised set (from a session file) and repairs the counters so numbers and ids
+    /// stay unique. Returns a description of each problem found.
+    pub fn validate_loaded(&mut self) -> Vec<String> {
+        let mut problems = Vec::new();
+        self.markers.retain(|m| {
+            let ok = m.x.is_finite() && m.y.is_finite();
+            if !ok {
+                problems.push(format!("marker {} has a non-finite position and was dropped", m.id.0));
+            }
+            ok
+        });
+        let max_id = self.markers.iter().map(|m| m.id.0).max().unwrap_or(0);
+        if self.next_id <= max_id {
+            self.next_id = max_id + 1;
+        }
+        let max_num = self.markers.iter().filter_map(|m| m.victim_number()).max().unwrap_or(0);
+        if self.next_victim_number <= max_num {
+            self.next_victim_number = max_num + 1;
+        }
+        let mut seen = std::collections::HashSet::new();
+        for m in &mut self.markers {
+            if !seen.insert(m.id) {
+                problems.push(format!("duplicate marker id {}; renumbered", m.id.0));
+                m.id = MarkerId(self.next_id);
+                self.next_id += 1;
+            }
+        }
+        problems
+    }
+
+    fn push(&mut self, kind: MarkerKind, x: f64, y: f64, robot_id: Option<String>, now: DateTime<Utc>) -> MarkerId {
+        self.next_id = self.next_id.max(1);
+        let id = MarkerId(self.next_id);
+        self.next_id += 1;
+        self.markers.push(Marker {
+            id,
+            kind,
+            x,
+            y,
+            note: String::new(),
+            created: now,
+            edited: now,
+            robot_id,
+        });
+        id
+    }
+
+    fn marker_mut(&mut self, id: MarkerId) -> Result<&mut Marker, EditError> {
+        self.markers
+            .iter_mut()
+            .find(|m| m.id == id)
+            .ok_or(EditError::NoSuchMarker(id.0))
+    }
+}
+
+fn check_pos(x: f64, y: f64) -> Result<(), EditError> {
+    if x.is_finite() && y.is_finite() {
+        Ok(())
+    } else {
+        Err(EditError::BadPosition(x, y))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn t(s: i64) -> DateTime<Utc> {
+        DateTime::from_timestamp(1_700_000_000 + s, 0).unwrap()
+    }
+
+    fn victim(a: &mut Annotations, x: f64) -> MarkerId {
+        a.apply(Edit::AddVictim { x, y: 0.0, robot_id: Some("r1".into()) }, t(0)).unwrap()
+    }
+
+    #[test]
+    fn victims_are_numbered_and_numbers_never_reused() {
+        let mut a = Annotations::new();
+        let v1 = victim(&mut a, 1.0);
+        let v2 = victim(&mut a, 2.0);
+        a.apply(Edit::Delete { id: v2 }, t(1)).unwrap();
+        let v3 = victim(&mut a, 3.0);
+        assert_eq!(a.get(v1).unwrap().victim_number(), Some(1));
+        assert_eq!(a.get(v3).unwrap().victim_number(), Some(3));
+        // Undoing the add of victim 3 does not hand out 3 again.
+        a.undo();
+        let v4 = victim(&mut a, 4.0);
+        assert_eq!(a.get(v4).unwrap().victim_number(), Some(4));
+        assert_eq!(a.get(v4).unwrap().title(), "Victim 4");
+    }
+
+    #[test]
+    fn every_change_undoes_and_redoes() {
+        let mut a = Annotations::new();
+        let v = victim(&mut a, 1.0);
+        let f = a
+            .apply(Edit::AddFeature { feature: FeatureKind::Stairs, x: 5.0, y: 5.0, robot_id: None }, t(1))
+            .unwrap();
+        a.apply(Edit::Move { id: v, x: 2.0, y: 3.0 }, t(2)).unwrap();
+        a.apply(Edit::SetFeature { id: f, feature: FeatureKind::Other("gas smell".into()) }, t(3)).unwrap();
+        a.apply(Edit::Delete { id: f }, t(4)).unwrap();
+        let states: Vec<usize> = vec![1, 2, 2, 2, 1];
+        for expect in states.iter().rev() {
+            assert_eq!(a.markers().len(), *expect);
+            assert!(a.undo());
+        }
+        assert!(a.markers().is_empty());
+        assert!(!a.undo());
+        for _ in 0..5 {
+            assert!(a.redo());
+        }
+        assert_eq!(a.get(v).map(|m| (m.x, m.y)), Some((2.0, 3.0)));
+        assert!(a.get(f).is_none());
+        assert!(!a.redo());
+    }
+
+    #[test]
+    fn typing_a_note_is_one_undo_step() {
+        let mut a = Annotations::new();
+        let v = victim(&mut a, 1.0);
+        for s in ["c", "co", "con", "conscious"] {
+            a.apply(Edit::SetNote { id: v, note: s.into() }, t(5)).unwrap();
+        }
+        assert_eq!(a.get(v).unwrap().note, "conscious");
+        assert_eq!(a.get(v).unwrap().edited, t(5));
+        a.undo();
+        assert_eq!(a.get(v).unwrap().note, "");
+        a.redo();
+        a.seal_note_edit();
+        a.apply(Edit::SetNote { id: v, note: "conscious\nleg trapped".into() }, t(6)).unwrap();
+        a.undo();
+        assert_eq!(a.get(v).unwrap().note, "conscious");
+    }
+
+    #[test]
+    fn bad_edits_are_refused_and_change_nothing() {
+        let mut a = Annotations::new();
+        let v = victim(&mut a, 1.0);
+        let before = a.markers().to_vec();
+        assert!(matches!(
+            a.apply(Edit::AddVictim { x: f64::NAN, y: 0.0, robot_id: None }, t(1)),
+            Err(EditError::BadPosition(..))
+        ));
+        assert!(a.apply(Edit::Move { id: MarkerId(99), x: 0.0, y: 0.0 }, t(1)).is_err());
+        assert!(a.apply(Edit::SetFeature { id: v, feature: FeatureKind::Hazard }, t(1)).is_err());
+        assert!(a.apply(Edit::SetNote { id: v, note: "x".repeat(MAX_NOTE_CHARS + 1) }, t(1)).is_err());
+        assert_eq!(a.markers(), &before[..]);
+        assert_eq!(a.next_victim_number(), 2);
+    }
+
+    #[test]
+    fn hit_test_and_loaded_repair() {
+        let mut a = Annotations::new();
+        let v = victim(&mut a, 1.0);
+        victim(&mut a, 5.0);
+        assert_eq!(a.hit_test(1.1, 0.1, 0.3), Some(v));
+        assert_eq!(a.hit_test(3.0, 0.0, 0.3), None);
+        let json = serde_json::to_string(&a).unwrap();
+        let mut b: Annotations = serde_json::from_str(&json).unwrap();
+        assert!(b.validate_loaded().is_empty());
+        assert_eq!(b.markers(), a.markers());
+        let n = victim(&mut b, 9.0);
+        assert_eq!(b.get(n).unwrap().victim_number(), Some(3));
+    }
+}

@@ -1,0 +1,174 @@
+//! `rescue-station map LOG`: headless mapping with the fallback mapper.
+
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use clap::Args;
+use serde::Serialize;
+
+use super::{MapOutputs, MapperFlags};
+use crate::export::{nav2, raster};
+use crate::logs::{LogEvent, LogOptions, LogReader};
+use crate::mapper::Mapper;
+use crate::trajectory::Trajectory;
+
+/// Arguments of `map`.
+#[derive(Debug, Args)]
+pub struct MapArgs {
+    /// The log to map: Carmen `.clf`/`.log` (optionally gzipped) or DP-SLAM.
+    #[arg(value_name = "LOG")]
+    pub log: PathBuf,
+    /// Skip malformed lines (counted and reported) instead of stopping at the first one.
+    #[arg(long)]
+    pub skip_malformed: bool,
+    /// Mapper numbers.
+    #[command(flatten)]
+    pub mapper: MapperFlags,
+    /// Output files.
+    #[command(flatten)]
+    pub outputs: MapOutputs,
+}
+
+/// What `--stats-json` writes.
+#[derive(Debug, Serialize)]
+pub struct MapStats {
+    /// Scans read.
+    pub scans: u64,
+    /// Beams that updated the grid.
+    pub beams_used: u64,
+    /// Beams discarded (≥ reliable distance, NaN, ≤ 0).
+    pub beams_discarded: u64,
+    /// Cells with belief < 0.
+    pub cells_free: u64,
+    /// Cells with belief > 0.
+    pub cells_occupied: u64,
+    /// Cells with belief 0 inside the bounding box of the known cells.
+    pub cells_unknown_in_bounds: u64,
+    /// Seconds spent inserting scans (parsing excluded).
+    pub insert_seconds: f64,
+    /// Cell updates made.
+    pub cells_updated: u64,
+    /// Scans rejected for a non-finite or absurd pose.
+    pub scans_rejected: u64,
+    /// Malformed lines skipped (with --skip-malformed).
+    pub malformed_lines_skipped: u64,
+    /// Tiles allocated.
+    pub tiles: usize,
+    /// Grid memory in bytes.
+    pub grid_bytes: usize,
+    /// Cell size in metres.
+    pub resolution: f64,
+}
+
+/// Runs `map`.
+pub fn run(args: &MapArgs) -> anyhow::Result<()> {
+    let config = args.mapper.config();
+    let mut mapper = Mapper::new(config).context("invalid mapper settings")?;
+    let options = LogOptions {
+        skip_malformed: args.skip_malformed,
+        ..LogOptions::default()
+    };
+    let mut reader = LogReader::open(&args.log, options)
+        .with_context(|| format!("cannot open log {}", args.log.display()))?;
+    let progress = progress_bar(reader.total_bytes());
+    let mut path = Trajectory::new();
+    let mut insert_time = Duration::ZERO;
+    let mut n = 0u64;
+    for event in reader.by_ref() {
+        let event = event.context("cannot read the log")?;
+        if let LogEvent::Scan(scan) = event {
+            let t = Instant::now();
+            mapper.insert_scan(&scan);
+            insert_time += t.elapsed();
+            path.push(scan.timestamp, scan.sensor_pose_in_map);
+            n += 1;
+            if n % 64 == 0 {
+                if let Some(p) = &progress {
+                    p.set_position(reader.bytes_read());
+                }
+            }
+        }
+    }
+    if let Some(p) = progress {
+        p.finish_and_clear();
+    }
+    let malformed = reader.stats().skipped_malformed;
+    if malformed > 0 {
+        tracing::warn!("skipped {malformed} malformed lines in {}", args.log.display());
+    }
+    let grid = mapper.grid();
+    let census = grid.census();
+    let st = mapper.stats();
+    let stats = MapStats {
+        scans: mapper.scans(),
+        beams_used: st.beams_used,
+        beams_discarded: st.beams_discarded,
+        cells_free: census.free,
+        cells_occupied: census.occupied,
+        cells_unknown_in_bounds: census.unknown_in_bounds,
+        insert_seconds: insert_time.as_secs_f64(),
+        cells_updated: st.cells_updated,
+        scans_rejected: st.scans_rejected,
+        malformed_lines_skipped: malformed,
+        tiles: grid.tile_count(),
+        grid_bytes: grid.memory_bytes(),
+        resolution: grid.resolution(),
+    };
+    tracing::info!(
+        "{} scans, {} beams used, {} discarded, {:.3} s inserting ({:.2e} cells/s)",
+        stats.scans,
+        stats.beams_used,
+        stats.beams_discarded,
+        stats.insert_seconds,
+        stats.cells_updated as f64 / stats.insert_seconds.max(1e-9)
+    );
+    write_outputs(&mapper, &path, &stats, &args.outputs)
+}
+
+/// Writes the requested outputs of a mapping run.
+pub fn write_outputs(
+    mapper: &Mapper,
+    path: &Trajectory,
+    stats: &impl Serialize,
+    outputs: &MapOutputs,
+) -> anyhow::Result<()> {
+    let grid = mapper.grid();
+    if let Some(png) = &outputs.png {
+        let ppc = outputs
+            .pixels_per_cell
+            .unwrap_or_else(|| ((20.0 * grid.resolution()).round() as u32).max(1));
+        let poses: Vec<_> = path.poses().iter().map(|p| p.pose).collect();
+        let (img, _) = raster::plain_map_image(grid, mapper.config().max_belief, &poses, ppc);
+        save_png(&img, png)?;
+    }
+    if let Some(yaml) = &outputs.map_yaml {
+        nav2::write_map_yaml(grid, yaml)
+            .with_context(|| format!("cannot write nav2 map {}", yaml.display()))?;
+    }
+    if let Some(js) = &outputs.stats_json {
+        let text = serde_json::to_string_pretty(stats)?;
+        crate::fsutil::write_atomic(js, text.as_bytes())
+            .with_context(|| format!("cannot write {}", js.display()))?;
+    }
+    Ok(())
+}
+
+fn save_png(img: &image::RgbImage, path: &Path) -> anyhow::Result<()> {
+    let mut bytes = Vec::new();
+    img.write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png)
+        .context("cannot encode PNG")?;
+    crate::fsutil::write_atomic(path, &bytes).with_context(|| format!("cannot write {}", path.display()))
+}
+
+fn progress_bar(total: u64) -> Option<indicatif::ProgressBar> {
+    if !std::io::stderr().is_terminal() {
+        return None;
+    }
+    let p = indicatif::ProgressBar::new(total);
+    if let Ok(style) = indicatif::ProgressStyle::with_template("{bar:40} {bytes}/{total_bytes} {eta}") {
+        p.set_style(style);
+    }
+    Some(p)
+}

@@ -1,0 +1,597 @@
+//! The fallback mapper: the seed's Algorithm 1, exactly.
+//!
+//! For each beam, in scan order, whose range is shorter than the reliable distance: the cell where
+//! the beam ends gains `increment` (capped at `max_belief`), then every other cell the segment
+//! sensor→end crosses loses `decrement` (floored at `min_belief`), each cell once per beam. Readings
+//! at or beyond the reliable distance, NaN, infinite, negative or zero are discarded and counted.
+//!
+//! The traversal is exact (Amanatides & Woo 1987): it visits precisely the cells whose interior the
+//! segment passes through, in order, as a 4-connected chain from the sensor's cell to the end cell.
+//! Its x/y decision is made on `err = fx·|dy| − fy·|dx|` (the sign of `t_max_x − t_max_y` scaled by
+//! `|dx|·|dy|`), and the step counts are fixed beforehand, so rounding can never end the walk
+//! anywhere but in the end cell.
+
+use serde::{Deserialize, Serialize};
+
+use crate::geometry::Pose2;
+use crate::grid::{BeliefGrid, CellIndex, GridError, MAX_CELL_INDEX, TILE_CELLS};
+use crate::scan::LaserScan;
+
+/// The mapper's numbers. Defaults are the seed's.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct MapperConfig {
+    /// Largest belief (fully occupied). Default 250.
+    pub max_belief: i16,
+    /// Smallest belief (fully free). Default -250.
+    pub min_belief: i16,
+    /// Added to the cell where a beam ends. Default 10.
+    pub increment: i16,
+    /// Subtracted from every other cell a beam crosses. Default 10.
+    pub decrement: i16,
+    /// Readings at or beyond this range (metres) are discarded. Default 3.0.
+    pub reliable_distance: f64,
+    /// Cell size in metres. Default 0.25.
+    pub resolution: f64,
+}
+
+impl Default for MapperConfig {
+    fn default() -> Self {
+        Self {
+            max_belief: 250,
+            min_belief: -250,
+            increment: 10,
+            decrement: 10,
+            reliable_distance: 3.0,
+            resolution: 0.25,
+        }
+    }
+}
+
+/// A mapper configuration that makes no sense.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum ConfigError {
+    /// Bounds must straddle 0.
+    #[error("belief bounds must satisfy min < 0 < max, got min {min}, max {max}")]
+    Bounds {
+        /// min_belief.
+        min: i16,
+        /// max_belief.
+        max: i16,
+    },
+    /// Steps must be positive.
+    #[error("increment and decrement must be positive, got {increment} and {decrement}")]
+    Steps {
+        /// increment.
+        increment: i16,
+        /// decrement.
+        decrement: i16,
+    },
+    /// Reliable distance not usable.
+    #[error("reliable distance must be a finite positive number of metres, got {0}")]
+    Reliable(f64),
+    /// Grid resolution not usable.
+    #[error(transparent)]
+    Grid(#[from] GridError),
+    /// A beam would span an absurd number of cells.
+    #[error("reliable distance {reliable} m at {resolution} m cells is over a million cells per beam")]
+    BeamTooLong {
+        /// reliable_distance.
+        reliable: f64,
+        /// resolution.
+        resolution: f64,
+    },
+}
+
+impl MapperConfig {
+    /// Checks the numbers.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        if !(self.min_belief < 0 && self.max_belief > 0) {
+            return Err(ConfigError::Bounds {
+                min: self.min_belief,
+                max: self.max_belief,
+            });
+        }
+        if self.increment <= 0 || self.decrement <= 0 {
+            return Err(ConfigError::Steps {
+                increment: self.increment,
+                decrement: self.decrement,
+            });
+        }
+        if !(self.reliable_distance.is_finite() && self.reliable_distance > 0.0) {
+            return Err(ConfigError::Reliable(self.reliable_distance));
+        }
+        BeliefGrid::new(self.resolution)?;
+        if self.reliable_distance / self.resolution > 1e6 {
+            return Err(ConfigError::BeamTooLong {
+                reliable: self.reliable_distance,
+                resolution: self.resolution,
+            });
+        }
+        Ok(())
+    }
+}
+
+/// What one scan insertion did.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct InsertStats {
+    /// Beams that updated the grid.
+    pub beams_used: u64,
+    /// Beams discarded (≥ reliable distance, NaN, ≤ 0).
+    pub beams_discarded: u64,
+    /// Cell updates made (end cells + crossed cells).
+    pub cells_updated: u64,
+    /// Scans rejected whole because their pose was not finite or out of range.
+    pub scans_rejected: u64,
+}
+
+impl InsertStats {
+    /// Adds another insertion's counts.
+    pub fn accumulate(&mut self, o: &InsertStats) {
+        self.beams_used += o.beams_used;
+        self.beams_discarded += o.beams_discarded;
+        self.cells_updated += o.cells_updated;
+        self.scans_rejected += o.scans_rejected;
+    }
+}
+
+/// The fallback mapper: a config and the grid it writes.
+#[derive(Clone, Debug)]
+pub struct Mapper {
+    config: MapperConfig,
+    grid: BeliefGrid,
+    stats: InsertStats,
+    scans: u64,
+}
+
+impl Mapper {
+    /// A mapper with an empty grid.
+    pub fn new(config: MapperConfig) -> Result<Self, ConfigError> {
+        config.validate()?;
+        Ok(Self {
+            grid: BeliefGrid::new(config.resolution)?,
+            config,
+            stats: InsertStats::default(),
+            scans: 0,
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &MapperConfig {
+        &self.config
+    }
+
+    /// The grid built so far.
+    pub fn grid(&self) -> &BeliefGrid {
+        &self.grid
+    }
+
+    /// Takes the grid out, leaving an empty one.
+    pub fn into_grid(self) -> BeliefGrid {
+        self.grid
+    }
+
+    /// Cumulative counts over every insertion.
+    pub fn stats(&self) -> &InsertStats {
+        &self.stats
+    }
+
+    /// Scans inserted (including rejected ones).
+    pub fn scans(&self) -> u64 {
+        self.scans
+    }
+
+    /// Inserts a scan at the sensor pose it carries.
+    pub fn insert_scan(&mut self, scan: &LaserScan) -> InsertStats {
+        self.insert_scan_at(&scan.sensor_pose_in_map, scan)
+    }
+
+    /// Inserts a scan at a given sensor pose (e.g. one corrected by scan matching).
+    pub fn insert_scan_at(&mut self, sensor_pose_in_map: &Pose2, scan: &LaserScan) -> InsertStats {
+        self.scans += 1;
+        let s = insert_scan(&mut self.grid, &self.config, sensor_pose_in_map, scan);
+        self.stats.accumulate(&s);
+        s
+    }
+}
+
+/// Inserts one scan into `grid` with Algorithm 1 as one change batch. `config` must be valid.
+pub fn insert_scan(
+    grid: &mut BeliefGrid,
+    config: &MapperConfig,
+    sensor_pose_in_map: &Pose2,
+    scan: &LaserScan,
+) -> InsertStats {
+    let mut stats = InsertStats::default();
+    let inv_r = 1.0 / grid.resolution();
+    let x0 = sensor_pose_in_map.x * inv_r;
+    let y0 = sensor_pose_in_map.y * inv_r;
+    // Keep every cell a beam can reach inside the addressable range, so no index arithmetic overflows.
+    let reach = config.reliable_distance * inv_r + 2.0;
+    let lim = f64::from(MAX_CELL_INDEX) - reach;
+    if !(sensor_pose_in_map.is_finite()
+        && x0.abs() < lim
+        && y0.abs() < lim
+        && scan.angle_min.is_finite()
+        && scan.angle_increment.is_finite())
+    {
+        stats.scans_rejected = 1;
+        stats.beams_discarded = scan.ranges.len() as u64;
+        return stats;
+    }
+    let version = grid.begin_change();
+    for (k, &range) in scan.ranges.iter().enumerate() {
+        let range = f64::from(range);
+        // NaN fails every comparison, so it is discarded here too.
+        if !(range > 0.0 && range < config.reliable_distance) {
+            stats.beams_discarded += 1;
+            continue;
+        }
+        let angle = sensor_pose_in_map.theta + scan.beam_angle(k);
+        let (s, c) = angle.sin_cos();
+        let x1 = x0 + range * c * inv_r;
+        let y1 = y0 + range * s * inv_r;
+        stats.cells_updated += trace_beam(grid, version, config, x0, y0, x1, y1);
+        stats.beams_used += 1;
+    }
+    stats
+}
+
+/// Calls `f(cell)` for every cell the segment (x0,y0)→(x1,y1) (in cell units) crosses, from the start
+/// cell up to but excluding the end cell, and returns the end cell. This is the traversal the mapper
+/// uses; it is public so tools and tests can see exactly which cells a beam touches.
+pub fn for_each_crossed_cell(
+    x0: f64,
+    y0: f64,
+    x1: f64,
+    y1: f64,
+    mut f: impl FnMut(CellIndex),
+) -> CellIndex {
+    let w = Walk::new(x0, y0, x1, y1);
+    let end = w.end;
+    let mut w = w;
+    for _ in 0..w.remaining {
+        f(w.cell);
+        w.step();
+    }
+    end
+}
+
+/// Exact grid walk state (see module docs).
+struct Walk {
+    cell: CellIndex,
+    end: CellIndex,
+    step_i: i32,
+    step_j: i32,
+    adx: f64,
+    ady: f64,
+    err: f64,
+    left_i: u32,
+    left_j: u32,
+    remaining: u32,
+}
+
+impl Walk {
+    #[inline(always)]
+    fn new(x0: f64, y0: f64, x1: f64, y1: f64) -> Self {
+        let i0 = x0.floor();
+        let j0 = y0.floor();
+        let i1 = x1.floor();
+        let j1 = y1.floor();
+        let dx = x1 - x0;
+        let dy = y1 - y0;
+        let (step_i, fx) = if dx > 0.0 { (1, i0 + 1.0 - x0) } else { (-1, x0 - i0) };
+        let (step_j, fy) = if dy > 0.0 { (1, j0 + 1.0 - y0) } else { (-1, y0 - j0) };
+        let adx = dx.abs();
+        let ady = dy.abs();
+        let left_i = (i1 - i0).abs() as u32;
+        let left_j = (j1 - j0).abs() as u32;
+        Self {
+            cell: CellIndex::new(i0 as i32, j0 as i32),
+            end: CellIndex::new(i1 as i32, j1 as i32),
+            step_i,
+            step_j,
+            adx,
+            ady,
+            err: fx * ady - fy * adx,
+            left_i,
+            left_j,
+            remaining: left_i + left_j,
+        }
+    }
+
+    /// Moves to the next cell: along x when the next x boundary comes first (`err < 0`), unless the
+    /// x steps are used up; never more steps in an axis than the end cell allows.
+    #[inline(always)]
+    fn step(&mut self) {
+        let go_i = self.left_j == 0 || (self.err < 0.0 && self.left_i > 0);
+        if go_i {
+            self.cell.i += self.step_i;
+            self.err += self.ady;
+            self.left_i -= 1;
+        } else {
+            self.cell.j += self.step_j;
+            self.err -= self.adx;
+            self.left_j -= 1;
+        }
+    }
+}
+
+/// Applies one beam; returns the number of cell updates. The tile table is consulted only when the
+/// walk crosses into another tile.
+#[inline]
+fn trace_beam(
+    grid: &mut BeliefGrid,
+    version: u64,
+    config: &MapperConfig,
+    x0: f64,
+    y0: f64,
+    x1: f64,
+    y1: f64,
+) -> u64 {
+    let mut walk = Walk::new(x0, y0, x1, y1);
+    let (max, min) = (config.max_belief, config.min_belief);
+    let (inc, dec) = (config.increment, config.decrement);
+
+    // The end cell first, as the seed does.
+    let (end_tile, end_off) = walk.end.tile_and_offset();
+    if let Some(cells) = grid.tile_cells_mut(end_tile, version) {
+        let c = &mut cells[end_off & (TILE_CELLS - 1)];
+        *c = c.saturating_add(inc).min(max);
+    }
+
+    let n = walk.remaining;
+    if n == 0 {
+        return 1;
+    }
+    let (mut tile, mut off) = walk.cell.tile_and_offset();
+    let Some(mut cells) = grid.tile_cells_mut(tile, version) else {
+        return 1;
+    };
+    for k in 0..n {
+        let c = &mut cells[off & (TILE_CELLS - 1)];
+        *c = c.saturating_sub(dec).max(min);
+        if k + 1 == n {
+            break;
+        }
+        walk.step();
+        let (t, o) = walk.cell.tile_and_offset();
+        off = o;
+        if t != tile {
+            tile = t;
+            match grid.tile_cells_mut(tile, version) {
+                Some(c) => cells = c,
+                None => return u64::from(k) + 2,
+            }
+        }
+    }
+    u64::from(n) + 1
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+    use std::collections::HashSet;
+
+    fn scan_one(range: f32, angle: f64) -> LaserScan {
+        LaserScan {
+            timestamp: 0.0,
+            angle_min: angle,
+            angle_increment: 0.0,
+            ranges: vec![range],
+            sensor_pose_in_map: Pose2::default(),
+            odom_pose: None,
+        }
+    }
+
+    /// A beam along +x from the centre of cell (0,0): 1.1 m ends in cell (4,0) at 0.25 m.
+    fn door_scan(range: f32) -> LaserScan {
+        let mut s = scan_one(range, 0.0);
+        s.sensor_pose_in_map = Pose2::new(0.125, 0.125, 0.0);
+        s
+    }
+
+    #[test]
+    fn defaults_are_the_seeds() {
+        let c = MapperConfig::default();
+        assert_eq!((c.max_belief, c.min_belief, c.increment, c.decrement), (250, -250, 10, 10));
+        assert_eq!((c.reliable_distance, c.resolution), (3.0, 0.25));
+        assert!(c.validate().is_ok());
+    }
+
+    #[test]
+    fn hit_cell_saturates_at_max() {
+        let mut m = Mapper::new(MapperConfig::default()).unwrap();
+        let end = CellIndex::new(4, 0);
+        for k in 0..30 {
+            m.insert_scan(&door_scan(1.1));
+            assert_eq!(m.grid().get(end), ((k + 1) * 10).min(250) as i16);
+        }
+        assert_eq!(m.grid().get(end), 250);
+        // Crossed cells floor at MIN.
+        assert_eq!(m.grid().get(CellIndex::new(0, 0)), -250);
+        assert_eq!(m.grid().get(CellIndex::new(3, 0)), -250);
+        assert_eq!(m.grid().get(CellIndex::new(5, 0)), 0);
+    }
+
+    #[test]
+    fn closed_door_takes_exactly_fifty_readings_and_back() {
+        let mut m = Mapper::new(MapperConfig::default()).unwrap();
+        let door = CellIndex::new(4, 0);
+        // Door open: the beam passes through the doorway cell and ends behind it.
+        for _ in 0..40 {
+            m.insert_scan(&door_scan(2.1));
+        }
+        assert_eq!(m.grid().get(door), -250, "open doorway fully free");
+        // Door closes: the beam now ends in the doorway cell.
+        for k in 1..=50 {
+            m.insert_scan(&door_scan(1.1));
+            let v = m.grid().get(door);
+            if k < 50 {
+                assert!(v < 250, "after {k} readings the door is not yet fully occupied ({v})");
+            }
+        }
+        assert_eq!(m.grid().get(door), 250, "fully occupied after exactly 50");
+        for _ in 0..50 {
+            m.insert_scan(&door_scan(2.1));
+        }
+        assert_eq!(m.grid().get(door), -250, "and back after 50 more");
+    }
+
+    #[test]
+    fn unreliable_and_invalid_readings_change_nothing() {
+        let mut m = Mapper::new(MapperConfig::default()).unwrap();
+        let mut s = door_scan(3.0);
+        s.ranges = vec![3.0, 3.5, 81.83, f32::NAN, -1.0, 0.0, f32::INFINITY];
+        let st = m.insert_scan(&s);
+        assert_eq!(st.beams_used, 0);
+        assert_eq!(st.beams_discarded, 7);
+        assert_eq!(m.grid().census().free + m.grid().census().occupied, 0);
+        // Just under the reliable distance is used.
+        let mut s2 = door_scan(2.99);
+        s2.ranges = vec![2.99];
+        assert_eq!(m.insert_scan(&s2).beams_used, 1);
+    }
+
+    #[test]
+    fn non_finite_pose_is_rejected_whole() {
+        let mut m = Mapper::new(MapperConfig::default()).unwrap();
+        let mut s = door_scan(1.0);
+        s.sensor_pose_in_map.x = f64::NAN;
+        let st = m.insert_scan(&s);
+        assert_eq!(st.scans_rejected, 1);
+        assert_eq!(m.grid().tile_count(), 0);
+        s.sensor_pose_in_map.x = 1e300;
+        assert_eq!(m.insert_scan(&s).scans_rejected, 1);
+    }
+
+    #[test]
+    fn bad_configs_are_refused() {
+        let base = MapperConfig::default();
+        for bad in [
+            MapperConfig { min_belief: 5, ..base },
+            MapperConfig { increment: 0, ..base },
+            MapperConfig { reliable_distance: f64::NAN, ..base },
+            MapperConfig { resolution: 0.0, ..base },
+            MapperConfig { resolution: 1e-9, ..base },
+        ] {
+            assert!(Mapper::new(bad).is_err(), "{bad:?}");
+        }
+    }
+
+    #[test]
+    fn configurable_numbers_are_used() {
+        let cfg = MapperConfig { max_belief: 100, min_belief: -30, increment: 40, decrement: 7, reliable_distance: 1.5, resolution: 0.1 };
+        let mut m = Mapper::new(cfg).unwrap();
+        let mut s = scan_one(1.0, 0.0);
+        s.sensor_pose_in_map = Pose2::new(0.05, 0.05, 0.0);
+        for _ in 0..3 {
+            m.insert_scan(&s);
+        }
+        assert_eq!(m.grid().get(CellIndex::new(10, 0)), 100);
+        assert_eq!(m.grid().get(CellIndex::new(2, 0)), -21);
+        s.ranges = vec![1.6];
+        assert_eq!(m.insert_scan(&s).beams_used, 0);
+    }
+
+    /// Length of the part of segment p0→p1 inside cell (i, j) grown by `grow` on each side
+    /// (Liang–Barsky clip), `None` when they do not meet.
+    fn clip(x0: f64, y0: f64, x1: f64, y1: f64, i: i32, j: i32, grow: f64) -> Option<f64> {
+        let (dx, dy) = (x1 - x0, y1 - y0);
+        let (mut t0, mut t1) = (0.0f64, 1.0f64);
+        for (p, q) in [
+            (-dx, x0 - f64::from(i) + grow),
+            (dx, f64::from(i) + 1.0 + grow - x0),
+            (-dy, y0 - f64::from(j) + grow),
+            (dy, f64::from(j) + 1.0 + grow - y0),
+        ] {
+            if p == 0.0 {
+                if q < 0.0 {
+                    return None;
+                }
+            } else {
+                let r = q / p;
+                if p < 0.0 {
+                    t0 = t0.max(r);
+                } else {
+                    t1 = t1.min(r);
+                }
+            }
+        }
+        (t1 >= t0).then(|| (t1 - t0) * (dx * dx + dy * dy).sqrt())
+    }
+
+    proptest! {
+        #[test]
+        fn traversal_matches_brute_force(
+            x0 in -20.0f64..20.0, y0 in -20.0f64..20.0,
+            x1 in -20.0f64..20.0, y1 in -20.0f64..20.0,
+        ) {
+            let mut visited = Vec::new();
+            let end = for_each_crossed_cell(x0, y0, x1, y1, |c| visited.push(c));
+            prop_assert_eq!(end, CellIndex::new(x1.floor() as i32, y1.floor() as i32));
+            visited.push(end);
+            // Each cell once, 4-connected chain.
+            let set: HashSet<_> = visited.iter().copied().collect();
+            prop_assert_eq!(set.len(), visited.len());
+            for w in visited.windows(2) {
+                prop_assert_eq!((w[0].i - w[1].i).abs() + (w[0].j - w[1].j).abs(), 1);
+            }
+            // Every visited cell touches the segment (closed cell, tolerance for vertex passes);
+            // every cell whose interior the segment really crosses is visited.
+            let eps = 1e-9;
+            for c in &visited {
+                prop_assert!(clip(x0, y0, x1, y1, c.i, c.j, eps).is_some(),
+                    "visited {:?} which the segment does not touch", c);
+            }
+            let (lo_i, hi_i) = (x0.min(x1).floor() as i32, x0.max(x1).floor() as i32);
+            let (lo_j, hi_j) = (y0.min(y1).floor() as i32, y0.max(y1).floor() as i32);
+            for i in lo_i..=hi_i {
+                for j in lo_j..=hi_j {
+                    if clip(x0, y0, x1, y1, i, j, 0.0).is_some_and(|len| len > eps) {
+                        prop_assert!(set.contains(&CellIndex::new(i, j)), "missed ({}, {})", i, j);
+                    }
+                }
+            }
+        }
+
+        #[test]
+        fn no_cell_updated_twice_per_beam(
+            x in -5.0f64..5.0, y in -5.0f64..5.0, th in -4.0f64..4.0,
+            ranges in proptest::collection::vec(0.01f32..2.99, 1..40),
+        ) {
+            // With increment 1 and decrement 1 from an empty grid, a single beam leaves every crossed
+            // cell at exactly -1 and the end cell at exactly +1: a cell updated twice would show ±2.
+            let cfg = MapperConfig { increment: 1, decrement: 1, ..MapperConfig::default() };
+            for (k, &r) in ranges.iter().enumerate() {
+                let mut g = BeliefGrid::new(cfg.resolution).unwrap();
+                let scan = LaserScan { timestamp: 0.0, angle_min: th + k as f64 * 0.1, angle_increment: 0.0,
+                    ranges: vec![r], sensor_pose_in_map: Pose2::new(x, y, 0.0), odom_pose: None };
+                let st = insert_scan(&mut g, &cfg, &scan.sensor_pose_in_map, &scan);
+                let c = g.census();
+                prop_assert_eq!(c.occupied, 1);
+                prop_assert_eq!(c.free + c.occupied, st.cells_updated);
+                for t in g.tiles() {
+                    for &v in t.cells().iter() {
+                        prop_assert!((-1..=1).contains(&v));
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_beam_walks_through_tile_boundaries() {
+        let cfg = MapperConfig { resolution: 0.05, reliable_distance: 30.0, ..MapperConfig::default() };
+        let mut m = Mapper::new(cfg).unwrap();
+        let mut s = scan_one(20.0, 0.3);
+        s.sensor_pose_in_map = Pose2::new(-1.0, -1.0, 0.0);
+        let st = m.insert_scan(&s);
+        let c = m.grid().census();
+        assert_eq!(c.free + c.occupied, st.cells_updated);
+        assert!(m.grid().tile_count() >= 6);
+        let (ex, ey) = (-1.0 + 20.0 * 0.3f64.cos(), -1.0 + 20.0 * 0.3f64.sin());
+        assert_eq!(m.grid().get(m.grid().cell_from_world(ex, ey).unwrap()), 10);
+    }
+}
