@@ -14,3 +14,8 @@ pub mod trajectory;
 pub mod cli;
 pub mod annotations;
 pub mod session;
+pub mod view;
+pub mod app_state;
+pub mod autosave;
+pub mod replay;
+pub mod source;

@@ -1,0 +1,545 @@
+//! Replay of a recorded run through the embedded fallback mapper, with play/pause, speed and seek.
+//!
+//! The whole log is read into memory first (on a loader thread, with progress: the logs of a
+//! rescue run are tens of megabytes at most). Replay then runs on the GUI thread under a time budget
+//! per frame, so the window stays responsive however fast the replay goes. Seeking forward inserts
+//! the scans up to the target; seeking backwards re-maps from the start up to the target (the mapper
+//! inserts a whole typical log in well under a second, and the budget spreads it over frames).
+//!
+//! Time: `position_s` is log time since the first scan. Timestamps that go backwards or are not
+//! finite are clamped to the previous one, so replay time never runs backwards.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+use crate::logs::{LogEvent, LogOptions, LogReader};
+use crate::mapper::{ConfigError, Mapper, MapperConfig};
+use crate::scan::LaserScan;
+use crate::trajectory::Trajectory;
+
+/// Why a log cannot be replayed.
+#[derive(Debug, thiserror::Error)]
+pub enum ReplayError {
+    /// The reader failed.
+    #[error(transparent)]
+    Log(#[from] crate::logs::LogError),
+    /// Nothing to replay.
+    #[error("{0}: no laser scans in this file")]
+    NoScans(PathBuf),
+    /// Mapper settings refused.
+    #[error("mapper settings: {0}")]
+    Mapper(#[from] ConfigError),
+    /// Loading was cancelled.
+    #[error("loading {0} was cancelled")]
+    Cancelled(PathBuf),
+}
+
+/// A log in memory, ready to replay.
+#[derive(Clone, Debug)]
+pub struct ReplayLog {
+    /// Display name (the file name).
+    pub name: String,
+    /// The file.
+    pub path: PathBuf,
+    /// The scans, in file order.
+    pub scans: Vec<LaserScan>,
+    /// Monotone time of each scan since the first one, seconds.
+    pub times_s: Vec<f64>,
+    /// Malformed lines skipped while reading.
+    pub skipped_malformed: u64,
+}
+
+/// Scan spacing assumed for logs without usable timestamps (DP-SLAM logs have none): 10 Hz.
+pub const UNTIMED_SCAN_PERIOD_S: f64 = 0.1;
+
+impl ReplayLog {
+    /// A log from scans already in memory.
+    pub fn from_scans(
+        name: impl Into<String>,
+        path: impl Into<PathBuf>,
+        scans: Vec<LaserScan>,
+    ) -> Self {
+        let mut times_s = Vec::with_capacity(scans.len());
+        let t0 = scans.first().map(|s| s.timestamp).unwrap_or(0.0);
+        let mut prev = 0.0f64;
+        for s in &scans {
+            let t = s.timestamp - t0;
+            if t.is_finite() && t >= prev {
+                prev = t;
+            }
+            times_s.push(prev);
+        }
+        // A log whose clock never moves would replay in one frame: space its scans evenly instead.
+        if times_s.len() > 1 && prev <= 0.0 {
+            for (k, t) in times_s.iter_mut().enumerate() {
+                *t = k as f64 * UNTIMED_SCAN_PERIOD_S;
+            }
+        }
+        Self {
+            name: name.into(),
+            path: path.into(),
+            scans,
+            times_s,
+            skipped_malformed: 0,
+        }
+    }
+
+    /// Reads a Carmen or DP-SLAM log (plain or gzip), skipping malformed lines (counted).
+    /// `bytes_read` follows the reading for a progress bar; setting `cancel` stops it.
+    pub fn read(
+        path: &Path,
+        bytes_read: &AtomicU64,
+        cancel: &AtomicBool,
+    ) -> Result<Self, ReplayError> {
+        let options = LogOptions {
+            skip_malformed: true,
+            ..LogOptions::default()
+        };
+        let mut reader = LogReader::open(path, options)?;
+        let mut scans = Vec::new();
+        let mut k = 0u64;
+        while let Some(event) = reader.next() {
+            if let LogEvent::Scan(scan) = event? {
+                scans.push(scan);
+            }
+            k += 1;
+            if k % 256 == 0 {
+                bytes_read.store(reader.bytes_read(), Ordering::Relaxed);
+                if cancel.load(Ordering::Relaxed) {
+                    return Err(ReplayError::Cancelled(path.to_path_buf()));
+                }
+            }
+        }
+        bytes_read.store(reader.bytes_read(), Ordering::Relaxed);
+        if scans.is_empty() {
+            return Err(ReplayError::NoScans(path.to_path_buf()));
+        }
+        let name = path
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_else(|| path.display().to_string());
+        let mut log = Self::from_scans(name, path, scans);
+        log.skipped_malformed = reader.stats().skipped_malformed;
+        Ok(log)
+    }
+
+    /// Log time of the last scan.
+    pub fn duration_s(&self) -> f64 {
+        self.times_s.last().copied().unwrap_or(0.0)
+    }
+
+    /// Number of scans with time ≤ `position_s`.
+    pub fn scans_until(&self, position_s: f64) -> usize {
+        self.times_s.partition_point(|&t| t <= position_s)
+    }
+}
+
+/// Replay speeds offered to the operator (× real time); `f64::INFINITY` = as fast as possible.
+pub const SPEEDS: [f64; 7] = [0.5, 1.0, 2.0, 5.0, 10.0, 50.0, f64::INFINITY];
+
+/// What one [`Replay::advance`] did.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct AdvanceReport {
+    /// Scans inserted.
+    pub inserted: usize,
+    /// True when scans up to the position are still pending (the budget ran out).
+    pub behind: bool,
+}
+
+/// A replay in progress: the log, the mapper it feeds and the play state.
+#[derive(Clone, Debug)]
+pub struct Replay {
+    log: Arc<ReplayLog>,
+    config: MapperConfig,
+    mapper: Mapper,
+    path: Trajectory,
+    next: usize,
+    position_s: f64,
+    playing: bool,
+    speed: f64,
+    run: u64,
+}
+
+impl Replay {
+    /// A paused replay at the start.
+    pub fn new(log: Arc<ReplayLog>, config: MapperConfig) -> Result<Self, ReplayError> {
+        Ok(Self {
+            mapper: Mapper::new(config)?,
+            log,
+            config,
+            path: Trajectory::new(),
+            next: 0,
+            position_s: 0.0,
+            playing: false,
+            speed: 1.0,
+            run: 0,
+        })
+    }
+
+    /// The log.
+    pub fn log(&self) -> &ReplayLog {
+        &self.log
+    }
+
+    /// The mapper's settings.
+    pub fn config(&self) -> &MapperConfig {
+        &self.config
+    }
+
+    /// The grid mapped so far.
+    pub fn grid(&self) -> &crate::grid::BeliefGrid {
+        self.mapper.grid()
+    }
+
+    /// The path so far.
+    pub fn path(&self) -> &Trajectory {
+        &self.path
+    }
+
+    /// The last scan inserted.
+    pub fn latest_scan(&self) -> Option<&LaserScan> {
+        self.next.checked_sub(1).and_then(|k| self.log.scans.get(k))
+    }
+
+    /// Bumped each time mapping restarts from the first scan (a backwards seek): consumers of
+    /// [`Replay::grid`] must then start over.
+    pub fn run(&self) -> u64 {
+        self.run
+    }
+
+    /// Scans inserted so far.
+    pub fn scans_inserted(&self) -> usize {
+        self.next
+    }
+
+    /// Replay position, log seconds since the first scan.
+    pub fn position_s(&self) -> f64 {
+        self.position_s
+    }
+
+    /// Log length in seconds.
+    pub fn duration_s(&self) -> f64 {
+        self.log.duration_s()
+    }
+
+    /// Position as a fraction of the log, 0..=1.
+    pub fn progress(&self) -> f64 {
+        let d = self.duration_s();
+        if d > 0.0 {
+            (self.position_s / d).clamp(0.0, 1.0)
+        } else if self.next >= self.log.scans.len() {
+            1.0
+        } else {
+            0.0
+        }
+    }
+
+    /// True while playing.
+    pub fn is_playing(&self) -> bool {
+        self.playing
+    }
+
+    /// True once every scan is inserted.
+    pub fn at_end(&self) -> bool {
+        self.next >= self.log.scans.len()
+    }
+
+    /// Plays (from the start if at the end).
+    pub fn play(&mut self) {
+        if self.at_end() {
+            self.seek(0.0);
+        }
+        self.playing = true;
+    }
+
+    /// Pauses.
+    pub fn pause(&mut self) {
+        self.playing = false;
+    }
+
+    /// Play ↔ pause.
+    pub fn toggle(&mut self) {
+        if self.playing {
+            self.pause();
+        } else {
+            self.play();
+        }
+    }
+
+    /// Replay speed (× real time).
+    pub fn speed(&self) -> f64 {
+        self.speed
+    }
+
+    /// Sets the speed; non-positive or NaN values are ignored.
+    pub fn set_speed(&mut self, speed: f64) {
+        if speed > 0.0 {
+            self.speed = speed;
+        }
+    }
+
+    /// Moves to a log time. Backwards re-maps from the start (the scans are inserted by
+    /// [`Replay::advance`] within its budget).
+    pub fn seek(&mut self, position_s: f64) {
+        let target = if position_s.is_finite() {
+            position_s.clamp(0.0, self.duration_s())
+        } else {
+            0.0
+        };
+        if self.log.scans_until(target) < self.next {
+            // `config` was validated when this replay was made, so this cannot fail; keep the
+            // current map rather than panic if it ever did.
+            if let Ok(m) = Mapper::new(self.config) {
+                self.mapper = m;
+                self.path = Trajectory::new();
+                self.next = 0;
+                self.run += 1;
+            }
+        }
+        self.position_s = target;
+    }
+
+    /// Moves to a fraction of the log.
+    pub fn seek_fraction(&mut self, fraction: f64) {
+        self.seek(fraction * self.duration_s());
+    }
+
+    /// Advances by `wall_dt_s` seconds of wall time (when playing) and inserts the scans up to the
+    /// position, stopping when `budget` is spent.
+    pub fn advance(&mut self, wall_dt_s: f64, budget: Duration) -> AdvanceReport {
+        if self.playing && wall_dt_s.is_finite() && wall_dt_s > 0.0 {
+            self.position_s = (self.position_s + wall_dt_s * self.speed).min(self.duration_s());
+        }
+        let target = self.log.scans_until(self.position_s);
+        let started = Instant::now();
+        let mut report = AdvanceReport::default();
+        while self.next < target {
+            let Some(scan) = self.log.scans.get(self.next) else {
+                break;
+            };
+            self.mapper.insert_scan(scan);
+            self.path.push(scan.timestamp, scan.sensor_pose_in_map);
+            self.next += 1;
+            report.inserted += 1;
+            if started.elapsed() >= budget {
+                break;
+            }
+        }
+        report.behind = self.next < target;
+        if self.playing && self.at_end() {
+            self.playing = false;
+        }
+        report
+    }
+}
+
+/// A log being read on a background thread.
+pub struct ReplayLoader {
+    path: PathBuf,
+    bytes_read: Arc<AtomicU64>,
+    total_bytes: Option<u64>,
+    cancel: Arc<AtomicBool>,
+    rx: std::sync::mpsc::Receiver<Result<ReplayLog, ReplayError>>,
+}
+
+impl ReplayLoader {
+    /// Starts reading `path`.
+    pub fn start(path: PathBuf) -> Self {
+        let bytes_read = Arc::new(AtomicU64::new(0));
+        let cancel = Arc::new(AtomicBool::new(false));
+        let total_bytes = std::fs::metadata(&path).ok().map(|m| m.len());
+        let (tx, rx) = std::sync::mpsc::channel();
+        {
+            let (path, bytes_read, cancel) =
+                (path.clone(), Arc::clone(&bytes_read), Arc::clone(&cancel));
+            let spawned = std::thread::Builder::new()
+                .name("log-loader".into())
+                .spawn(move || {
+                    let _ = tx.send(ReplayLog::read(&path, &bytes_read, &cancel));
+                });
+            if let Err(e) = spawned {
+                tracing::error!("cannot start the log loader thread: {e}");
+            }
+        }
+        Self {
+            path,
+            bytes_read,
+            total_bytes,
+            cancel,
+            rx,
+        }
+    }
+
+    /// The file.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Fraction read, when the size is known.
+    pub fn progress(&self) -> Option<f64> {
+        let total = self.total_bytes.filter(|&t| t > 0)?;
+        Some((self.bytes_read.load(Ordering::Relaxed) as f64 / total as f64).clamp(0.0, 1.0))
+    }
+
+    /// The result, once the loader is done.
+    pub fn poll(&self) -> Option<Result<ReplayLog, ReplayError>> {
+        match self.rx.try_recv() {
+            Ok(r) => Some(r),
+            Err(std::sync::mpsc::TryRecvError::Empty) => None,
+            Err(std::sync::mpsc::TryRecvError::Disconnected) => {
+                Some(Err(ReplayError::Cancelled(self.path.clone())))
+            }
+        }
+    }
+
+    /// Waits for the result (tests and the CLI).
+    pub fn wait(self) -> Result<ReplayLog, ReplayError> {
+        self.rx
+            .recv()
+            .unwrap_or_else(|_| Err(ReplayError::Cancelled(self.path.clone())))
+    }
+}
+
+impl Drop for ReplayLoader {
+    fn drop(&mut self) {
+        self.cancel.store(true, Ordering::Relaxed);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::Pose2;
+
+    fn scans(n: usize) -> Vec<LaserScan> {
+        (0..n)
+            .map(|k| LaserScan {
+                timestamp: 100.0 + k as f64 * 0.25,
+                angle_min: -std::f64::consts::FRAC_PI_2,
+                angle_increment: std::f64::consts::PI / 90.0,
+                ranges: (0..91).map(|b| 1.0 + ((b + k) % 7) as f32 * 0.25).collect(),
+                sensor_pose_in_map: Pose2::new(0.1 * k as f64, 0.0, 0.01 * k as f64),
+                odom_pose: None,
+            })
+            .collect()
+    }
+
+    fn replay(n: usize) -> Replay {
+        Replay::new(
+            Arc::new(ReplayLog::from_scans("t", "t.log", scans(n))),
+            MapperConfig::default(),
+        )
+        .unwrap()
+    }
+
+    fn mapped_directly(n: usize) -> crate::grid::BeliefGrid {
+        let mut m = Mapper::new(MapperConfig::default()).unwrap();
+        for s in scans(n) {
+            m.insert_scan(&s);
+        }
+        m.into_grid()
+    }
+
+    #[test]
+    fn playing_follows_log_time_and_speed() {
+        let mut r = replay(50);
+        assert_eq!(r.duration_s(), 12.25);
+        // Paused at the start: only the first scan (time 0) is shown, however long we wait.
+        assert_eq!(r.advance(1.0, Duration::from_secs(1)).inserted, 1);
+        assert_eq!(r.advance(1.0, Duration::from_secs(1)).inserted, 0);
+        r.play();
+        // 1 s at 1× covers the scans at 0.0 ..= 1.0 s: five of them.
+        r.advance(1.0, Duration::from_secs(1));
+        assert_eq!(r.scans_inserted(), 5);
+        r.set_speed(5.0);
+        r.advance(1.0, Duration::from_secs(1));
+        assert_eq!(r.scans_inserted(), 25);
+        r.set_speed(f64::INFINITY);
+        r.advance(0.016, Duration::from_secs(5));
+        assert!(r.at_end() && !r.is_playing());
+        assert_eq!(r.grid().first_difference(&mapped_directly(50)), None);
+        assert_eq!(r.path().len(), 50);
+        assert_eq!(r.progress(), 1.0);
+    }
+
+    #[test]
+    fn seeking_back_remaps_to_exactly_the_prefix() {
+        let mut r = replay(40);
+        r.seek(r.duration_s());
+        r.advance(0.0, Duration::from_secs(5));
+        assert!(r.at_end());
+        let run = r.run();
+        r.seek(2.0); // scans at 0.0 ..= 2.0 s: 9
+        assert_eq!(r.run(), run + 1);
+        r.advance(0.0, Duration::from_secs(5));
+        assert_eq!(r.scans_inserted(), 9);
+        assert_eq!(r.grid().first_difference(&mapped_directly(9)), None);
+        // Forward seek does not restart.
+        r.seek_fraction(0.5);
+        r.advance(0.0, Duration::from_secs(5));
+        assert_eq!(r.run(), run + 1);
+        assert_eq!(
+            r.grid()
+                .first_difference(&mapped_directly(r.scans_inserted())),
+            None
+        );
+        r.seek(f64::NAN);
+        assert_eq!(r.position_s(), 0.0);
+    }
+
+    #[test]
+    fn a_zero_budget_inserts_one_scan_per_frame_and_reports_lag() {
+        let mut r = replay(10);
+        r.seek(r.duration_s());
+        let rep = r.advance(0.0, Duration::ZERO);
+        assert_eq!(
+            rep,
+            AdvanceReport {
+                inserted: 1,
+                behind: true
+            }
+        );
+    }
+
+    #[test]
+    fn bad_timestamps_never_run_time_backwards() {
+        let mut s = scans(5);
+        s[2].timestamp = f64::NAN;
+        s[3].timestamp = 50.0;
+        let log = ReplayLog::from_scans("t", "t.log", s);
+        assert_eq!(log.times_s, vec![0.0, 0.25, 0.25, 0.25, 1.0]);
+        // A log with one timestamp for every scan is spaced at 10 Hz.
+        let mut s = scans(3);
+        for x in &mut s {
+            x.timestamp = 0.0;
+        }
+        let log = ReplayLog::from_scans("t", "t.log", s);
+        assert_eq!(log.times_s, vec![0.0, 0.1, 0.2]);
+    }
+
+    #[test]
+    fn loader_reads_a_real_file_and_names_bad_ones() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("tiny.log");
+        // Two FLASER lines in Carmen format: 3 beams, then x y theta odom_x odom_y odom_theta, time, host, time.
+        std::fs::write(
+            &p,
+            "FLASER 3 1.0 1.5 2.0 0.0 0.0 0.0 0.0 0.0 0.0 1.0 host 1.0\n\
+             FLASER 3 1.0 1.5 2.0 0.5 0.0 0.0 0.5 0.0 0.0 2.0 host 2.0\n",
+        )
+        .unwrap();
+        let log = ReplayLoader::start(p).wait().unwrap();
+        assert_eq!(log.scans.len(), 2);
+        assert_eq!(log.name, "tiny.log");
+        let empty = dir.path().join("empty.log");
+        std::fs::write(&empty, "# nothing\n").unwrap();
+        let e = ReplayLoader::start(empty).wait().unwrap_err();
+        assert!(e.to_string().contains("no laser scans"), "{e}");
+        let e = ReplayLoader::start(dir.path().join("missing.log"))
+            .wait()
+            .unwrap_err();
+        assert!(e.to_string().contains("missing.log"), "{e}");
+    }
+}

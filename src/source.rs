@@ -1,0 +1,325 @@
+//! Where the station's robot data comes from: the seam between the GUI and the inputs.
+//!
+//! Every source pushes into [`AppState::robots`] the same way (grids by changed tiles, paths by
+//! appended poses), so the map view, the autosave and the session files do not care whether the
+//! data is live, replayed or loaded from a file.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Duration;
+
+use crate::app_state::{AppState, NoticeLevel, RobotView};
+use crate::mapper::MapperConfig;
+use crate::replay::{Replay, ReplayLoader, ReplayLog};
+use crate::session::LayerSource;
+
+/// Name of the fallback-mapper layer of a replayed log.
+pub const REPLAY_LAYER: &str = "fallback (log)";
+
+/// The kind of source, for the status bar and the badge.
+#[derive(Clone, Debug, PartialEq)]
+pub enum SourceStatus {
+    /// Nothing feeds robots (a saved session, or an empty station).
+    Idle,
+    /// A log is being read.
+    Loading {
+        /// The file.
+        name: String,
+        /// Fraction read, if known.
+        progress: Option<f64>,
+    },
+    /// A log is replayed.
+    Replay {
+        /// The file.
+        name: String,
+    },
+}
+
+/// What a file given to Open is.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FileKind {
+    /// A Rescue Station session (JSON).
+    Session,
+    /// An MCAP recording.
+    Mcap,
+    /// A Carmen / DP-SLAM log.
+    Log,
+}
+
+/// Decides what a file is: JSON starting with `{` → session, the MCAP magic → recording, anything
+/// else → a log for the log reader (which names the problem if it is not one).
+pub fn detect_file_kind(path: &Path) -> std::io::Result<FileKind> {
+    use std::io::Read;
+    let mut head = [0u8; 64];
+    let mut f = std::fs::File::open(path)?;
+    let n = f.read(&mut head)?;
+    let head = head.get(..n).unwrap_or_default();
+    if head.starts_with(b"\x89MCAP") {
+        return Ok(FileKind::Mcap);
+    }
+    if head.iter().find(|b| !b.is_ascii_whitespace()) == Some(&b'{') {
+        return Ok(FileKind::Session);
+    }
+    Ok(FileKind::Log)
+}
+
+/// A replayed log: loading, then replaying.
+pub struct ReplaySource {
+    robot_id: String,
+    state: ReplayState,
+    config: MapperConfig,
+    synced_run: Option<u64>,
+}
+
+enum ReplayState {
+    Loading(ReplayLoader),
+    Ready(Replay),
+    Failed,
+}
+
+impl ReplaySource {
+    /// Starts reading `path` in the background; replay starts playing once it is read.
+    pub fn open(path: PathBuf, config: MapperConfig) -> Self {
+        let robot_id = format!(
+            "log:{}",
+            path.file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default()
+        );
+        Self {
+            robot_id,
+            state: ReplayState::Loading(ReplayLoader::start(path)),
+            config,
+            synced_run: None,
+        }
+    }
+
+    /// A replay of a log already in memory (tests, benchmarks).
+    pub fn from_log(
+        log: ReplayLog,
+        config: MapperConfig,
+    ) -> Result<Self, crate::replay::ReplayError> {
+        let robot_id = format!("log:{}", log.name);
+        Ok(Self {
+            robot_id,
+            state: ReplayState::Ready(Replay::new(Arc::new(log), config)?),
+            config,
+            synced_run: None,
+        })
+    }
+
+    /// The replay, once loaded.
+    pub fn replay(&self) -> Option<&Replay> {
+        match &self.state {
+            ReplayState::Ready(r) => Some(r),
+            _ => None,
+        }
+    }
+
+    /// The replay, once loaded, for the controls.
+    pub fn replay_mut(&mut self) -> Option<&mut Replay> {
+        match &mut self.state {
+            ReplayState::Ready(r) => Some(r),
+            _ => None,
+        }
+    }
+
+    /// The robot the replay feeds.
+    pub fn robot_id(&self) -> &str {
+        &self.robot_id
+    }
+
+    fn pump(&mut self, state: &mut AppState, wall_dt_s: f64, budget: Duration) -> bool {
+        if let ReplayState::Loading(loader) = &self.state {
+            let Some(result) = loader.poll() else {
+                return true;
+            };
+            match result.and_then(|log| {
+                if log.skipped_malformed > 0 {
+                    state.notify(
+                        NoticeLevel::Warning,
+                        format!(
+                            "{}: skipped {} malformed lines",
+                            log.name, log.skipped_malformed
+                        ),
+                    );
+                }
+                Replay::new(Arc::new(log), self.config)
+            }) {
+                Ok(mut r) => {
+                    r.play();
+                    self.state = ReplayState::Ready(r);
+                }
+                Err(e) => {
+                    state.notify(NoticeLevel::Error, format!("cannot replay: {e}"));
+                    self.state = ReplayState::Failed;
+                    return false;
+                }
+            }
+        }
+        let ReplayState::Ready(replay) = &mut self.state else {
+            return false;
+        };
+        let report = replay.advance(wall_dt_s, budget);
+        let first_sync = self.synced_run.is_none();
+        let restarted = self.synced_run != Some(replay.run());
+        self.synced_run = Some(replay.run());
+        let log_name = replay.log().name.clone();
+        let log_path = replay.log().path.display().to_string();
+        let robot = state.robot_entry(&self.robot_id, &log_name);
+        sync_robot(robot, replay, restarted, &log_path);
+        if first_sync && let Some(k) = state.robot_index(&self.robot_id) {
+            state.select_robot(k);
+            state.follow = true;
+        }
+        replay.is_playing() || report.behind || report.inserted > 0
+    }
+}
+
+fn sync_robot(robot: &mut RobotView, replay: &Replay, restarted: bool, log_path: &str) {
+    let cfg = replay.config();
+    let source = LayerSource::Log {
+        path: log_path.to_string(),
+    };
+    if let Some(layer) = robot.layer_mut(REPLAY_LAYER, source, cfg.resolution, cfg.max_belief) {
+        if restarted {
+            layer.replace_grid(replay.grid().clone());
+        } else {
+            layer.sync_from(replay.grid());
+        }
+    }
+    let poses = replay.path().poses();
+    if restarted || robot.path.len() > poses.len() {
+        robot.path = replay.path().clone();
+    } else {
+        for p in poses.iter().skip(robot.path.len()) {
+            robot.path.push(p.timestamp, p.pose);
+        }
+    }
+    if robot.start.is_none() {
+        robot.start = replay.log().scans.first().map(|s| s.sensor_pose_in_map);
+    }
+    robot.latest_scan = replay.latest_scan().cloned();
+}
+
+/// The station's data source.
+#[derive(Default)]
+pub enum Source {
+    /// Nothing feeds the robots.
+    #[default]
+    Idle,
+    /// A recorded log through the fallback mapper.
+    Replay(ReplaySource),
+}
+
+impl Source {
+    /// Brings new data into the state: at most `budget` of mapping work. Returns true while the
+    /// source expects more data soon (the GUI keeps repainting).
+    pub fn pump(&mut self, state: &mut AppState, wall_dt_s: f64, budget: Duration) -> bool {
+        match self {
+            Source::Idle => false,
+            Source::Replay(r) => r.pump(state, wall_dt_s, budget),
+        }
+    }
+
+    /// For the status bar.
+    pub fn status(&self) -> SourceStatus {
+        match self {
+            Source::Idle => SourceStatus::Idle,
+            Source::Replay(r) => match &r.state {
+                ReplayState::Loading(l) => SourceStatus::Loading {
+                    name: l.path().display().to_string(),
+                    progress: l.progress(),
+                },
+                ReplayState::Ready(p) => SourceStatus::Replay {
+                    name: p.log().name.clone(),
+                },
+                ReplayState::Failed => SourceStatus::Idle,
+            },
+        }
+    }
+
+    /// The replay controls' target, when replaying.
+    pub fn replay_mut(&mut self) -> Option<&mut Replay> {
+        match self {
+            Source::Replay(r) => r.replay_mut(),
+            Source::Idle => None,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::Pose2;
+    use crate::scan::LaserScan;
+
+    fn log(n: usize) -> ReplayLog {
+        let scans = (0..n)
+            .map(|k| LaserScan {
+                timestamp: k as f64,
+                angle_min: -1.5,
+                angle_increment: 0.05,
+                ranges: vec![2.0; 61],
+                sensor_pose_in_map: Pose2::new(0.2 * k as f64, 0.0, 0.0),
+                odom_pose: None,
+            })
+            .collect();
+        ReplayLog::from_scans("run.log", "/tmp/run.log", scans)
+    }
+
+    #[test]
+    fn replay_feeds_a_robot_layer_path_and_scan() {
+        let mut state = AppState::new();
+        let mut src =
+            Source::Replay(ReplaySource::from_log(log(20), MapperConfig::default()).unwrap());
+        if let Some(r) = src.replay_mut() {
+            r.play();
+            r.set_speed(f64::INFINITY);
+        }
+        src.pump(&mut state, 0.1, Duration::from_secs(5));
+        let robot = state.robot().unwrap();
+        assert_eq!(robot.id, "log:run.log");
+        assert_eq!(robot.path.len(), 20);
+        assert_eq!(robot.start_pose(), Some(Pose2::new(0.0, 0.0, 0.0)));
+        assert!(robot.latest_scan.is_some());
+        let replayed = src.replay_mut().unwrap().grid().clone();
+        let shown = &state.robot().unwrap().shown().unwrap().grid;
+        assert_eq!(shown.first_difference(&replayed), None);
+        assert!(state.follow, "a new replay follows the robot");
+
+        // Seek back: the layer is replaced (new generation) and matches the shorter replay.
+        let gen0 = state.robot().unwrap().shown().unwrap().generation;
+        src.replay_mut().unwrap().seek(4.0);
+        src.pump(&mut state, 0.0, Duration::from_secs(5));
+        let robot = state.robot().unwrap();
+        assert_eq!(robot.path.len(), 5);
+        assert!(robot.shown().unwrap().generation > gen0);
+        let replayed = src.replay_mut().unwrap().grid().clone();
+        assert_eq!(
+            robot.shown().unwrap().grid.first_difference(&replayed),
+            None
+        );
+        assert_eq!(
+            src.status(),
+            SourceStatus::Replay {
+                name: "run.log".into()
+            }
+        );
+    }
+
+    #[test]
+    fn file_kinds_are_told_apart_by_content() {
+        let dir = tempfile::tempdir().unwrap();
+        let s = dir.path().join("a.whatever");
+        std::fs::write(&s, "  {\"format\": \"rescue-station-session\"}").unwrap();
+        assert_eq!(detect_file_kind(&s).unwrap(), FileKind::Session);
+        let m = dir.path().join("b.bin");
+        std::fs::write(&m, b"\x89MCAP0\r\n").unwrap();
+        assert_eq!(detect_file_kind(&m).unwrap(), FileKind::Mcap);
+        let l = dir.path().join("c.clf");
+        std::fs::write(&l, "FLASER 0\n").unwrap();
+        assert_eq!(detect_file_kind(&l).unwrap(), FileKind::Log);
+        assert!(detect_file_kind(&dir.path().join("none")).is_err());
+    }
+}
