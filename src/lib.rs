@@ -19,3 +19,5 @@ pub mod app_state;
 pub mod autosave;
 pub mod replay;
 pub mod source;
+pub mod app;
+pub mod ui;

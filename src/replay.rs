@@ -105,7 +105,7 @@ impl ReplayLog {
                 scans.push(scan);
             }
             k += 1;
-            if k % 256 == 0 {
+            if k.is_multiple_of(256) {
                 bytes_read.store(reader.bytes_read(), Ordering::Relaxed);
                 if cancel.load(Ordering::Relaxed) {
                     return Err(ReplayError::Cancelled(path.to_path_buf()));

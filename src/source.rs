@@ -209,7 +209,7 @@ pub enum Source {
     #[default]
     Idle,
     /// A recorded log through the fallback mapper.
-    Replay(ReplaySource),
+    Replay(Box<ReplaySource>),
 }
 
 impl Source {
@@ -271,8 +271,9 @@ mod tests {
     #[test]
     fn replay_feeds_a_robot_layer_path_and_scan() {
         let mut state = AppState::new();
-        let mut src =
-            Source::Replay(ReplaySource::from_log(log(20), MapperConfig::default()).unwrap());
+        let mut src = Source::Replay(Box::new(
+            ReplaySource::from_log(log(20), MapperConfig::default()).unwrap(),
+        ));
         if let Some(r) = src.replay_mut() {
             r.play();
             r.set_speed(f64::INFINITY);

@@ -3,6 +3,7 @@
 //! Errors are reported here, once, with their context chain (`anyhow` at the edge).
 
 mod map_cmd;
+mod station_cmd;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -18,6 +19,9 @@ pub struct Cli {
     /// Headless tool to run; without one, the station window opens.
     #[command(subcommand)]
     pub command: Option<Command>,
+    /// Station window flags (without a subcommand).
+    #[command(flatten)]
+    pub station: station_cmd::StationArgs,
 }
 
 /// The subcommands.
@@ -87,9 +91,7 @@ pub fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Some(Command::Map(args)) => map_cmd::run(&args),
-        None => Err(anyhow::anyhow!(
-            "the station window is not built yet; try `rescue-station map LOG --png out.png`"
-        )),
+        None => station_cmd::run_station(&cli.station),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

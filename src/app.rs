@@ -1,0 +1,589 @@
+//! The station window: [`StationApp`] ties the plain state, the data source and the autosave to
+//! the egui panels of [`crate::ui`]. It holds no logic of its own beyond the order of things per
+//! frame: pull data, handle shortcuts, draw, autosave.
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use chrono::Utc;
+use egui::{Key, KeyboardShortcut, Modifiers, Ui};
+
+use crate::app_state::{AppState, NoticeLevel, Tool};
+use crate::autosave::{self, AutosavePaths, Autosaver, RecentFiles, RestoreOffer};
+use crate::mapper::MapperConfig;
+use crate::session::{Session, SessionError};
+use crate::source::{FileKind, ReplaySource, Source, SourceStatus, detect_file_kind};
+use crate::ui::map_view::{MapViewUi, map_view_ui};
+use crate::ui::markers::MarkersUi;
+use crate::ui::session_ui::SessionAction;
+
+/// How the station starts.
+#[derive(Clone, Debug, Default)]
+pub struct AppConfig {
+    /// Data directory for autosave and recent files; `None` disables both.
+    pub data_dir: Option<PathBuf>,
+    /// A session, log or recording to open at start.
+    pub open: Option<PathBuf>,
+    /// Fallback mapper settings (replays).
+    pub mapper: MapperConfig,
+}
+
+/// Mapping work allowed per frame for replays: the rest of a 60 Hz frame stays free for drawing.
+pub const MAPPING_BUDGET: Duration = Duration::from_millis(8);
+/// Maps are autosaved at most this often (and on exit).
+pub const MAPS_AUTOSAVE_PERIOD: Duration = Duration::from_secs(30);
+
+/// The station application.
+pub struct StationApp {
+    /// The plain state.
+    pub state: AppState,
+    /// Where robot data comes from.
+    pub source: Source,
+    map: MapViewUi,
+    markers: MarkersUi,
+    autosaver: Option<Autosaver>,
+    recent: RecentFiles,
+    restore_offer: Option<RestoreOffer>,
+    mission_open: bool,
+    quit_prompt: bool,
+    allow_close: bool,
+    styled: bool,
+    autosaved_changes: Option<u64>,
+    maps_saved: Option<(Instant, u64)>,
+    last_frame: Option<Instant>,
+    frame_ms: f64,
+    mapper_config: MapperConfig,
+}
+
+impl StationApp {
+    /// Builds the app: starts the autosave writer, looks for a crashed session to restore, opens
+    /// the file asked for.
+    pub fn new(config: AppConfig) -> Self {
+        let paths = config.data_dir.clone().map(AutosavePaths::in_dir);
+        let restore_offer = paths.as_ref().and_then(autosave::find_restorable);
+        let recent = paths.as_ref().map(RecentFiles::load).unwrap_or_default();
+        let mut app = Self {
+            state: AppState::new(),
+            source: Source::Idle,
+            map: MapViewUi::default(),
+            markers: MarkersUi::default(),
+            autosaver: paths.map(Autosaver::start),
+            recent,
+            restore_offer,
+            mission_open: false,
+            quit_prompt: false,
+            allow_close: false,
+            styled: false,
+            autosaved_changes: None,
+            maps_saved: None,
+            last_frame: None,
+            frame_ms: 0.0,
+            mapper_config: config.mapper,
+        };
+        if let Some(p) = config.open
+            && let Err(e) = app.open_path(&p)
+        {
+            app.state.notify(NoticeLevel::Error, e);
+        }
+        app
+    }
+
+    /// The restore prompt waiting for an answer, if any.
+    pub fn restore_offer(&self) -> Option<&RestoreOffer> {
+        self.restore_offer.as_ref()
+    }
+
+    /// The autosave writer, if enabled.
+    pub fn autosaver(&self) -> Option<&Autosaver> {
+        self.autosaver.as_ref()
+    }
+
+    /// Opens a session (replacing the current one), or a log / recording (replayed as a new robot
+    /// of the current session, so annotations can be added during and after the replay).
+    pub fn open_path(&mut self, path: &Path) -> Result<(), String> {
+        let kind =
+            detect_file_kind(path).map_err(|e| format!("cannot open {}: {e}", path.display()))?;
+        match kind {
+            FileKind::Session => {
+                let loaded = Session::load(path).map_err(|e| e.to_string())?;
+                self.source = Source::Idle;
+                self.state.open_session(loaded, Some(path.to_path_buf()));
+                self.state.fit_to_map(None);
+                self.remember_recent(path);
+            }
+            FileKind::Log => {
+                self.source = Source::Replay(Box::new(ReplaySource::open(
+                    path.to_path_buf(),
+                    self.mapper_config,
+                )));
+            }
+            FileKind::Mcap => {
+                return Err(format!(
+                    "{}: MCAP recordings are replayed once the robot link is part of this build",
+                    path.display()
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// Saves the whole session (maps included) atomically to `path`.
+    pub fn save_to(&mut self, path: &Path) -> Result<(), SessionError> {
+        self.state.to_session().save(path)?;
+        self.state.mark_saved(path.to_path_buf());
+        self.remember_recent(path);
+        self.state
+            .notify(NoticeLevel::Info, format!("saved {}", path.display()));
+        Ok(())
+    }
+
+    fn remember_recent(&mut self, path: &Path) {
+        self.recent.add(path);
+        if let Some(a) = &self.autosaver
+            && let Err(e) = self.recent.save(a.paths())
+        {
+            tracing::warn!("cannot write the recent files list: {e}");
+        }
+    }
+
+    /// The operator accepted the restore prompt.
+    pub fn accept_restore(&mut self) {
+        let Some(offer) = self.restore_offer.take() else {
+            return;
+        };
+        let Some(paths) = self.autosaver.as_ref().map(|a| a.paths().clone()) else {
+            return;
+        };
+        match autosave::load_autosave(&paths) {
+            Ok(loaded) => {
+                self.state.restore_session(loaded);
+                self.state.fit_to_map(None);
+                self.state.notify(
+                    NoticeLevel::Info,
+                    format!("restored the autosave of {}", offer.path.display()),
+                );
+            }
+            Err(e) => {
+                // Keep the file where it is: the operator can still open it by hand.
+                self.state
+                    .notify(NoticeLevel::Error, format!("cannot restore: {e}"));
+            }
+        }
+    }
+
+    /// The operator declined the restore prompt: the autosave is kept aside, never deleted.
+    pub fn decline_restore(&mut self) {
+        if self.restore_offer.take().is_some()
+            && let Some(a) = &self.autosaver
+            && let Err(e) = autosave::discard_autosave(a.paths())
+        {
+            self.state.notify(
+                NoticeLevel::Error,
+                format!("cannot move the old autosave aside: {e}"),
+            );
+        }
+    }
+
+    /// Writes the final autosave and marks the exit clean.
+    pub fn shutdown(&mut self) {
+        if let Some(a) = &self.autosaver {
+            if self.restore_offer.is_some() {
+                // Never answered: leave the crashed autosave as it is for the next start.
+                return;
+            }
+            a.save_annotations(&self.state.to_light_session());
+            a.save_maps(Box::new(maps_snapshot(&self.state)));
+            if let Err(e) = a.finish_clean() {
+                tracing::error!("cannot mark the autosave as a clean exit: {e}");
+            }
+        }
+    }
+
+    /// Pulls data, autosaves; called once per frame before drawing.
+    pub fn tick(&mut self, wall_dt_s: f64) -> bool {
+        let busy = self.source.pump(&mut self.state, wall_dt_s, MAPPING_BUDGET);
+        self.autosave_if_needed();
+        busy
+    }
+
+    fn autosave_if_needed(&mut self) {
+        let Some(a) = &self.autosaver else {
+            return;
+        };
+        // Until the operator answers the restore prompt, the crashed autosave must stay untouched.
+        if self.restore_offer.is_some() {
+            return;
+        }
+        let changes = self.state.changes();
+        if self.autosaved_changes != Some(changes) {
+            // The first frame writes too, so an autosave exists from the start of every run.
+            a.save_annotations(&self.state.to_light_session());
+            self.autosaved_changes = Some(changes);
+        }
+        let maps_version = maps_version(&self.state);
+        let due = match self.maps_saved {
+            None => maps_version > 0,
+            Some((t, v)) => v != maps_version && t.elapsed() >= MAPS_AUTOSAVE_PERIOD,
+        };
+        if due {
+            a.save_maps(Box::new(maps_snapshot(&self.state)));
+            self.maps_saved = Some((Instant::now(), maps_version));
+        }
+    }
+
+    fn run_action(&mut self, ctx: &egui::Context, action: SessionAction) {
+        match action {
+            SessionAction::OpenDialog => {
+                let picked = rfd::FileDialog::new()
+                    .set_title("Open a session, Carmen log or MCAP recording")
+                    .add_filter(
+                        "Sessions, logs, recordings",
+                        &["json", "clf", "log", "gz", "mcap"],
+                    )
+                    .add_filter("All files", &["*"])
+                    .pick_file();
+                if let Some(p) = picked {
+                    self.open_reporting(&p);
+                }
+            }
+            SessionAction::Open(p) => self.open_reporting(&p),
+            SessionAction::Save => match self.state.session_path.clone() {
+                Some(p) => self.save_reporting(&p),
+                None => self.run_action(ctx, SessionAction::SaveAsDialog),
+            },
+            SessionAction::SaveAsDialog => {
+                let name = if self.state.mission.name.trim().is_empty() {
+                    "session.json".to_string()
+                } else {
+                    format!("{}.json", self.state.mission.name.trim())
+                };
+                if let Some(p) = rfd::FileDialog::new()
+                    .set_title("Save the session")
+                    .add_filter("Session", &["json"])
+                    .set_file_name(name)
+                    .save_file()
+                {
+                    self.save_reporting(&p);
+                }
+            }
+            SessionAction::Quit => ctx.send_viewport_cmd(egui::ViewportCommand::Close),
+            SessionAction::Restore => self.accept_restore(),
+            SessionAction::DeclineRestore => self.decline_restore(),
+            SessionAction::SaveAndQuit => {
+                self.quit_prompt = false;
+                self.run_action(ctx, SessionAction::Save);
+                if !self.state.is_dirty() {
+                    self.allow_close = true;
+                    ctx.send_viewport_cmd(egui::ViewportCommand::Close);
+                }
+            }
+            SessionAction::QuitWithoutSaving => {
+                self.quit_prompt = false;
+                self.allow_close = true;
+                ctx.send_viewport_cmd(egui::ViewportCommand::Close);
+            }
+            SessionAction::CancelQuit => self.quit_prompt = false,
+        }
+    }
+
+    fn open_reporting(&mut self, p: &Path) {
+        if let Err(e) = self.open_path(p) {
+            self.state.notify(NoticeLevel::Error, e);
+        }
+    }
+
+    fn save_reporting(&mut self, p: &Path) {
+        if let Err(e) = self.save_to(p) {
+            self.state
+                .notify(NoticeLevel::Error, format!("not saved: {e}"));
+        }
+    }
+
+    fn shortcuts(&mut self, ctx: &egui::Context) -> Option<SessionAction> {
+        let typing = ctx.egui_wants_keyboard_input();
+        let mut action = None;
+        let cmd = Modifiers::COMMAND;
+        ctx.input_mut(|i| {
+            if i.consume_shortcut(&KeyboardShortcut::new(cmd | Modifiers::SHIFT, Key::S)) {
+                action = Some(SessionAction::SaveAsDialog);
+            } else if i.consume_shortcut(&KeyboardShortcut::new(cmd, Key::S)) {
+                action = Some(SessionAction::Save);
+            } else if i.consume_shortcut(&KeyboardShortcut::new(cmd, Key::O)) {
+                action = Some(SessionAction::OpenDialog);
+            }
+        });
+        if typing || self.restore_offer.is_some() {
+            // Letters go to the text field; its own Ctrl+Z undoes typing.
+            return action;
+        }
+        let state = &mut self.state;
+        ctx.input_mut(|i| {
+            if i.consume_shortcut(&KeyboardShortcut::new(cmd | Modifiers::SHIFT, Key::Z))
+                || i.consume_shortcut(&KeyboardShortcut::new(cmd, Key::Y))
+            {
+                state.redo();
+            } else if i.consume_shortcut(&KeyboardShortcut::new(cmd, Key::Z)) {
+                state.undo();
+            }
+            if i.consume_key(Modifiers::NONE, Key::V) {
+                state.tool = Tool::Victim;
+            }
+            if i.consume_key(Modifiers::NONE, Key::F) {
+                state.tool = Tool::Feature;
+            }
+            if state.pending_delete.is_none() && i.consume_key(Modifiers::NONE, Key::Escape) {
+                state.tool = Tool::Select;
+                state.select(None);
+            }
+            if i.consume_key(Modifiers::NONE, Key::Home) {
+                state.fit_to_map(None);
+            }
+            if i.consume_key(Modifiers::NONE, Key::T) {
+                state.follow = !state.follow;
+            }
+            if i.consume_key(Modifiers::NONE, Key::R) {
+                state.show_rays = !state.show_rays;
+            }
+            if i.consume_key(Modifiers::NONE, Key::G) {
+                state.show_grid = !state.show_grid;
+            }
+            if (i.consume_key(Modifiers::NONE, Key::Delete)
+                || i.consume_key(Modifiers::NONE, Key::Backspace))
+                && let Some(id) = state.selection
+            {
+                state.request_delete(id);
+            }
+            let zoom = if i.consume_key(Modifiers::NONE, Key::Plus)
+                || i.consume_key(Modifiers::NONE, Key::Equals)
+            {
+                1.25
+            } else if i.consume_key(Modifiers::NONE, Key::Minus) {
+                0.8
+            } else {
+                1.0
+            };
+            if zoom != 1.0
+                && let Some(vp) = state.last_viewport
+            {
+                state.view.zoom_around(&vp, vp.center(), zoom);
+            }
+        });
+        action
+    }
+
+    /// Draws the whole station into `ui` (the eframe root, or a test harness).
+    pub fn show(&mut self, ui: &mut Ui) {
+        let started = Instant::now();
+        let ctx = ui.ctx().clone();
+        if !self.styled {
+            crate::ui::apply_theme(&ctx);
+            self.styled = true;
+        }
+        let now = Utc::now();
+        let dt = self
+            .last_frame
+            .map(|t| t.elapsed().as_secs_f64().min(0.25))
+            .unwrap_or(0.0);
+        self.last_frame = Some(Instant::now());
+        let busy = self.tick(dt);
+
+        let mut actions: Vec<SessionAction> = self.shortcuts(&ctx).into_iter().collect();
+        let source_status = self.source.status();
+
+        egui::Panel::top("menu").show(ui, |ui| {
+            let recent = self.recent.files.clone();
+            if let Some(a) = crate::ui::session_ui::menu_bar_ui(
+                ui,
+                &mut self.state,
+                &recent,
+                &mut self.mission_open,
+            ) {
+                actions.push(a);
+            }
+        });
+        egui::Panel::top("toolbar").show(ui, |ui| {
+            let t = crate::ui::status::toolbar_ui(ui, &mut self.state, &source_status);
+            if t.undo {
+                self.state.undo();
+            }
+            if t.redo {
+                self.state.redo();
+            }
+        });
+        let autosave_status = self.autosaver.as_ref().map(Autosaver::status);
+        egui::Panel::bottom("status").show(ui, |ui| {
+            crate::ui::status::status_ui(
+                ui,
+                &mut self.state,
+                &source_status,
+                autosave_status.as_ref(),
+                self.frame_ms,
+            );
+        });
+        egui::Panel::left("robots")
+            .default_size(280.0)
+            .show(ui, |ui| {
+                egui::ScrollArea::vertical()
+                    .id_salt("left-panel")
+                    .show(ui, |ui| {
+                        match (&source_status, self.source.replay_mut()) {
+                            (_, Some(replay)) => {
+                                crate::ui::replay::replay_ui(ui, replay);
+                                ui.separator();
+                            }
+                            (SourceStatus::Loading { name, progress }, None) => {
+                                crate::ui::replay::loading_ui(ui, name, *progress);
+                                ui.separator();
+                            }
+                            _ => {}
+                        }
+                        crate::ui::robots::robots_ui(ui, &mut self.state);
+                    });
+            });
+        egui::Panel::right("markers")
+            .default_size(340.0)
+            .show(ui, |ui| {
+                crate::ui::markers::victims_ui(ui, &mut self.state, &mut self.markers, now);
+            });
+        egui::CentralPanel::no_frame().show(ui, |ui| {
+            map_view_ui(ui, &mut self.state, &mut self.map, now);
+        });
+
+        self.confirm_delete_ui(&ctx, now);
+        crate::ui::session_ui::mission_ui(&ctx, &mut self.state, &mut self.mission_open);
+        if let Some(offer) = &self.restore_offer
+            && let Some(a) = crate::ui::session_ui::restore_prompt_ui(&ctx, offer)
+        {
+            actions.push(a);
+        }
+        if ctx.input(|i| i.viewport().close_requested())
+            && !self.allow_close
+            && self.state.is_dirty()
+        {
+            ctx.send_viewport_cmd(egui::ViewportCommand::CancelClose);
+            self.quit_prompt = true;
+        }
+        if self.quit_prompt
+            && let Some(a) = crate::ui::session_ui::quit_prompt_ui(&ctx)
+        {
+            actions.push(a);
+        }
+        for a in actions {
+            self.run_action(&ctx, a);
+        }
+        // Anything the frame changed is autosaved now, not one frame later.
+        self.autosave_if_needed();
+
+        if busy {
+            ctx.request_repaint();
+        } else {
+            // Ages and clocks in the panels move on even when nothing else does.
+            ctx.request_repaint_after(Duration::from_secs(1));
+        }
+        let ms = started.elapsed().as_secs_f64() * 1000.0;
+        self.frame_ms = if self.frame_ms == 0.0 {
+            ms
+        } else {
+            0.9 * self.frame_ms + 0.1 * ms
+        };
+    }
+
+    fn confirm_delete_ui(&mut self, ctx: &egui::Context, now: chrono::DateTime<Utc>) {
+        let Some(id) = self.state.pending_delete else {
+            return;
+        };
+        let title = self
+            .state
+            .annotations()
+            .get(id)
+            .map(|m| m.title())
+            .unwrap_or_else(|| "the marker".into());
+        let mut decision = None;
+        let modal = egui::Modal::new(egui::Id::unique("confirm-delete")).show(ctx, |ui| {
+            ui.heading(format!("Delete {title}?"));
+            ui.label("Its note goes with it. Undo (Ctrl+Z) brings both back.");
+            ui.horizontal(|ui| {
+                if ui.button(egui::RichText::new("Delete").strong()).clicked() {
+                    decision = Some(true);
+                }
+                if ui.button("Cancel").clicked() {
+                    decision = Some(false);
+                }
+            });
+        });
+        match decision {
+            Some(true) => {
+                self.state.confirm_delete(now);
+            }
+            Some(false) => self.state.cancel_delete(),
+            None if modal.should_close() => self.state.cancel_delete(),
+            None => {}
+        }
+    }
+}
+
+/// Sum of everything that makes the maps autosave stale.
+fn maps_version(state: &AppState) -> u64 {
+    state
+        .robots
+        .iter()
+        .map(|r| {
+            r.layers
+                .iter()
+                .map(|l| l.grid.version() + l.generation)
+                .sum::<u64>()
+                + r.path.len() as u64
+        })
+        .sum()
+}
+
+/// A maps-only session built on the writer thread from grids copied here.
+fn maps_snapshot(state: &AppState) -> impl FnOnce() -> Session + Send + 'static {
+    let robots: Vec<crate::app_state::RobotView> = state
+        .robots
+        .iter()
+        .map(|r| crate::app_state::RobotView {
+            latest_scan: None,
+            ..r.clone()
+        })
+        .collect();
+    let base: Vec<crate::app_state::LiveLayer> = state.base_layers.clone();
+    move || Session {
+        robots: robots
+            .iter()
+            .map(crate::app_state::RobotView::to_record)
+            .collect(),
+        base_layers: base
+            .iter()
+            .map(crate::app_state::LiveLayer::to_map_layer)
+            .collect(),
+        ..Session::default()
+    }
+}
+
+impl eframe::App for StationApp {
+    fn ui(&mut self, ui: &mut Ui, _frame: &mut eframe::Frame) {
+        self.show(ui);
+    }
+
+    fn on_exit(&mut self) {
+        self.shutdown();
+    }
+}
+
+/// Opens the station window and runs until it is closed.
+pub fn run(config: AppConfig) -> Result<(), eframe::Error> {
+    let options = eframe::NativeOptions {
+        viewport: egui::ViewportBuilder::default()
+            .with_title("Rescue Station")
+            .with_app_id("rescue-station")
+            .with_inner_size([1400.0, 900.0])
+            .with_min_inner_size([900.0, 600.0]),
+        ..Default::default()
+    };
+    eframe::run_native(
+        "Rescue Station",
+        options,
+        Box::new(move |_cc| Ok(Box::new(StationApp::new(config)))),
+    )
+}

@@ -1,0 +1,230 @@
+//! Session menus and dialogs (`session_ui`): File menu, mission details, the restore prompt and
+//! the unsaved-changes prompt. They only return what the operator asked for; [`crate::app`] does it.
+
+use std::path::PathBuf;
+
+use egui::{Color32, Id, Modal, RichText, TextEdit, Ui};
+
+use crate::app_state::AppState;
+use crate::autosave::RestoreOffer;
+use crate::render::ColorScheme;
+
+/// What the operator asked for in a menu or dialog.
+#[derive(Clone, Debug, PartialEq)]
+pub enum SessionAction {
+    /// Pick a file and open it (session, log or recording).
+    OpenDialog,
+    /// Open this file.
+    Open(PathBuf),
+    /// Save to the current file (or ask where).
+    Save,
+    /// Ask where, then save.
+    SaveAsDialog,
+    /// Quit.
+    Quit,
+    /// Restore the autosave.
+    Restore,
+    /// Start fresh, keeping the autosave aside.
+    DeclineRestore,
+    /// Save, then quit.
+    SaveAndQuit,
+    /// Quit without saving.
+    QuitWithoutSaving,
+    /// Stay.
+    CancelQuit,
+}
+
+/// Label of the restore button in the restore prompt.
+pub const RESTORE_LABEL: &str = "Restore";
+/// Label of the start-fresh button.
+pub const START_FRESH_LABEL: &str = "Start fresh";
+
+/// The menu bar: File and View.
+pub fn menu_bar_ui(
+    ui: &mut Ui,
+    state: &mut AppState,
+    recent: &[PathBuf],
+    mission_open: &mut bool,
+) -> Option<SessionAction> {
+    let mut action = None;
+    egui::MenuBar::new().ui(ui, |ui| {
+        ui.menu_button("File", |ui| {
+            if ui.button("Open…  (Ctrl+O)").clicked() {
+                action = Some(SessionAction::OpenDialog);
+                ui.close();
+            }
+            ui.menu_button("Open recent", |ui| {
+                if recent.is_empty() {
+                    ui.label("(none)");
+                }
+                for p in recent {
+                    let name = p.display().to_string();
+                    if ui.button(name).clicked() {
+                        action = Some(SessionAction::Open(p.clone()));
+                        ui.close();
+                    }
+                }
+            });
+            ui.separator();
+            if ui.button("Save  (Ctrl+S)").clicked() {
+                action = Some(SessionAction::Save);
+                ui.close();
+            }
+            if ui.button("Save As…  (Ctrl+Shift+S)").clicked() {
+                action = Some(SessionAction::SaveAsDialog);
+                ui.close();
+            }
+            ui.separator();
+            if ui.button("Mission details…").clicked() {
+                *mission_open = true;
+                ui.close();
+            }
+            ui.separator();
+            if ui.button("Quit").clicked() {
+                action = Some(SessionAction::Quit);
+                ui.close();
+            }
+        });
+        ui.menu_button("View", |ui| {
+            if ui.button("Fit map  (Home)").clicked() {
+                state.fit_to_map(None);
+                ui.close();
+            }
+            ui.checkbox(&mut state.follow, "Follow robot  (T)");
+            ui.checkbox(&mut state.show_rays, "Scan rays  (R)");
+            ui.checkbox(&mut state.show_grid, "1 m grid  (G)");
+            ui.separator();
+            ui.label("Colours");
+            for s in [ColorScheme::Seed, ColorScheme::Robocup] {
+                ui.radio_value(&mut state.scheme, s, s.label());
+            }
+        });
+    });
+    action
+}
+
+/// Mission name, operator and date, saved with the session and shown in exports.
+pub fn mission_ui(ctx: &egui::Context, state: &mut AppState, open: &mut bool) {
+    if !*open {
+        return;
+    }
+    let mut close = false;
+    let modal = Modal::new(Id::unique("mission-dialog")).show(ctx, |ui| {
+        ui.heading("Mission details");
+        let mut changed = false;
+        egui::Grid::new("mission-grid")
+            .num_columns(2)
+            .show(ui, |ui| {
+                let l = ui.label("Mission");
+                changed |= ui
+                    .add(TextEdit::singleline(&mut state.mission.name).desired_width(320.0))
+                    .labelled_by(l.id)
+                    .changed();
+                ui.end_row();
+                let l = ui.label("Operator");
+                changed |= ui
+                    .add(TextEdit::singleline(&mut state.mission.operator).desired_width(320.0))
+                    .labelled_by(l.id)
+                    .changed();
+                ui.end_row();
+                let l = ui.label("Team");
+                changed |= ui
+                    .add(TextEdit::singleline(&mut state.mission.team).desired_width(320.0))
+                    .labelled_by(l.id)
+                    .changed();
+                ui.end_row();
+                let l = ui.label("Competition");
+                changed |= ui
+                    .add(TextEdit::singleline(&mut state.mission.competition).desired_width(320.0))
+                    .labelled_by(l.id)
+                    .changed();
+                ui.end_row();
+                ui.label("Started");
+                ui.horizontal(|ui| {
+                    match state.mission.started {
+                        Some(t) => ui.label(
+                            t.with_timezone(&chrono::Local)
+                                .format("%Y-%m-%d %H:%M")
+                                .to_string(),
+                        ),
+                        None => ui.label("not set"),
+                    };
+                    if ui.button("Now").clicked() {
+                        state.mission.started = Some(chrono::Utc::now());
+                        changed = true;
+                    }
+                });
+                ui.end_row();
+            });
+        if changed {
+            state.touch();
+        }
+        if ui.button("Close").clicked() {
+            close = true;
+        }
+    });
+    if close || modal.should_close() {
+        *open = false;
+    }
+}
+
+/// The start-up prompt after a crash.
+pub fn restore_prompt_ui(ctx: &egui::Context, offer: &RestoreOffer) -> Option<SessionAction> {
+    let mut action = None;
+    Modal::new(Id::unique("restore-prompt")).show(ctx, |ui| {
+        ui.set_max_width(520.0);
+        ui.heading("Restore the previous session?");
+        ui.label("The station did not shut down cleanly last time. Its autosave holds:");
+        let when = offer
+            .modified
+            .map(|t| t.format("%Y-%m-%d %H:%M:%S").to_string())
+            .unwrap_or_else(|| "an unknown time".into());
+        let markers = offer
+            .markers
+            .map(|n| format!("{n} marker{}", if n == 1 { "" } else { "s" }))
+            .unwrap_or_else(|| "markers that could not be counted".into());
+        let mission = if offer.mission.is_empty() {
+            String::new()
+        } else {
+            format!(" of mission “{}”", offer.mission)
+        };
+        ui.label(RichText::new(format!("{markers}{mission}, saved {when}")).strong());
+        ui.label(
+            RichText::new("Starting fresh keeps the autosave file aside (discarded-….json); nothing is deleted.")
+                .color(Color32::from_gray(170)),
+        );
+        ui.horizontal(|ui| {
+            if ui.button(RichText::new(RESTORE_LABEL).strong()).clicked() {
+                action = Some(SessionAction::Restore);
+            }
+            if ui.button(START_FRESH_LABEL).clicked() {
+                action = Some(SessionAction::DeclineRestore);
+            }
+        });
+    });
+    action
+}
+
+/// The unsaved-changes prompt on quit.
+pub fn quit_prompt_ui(ctx: &egui::Context) -> Option<SessionAction> {
+    let mut action = None;
+    let modal = Modal::new(Id::unique("quit-prompt")).show(ctx, |ui| {
+        ui.heading("Save the session before quitting?");
+        ui.label("Markers and notes changed since the last save. (The autosave keeps a copy as last-exit.json either way.)");
+        ui.horizontal(|ui| {
+            if ui.button("Save and quit").clicked() {
+                action = Some(SessionAction::SaveAndQuit);
+            }
+            if ui.button("Quit without saving").clicked() {
+                action = Some(SessionAction::QuitWithoutSaving);
+            }
+            if ui.button("Cancel").clicked() {
+                action = Some(SessionAction::CancelQuit);
+            }
+        });
+    });
+    if action.is_none() && modal.should_close() {
+        action = Some(SessionAction::CancelQuit);
+    }
+    action
+}

@@ -1,0 +1,152 @@
+//! The status bar and the toolbar.
+
+use egui::{Color32, RichText, Ui};
+
+use crate::app_state::{AppState, NoticeLevel, Tool};
+use crate::autosave::AutosaveStatus;
+use crate::source::SourceStatus;
+use crate::view::format_length;
+
+/// What the toolbar asked for besides tool changes.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct ToolbarActions {
+    /// Undo clicked.
+    pub undo: bool,
+    /// Redo clicked.
+    pub redo: bool,
+}
+
+/// Tools, undo/redo, view toggles and the source badge.
+pub fn toolbar_ui(ui: &mut Ui, state: &mut AppState, source: &SourceStatus) -> ToolbarActions {
+    let mut actions = ToolbarActions::default();
+    ui.horizontal(|ui| {
+        for tool in [Tool::Select, Tool::Victim, Tool::Feature] {
+            let selected = state.tool == tool;
+            let text = RichText::new(tool.label());
+            let text = if selected { text.strong() } else { text };
+            if ui.selectable_label(selected, text).clicked() {
+                state.tool = tool;
+            }
+        }
+        if state.tool == Tool::Feature {
+            let mut kind = state.feature_kind.clone();
+            if super::markers::feature_kind_combo(ui, "Feature kind", &mut kind) {
+                state.feature_kind = kind;
+            }
+            if let crate::annotations::FeatureKind::Other(label) = &mut state.feature_kind {
+                let l = ui.label("Label");
+                ui.add(egui::TextEdit::singleline(label).desired_width(140.0))
+                    .labelled_by(l.id);
+            }
+        }
+        ui.separator();
+        let can_undo = state.annotations().can_undo();
+        let can_redo = state.annotations().can_redo();
+        actions.undo = ui
+            .add_enabled(can_undo, egui::Button::new("Undo"))
+            .on_hover_text("Ctrl+Z")
+            .clicked();
+        actions.redo = ui
+            .add_enabled(can_redo, egui::Button::new("Redo"))
+            .on_hover_text("Ctrl+Shift+Z")
+            .clicked();
+        ui.separator();
+        if ui.button("Fit map").on_hover_text("Home").clicked() {
+            state.fit_to_map(None);
+        }
+        ui.toggle_value(&mut state.follow, "Follow robot")
+            .on_hover_text("T");
+        ui.toggle_value(&mut state.show_rays, "Scan rays")
+            .on_hover_text("R");
+        ui.with_layout(egui::Layout::right_to_left(egui::Align::Center), |ui| {
+            match source {
+                SourceStatus::Idle => {
+                    if state.session_path.is_some() {
+                        super::tag(ui, "SESSION", Color32::from_rgb(70, 70, 90));
+                    }
+                }
+                SourceStatus::Loading { .. } | SourceStatus::Replay { .. } => {
+                    super::tag(ui, "REPLAY", Color32::from_rgb(60, 90, 150));
+                }
+            }
+            if state.robots.iter().any(|r| r.simulated) {
+                super::simulated_badge(ui);
+            }
+        });
+    });
+    actions
+}
+
+/// Link state, file, autosave, zoom, frame time; the latest notice.
+pub fn status_ui(
+    ui: &mut Ui,
+    state: &mut AppState,
+    source: &SourceStatus,
+    autosave: Option<&AutosaveStatus>,
+    frame_ms: f64,
+) {
+    ui.horizontal(|ui| {
+        let link = match source {
+            SourceStatus::Idle => "no live source".to_string(),
+            SourceStatus::Loading { name, progress } => match progress {
+                Some(p) => format!("reading {name} ({:.0} %)", p * 100.0),
+                None => format!("reading {name}"),
+            },
+            SourceStatus::Replay { name } => format!("replaying {name}"),
+        };
+        ui.label(link);
+        ui.separator();
+        let file = state
+            .session_path
+            .as_ref()
+            .map(|p| p.display().to_string())
+            .unwrap_or_else(|| "unsaved session".into());
+        let dirty = if state.is_dirty() { " •" } else { "" };
+        ui.label(format!("{file}{dirty}"));
+        ui.separator();
+        match autosave {
+            Some(AutosaveStatus { error: Some(e), .. }) => {
+                ui.label(
+                    RichText::new(format!("AUTOSAVE FAILED: {e}"))
+                        .color(Color32::from_rgb(255, 90, 80))
+                        .strong(),
+                );
+            }
+            Some(s) => {
+                let t = s
+                    .annotations_saved
+                    .map(|t| t.format("%H:%M:%S").to_string())
+                    .unwrap_or_else(|| "–".into());
+                ui.label(format!("autosaved {t}"));
+            }
+            None => {
+                ui.label(RichText::new("autosave off").color(Color32::from_rgb(255, 170, 60)));
+            }
+        }
+        ui.separator();
+        let (m, _) = crate::view::scale_bar(state.view.points_per_metre, 100.0);
+        ui.label(format!(
+            "{:.1} px/m (bar {})",
+            state.view.points_per_metre,
+            format_length(m)
+        ));
+        ui.with_layout(egui::Layout::right_to_left(egui::Align::Center), |ui| {
+            ui.label(
+                RichText::new(format!("frame {frame_ms:.1} ms")).color(Color32::from_gray(150)),
+            );
+        });
+    });
+    if let Some(n) = state.notices.last().cloned() {
+        let color = match n.level {
+            NoticeLevel::Info => Color32::from_gray(210),
+            NoticeLevel::Warning => Color32::from_rgb(255, 190, 70),
+            NoticeLevel::Error => Color32::from_rgb(255, 100, 90),
+        };
+        ui.horizontal(|ui| {
+            ui.label(RichText::new(&n.text).color(color));
+            if ui.small_button("Dismiss").clicked() {
+                state.notices.pop();
+            }
+        });
+    }
+}

@@ -1,0 +1,423 @@
+//! The station window driven through its widgets (egui_kittest, AccessKit labels), plus snapshot
+//! tests of the map view. No display needed: snapshots render on the CPU (pin
+//! `WGPU_BACKEND=vulkan` with lavapipe, as CI does).
+
+use std::path::{Path, PathBuf};
+
+use egui::{Key, Modifiers};
+use egui_kittest::Harness;
+use egui_kittest::kittest::Queryable;
+use rescue_station::annotations::{FeatureKind, MarkerKind};
+use rescue_station::app::{AppConfig, StationApp};
+use rescue_station::app_state::{AppState, LiveLayer, Tool};
+use rescue_station::geometry::Pose2;
+use rescue_station::grid::{BeliefGrid, CellIndex};
+use rescue_station::render::ColorScheme;
+use rescue_station::session::{LayerSource, Session};
+use rescue_station::ui::map_view::{MapViewUi, map_view_ui};
+use rescue_station::view::{ScreenRect, ViewTransform};
+
+/// A 12 m × 8 m room at 0.25 m: walls occupied, the inside free with a gradient, a doorway, a
+/// pillar; the robot drove along the middle.
+fn room_robot(state: &mut AppState) {
+    let mut g = BeliefGrid::new(0.25).unwrap();
+    let v = g.begin_change();
+    for i in -4..=44 {
+        for j in -4..=28 {
+            let wall = i == -4 || i == 44 || j == -4 || j == 28;
+            let door = i == 44 && (10..14).contains(&j);
+            let pillar = (18..22).contains(&i) && (18..22).contains(&j);
+            let belief = if door {
+                -200
+            } else if wall || pillar {
+                250
+            } else {
+                -((i + 5) as i16 * 5).min(250)
+            };
+            g.set_in_batch(CellIndex::new(i, j), belief, v);
+        }
+    }
+    let r = state.robot_entry("sim1", "Test robot");
+    r.layers.push(LiveLayer::new(
+        "onboard",
+        LayerSource::Onboard { epoch: 1 },
+        250,
+        g,
+    ));
+    for k in 0..=20 {
+        let x = 0.5 * k as f64;
+        r.path
+            .push(k as f64, Pose2::new(x, 3.0 + (x * 0.4).sin(), 0.3));
+    }
+}
+
+fn app(data_dir: Option<PathBuf>) -> StationApp {
+    let mut app = StationApp::new(AppConfig {
+        data_dir,
+        ..AppConfig::default()
+    });
+    room_robot(&mut app.state);
+    app
+}
+
+fn harness(app: StationApp) -> Harness<'static, StationApp> {
+    Harness::builder()
+        .with_size([1280.0, 800.0])
+        .with_max_steps(30)
+        .with_context_setup(rescue_station::ui::apply_theme)
+        .build_ui_state(|ui, app: &mut StationApp| app.show(ui), app)
+}
+
+fn victims(h: &Harness<'_, StationApp>) -> Vec<(u32, String)> {
+    h.state()
+        .state
+        .annotations()
+        .victims()
+        .iter()
+        .filter_map(|m| m.victim_number().map(|n| (n, m.note.clone())))
+        .collect()
+}
+
+/// Picks the victim tool and clicks the middle of the map.
+fn drop_victim(h: &mut Harness<'_, StationApp>) {
+    h.get_by_label("Victim (V)").click();
+    h.run();
+    h.get_by_label("Map").click();
+    h.run();
+}
+
+#[test]
+fn drop_a_victim_type_a_note_and_see_it_in_the_list() {
+    let mut h = harness(app(None));
+    drop_victim(&mut h);
+    assert_eq!(victims(&h), vec![(1, String::new())]);
+    // The victim lands where the map was clicked: the centre of the map widget.
+    let map_rect = h.get_by_label("Map").rect();
+    let vp = h.state().state.last_viewport.unwrap();
+    let centre = h.state().state.view.map_from_screen(
+        &vp,
+        [
+            f64::from(map_rect.center().x),
+            f64::from(map_rect.center().y),
+        ],
+    );
+    let m = h.state().state.annotations().markers()[0].clone();
+    assert!(
+        (m.x - centre[0]).abs() < 0.05 && (m.y - centre[1]).abs() < 0.05,
+        "{m:?} vs {centre:?}"
+    );
+    assert_eq!(m.robot_id.as_deref(), Some("sim1"));
+
+    // The new victim is selected: its note field is there. Type into it.
+    h.get_by_label("Note").click();
+    h.run();
+    h.get_by_label("Note").type_text("conscious, leg trapped");
+    h.run();
+    assert_eq!(victims(&h), vec![(1, "conscious, leg trapped".to_string())]);
+    // The list shows the number and the note's first line.
+    h.get_by_label("Victim 1: conscious, leg trapped");
+
+    // A second victim gets number 2.
+    h.key_press(Key::Escape); // leave the note field
+    h.run();
+    h.state_mut().state.view.pan_by_screen([120.0, 0.0]);
+    drop_victim(&mut h);
+    assert_eq!(
+        victims(&h).iter().map(|v| v.0).collect::<Vec<_>>(),
+        vec![1, 2]
+    );
+    h.get_by_label("Victim 2 (no note)");
+}
+
+#[test]
+fn undo_and_redo_with_the_keyboard() {
+    let mut h = harness(app(None));
+    drop_victim(&mut h);
+    h.get_by_label("Note").click();
+    h.run();
+    h.get_by_label("Note").type_text("unconscious");
+    h.run();
+    // Leave the note field so the shortcuts reach the station, not the text.
+    h.key_press(Key::Escape);
+    h.run();
+    assert!(!h.ctx.egui_wants_keyboard_input());
+
+    h.key_press_modifiers(Modifiers::COMMAND, Key::Z);
+    h.run();
+    assert_eq!(
+        victims(&h),
+        vec![(1, String::new())],
+        "typing the note is one undo step"
+    );
+    h.key_press_modifiers(Modifiers::COMMAND, Key::Z);
+    h.run();
+    assert!(victims(&h).is_empty());
+    h.key_press_modifiers(Modifiers::COMMAND | Modifiers::SHIFT, Key::Z);
+    h.run();
+    h.key_press_modifiers(Modifiers::COMMAND | Modifiers::SHIFT, Key::Z);
+    h.run();
+    assert_eq!(victims(&h), vec![(1, "unconscious".to_string())]);
+    // The toolbar buttons do the same.
+    h.get_by_label("Undo").click();
+    h.run();
+    assert_eq!(victims(&h), vec![(1, String::new())]);
+    h.get_by_label("Redo").click();
+    h.run();
+    assert_eq!(victims(&h), vec![(1, "unconscious".to_string())]);
+}
+
+#[test]
+fn tool_shortcuts_and_feature_markers() {
+    let mut h = harness(app(None));
+    h.key_press(Key::F);
+    h.run();
+    assert_eq!(h.state().state.tool, Tool::Feature);
+    h.get_by_label("Map").click();
+    h.run();
+    let m = h.state().state.annotations().markers()[0].clone();
+    assert_eq!(
+        m.kind,
+        MarkerKind::Feature {
+            feature: FeatureKind::Hazard
+        }
+    );
+    h.get_by_label("Hazard (no note)");
+    h.key_press(Key::Escape);
+    h.run();
+    assert_eq!(h.state().state.tool, Tool::Select);
+    assert_eq!(h.state().state.selection, None);
+    h.key_press(Key::V);
+    h.run();
+    assert_eq!(h.state().state.tool, Tool::Victim);
+}
+
+#[test]
+fn delete_asks_for_confirmation() {
+    let mut h = harness(app(None));
+    drop_victim(&mut h);
+    h.get_by_label("Delete…").click();
+    h.run();
+    // Cancel keeps it.
+    h.get_by_label("Cancel").click();
+    h.run();
+    assert_eq!(victims(&h).len(), 1);
+    h.get_by_label("Delete…").click();
+    h.run();
+    h.get_by_label("Delete").click();
+    h.run();
+    assert!(victims(&h).is_empty());
+    assert!(
+        h.query_by_label("Victim 1 (no note)").is_none(),
+        "gone from the list"
+    );
+    // A new victim does not reuse number 1.
+    h.state_mut().state.view.pan_by_screen([60.0, 0.0]);
+    drop_victim(&mut h);
+    assert_eq!(victims(&h)[0].0, 2);
+}
+
+#[test]
+fn save_and_open_round_trip() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("mission.json");
+    let mut h = harness(app(None));
+    drop_victim(&mut h);
+    h.get_by_label("Note").click();
+    h.run();
+    h.get_by_label("Note")
+        .type_text("two people\nbehind the door");
+    h.run();
+    h.state_mut().state.mission.name = "Yellow arena".into();
+    // Dialogs cannot run headless: call what Save As does after the dialog.
+    h.state_mut().save_to(&file).unwrap();
+    assert!(!h.state().state.is_dirty());
+
+    let mut other = StationApp::new(AppConfig::default());
+    other.open_path(&file).unwrap();
+    let mut h2 = harness(other);
+    h2.run();
+    assert_eq!(
+        victims(&h2),
+        vec![(1, "two people\nbehind the door".to_string())]
+    );
+    assert_eq!(h2.state().state.mission.name, "Yellow arena");
+    h2.get_by_label("Victim 1: two people");
+    let grid = &h2.state().state.robots[0].layers[0].grid;
+    assert_eq!(
+        grid.first_difference(&h.state().state.robots[0].layers[0].grid),
+        None
+    );
+
+    // Victims are readable by any JSON tool (docs/FORMATS.md).
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&file).unwrap()).unwrap();
+    assert_eq!(v["annotations"]["markers"][0]["kind"]["number"], 1);
+    assert_eq!(
+        v["annotations"]["markers"][0]["note"],
+        "two people\nbehind the door"
+    );
+
+    // A broken file is reported and changes nothing.
+    std::fs::write(
+        dir.path().join("bad.json"),
+        "{\"format\": \"rescue-station-session\", \"version\": 1, \"annotations\": 7}",
+    )
+    .unwrap();
+    let err = h2
+        .state_mut()
+        .open_path(&dir.path().join("bad.json"))
+        .unwrap_err();
+    assert!(err.contains("bad.json"), "{err}");
+    assert_eq!(victims(&h2).len(), 1);
+}
+
+fn files_named(dir: &Path, prefix: &str) -> usize {
+    std::fs::read_dir(dir)
+        .unwrap()
+        .filter(|e| {
+            e.as_ref()
+                .unwrap()
+                .file_name()
+                .to_string_lossy()
+                .starts_with(prefix)
+        })
+        .count()
+}
+
+#[test]
+fn restore_after_a_crash() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    {
+        let mut h = harness(app(Some(data.clone())));
+        drop_victim(&mut h);
+        h.get_by_label("Note").click();
+        h.run();
+        h.get_by_label("Note")
+            .type_text("breathing, pinned under beam");
+        h.run();
+        h.state().autosaver().unwrap().flush();
+        // The harness is dropped without a clean shutdown: that is the crash.
+    }
+    assert!(data.join("autosave.json").exists());
+
+    let mut h = harness(StationApp::new(AppConfig {
+        data_dir: Some(data.clone()),
+        ..AppConfig::default()
+    }));
+    h.get_by_label("Restore the previous session?");
+    h.get_by_label("Restore").click();
+    h.run();
+    assert_eq!(
+        victims(&h),
+        vec![(1, "breathing, pinned under beam".to_string())]
+    );
+    h.get_by_label("Victim 1: breathing, pinned under beam");
+    // The map came back too (maps autosave).
+    assert_eq!(h.state().state.robots.len(), 1);
+    assert!(h.state().state.robots[0].layers[0].grid.tile_count() > 0);
+    // Numbering continues.
+    h.state_mut().state.view.pan_by_screen([60.0, 0.0]);
+    drop_victim(&mut h);
+    assert_eq!(
+        victims(&h).iter().map(|v| v.0).collect::<Vec<_>>(),
+        vec![1, 2]
+    );
+
+    // A clean exit: the next start does not ask.
+    h.state_mut().shutdown();
+    drop(h);
+    let h = harness(StationApp::new(AppConfig {
+        data_dir: Some(data.clone()),
+        ..AppConfig::default()
+    }));
+    assert!(h.state().restore_offer().is_none());
+    assert!(h.query_by_label("Restore").is_none());
+    assert_eq!(files_named(&data, "last-exit"), 2);
+}
+
+#[test]
+fn declining_the_restore_keeps_the_file_aside() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut s = Session::default();
+    let now = chrono::Utc::now();
+    s.annotations
+        .apply(
+            rescue_station::annotations::Edit::AddVictim {
+                x: 1.0,
+                y: 1.0,
+                robot_id: None,
+            },
+            now,
+        )
+        .unwrap();
+    std::fs::create_dir_all(dir.path()).unwrap();
+    s.save(&dir.path().join("autosave.json")).unwrap();
+    let mut h = harness(StationApp::new(AppConfig {
+        data_dir: Some(dir.path().to_path_buf()),
+        ..AppConfig::default()
+    }));
+    h.get_by_label("Start fresh").click();
+    h.run();
+    assert!(victims(&h).is_empty());
+    assert_eq!(files_named(dir.path(), "discarded-"), 1);
+}
+
+// ---- snapshots of the map view ----
+
+fn snapshot_state(scheme: ColorScheme) -> AppState {
+    let mut s = AppState::new();
+    room_robot(&mut s);
+    s.scheme = scheme;
+    let t = chrono::DateTime::from_timestamp(1_760_000_000, 0).unwrap();
+    let v = s.drop_victim_at([3.0, 5.5], t).unwrap();
+    s.set_note(v, "x".into(), t).unwrap();
+    s.drop_victim_at([8.5, 1.0], t).unwrap();
+    s.feature_kind = FeatureKind::Stairs;
+    s.drop_feature_at([10.5, 6.0], t).unwrap();
+    s.select(Some(v));
+    s.show_rays = true;
+    if let Some(r) = s.robots.first_mut() {
+        r.latest_scan = Some(rescue_station::scan::LaserScan {
+            timestamp: 20.0,
+            angle_min: -1.2,
+            angle_increment: 0.1,
+            ranges: (0..25).map(|k| 1.5 + 0.1 * k as f32).collect(),
+            sensor_pose_in_map: r.path.last().unwrap(),
+            odom_pose: None,
+        });
+    }
+    s
+}
+
+fn map_snapshot(name: &str, scheme: ColorScheme) {
+    let mut state = snapshot_state(scheme);
+    let size = [560.0, 380.0];
+    let viewport = ScreenRect::new([0.0, 0.0], [f64::from(size[0]), f64::from(size[1])]);
+    state.view = ViewTransform::fit(&viewport, state.map_extent().unwrap(), 24.0);
+    let mut h = Harness::builder()
+        .with_size(size)
+        .with_render_cursor(false)
+        .wgpu()
+        .build_ui_state(
+            |ui, (state, mv): &mut (AppState, MapViewUi)| {
+                let now = chrono::DateTime::from_timestamp(1_760_000_000, 0).unwrap();
+                egui::CentralPanel::no_frame().show(ui, |ui| {
+                    map_view_ui(ui, state, mv, now);
+                });
+            },
+            (state, MapViewUi::default()),
+        );
+    h.run();
+    h.snapshot(name);
+}
+
+#[test]
+fn map_view_snapshot_seed_colours() {
+    map_snapshot("map_view_seed", ColorScheme::Seed);
+}
+
+#[test]
+fn map_view_snapshot_robocup_colours() {
+    map_snapshot("map_view_robocup", ColorScheme::Robocup);
+}
