@@ -204,14 +204,21 @@ impl Annotations {
 
     /// Victims only, by number.
     pub fn victims(&self) -> Vec<&Marker> {
-        let mut v: Vec<&Marker> = self.markers.iter().filter(|m| m.victim_number().is_some()).collect();
+        let mut v: Vec<&Marker> = self
+            .markers
+            .iter()
+            .filter(|m| m.victim_number().is_some())
+            .collect();
         v.sort_by_key(|m| m.victim_number());
         v
     }
 
     /// Features only, in creation order.
     pub fn features(&self) -> Vec<&Marker> {
-        self.markers.iter().filter(|m| m.victim_number().is_none()).collect()
+        self.markers
+            .iter()
+            .filter(|m| m.victim_number().is_none())
+            .collect()
     }
 
     /// A marker by id.
@@ -250,7 +257,12 @@ impl Annotations {
                 self.next_victim_number = number + 1;
                 self.push(MarkerKind::Victim { number }, x, y, robot_id, now)
             }
-            Edit::AddFeature { feature, x, y, robot_id } => {
+            Edit::AddFeature {
+                feature,
+                x,
+                y,
+                robot_id,
+            } => {
                 check_pos(x, y)?;
                 self.push(MarkerKind::Feature { feature }, x, y, robot_id, now)
             }
@@ -295,7 +307,9 @@ impl Annotations {
                 id
             }
         };
-        let merge = note_of.is_some() && self.undo.last().is_some_and(|s| s.note_of == note_of) && self.redo.is_empty();
+        let merge = note_of.is_some()
+            && self.undo.last().is_some_and(|s| s.note_of == note_of)
+            && self.redo.is_empty();
         if !merge {
             self.undo.push(UndoStep { before, note_of });
             if self.undo.len() > UNDO_DEPTH {
@@ -321,7 +335,10 @@ impl Annotations {
             return false;
         };
         let now = std::mem::replace(&mut self.markers, step.before);
-        self.redo.push(UndoStep { before: now, note_of: None });
+        self.redo.push(UndoStep {
+            before: now,
+            note_of: None,
+        });
         self.revision += 1;
         true
     }
@@ -332,7 +349,10 @@ impl Annotations {
             return false;
         };
         let now = std::mem::replace(&mut self.markers, step.before);
-        self.undo.push(UndoStep { before: now, note_of: None });
+        self.undo.push(UndoStep {
+            before: now,
+            note_of: None,
+        });
         self.revision += 1;
         true
     }
@@ -354,7 +374,10 @@ impl Annotations {
         self.markers.retain(|m| {
             let ok = m.x.is_finite() && m.y.is_finite();
             if !ok {
-                problems.push(format!("marker {} has a non-finite position and was dropped", m.id.0));
+                problems.push(format!(
+                    "marker {} has a non-finite position and was dropped",
+                    m.id.0
+                ));
             }
             ok
         });
@@ -362,7 +385,12 @@ impl Annotations {
         if self.next_id <= max_id {
             self.next_id = max_id + 1;
         }
-        let max_num = self.markers.iter().filter_map(|m| m.victim_number()).max().unwrap_or(0);
+        let max_num = self
+            .markers
+            .iter()
+            .filter_map(|m| m.victim_number())
+            .max()
+            .unwrap_or(0);
         if self.next_victim_number <= max_num {
             self.next_victim_number = max_num + 1;
         }
@@ -377,7 +405,14 @@ impl Annotations {
         problems
     }
 
-    fn push(&mut self, kind: MarkerKind, x: f64, y: f64, robot_id: Option<String>, now: DateTime<Utc>) -> MarkerId {
+    fn push(
+        &mut self,
+        kind: MarkerKind,
+        x: f64,
+        y: f64,
+        robot_id: Option<String>,
+        now: DateTime<Utc>,
+    ) -> MarkerId {
         self.next_id = self.next_id.max(1);
         let id = MarkerId(self.next_id);
         self.next_id += 1;
@@ -419,7 +454,15 @@ mod tests {
     }
 
     fn victim(a: &mut Annotations, x: f64) -> MarkerId {
-        a.apply(Edit::AddVictim { x, y: 0.0, robot_id: Some("r1".into()) }, t(0)).unwrap()
+        a.apply(
+            Edit::AddVictim {
+                x,
+                y: 0.0,
+                robot_id: Some("r1".into()),
+            },
+            t(0),
+        )
+        .unwrap()
     }
 
     #[test]
@@ -443,10 +486,33 @@ mod tests {
         let mut a = Annotations::new();
         let v = victim(&mut a, 1.0);
         let f = a
-            .apply(Edit::AddFeature { feature: FeatureKind::Stairs, x: 5.0, y: 5.0, robot_id: None }, t(1))
+            .apply(
+                Edit::AddFeature {
+                    feature: FeatureKind::Stairs,
+                    x: 5.0,
+                    y: 5.0,
+                    robot_id: None,
+                },
+                t(1),
+            )
             .unwrap();
-        a.apply(Edit::Move { id: v, x: 2.0, y: 3.0 }, t(2)).unwrap();
-        a.apply(Edit::SetFeature { id: f, feature: FeatureKind::Other("gas smell".into()) }, t(3)).unwrap();
+        a.apply(
+            Edit::Move {
+                id: v,
+                x: 2.0,
+                y: 3.0,
+            },
+            t(2),
+        )
+        .unwrap();
+        a.apply(
+            Edit::SetFeature {
+                id: f,
+                feature: FeatureKind::Other("gas smell".into()),
+            },
+            t(3),
+        )
+        .unwrap();
         a.apply(Edit::Delete { id: f }, t(4)).unwrap();
         let states: Vec<usize> = vec![1, 2, 2, 2, 1];
         for expect in states.iter().rev() {
@@ -468,7 +534,14 @@ mod tests {
         let mut a = Annotations::new();
         let v = victim(&mut a, 1.0);
         for s in ["c", "co", "con", "conscious"] {
-            a.apply(Edit::SetNote { id: v, note: s.into() }, t(5)).unwrap();
+            a.apply(
+                Edit::SetNote {
+                    id: v,
+                    note: s.into(),
+                },
+                t(5),
+            )
+            .unwrap();
         }
         assert_eq!(a.get(v).unwrap().note, "conscious");
         assert_eq!(a.get(v).unwrap().edited, t(5));
@@ -476,7 +549,14 @@ mod tests {
         assert_eq!(a.get(v).unwrap().note, "");
         a.redo();
         a.seal_note_edit();
-        a.apply(Edit::SetNote { id: v, note: "conscious\nleg trapped".into() }, t(6)).unwrap();
+        a.apply(
+            Edit::SetNote {
+                id: v,
+                note: "conscious\nleg trapped".into(),
+            },
+            t(6),
+        )
+        .unwrap();
         a.undo();
         assert_eq!(a.get(v).unwrap().note, "conscious");
     }
@@ -487,12 +567,47 @@ mod tests {
         let v = victim(&mut a, 1.0);
         let before = a.markers().to_vec();
         assert!(matches!(
-            a.apply(Edit::AddVictim { x: f64::NAN, y: 0.0, robot_id: None }, t(1)),
+            a.apply(
+                Edit::AddVictim {
+                    x: f64::NAN,
+                    y: 0.0,
+                    robot_id: None
+                },
+                t(1)
+            ),
             Err(EditError::BadPosition(..))
         ));
-        assert!(a.apply(Edit::Move { id: MarkerId(99), x: 0.0, y: 0.0 }, t(1)).is_err());
-        assert!(a.apply(Edit::SetFeature { id: v, feature: FeatureKind::Hazard }, t(1)).is_err());
-        assert!(a.apply(Edit::SetNote { id: v, note: "x".repeat(MAX_NOTE_CHARS + 1) }, t(1)).is_err());
+        assert!(
+            a.apply(
+                Edit::Move {
+                    id: MarkerId(99),
+                    x: 0.0,
+                    y: 0.0
+                },
+                t(1)
+            )
+            .is_err()
+        );
+        assert!(
+            a.apply(
+                Edit::SetFeature {
+                    id: v,
+                    feature: FeatureKind::Hazard
+                },
+                t(1)
+            )
+            .is_err()
+        );
+        assert!(
+            a.apply(
+                Edit::SetNote {
+                    id: v,
+                    note: "x".repeat(MAX_NOTE_CHARS + 1)
+                },
+                t(1)
+            )
+            .is_err()
+        );
         assert_eq!(a.markers(), &before[..]);
         assert_eq!(a.next_victim_number(), 2);
     }

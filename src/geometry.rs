@@ -93,7 +93,11 @@ mod tests {
         let d = Pose2::new(0.5, 0.1, -0.3);
         let b = a.compose(&d);
         let r = a.between(&b);
-        assert!((r.x - d.x).abs() < 1e-12 && (r.y - d.y).abs() < 1e-12 && (r.theta - d.theta).abs() < 1e-12);
+        assert!(
+            (r.x - d.x).abs() < 1e-12
+                && (r.y - d.y).abs() < 1e-12
+                && (r.theta - d.theta).abs() < 1e-12
+        );
     }
 
     #[test]

@@ -97,7 +97,7 @@ impl CellIndex {
                 tx: self.i >> TILE_SHIFT,
                 ty: self.j >> TILE_SHIFT,
             },
-                (((self.j & TILE_MASK) << TILE_SHIFT) | (self.i & TILE_MASK)) as usize,
+            (((self.j & TILE_MASK) << TILE_SHIFT) | (self.i & TILE_MASK)) as usize,
         )
     }
 }
@@ -514,7 +514,10 @@ mod tests {
         let g = BeliefGrid::new(0.25).unwrap();
         assert_eq!(g.cell_from_world(0.0, 0.0), Some(CellIndex::new(0, 0)));
         assert_eq!(g.cell_from_world(0.2499, 0.25), Some(CellIndex::new(0, 1)));
-        assert_eq!(g.cell_from_world(-0.01, -0.25), Some(CellIndex::new(-1, -1)));
+        assert_eq!(
+            g.cell_from_world(-0.01, -0.25),
+            Some(CellIndex::new(-1, -1))
+        );
         assert_eq!(g.world_from_cell(CellIndex::new(-1, 2)), (-0.125, 0.625));
         assert_eq!(g.cell_from_world(f64::NAN, 0.0), None);
         assert_eq!(g.cell_from_world(1e12, 0.0), None);
@@ -576,7 +579,12 @@ mod tests {
         assert_eq!(b.version(), a.version());
         // A relay built from b forwards exactly what a would send.
         assert_eq!(b.changes_since(v), a.changes_since(v));
-        assert_eq!(BeliefGrid::from_snapshot(&a.snapshot()).unwrap().first_difference(&a), None);
+        assert_eq!(
+            BeliefGrid::from_snapshot(&a.snapshot())
+                .unwrap()
+                .first_difference(&a),
+            None
+        );
     }
 
     #[test]
@@ -590,7 +598,10 @@ mod tests {
             version: 1,
             cells: vec![1; 3],
         });
-        assert!(matches!(a.apply_delta(&d), Err(GridError::BadTileLength { .. })));
+        assert!(matches!(
+            a.apply_delta(&d),
+            Err(GridError::BadTileLength { .. })
+        ));
         let mut d2 = a.snapshot();
         d2.resolution = 0.1;
         assert!(a.apply_delta(&d2).is_err());

@@ -3,13 +3,13 @@
 //! The library holds every part that knows nothing of the GUI (grid, mapper, logs, link, exports);
 //! the `ui` module is a thin egui layer over it. See ARCHITECTURE.md for the data flow.
 
-pub mod geometry;
-pub mod scan;
-pub mod grid;
-pub mod mapper;
 pub mod export;
 pub mod fsutil;
+pub mod geometry;
+pub mod grid;
+pub mod mapper;
 pub mod render;
+pub mod scan;
 pub mod trajectory;
 pub mod cli;
 pub mod annotations;

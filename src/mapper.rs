@@ -74,7 +74,9 @@ pub enum ConfigError {
     #[error(transparent)]
     Grid(#[from] GridError),
     /// A beam would span an absurd number of cells.
-    #[error("reliable distance {reliable} m at {resolution} m cells is over a million cells per beam")]
+    #[error(
+        "reliable distance {reliable} m at {resolution} m cells is over a million cells per beam"
+    )]
     BeamTooLong {
         /// reliable_distance.
         reliable: f64,
@@ -280,8 +282,16 @@ impl Walk {
         let j1 = y1.floor();
         let dx = x1 - x0;
         let dy = y1 - y0;
-        let (step_i, fx) = if dx > 0.0 { (1, i0 + 1.0 - x0) } else { (-1, x0 - i0) };
-        let (step_j, fy) = if dy > 0.0 { (1, j0 + 1.0 - y0) } else { (-1, y0 - j0) };
+        let (step_i, fx) = if dx > 0.0 {
+            (1, i0 + 1.0 - x0)
+        } else {
+            (-1, x0 - i0)
+        };
+        let (step_j, fy) = if dy > 0.0 {
+            (1, j0 + 1.0 - y0)
+        } else {
+            (-1, y0 - j0)
+        };
         let adx = dx.abs();
         let ady = dy.abs();
         let left_i = (i1 - i0).abs() as u32;
@@ -395,7 +405,10 @@ mod tests {
     #[test]
     fn defaults_are_the_seeds() {
         let c = MapperConfig::default();
-        assert_eq!((c.max_belief, c.min_belief, c.increment, c.decrement), (250, -250, 10, 10));
+        assert_eq!(
+            (c.max_belief, c.min_belief, c.increment, c.decrement),
+            (250, -250, 10, 10)
+        );
         assert_eq!((c.reliable_distance, c.resolution), (3.0, 0.25));
         assert!(c.validate().is_ok());
     }
@@ -429,7 +442,10 @@ mod tests {
             m.insert_scan(&door_scan(1.1));
             let v = m.grid().get(door);
             if k < 50 {
-                assert!(v < 250, "after {k} readings the door is not yet fully occupied ({v})");
+                assert!(
+                    v < 250,
+                    "after {k} readings the door is not yet fully occupied ({v})"
+                );
             }
         }
         assert_eq!(m.grid().get(door), 250, "fully occupied after exactly 50");
@@ -470,11 +486,26 @@ mod tests {
     fn bad_configs_are_refused() {
         let base = MapperConfig::default();
         for bad in [
-            MapperConfig { min_belief: 5, ..base },
-            MapperConfig { increment: 0, ..base },
-            MapperConfig { reliable_distance: f64::NAN, ..base },
-            MapperConfig { resolution: 0.0, ..base },
-            MapperConfig { resolution: 1e-9, ..base },
+            MapperConfig {
+                min_belief: 5,
+                ..base
+            },
+            MapperConfig {
+                increment: 0,
+                ..base
+            },
+            MapperConfig {
+                reliable_distance: f64::NAN,
+                ..base
+            },
+            MapperConfig {
+                resolution: 0.0,
+                ..base
+            },
+            MapperConfig {
+                resolution: 1e-9,
+                ..base
+            },
         ] {
             assert!(Mapper::new(bad).is_err(), "{bad:?}");
         }
@@ -482,7 +513,14 @@ mod tests {
 
     #[test]
     fn configurable_numbers_are_used() {
-        let cfg = MapperConfig { max_belief: 100, min_belief: -30, increment: 40, decrement: 7, reliable_distance: 1.5, resolution: 0.1 };
+        let cfg = MapperConfig {
+            max_belief: 100,
+            min_belief: -30,
+            increment: 40,
+            decrement: 7,
+            reliable_distance: 1.5,
+            resolution: 0.1,
+        };
         let mut m = Mapper::new(cfg).unwrap();
         let mut s = scan_one(1.0, 0.0);
         s.sensor_pose_in_map = Pose2::new(0.05, 0.05, 0.0);
@@ -583,7 +621,11 @@ mod tests {
 
     #[test]
     fn a_beam_walks_through_tile_boundaries() {
-        let cfg = MapperConfig { resolution: 0.05, reliable_distance: 30.0, ..MapperConfig::default() };
+        let cfg = MapperConfig {
+            resolution: 0.05,
+            reliable_distance: 30.0,
+            ..MapperConfig::default()
+        };
         let mut m = Mapper::new(cfg).unwrap();
         let mut s = scan_one(20.0, 0.3);
         s.sensor_pose_in_map = Pose2::new(-1.0, -1.0, 0.0);

@@ -171,9 +171,11 @@ impl Session {
 
     /// Saves atomically (temp file, fsync, rename).
     pub fn save(&self, path: &Path) -> Result<(), SessionError> {
-        crate::fsutil::write_atomic(path, self.to_json().as_bytes()).map_err(|source| SessionError::Io {
-            path: path.to_path_buf(),
-            source,
+        crate::fsutil::write_atomic(path, self.to_json().as_bytes()).map_err(|source| {
+            SessionError::Io {
+                path: path.to_path_buf(),
+                source,
+            }
         })
     }
 
@@ -188,28 +190,34 @@ impl Session {
 
     /// Parses and validates session JSON; `path` is only used in messages.
     pub fn from_json_bytes(bytes: &[u8], path: &Path) -> Result<Loaded, SessionError> {
-        let value: serde_json::Value = serde_json::from_slice(bytes).map_err(|source| SessionError::Json {
-            path: path.to_path_buf(),
-            source,
-        })?;
+        let value: serde_json::Value =
+            serde_json::from_slice(bytes).map_err(|source| SessionError::Json {
+                path: path.to_path_buf(),
+                source,
+            })?;
         let format = value.get("format").and_then(|f| f.as_str()).unwrap_or("");
         if format != SESSION_FORMAT {
             return Err(SessionError::Format {
                 path: path.to_path_buf(),
-                what: format!("`format` is {format:?}, expected {SESSION_FORMAT:?}: not a Rescue Station session"),
+                what: format!(
+                    "`format` is {format:?}, expected {SESSION_FORMAT:?}: not a Rescue Station session"
+                ),
             });
         }
         let version = value.get("version").and_then(|v| v.as_u64()).unwrap_or(0);
         if version == 0 || version > u64::from(SESSION_VERSION) {
             return Err(SessionError::Format {
                 path: path.to_path_buf(),
-                what: format!("session format version {version} is not supported (this build reads 1..={SESSION_VERSION})"),
+                what: format!(
+                    "session format version {version} is not supported (this build reads 1..={SESSION_VERSION})"
+                ),
             });
         }
-        let mut session: Session = serde_json::from_value(value).map_err(|source| SessionError::Json {
-            path: path.to_path_buf(),
-            source,
-        })?;
+        let mut session: Session =
+            serde_json::from_value(value).map_err(|source| SessionError::Json {
+                path: path.to_path_buf(),
+                source,
+            })?;
         let mut warnings: Vec<String> = session
             .annotations
             .validate_loaded()
@@ -221,16 +229,25 @@ impl Session {
             for (li, layer) in std::mem::take(&mut robot.layers).into_iter().enumerate() {
                 match layer.grid.decode() {
                     Ok(_) => kept.push(layer),
-                    Err(e) => warnings.push(format!("robots[{ri}] ({}).layers[{li}] ({}): {e}; layer dropped", robot.id, layer.name)),
+                    Err(e) => warnings.push(format!(
+                        "robots[{ri}] ({}).layers[{li}] ({}): {e}; layer dropped",
+                        robot.id, layer.name
+                    )),
                 }
             }
             robot.layers = kept;
         }
         let mut kept = Vec::new();
-        for (li, layer) in std::mem::take(&mut session.base_layers).into_iter().enumerate() {
+        for (li, layer) in std::mem::take(&mut session.base_layers)
+            .into_iter()
+            .enumerate()
+        {
             match layer.grid.decode() {
                 Ok(_) => kept.push(layer),
-                Err(e) => warnings.push(format!("base_layers[{li}] ({}): {e}; layer dropped", layer.name)),
+                Err(e) => warnings.push(format!(
+                    "base_layers[{li}] ({}): {e}; layer dropped",
+                    layer.name
+                )),
             }
         }
         session.base_layers = kept;
@@ -309,7 +326,8 @@ impl EncodedGrid {
             let raw = base64::engine::general_purpose::STANDARD
                 .decode(t.rle.as_bytes())
                 .map_err(|_| GridDecodeError::Base64(k))?;
-            let cells = rle_decode(&raw).map_err(|cells| GridDecodeError::Runs { index: k, cells })?;
+            let cells =
+                rle_decode(&raw).map_err(|cells| GridDecodeError::Runs { index: k, cells })?;
             tiles.push(TileData {
                 index: TileIndex { tx: t.tx, ty: t.ty },
                 version: t.version,
@@ -357,7 +375,11 @@ pub fn rle_decode(bytes: &[u8]) -> Result<Vec<i16>, usize> {
         }
         cells.resize(cells.len() + n, v);
     }
-    if cells.len() == TILE_CELLS { Ok(cells) } else { Err(cells.len()) }
+    if cells.len() == TILE_CELLS {
+        Ok(cells)
+    } else {
+        Err(cells.len())
+    }
 }
 
 #[cfg(test)]
@@ -371,8 +393,26 @@ mod tests {
         s.mission.name = "Yellow arena run 2".into();
         s.mission.operator = "Ana".into();
         let now = DateTime::from_timestamp(1_760_000_000, 0).unwrap();
-        let v = s.annotations.apply(Edit::AddVictim { x: 1.5, y: -2.0, robot_id: Some("sim1".into()) }, now).unwrap();
-        s.annotations.apply(Edit::SetNote { id: v, note: "conscious, leg trapped\nunder a table".into() }, now).unwrap();
+        let v = s
+            .annotations
+            .apply(
+                Edit::AddVictim {
+                    x: 1.5,
+                    y: -2.0,
+                    robot_id: Some("sim1".into()),
+                },
+                now,
+            )
+            .unwrap();
+        s.annotations
+            .apply(
+                Edit::SetNote {
+                    id: v,
+                    note: "conscious, leg trapped\nunder a table".into(),
+                },
+                now,
+            )
+            .unwrap();
         let mut g = BeliefGrid::new(0.25).unwrap();
         g.set(CellIndex::new(3, 4), 250);
         g.set(CellIndex::new(-70, 4), -120);
@@ -383,7 +423,12 @@ mod tests {
             id: "sim1".into(),
             name: "Simulated robot".into(),
             simulated: true,
-            layers: vec![MapLayer { name: "onboard".into(), source: LayerSource::Onboard { epoch: 7 }, max_belief: 250, grid: EncodedGrid::encode(&g) }],
+            layers: vec![MapLayer {
+                name: "onboard".into(),
+                source: LayerSource::Onboard { epoch: 7 },
+                max_belief: 250,
+                grid: EncodedGrid::encode(&g),
+            }],
             path,
             start: Some(Pose2::default()),
         });
@@ -404,18 +449,33 @@ mod tests {
         assert_eq!(g.get(CellIndex::new(3, 4)), 250);
         assert_eq!(g.get(CellIndex::new(-70, 4)), -120);
         // Victims are readable by any JSON tool.
-        let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&p).unwrap()).unwrap();
+        let v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&p).unwrap()).unwrap();
         assert_eq!(v["annotations"]["markers"][0]["kind"]["number"], 1);
     }
 
     #[test]
     fn corrupt_files_name_the_problem() {
         let p = Path::new("mission.json");
-        let e = Session::from_json_bytes(b"{\"format\": \"rescue-station-session\", \"version\": 1,,}", p).unwrap_err();
-        assert!(e.to_string().contains("mission.json") && e.to_string().contains("line 1"), "{e}");
+        let e = Session::from_json_bytes(
+            b"{\"format\": \"rescue-station-session\", \"version\": 1,,}",
+            p,
+        )
+        .unwrap_err();
+        assert!(
+            e.to_string().contains("mission.json") && e.to_string().contains("line 1"),
+            "{e}"
+        );
         let e = Session::from_json_bytes(b"{\"format\": \"other\"}", p).unwrap_err();
-        assert!(e.to_string().contains("not a Rescue Station session"), "{e}");
-        let e = Session::from_json_bytes(b"{\"format\": \"rescue-station-session\", \"version\": 99}", p).unwrap_err();
+        assert!(
+            e.to_string().contains("not a Rescue Station session"),
+            "{e}"
+        );
+        let e = Session::from_json_bytes(
+            b"{\"format\": \"rescue-station-session\", \"version\": 99}",
+            p,
+        )
+        .unwrap_err();
         assert!(e.to_string().contains("version 99"), "{e}");
     }
 
@@ -426,7 +486,11 @@ mod tests {
         let l = Session::from_json_bytes(s.to_json().as_bytes(), Path::new("x.json")).unwrap();
         assert_eq!(l.session.annotations.markers().len(), 1);
         assert!(l.session.robots[0].layers.is_empty());
-        assert!(l.warnings[0].contains("robots[0] (sim1).layers[0]"), "{:?}", l.warnings);
+        assert!(
+            l.warnings[0].contains("robots[0] (sim1).layers[0]"),
+            "{:?}",
+            l.warnings
+        );
     }
 
     #[test]

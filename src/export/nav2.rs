@@ -111,7 +111,9 @@ impl OccupancyMap {
         if x >= self.width || y >= self.height {
             return None;
         }
-        self.data.get(y as usize * self.width as usize + x as usize).copied()
+        self.data
+            .get(y as usize * self.width as usize + x as usize)
+            .copied()
     }
 
     /// A belief grid with occupied = `max_belief`, free = −`max_belief`, unknown untouched. Cells are
@@ -156,8 +158,12 @@ pub fn write_map_yaml(grid: &BeliefGrid, yaml_path: &Path) -> Result<PathBuf, Na
 pub fn write_occupancy_map(map: &OccupancyMap, yaml_path: &Path) -> Result<PathBuf, Nav2Error> {
     let pgm_path = yaml_path.with_extension("pgm");
     let mut pgm = Vec::with_capacity(map.data.len() + 32);
-    write!(pgm, "P5\n# rescue-station trinary map\n{} {}\n255\n", map.width, map.height)
-        .map_err(io_err(&pgm_path))?;
+    write!(
+        pgm,
+        "P5\n# rescue-station trinary map\n{} {}\n255\n",
+        map.width, map.height
+    )
+    .map_err(io_err(&pgm_path))?;
     // PGM rows go top to bottom.
     for y in (0..map.height).rev() {
         for x in 0..map.width {
@@ -206,13 +212,19 @@ pub fn read_map_yaml(yaml_path: &Path) -> Result<OccupancyMap, Nav2Error> {
             continue;
         }
         let Some((key, value)) = line.split_once(':') else {
-            return Err(yaml_err(n + 1, format!("expected `key: value`, got `{line}`")));
+            return Err(yaml_err(
+                n + 1,
+                format!("expected `key: value`, got `{line}`"),
+            ));
         };
         let value = value.trim().trim_matches(|c| c == '"' || c == '\'');
         let num = |v: &str| {
-            v.trim()
-                .parse::<f64>()
-                .map_err(|_| yaml_err(n + 1, format!("`{}` is not a number for `{}`", v.trim(), key.trim())))
+            v.trim().parse::<f64>().map_err(|_| {
+                yaml_err(
+                    n + 1,
+                    format!("`{}` is not a number for `{}`", v.trim(), key.trim()),
+                )
+            })
         };
         match key.trim() {
             "image" => image = Some(value.to_string()),
@@ -221,11 +233,17 @@ pub fn read_map_yaml(yaml_path: &Path) -> Result<OccupancyMap, Nav2Error> {
                 let inner = value.trim_start_matches('[').trim_end_matches(']');
                 let parts: Vec<&str> = inner.split(',').collect();
                 if parts.len() != 3 {
-                    return Err(yaml_err(n + 1, format!("origin needs [x, y, yaw], got `{value}`")));
+                    return Err(yaml_err(
+                        n + 1,
+                        format!("origin needs [x, y, yaw], got `{value}`"),
+                    ));
                 }
                 let (x, y, yaw) = (num(parts[0])?, num(parts[1])?, num(parts[2])?);
                 if yaw.abs() > 1e-9 {
-                    tracing::warn!("{}: origin yaw {yaw} is ignored (map drawn axis-aligned)", yaml_path.display());
+                    tracing::warn!(
+                        "{}: origin yaw {yaw} is ignored (map drawn axis-aligned)",
+                        yaml_path.display()
+                    );
                 }
                 origin = Some((x, y));
             }
@@ -239,7 +257,10 @@ pub fn read_map_yaml(yaml_path: &Path) -> Result<OccupancyMap, Nav2Error> {
     let image = image.ok_or_else(|| yaml_err(0, "missing `image`".into()))?;
     let resolution = resolution.ok_or_else(|| yaml_err(0, "missing `resolution`".into()))?;
     if !(resolution.is_finite() && resolution > 0.0) {
-        return Err(yaml_err(0, format!("resolution {resolution} must be positive")));
+        return Err(yaml_err(
+            0,
+            format!("resolution {resolution} must be positive"),
+        ));
     }
     let origin = origin.ok_or_else(|| yaml_err(0, "missing `origin`".into()))?;
     let image_path = yaml_path.parent().unwrap_or(Path::new(".")).join(&image);
@@ -303,11 +324,14 @@ fn read_grey_image(path: &Path) -> Result<(u32, u32, Vec<u8>), Nav2Error> {
                 pos += 1;
             }
             let tok = std::str::from_utf8(bytes.get(start..pos).unwrap_or_default()).unwrap_or("");
-            let v: u32 = tok.parse().map_err(|_| img_err(format!("bad PGM header field `{tok}`")))?;
+            let v: u32 = tok
+                .parse()
+                .map_err(|_| img_err(format!("bad PGM header field `{tok}`")))?;
             fields.push(v);
         }
         let (w, h, maxval) = (fields[0], fields[1], fields[2]);
-        if w == 0 || h == 0 || u64::from(w) * u64::from(h) > 1 << 30 || maxval == 0 || maxval > 255 {
+        if w == 0 || h == 0 || u64::from(w) * u64::from(h) > 1 << 30 || maxval == 0 || maxval > 255
+        {
             return Err(img_err(format!("unsupported PGM {w}×{h} maxval {maxval}")));
         }
         let n = w as usize * h as usize;
@@ -323,16 +347,23 @@ fn read_grey_image(path: &Path) -> Result<(u32, u32, Vec<u8>), Nav2Error> {
             vals.map_err(|_| img_err("bad P2 pixel".into()))?
         } else {
             let data = bytes.get(pos + 1..pos + 1 + n).ok_or_else(|| {
-                img_err(format!("PGM data truncated: {} bytes for {w}×{h}", bytes.len().saturating_sub(pos + 1)))
+                img_err(format!(
+                    "PGM data truncated: {} bytes for {w}×{h}",
+                    bytes.len().saturating_sub(pos + 1)
+                ))
             })?;
             data.iter().map(|&v| scale(u32::from(v))).collect()
         };
         if pixels.len() != n {
-            return Err(img_err(format!("PGM has {} pixels, expected {n}", pixels.len())));
+            return Err(img_err(format!(
+                "PGM has {} pixels, expected {n}",
+                pixels.len()
+            )));
         }
         return Ok((w, h, pixels));
     }
-    let img = image::load_from_memory(&bytes).map_err(|e| img_err(format!("not a PGM or PNG map image: {e}")))?;
+    let img = image::load_from_memory(&bytes)
+        .map_err(|e| img_err(format!("not a PGM or PNG map image: {e}")))?;
     let grey = img.to_luma8();
     Ok((grey.width(), grey.height(), grey.into_raw()))
 }

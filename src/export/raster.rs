@@ -78,11 +78,13 @@ impl RasterView {
     }
 
     fn width_cells(&self) -> u32 {
-        (i64::from(self.max_cell.i) - i64::from(self.min_cell.i) + 1).clamp(1, i64::from(u32::MAX)) as u32
+        (i64::from(self.max_cell.i) - i64::from(self.min_cell.i) + 1).clamp(1, i64::from(u32::MAX))
+            as u32
     }
 
     fn height_cells(&self) -> u32 {
-        (i64::from(self.max_cell.j) - i64::from(self.min_cell.j) + 1).clamp(1, i64::from(u32::MAX)) as u32
+        (i64::from(self.max_cell.j) - i64::from(self.min_cell.j) + 1).clamp(1, i64::from(u32::MAX))
+            as u32
     }
 
     /// Image width in pixels.
@@ -112,7 +114,10 @@ impl RasterView {
     pub fn pixel_from_world(&self, x_in_map: f64, y_in_map: f64) -> (f64, f64) {
         let (ox, oy) = self.origin_in_map();
         let s = self.pixels_per_metre();
-        ((x_in_map - ox) * s, f64::from(self.height()) - (y_in_map - oy) * s)
+        (
+            (x_in_map - ox) * s,
+            f64::from(self.height()) - (y_in_map - oy) * s,
+        )
     }
 
     /// `world_from_pixel`: map point at continuous pixel coordinates.
@@ -124,7 +129,12 @@ impl RasterView {
 }
 
 /// Draws the beliefs of every cell in the view; unallocated cells take the unknown colour.
-pub fn render_beliefs(grid: &BeliefGrid, max_belief: i16, scheme: ColorScheme, view: &RasterView) -> RgbImage {
+pub fn render_beliefs(
+    grid: &BeliefGrid,
+    max_belief: i16,
+    scheme: ColorScheme,
+    view: &RasterView,
+) -> RgbImage {
     let unknown = scheme.color(0, max_belief);
     let mut img = RgbImage::from_pixel(view.width(), view.height(), Rgb(unknown));
     let ppc = view.pixels_per_cell;
@@ -144,7 +154,11 @@ pub fn render_beliefs(grid: &BeliefGrid, max_belief: i16, scheme: ColorScheme, v
             }
             let i = base.i + (off as i32 & (TILE_SIZE - 1));
             let j = base.j + (off as i32 >> TILE_SHIFT);
-            if i < view.min_cell.i || i > view.max_cell.i || j < view.min_cell.j || j > view.max_cell.j {
+            if i < view.min_cell.i
+                || i > view.max_cell.i
+                || j < view.min_cell.j
+                || j > view.max_cell.j
+            {
                 continue;
             }
             let col = (i - view.min_cell.i) as u32;
@@ -219,15 +233,33 @@ pub fn draw_line(img: &mut RgbImage, a: (f64, f64), b: (f64, f64), width: f64, c
     let steps = (len * 2.0).ceil().max(1.0) as usize;
     for s in 0..=steps {
         let t = s as f64 / steps as f64;
-        fill_disc(img, a.0 + (b.0 - a.0) * t, a.1 + (b.1 - a.1) * t, (width / 2.0).max(0.5), color);
+        fill_disc(
+            img,
+            a.0 + (b.0 - a.0) * t,
+            a.1 + (b.1 - a.1) * t,
+            (width / 2.0).max(0.5),
+            color,
+        );
     }
 }
 
 /// Draws a path (map-frame poses) as a polyline.
-pub fn draw_path(img: &mut RgbImage, view: &RasterView, path: &[Pose2], width: f64, color: render::Rgb) {
+pub fn draw_path(
+    img: &mut RgbImage,
+    view: &RasterView,
+    path: &[Pose2],
+    width: f64,
+    color: render::Rgb,
+) {
     for w in path.windows(2) {
         if let [a, b] = w {
-            draw_line(img, view.pixel_from_world(a.x, a.y), view.pixel_from_world(b.x, b.y), width, color);
+            draw_line(
+                img,
+                view.pixel_from_world(a.x, a.y),
+                view.pixel_from_world(b.x, b.y),
+                width,
+                color,
+            );
         }
     }
 }
