@@ -4,4 +4,5 @@
 //! the `ui` module is a thin egui layer over it. See ARCHITECTURE.md for the data flow.
 
 pub mod geometry;
+pub mod logs;
 pub mod scan;
