@@ -5,4 +5,5 @@
 
 pub mod geometry;
 pub mod logs;
+pub mod odometry;
 pub mod scan;
