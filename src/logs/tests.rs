@@ -550,6 +550,14 @@ fn ignored_type_names_are_bounded() {
     assert_eq!(log.stats.ignored_by_type.values().sum::<u64>(), 500);
 }
 
+#[test]
+fn reader_and_errors_can_move_to_a_worker_thread() {
+    fn assert_send<T: Send>() {}
+    fn assert_send_sync<T: Send + Sync>() {}
+    assert_send::<LogReader>();
+    assert_send_sync::<LogError>();
+}
+
 // ---------------------------------------------------------------- never panic
 
 /// Tokens that exercise every parser branch when shuffled together.
@@ -697,6 +705,7 @@ fn real_intel_corrected_gz() {
     let Some(path) = data_file("intel-research-lab/intel-corrected.log.gz") else {
         return;
     };
+    let start = std::time::Instant::now();
     let mut r = LogReader::open(&path, LogOptions::default()).unwrap();
     assert!(r.is_compressed());
     let mut last_progress = 0;
@@ -706,6 +715,7 @@ fn real_intel_corrected_gz() {
         assert!(r.bytes_read() >= last_progress);
         last_progress = r.bytes_read();
     }
+    eprintln!("intel-corrected.log.gz parsed in {:?}", start.elapsed());
     assert_eq!(Some(r.bytes_read()), r.total_bytes());
     let stats = r.stats();
     assert_eq!((stats.scans, stats.odometry, stats.params), (910, 14541, 2));
