@@ -72,11 +72,11 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
     };
     let mut reader = LogReader::open(&args.log, options)
         .with_context(|| format!("cannot open log {}", args.log.display()))?;
-    let progress = progress_bar(reader.total_bytes());
+    let progress = progress_bar(reader.total_bytes().unwrap_or(0));
     let mut path = Trajectory::new();
     let mut insert_time = Duration::ZERO;
     let mut n = 0u64;
-    for event in reader.by_ref() {
+    while let Some(event) = reader.next() {
         let event = event.context("cannot read the log")?;
         if let LogEvent::Scan(scan) = event {
             let t = Instant::now();
@@ -84,10 +84,8 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
             insert_time += t.elapsed();
             path.push(scan.timestamp, scan.sensor_pose_in_map);
             n += 1;
-            if n % 64 == 0 {
-                if let Some(p) = &progress {
-                    p.set_position(reader.bytes_read());
-                }
+            if let Some(p) = progress.as_ref().filter(|_| n.is_multiple_of(64)) {
+                p.set_position(reader.bytes_read());
             }
         }
     }
@@ -96,7 +94,10 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
     }
     let malformed = reader.stats().skipped_malformed;
     if malformed > 0 {
-        tracing::warn!("skipped {malformed} malformed lines in {}", args.log.display());
+        tracing::warn!(
+            "skipped {malformed} malformed lines in {}",
+            args.log.display()
+        );
     }
     let grid = mapper.grid();
     let census = grid.census();
@@ -157,9 +158,13 @@ pub fn write_outputs(
 
 fn save_png(img: &image::RgbImage, path: &Path) -> anyhow::Result<()> {
     let mut bytes = Vec::new();
-    img.write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png)
-        .context("cannot encode PNG")?;
-    crate::fsutil::write_atomic(path, &bytes).with_context(|| format!("cannot write {}", path.display()))
+    img.write_to(
+        &mut std::io::Cursor::new(&mut bytes),
+        image::ImageFormat::Png,
+    )
+    .context("cannot encode PNG")?;
+    crate::fsutil::write_atomic(path, &bytes)
+        .with_context(|| format!("cannot write {}", path.display()))
 }
 
 fn progress_bar(total: u64) -> Option<indicatif::ProgressBar> {
@@ -167,7 +172,9 @@ fn progress_bar(total: u64) -> Option<indicatif::ProgressBar> {
         return None;
     }
     let p = indicatif::ProgressBar::new(total);
-    if let Ok(style) = indicatif::ProgressStyle::with_template("{bar:40} {bytes}/{total_bytes} {eta}") {
+    if let Ok(style) =
+        indicatif::ProgressStyle::with_template("{bar:40} {bytes}/{total_bytes} {eta}")
+    {
         p.set_style(style);
     }
     Some(p)

@@ -31,10 +31,10 @@ pub enum Command {
 #[derive(Debug, Clone, Args)]
 pub struct MapperFlags {
     /// Cell size in metres.
-    #[arg(long, default_value_t = 0.25)]
+    #[arg(long, default_value_t = 0.25, allow_negative_numbers = true)]
     pub resolution: f64,
     /// Readings at or beyond this range (m) are discarded.
-    #[arg(long, default_value_t = 3.0)]
+    #[arg(long, default_value_t = 3.0, allow_negative_numbers = true)]
     pub reliable: f64,
     /// Largest belief (fully occupied).
     #[arg(long, default_value_t = 250, allow_negative_numbers = true)]
@@ -43,10 +43,10 @@ pub struct MapperFlags {
     #[arg(long, default_value_t = -250, allow_negative_numbers = true)]
     pub min_belief: i16,
     /// Added to the cell where a beam ends.
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = 10, allow_negative_numbers = true)]
     pub increment: i16,
     /// Subtracted from every cell a beam crosses.
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = 10, allow_negative_numbers = true)]
     pub decrement: i16,
 }
 
@@ -102,10 +102,12 @@ pub fn main() -> ExitCode {
 
 fn init_tracing() {
     use tracing_subscriber::EnvFilter;
-    let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info,zenoh=warn"));
+    let filter =
+        EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info,zenoh=warn"));
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .with_target(false)
         .try_init();
 }

@@ -276,11 +276,11 @@ pub fn plain_map_image(
     let view = RasterView::covering(grid, 1.0, &extra, pixels_per_cell);
     let mut img = render_beliefs(grid, max_belief, ColorScheme::Seed, &view);
     draw_grid_lines(&mut img, &view, 1.0, render::GRID_LINE);
-    let width = (view.pixels_per_metre() * 0.04).max(1.0);
+    let width = (view.pixels_per_metre() * 0.06).max(1.5);
     draw_path(&mut img, &view, path, width, render::PATH_BLUE);
     if let Some(s) = path.first() {
         let (px, py) = view.pixel_from_world(s.x, s.y);
-        let r = (view.pixels_per_metre() * 0.15).max(3.0);
+        let r = (view.pixels_per_metre() * 0.2).max(5.0);
         fill_disc(&mut img, px, py, r, [255, 255, 255]);
         fill_disc(&mut img, px, py, r * 0.6, render::PATH_BLUE);
     }
