@@ -65,5 +65,56 @@ fn bench_synthetic(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, bench_synthetic);
+fn bench_csail(c: &mut Criterion) {
+    let path = std::path::Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../shared/data/mit-csail/mit-csail.clf"
+    ));
+    let log =
+        match rescue_station::logs::read_log(path, rescue_station::logs::LogOptions::default()) {
+            Ok(log) => log,
+            Err(e) => {
+                eprintln!("SKIPPED csail_log: {e}");
+                return;
+            }
+        };
+    let scans: Vec<&LaserScan> = log.scans().collect();
+    let mut group = c.benchmark_group("mapper");
+    group.sample_size(20);
+    for reliable in [3.0, 30.0] {
+        let config = MapperConfig {
+            resolution: 0.05,
+            reliable_distance: reliable,
+            ..MapperConfig::default()
+        };
+        let mut grid = BeliefGrid::new(config.resolution).unwrap();
+        let cells: u64 = scans
+            .iter()
+            .map(|s| insert_scan(&mut grid, &config, &s.sensor_pose_in_map, s).cells_updated)
+            .sum();
+        group.throughput(Throughput::Elements(cells));
+        group.bench_function(format!("csail_log_0.05m_reliable{reliable}m_cells"), |b| {
+            b.iter(|| {
+                let mut grid = BeliefGrid::new(config.resolution).unwrap();
+                for s in &scans {
+                    insert_scan(&mut grid, &config, &s.sensor_pose_in_map, s);
+                }
+                grid
+            })
+        });
+        group.throughput(Throughput::Elements((scans.len() * 361) as u64));
+        group.bench_function(format!("csail_log_0.05m_reliable{reliable}m_beams"), |b| {
+            b.iter(|| {
+                let mut grid = BeliefGrid::new(config.resolution).unwrap();
+                for s in &scans {
+                    insert_scan(&mut grid, &config, &s.sensor_pose_in_map, s);
+                }
+                grid
+            })
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, bench_synthetic, bench_csail);
 criterion_main!(benches);
