@@ -3,21 +3,23 @@
 //! The library holds every part that knows nothing of the GUI (grid, mapper, logs, link, exports);
 //! the `ui` module is a thin egui layer over it. See ARCHITECTURE.md for the data flow.
 
-pub mod geometry;
-pub mod scan;
-pub mod grid;
-pub mod mapper;
-pub mod export;
-pub mod fsutil;
-pub mod render;
-pub mod trajectory;
-pub mod cli;
 pub mod annotations;
-pub mod session;
-pub mod view;
+pub mod app;
 pub mod app_state;
 pub mod autosave;
+pub mod cli;
+pub mod export;
+pub mod fsutil;
+pub mod geometry;
+pub mod grid;
+pub mod logs;
+pub mod mapper;
+pub mod odometry;
+pub mod render;
 pub mod replay;
+pub mod scan;
+pub mod session;
 pub mod source;
-pub mod app;
+pub mod trajectory;
 pub mod ui;
+pub mod view;
