@@ -42,6 +42,7 @@ pub fn replay_ui(ui: &mut Ui, replay: &mut Replay) {
     });
     let duration = replay.duration_s().max(0.0);
     let mut position = replay.position_s();
+    ui.spacing_mut().slider_width = (ui.available_width() - 90.0).max(80.0);
     let r = ui.add(
         Slider::new(&mut position, 0.0..=duration.max(f64::EPSILON))
             .show_value(false)
