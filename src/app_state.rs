@@ -1015,6 +1015,48 @@ mod tests {
     }
 
     #[test]
+    fn session_json_follows_the_formats_doc() {
+        // Read a saved session the way docs/FORMATS.md tells other tools to.
+        use base64::Engine;
+        let mut s = with_robot();
+        let v = s.drop_victim_at([1.5, -2.0], t(0)).unwrap();
+        s.set_note(v, "under the stairs".into(), t(1)).unwrap();
+        let json: serde_json::Value = serde_json::from_str(&s.to_session().to_json()).unwrap();
+        assert_eq!(json["format"], "rescue-station-session");
+        let m = &json["annotations"]["markers"][0];
+        assert_eq!(
+            (m["kind"]["type"].as_str(), m["kind"]["number"].as_u64()),
+            (Some("victim"), Some(1))
+        );
+        assert_eq!((m["x"].as_f64(), m["y"].as_f64()), (Some(1.5), Some(-2.0)));
+        assert_eq!(m["note"], "under the stairs");
+        assert_eq!(m["robot_id"], "sim1");
+        let robot = &json["robots"][0];
+        assert_eq!(robot["path"]["poses"][1]["pose"]["x"].as_f64(), Some(2.0));
+        let grid = &robot["layers"][0]["grid"];
+        assert_eq!(grid["resolution"].as_f64(), Some(0.25));
+        // Cell (39, 19) = -250 lives in tile (0, 0) at offset 19·64 + 39.
+        let tile = grid["tiles"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|t| t["tx"] == 0 && t["ty"] == 0)
+            .unwrap();
+        let raw = base64::engine::general_purpose::STANDARD
+            .decode(tile["rle"].as_str().unwrap())
+            .unwrap();
+        let mut cells = Vec::new();
+        for run in raw.chunks_exact(4) {
+            let count = u16::from_le_bytes([run[0], run[1]]);
+            let belief = i16::from_le_bytes([run[2], run[3]]);
+            cells.extend(std::iter::repeat_n(belief, usize::from(count)));
+        }
+        assert_eq!(cells.len(), 4096);
+        assert_eq!(cells[19 * 64 + 39], -250);
+        assert_eq!(cells[0], 250);
+    }
+
+    #[test]
     fn restore_adds_layers_beside_live_ones() {
         let mut s = with_robot();
         let v = s.drop_victim_at([1.0, 2.0], t(0)).unwrap();
