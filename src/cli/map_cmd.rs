@@ -76,7 +76,7 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
     let mut path = Trajectory::new();
     let mut insert_time = Duration::ZERO;
     let mut n = 0u64;
-    for event in reader.by_ref() {
+    while let Some(event) = reader.next() {
         let event = event.context("cannot read the log")?;
         if let LogEvent::Scan(scan) = event {
             let t = Instant::now();
