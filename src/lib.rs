@@ -14,3 +14,6 @@ pub mod trajectory;
 pub mod cli;
 pub mod annotations;
 pub mod session;
+pub mod link;
+pub mod sim;
+pub mod record;

@@ -1,0 +1,548 @@
+//! Link recording to MCAP, and reading it back.
+//!
+//! Every link message the station receives is written as one MCAP message: topic = the Zenoh key
+//! (`rescue/<robot>/<stream>`), data = the payload exactly as received (version byte + postcard),
+//! `log_time` = arrival (ns since the Unix epoch), `publish_time` = the robot's own timestamp where
+//! the message has one. Each stream has a schema record describing its struct (encoding
+//! `rescue-link-v1`, text); presence changes are recorded on `rescue/<robot>/alive` as one byte
+//! (1 = appeared, 0 = vanished); snapshot / path / info replies are recorded on their keys with
+//! channel metadata `kind = reply`. Format details: docs/PROTOCOL.md.
+
+use std::collections::{BTreeMap, BTreeSet, HashMap};
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::time::{SystemTime, UNIX_EPOCH};
+
+use crate::link::protocol::{self, MapUpdate, OdomMsg, PROTOCOL_VERSION, PoseMsg, ScanMsg, Stream};
+use crate::link::{RawKind, RawMessage};
+use crate::scan::LaserScan;
+
+/// MCAP message encoding of every channel.
+pub const MESSAGE_ENCODING: &str = "rescue-link-v1";
+/// MCAP schema encoding (the schema data is a text description of the struct).
+pub const SCHEMA_ENCODING: &str = "rescue-link-v1-text";
+
+/// Errors writing or reading recordings; each names the file.
+#[derive(Debug, thiserror::Error)]
+pub enum RecordError {
+    /// File system trouble.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The error.
+        source: std::io::Error,
+    },
+    /// The MCAP library refused.
+    #[error("{path}: {what}")]
+    Mcap {
+        /// The file.
+        path: PathBuf,
+        /// What went wrong.
+        what: String,
+    },
+}
+
+/// The struct behind each stream, as stored in the schema records.
+pub fn schema_text(stream: Stream) -> &'static str {
+    match stream {
+        Stream::Info => {
+            "RobotInfo { robot_id: String, name: String, simulated: bool, epoch: u64, onboard_mapper: bool, sensor: SensorInfo { model: String, beams: u32, angle_min: f64, angle_increment: f64, max_range_m: f64, reliable_range_m: f64, rate_hz: f64, robot_from_sensor: Pose2 }, mapper: Option<MapperConfig { max_belief: i16, min_belief: i16, increment: i16, decrement: i16, reliable_distance: f64, resolution: f64 }>, software: String }"
+        }
+        Stream::MapDelta | Stream::MapSnapshot => {
+            "MapUpdate { epoch: u64, base_version: u64, version: u64, resolution: f64, max_belief: i16, tiles: Vec<WireTile { tx: i32, ty: i32, version: u64, rle: Vec<u8> /* (u16 count, i16 value) LE runs over 64x64 cells, row-major */ }> }"
+        }
+        Stream::Pose => {
+            "PoseMsg { epoch: u64, timestamp: f64, sensor_pose_in_map: Pose2 { x: f64, y: f64, theta: f64 } }"
+        }
+        Stream::Path => {
+            "PathMsg { epoch: u64, poses: Vec<TimedPose { timestamp: f64, pose: Pose2 }> }"
+        }
+        Stream::Scan => {
+            "ScanMsg { epoch: u64, seq: u64, timestamp: f64, angle_min: f64, angle_increment: f64, ranges: Vec<f32>, sensor_pose_in_map: Pose2, odom_pose: Option<Pose2> }"
+        }
+        Stream::Odom => {
+            "OdomMsg { epoch: u64, reading: OdometryReading { timestamp: f64, pose: Pose2, linear_velocity: Option<f64>, angular_velocity: Option<f64>, compass_heading: Option<f64> } }"
+        }
+        Stream::Alive => "Presence: one byte, 1 = liveliness token appeared, 0 = vanished",
+    }
+}
+
+fn ns(t: SystemTime) -> u64 {
+    t.duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
+
+/// The robot's timestamp of a payload, when its stream has one and it decodes.
+fn robot_time(stream: Stream, payload: &[u8]) -> Option<f64> {
+    match stream {
+        Stream::Scan => protocol::decode::<ScanMsg>(stream, payload)
+            .ok()
+            .map(|m| m.timestamp),
+        Stream::Pose => protocol::decode::<PoseMsg>(stream, payload)
+            .ok()
+            .map(|m| m.timestamp),
+        Stream::Odom => protocol::decode::<OdomMsg>(stream, payload)
+            .ok()
+            .map(|m| m.reading.timestamp),
+        _ => None,
+    }
+}
+
+/// Counts of a finished recording.
+#[derive(Clone, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct RecordStats {
+    /// Messages written.
+    pub messages: u64,
+    /// Payload bytes written.
+    pub bytes: u64,
+    /// Messages per topic.
+    pub per_topic: BTreeMap<String, u64>,
+}
+
+/// Writes link messages into an MCAP file.
+pub struct McapRecorder {
+    path: PathBuf,
+    writer: mcap::Writer<BufWriter<File>>,
+    schemas: HashMap<Stream, u16>,
+    channels: HashMap<(String, bool), u16>,
+    sequence: u32,
+    stats: RecordStats,
+}
+
+impl McapRecorder {
+    /// Creates (truncates) the file.
+    pub fn create(path: &Path) -> Result<Self, RecordError> {
+        let file = File::create(path).map_err(|source| RecordError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let writer = mcap::WriteOptions::new()
+            .compression(Some(mcap::Compression::Zstd))
+            // Small chunks: a recorder killed without finishing loses only the open chunk.
+            .chunk_size(Some(128 * 1024))
+            .profile("")
+            .library(format!("rescue-station {}", env!("CARGO_PKG_VERSION")))
+            .create(BufWriter::new(file))
+            .map_err(|e| RecordError::Mcap {
+                path: path.to_path_buf(),
+                what: e.to_string(),
+            })?;
+        Ok(Self {
+            path: path.to_path_buf(),
+            writer,
+            schemas: HashMap::new(),
+            channels: HashMap::new(),
+            sequence: 0,
+            stats: RecordStats::default(),
+        })
+    }
+
+    fn mcap_err(&self, e: mcap::McapError) -> RecordError {
+        RecordError::Mcap {
+            path: self.path.clone(),
+            what: e.to_string(),
+        }
+    }
+
+    fn channel(&mut self, msg: &RawMessage) -> Result<u16, RecordError> {
+        let reply = msg.kind == RawKind::Reply;
+        if let Some(&id) = self.channels.get(&(msg.key.clone(), reply)) {
+            return Ok(id);
+        }
+        let schema = match self.schemas.get(&msg.stream) {
+            Some(&s) => s,
+            None => {
+                let name = format!("rescue_station.link.{:?}", msg.stream);
+                let s = self
+                    .writer
+                    .add_schema(&name, SCHEMA_ENCODING, schema_text(msg.stream).as_bytes())
+                    .map_err(|e| self.mcap_err(e))?;
+                self.schemas.insert(msg.stream, s);
+                s
+            }
+        };
+        let metadata = BTreeMap::from([
+            ("robot".to_string(), msg.robot.clone()),
+            ("stream".to_string(), msg.stream.suffix().to_string()),
+            (
+                "kind".to_string(),
+                if reply { "reply" } else { "sample" }.to_string(),
+            ),
+            ("protocol_version".to_string(), PROTOCOL_VERSION.to_string()),
+        ]);
+        let id = self
+            .writer
+            .add_channel(schema, &msg.key, MESSAGE_ENCODING, &metadata)
+            .map_err(|e| self.mcap_err(e))?;
+        self.channels.insert((msg.key.clone(), reply), id);
+        Ok(id)
+    }
+
+    /// Writes one message.
+    pub fn write(&mut self, msg: &RawMessage) -> Result<(), RecordError> {
+        let channel_id = self.channel(msg)?;
+        let presence;
+        let data: &[u8] = match msg.kind {
+            RawKind::PresenceUp => {
+                presence = [1u8];
+                &presence
+            }
+            RawKind::PresenceDown => {
+                presence = [0u8];
+                &presence
+            }
+            RawKind::Sample | RawKind::Reply => &msg.payload,
+        };
+        let log_time = ns(msg.received);
+        let publish_time = robot_time(msg.stream, data)
+            .filter(|t| t.is_finite() && *t > 0.0 && *t < 1e10)
+            .map_or(log_time, |t| (t * 1e9) as u64);
+        self.sequence = self.sequence.wrapping_add(1);
+        let header = mcap::records::MessageHeader {
+            channel_id,
+            sequence: self.sequence,
+            log_time,
+            publish_time,
+        };
+        self.writer
+            .write_to_known_channel(&header, data)
+            .map_err(|e| self.mcap_err(e))?;
+        self.stats.messages += 1;
+        self.stats.bytes += data.len() as u64;
+        *self.stats.per_topic.entry(msg.key.clone()).or_default() += 1;
+        Ok(())
+    }
+
+    /// Counts so far.
+    pub fn stats(&self) -> &RecordStats {
+        &self.stats
+    }
+
+    /// Writes the summary and closes the file.
+    pub fn finish(mut self) -> Result<RecordStats, RecordError> {
+        self.writer.finish().map_err(|e| self.mcap_err(e))?;
+        Ok(self.stats)
+    }
+}
+
+/// One message read back from a recording.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RecordedMessage {
+    /// Arrival time at the recorder, ns since the Unix epoch.
+    pub log_time_ns: u64,
+    /// The key.
+    pub topic: String,
+    /// Robot id (from the key).
+    pub robot: String,
+    /// Stream (from the key).
+    pub stream: Stream,
+    /// Sample, reply or presence.
+    pub kind: RawKind,
+    /// The payload as received (for presence: empty).
+    pub payload: Vec<u8>,
+}
+
+/// A whole recording read back.
+#[derive(Clone, Debug, Default)]
+pub struct Recording {
+    /// Messages in log-time order.
+    pub messages: Vec<RecordedMessage>,
+    /// Messages on topics outside the link vocabulary (skipped).
+    pub foreign_messages: u64,
+    /// Set when the file ends early (recorder killed): what the reader stopped at.
+    pub truncated: Option<String>,
+}
+
+/// Reads every link message of an MCAP recording. A file cut short (recorder killed) yields the
+/// messages before the cut and says where it stopped in [`Recording::truncated`].
+pub fn read_recording(path: &Path) -> Result<Recording, RecordError> {
+    let bytes = std::fs::read(path).map_err(|source| RecordError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let stream =
+        mcap::MessageStream::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())
+            .map_err(|e| RecordError::Mcap {
+            path: path.to_path_buf(),
+            what: format!("not an MCAP file: {e}"),
+        })?;
+    let mut rec = Recording::default();
+    for (k, m) in stream.enumerate() {
+        let m = match m {
+            Ok(m) => m,
+            Err(e) => {
+                if k == 0 {
+                    return Err(RecordError::Mcap {
+                        path: path.to_path_buf(),
+                        what: format!("cannot read the first message: {e}"),
+                    });
+                }
+                rec.truncated = Some(format!("stopped after {k} messages: {e}"));
+                break;
+            }
+        };
+        let Some((robot, stream)) = protocol::parse_key(&m.channel.topic) else {
+            rec.foreign_messages += 1;
+            continue;
+        };
+        let reply = m.channel.metadata.get("kind").is_some_and(|k| k == "reply");
+        let (kind, payload) = match stream {
+            Stream::Alive => (
+                if m.data.first() == Some(&1) {
+                    RawKind::PresenceUp
+                } else {
+                    RawKind::PresenceDown
+                },
+                Vec::new(),
+            ),
+            _ if reply => (RawKind::Reply, m.data.to_vec()),
+            _ => (RawKind::Sample, m.data.to_vec()),
+        };
+        rec.messages.push(RecordedMessage {
+            log_time_ns: m.log_time,
+            topic: m.channel.topic.clone(),
+            robot: robot.to_string(),
+            stream,
+            kind,
+            payload,
+        });
+    }
+    rec.messages.sort_by_key(|m| m.log_time_ns);
+    Ok(rec)
+}
+
+/// The scans of one robot in a recording.
+#[derive(Clone, Debug, Default)]
+pub struct RecordedScans {
+    /// The robot they belong to.
+    pub robot: String,
+    /// The scans, in arrival order.
+    pub scans: Vec<LaserScan>,
+    /// Every robot id in the recording.
+    pub robots: BTreeSet<String>,
+    /// Scan payloads that did not decode (counted, skipped).
+    pub decode_errors: u64,
+    /// The first decode error, for the report.
+    pub first_error: Option<String>,
+    /// Epochs the scans came from, in order.
+    pub epochs: Vec<u64>,
+    /// See [`Recording::truncated`].
+    pub truncated: Option<String>,
+}
+
+/// Why scans could not be taken from a recording.
+#[derive(Debug, thiserror::Error)]
+pub enum ScansError {
+    /// Reading failed.
+    #[error(transparent)]
+    Record(#[from] RecordError),
+    /// Several robots and none chosen.
+    #[error("{path}: holds scans of several robots ({robots}); choose one with --robot")]
+    Ambiguous {
+        /// The file.
+        path: PathBuf,
+        /// Their ids.
+        robots: String,
+    },
+    /// The chosen robot is not there.
+    #[error("{path}: no scans of robot {robot:?} (robots with scans: {robots})")]
+    NoSuchRobot {
+        /// The file.
+        path: PathBuf,
+        /// The one asked for.
+        robot: String,
+        /// The ones present.
+        robots: String,
+    },
+}
+
+/// Reads the laser scans of `robot` (or of the only robot) from a recording, for re-mapping.
+pub fn read_scans(path: &Path, robot: Option<&str>) -> Result<RecordedScans, ScansError> {
+    let rec = read_recording(path)?;
+    let with_scans: BTreeSet<String> = rec
+        .messages
+        .iter()
+        .filter(|m| m.stream == Stream::Scan)
+        .map(|m| m.robot.clone())
+        .collect();
+    let list = || with_scans.iter().cloned().collect::<Vec<_>>().join(", ");
+    let chosen = match robot {
+        Some(r) if with_scans.contains(r) => r.to_string(),
+        Some(r) => {
+            return Err(ScansError::NoSuchRobot {
+                path: path.to_path_buf(),
+                robot: r.to_string(),
+                robots: list(),
+            });
+        }
+        None if with_scans.len() > 1 => {
+            return Err(ScansError::Ambiguous {
+                path: path.to_path_buf(),
+                robots: list(),
+            });
+        }
+        None => with_scans.iter().next().cloned().unwrap_or_default(),
+    };
+    let mut out = RecordedScans {
+        robot: chosen.clone(),
+        robots: rec.messages.iter().map(|m| m.robot.clone()).collect(),
+        truncated: rec.truncated,
+        ..RecordedScans::default()
+    };
+    for m in rec
+        .messages
+        .iter()
+        .filter(|m| m.stream == Stream::Scan && m.robot == chosen)
+    {
+        match protocol::decode::<ScanMsg>(Stream::Scan, &m.payload) {
+            Ok(s) => {
+                if out.epochs.last() != Some(&s.epoch) {
+                    out.epochs.push(s.epoch);
+                }
+                out.scans.push(s.to_scan());
+            }
+            Err(e) => {
+                out.decode_errors += 1;
+                if out.first_error.is_none() {
+                    out.first_error = Some(format!("{} at {} ns: {e}", m.topic, m.log_time_ns));
+                }
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// The last snapshot reply of a robot in a recording, if any (what a replay starts from).
+pub fn last_snapshot(rec: &Recording, robot: &str) -> Option<MapUpdate> {
+    rec.messages
+        .iter()
+        .rev()
+        .filter(|m| m.robot == robot && m.stream == Stream::MapSnapshot)
+        .find_map(|m| protocol::decode::<MapUpdate>(Stream::MapSnapshot, &m.payload).ok())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::Pose2;
+
+    fn raw(key: &str, kind: RawKind, payload: Vec<u8>) -> RawMessage {
+        let (robot, stream) = protocol::parse_key(key).unwrap();
+        RawMessage {
+            key: key.into(),
+            robot: robot.into(),
+            stream,
+            kind,
+            payload,
+            received: SystemTime::now(),
+        }
+    }
+
+    fn scan(epoch: u64, seq: u64) -> Vec<u8> {
+        protocol::encode(&ScanMsg {
+            epoch,
+            seq,
+            timestamp: 1_700_000_000.0 + seq as f64,
+            angle_min: -1.0,
+            angle_increment: 0.5,
+            ranges: vec![1.0, 2.0, 2.5, 0.5, 1.0],
+            sensor_pose_in_map: Pose2::new(seq as f64 * 0.1, 0.0, 0.0),
+            odom_pose: None,
+        })
+        .unwrap()
+    }
+
+    #[test]
+    fn round_trip_keeps_every_message_and_the_scans() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("run.mcap");
+        let mut r = McapRecorder::create(&p).unwrap();
+        r.write(&raw("rescue/a/alive", RawKind::PresenceUp, vec![]))
+            .unwrap();
+        for k in 0..10 {
+            r.write(&raw("rescue/a/scan", RawKind::Sample, scan(5, k)))
+                .unwrap();
+            r.write(&raw("rescue/b/scan", RawKind::Sample, scan(6, k)))
+                .unwrap();
+        }
+        r.write(&raw("rescue/a/scan", RawKind::Sample, vec![9, 9, 9]))
+            .unwrap();
+        r.write(&raw("rescue/a/alive", RawKind::PresenceDown, vec![]))
+            .unwrap();
+        let stats = r.finish().unwrap();
+        assert_eq!(stats.messages, 23);
+
+        let rec = read_recording(&p).unwrap();
+        assert_eq!(rec.messages.len(), 23);
+        assert!(rec.truncated.is_none());
+        assert_eq!(rec.messages[0].kind, RawKind::PresenceUp);
+        assert_eq!(rec.messages.last().unwrap().kind, RawKind::PresenceDown);
+        assert!(matches!(
+            read_scans(&p, None),
+            Err(ScansError::Ambiguous { .. })
+        ));
+        assert!(matches!(
+            read_scans(&p, Some("zz")),
+            Err(ScansError::NoSuchRobot { .. })
+        ));
+        let s = read_scans(&p, Some("a")).unwrap();
+        assert_eq!(s.scans.len(), 10);
+        assert_eq!(s.decode_errors, 1);
+        assert_eq!(s.epochs, vec![5]);
+        assert_eq!(
+            s.scans[3].sensor_pose_in_map,
+            Pose2::new(0.30000000000000004, 0.0, 0.0)
+        );
+    }
+
+    #[test]
+    fn a_cut_file_yields_what_precedes_the_cut_and_garbage_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("run.mcap");
+        let mut r = McapRecorder::create(&p).unwrap();
+        // Incompressible ranges, so that the file spans many chunks.
+        let mut x: u32 = 1;
+        for k in 0..2000 {
+            let ranges = (0..200)
+                .map(|_| {
+                    x = x.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+                    (x >> 8) as f32 / 1e6
+                })
+                .collect();
+            let msg = ScanMsg {
+                epoch: 5,
+                seq: k,
+                timestamp: k as f64,
+                angle_min: -1.0,
+                angle_increment: 0.01,
+                ranges,
+                sensor_pose_in_map: Pose2::default(),
+                odom_pose: None,
+            };
+            r.write(&raw(
+                "rescue/a/scan",
+                RawKind::Sample,
+                protocol::encode(&msg).unwrap(),
+            ))
+            .unwrap();
+        }
+        r.finish().unwrap();
+        let bytes = std::fs::read(&p).unwrap();
+        let cut = dir.path().join("cut.mcap");
+        std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+        let rec = read_recording(&cut).unwrap();
+        assert!(rec.truncated.is_some());
+        assert!(
+            !rec.messages.is_empty() && rec.messages.len() < 2000,
+            "{}",
+            rec.messages.len()
+        );
+
+        let junk = dir.path().join("junk.mcap");
+        std::fs::write(&junk, b"this is not an mcap file at all").unwrap();
+        let e = read_recording(&junk).unwrap_err();
+        assert!(e.to_string().contains("junk.mcap"), "{e}");
+    }
+}
