@@ -10,16 +10,35 @@ use egui::{Key, KeyboardShortcut, Modifiers, Ui};
 
 use crate::app_state::{AppState, NoticeLevel, Tool};
 use crate::autosave::{self, AutosavePaths, Autosaver, RecentFiles, RestoreOffer};
+use crate::link::StationConfig;
+use crate::link::zenoh_cfg::Endpoints;
+use crate::live::LiveSource;
 use crate::mapper::MapperConfig;
 use crate::session::{Session, SessionError};
+use crate::sim::SimConfig;
 use crate::source::{FileKind, ReplaySource, Source, SourceStatus, detect_file_kind};
 use crate::ui::map_view::{MapViewUi, map_view_ui};
 use crate::ui::markers::MarkersUi;
 use crate::ui::session_ui::SessionAction;
 
+/// Which robots the station talks to at start.
+#[derive(Clone, Debug, Default)]
+pub enum LiveChoice {
+    /// No live link.
+    #[default]
+    None,
+    /// Start the built-in simulated robot in-process and reach it through the real Zenoh link on
+    /// loopback (what `rescue-station` with no arguments does).
+    Simulated,
+    /// Connect to / listen for real robots.
+    Link(Endpoints),
+}
+
 /// How the station starts.
 #[derive(Clone, Debug, Default)]
 pub struct AppConfig {
+    /// The live link.
+    pub live: LiveChoice,
     /// Data directory for autosave and recent files; `None` disables both.
     pub data_dir: Option<PathBuf>,
     /// A session, log or recording to open at start.
@@ -37,8 +56,9 @@ pub const MAPS_AUTOSAVE_PERIOD: Duration = Duration::from_secs(30);
 pub struct StationApp {
     /// The plain state.
     pub state: AppState,
-    /// Where robot data comes from.
-    pub source: Source,
+    /// Where robot data comes from: at most one live link and one replay, side by side (they feed
+    /// different robots).
+    pub sources: Vec<Source>,
     map: MapViewUi,
     markers: MarkersUi,
     autosaver: Option<Autosaver>,
@@ -64,7 +84,7 @@ impl StationApp {
         let recent = paths.as_ref().map(RecentFiles::load).unwrap_or_default();
         let mut app = Self {
             state: AppState::new(),
-            source: Source::Idle,
+            sources: Vec::new(),
             map: MapViewUi::default(),
             markers: MarkersUi::default(),
             autosaver: paths.map(Autosaver::start),
@@ -80,6 +100,23 @@ impl StationApp {
             frame_ms: 0.0,
             mapper_config: config.mapper,
         };
+        let live = match config.live {
+            LiveChoice::None => None,
+            LiveChoice::Simulated => Some(LiveSource::simulated(
+                SimConfig::default(),
+                StationConfig::default(),
+            )),
+            LiveChoice::Link(endpoints) => {
+                Some(LiveSource::connect(endpoints, StationConfig::default()))
+            }
+        };
+        match live {
+            Some(Ok(l)) => app.sources.push(Source::Live(Box::new(l))),
+            Some(Err(e)) => app
+                .state
+                .notify(NoticeLevel::Error, format!("no live link: {e}")),
+            None => {}
+        }
         if let Some(p) = config.open
             && let Err(e) = app.open_path(&p)
         {
@@ -106,25 +143,34 @@ impl StationApp {
         match kind {
             FileKind::Session => {
                 let loaded = Session::load(path).map_err(|e| e.to_string())?;
-                self.source = Source::Idle;
+                // A live link keeps running: its robots come back as they talk.
+                self.sources.retain(|s| matches!(s, Source::Live(_)));
                 self.state.open_session(loaded, Some(path.to_path_buf()));
                 self.state.fit_to_map(None);
                 self.remember_recent(path);
             }
             FileKind::Log => {
-                self.source = Source::Replay(Box::new(ReplaySource::open(
-                    path.to_path_buf(),
-                    self.mapper_config,
-                )));
+                self.start_replay(ReplaySource::open(path.to_path_buf(), self.mapper_config))
             }
             FileKind::Mcap => {
-                return Err(format!(
-                    "{}: MCAP recordings are replayed once the robot link is part of this build",
-                    path.display()
+                self.start_replay(ReplaySource::open_recording(
+                    path.to_path_buf(),
+                    self.mapper_config,
                 ));
             }
         }
         Ok(())
+    }
+
+    /// Replaces any replay with `replay` (one at a time; a live link keeps running).
+    fn start_replay(&mut self, replay: ReplaySource) {
+        self.sources.retain(|s| !matches!(s, Source::Replay(_)));
+        self.sources.push(Source::Replay(Box::new(replay)));
+    }
+
+    /// The replay in progress, if any.
+    pub fn replay_mut(&mut self) -> Option<&mut crate::replay::Replay> {
+        self.sources.iter_mut().find_map(Source::replay_mut)
     }
 
     /// Saves the whole session (maps included) atomically to `path`.
@@ -201,7 +247,10 @@ impl StationApp {
 
     /// Pulls data, autosaves; called once per frame before drawing.
     pub fn tick(&mut self, wall_dt_s: f64) -> bool {
-        let busy = self.source.pump(&mut self.state, wall_dt_s, MAPPING_BUDGET);
+        let mut busy = false;
+        for source in &mut self.sources {
+            busy |= source.pump(&mut self.state, wall_dt_s, MAPPING_BUDGET);
+        }
         self.autosave_if_needed();
         busy
     }
@@ -388,7 +437,7 @@ impl StationApp {
         let busy = self.tick(dt);
 
         let mut actions: Vec<SessionAction> = self.shortcuts(&ctx).into_iter().collect();
-        let source_status = self.source.status();
+        let source_status: Vec<SourceStatus> = self.sources.iter().map(Source::status).collect();
 
         egui::Panel::top("menu").show(ui, |ui| {
             let recent = self.recent.files.clone();
@@ -426,13 +475,22 @@ impl StationApp {
                 egui::ScrollArea::vertical()
                     .id_salt("left-panel")
                     .show(ui, |ui| {
-                        match (&source_status, self.source.replay_mut()) {
+                        let loading = source_status.iter().find_map(|s| match s {
+                            SourceStatus::Loading { name, progress } => {
+                                Some((name.as_str(), *progress))
+                            }
+                            _ => None,
+                        });
+                        match (
+                            loading,
+                            self.sources.iter_mut().find_map(Source::replay_mut),
+                        ) {
                             (_, Some(replay)) => {
                                 crate::ui::replay::replay_ui(ui, replay);
                                 ui.separator();
                             }
-                            (SourceStatus::Loading { name, progress }, None) => {
-                                crate::ui::replay::loading_ui(ui, name, *progress);
+                            (Some((name, progress)), None) => {
+                                crate::ui::replay::loading_ui(ui, name, progress);
                                 ui.separator();
                             }
                             _ => {}

@@ -143,6 +143,8 @@ pub struct RobotView {
     pub layers: Vec<LiveLayer>,
     /// Index in `layers` of the one shown.
     pub shown_layer: usize,
+    /// True once the operator picked the layer (sources then stop choosing the current one).
+    pub layer_chosen: bool,
     /// The robot's path.
     pub path: Trajectory,
     /// Start (entry) pose; defaults to the first path pose.
@@ -162,6 +164,7 @@ impl RobotView {
             simulated: false,
             layers: Vec::new(),
             shown_layer: 0,
+            layer_chosen: false,
             path: Trajectory::new(),
             start: None,
             latest_scan: None,
@@ -434,6 +437,7 @@ impl AppState {
             && layer < r.layers.len()
         {
             r.shown_layer = layer;
+            r.layer_chosen = true;
         }
     }
 

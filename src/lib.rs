@@ -13,6 +13,7 @@ pub mod fsutil;
 pub mod geometry;
 pub mod grid;
 pub mod link;
+pub mod live;
 pub mod logs;
 pub mod mapper;
 pub mod odometry;

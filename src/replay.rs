@@ -34,6 +34,9 @@ pub enum ReplayError {
     /// Loading was cancelled.
     #[error("loading {0} was cancelled")]
     Cancelled(PathBuf),
+    /// An MCAP recording could not be read.
+    #[error(transparent)]
+    Recording(#[from] crate::record::ScansError),
 }
 
 /// A log in memory, ready to replay.
@@ -49,6 +52,9 @@ pub struct ReplayLog {
     pub times_s: Vec<f64>,
     /// Malformed lines skipped while reading.
     pub skipped_malformed: u64,
+    /// Something the operator should know about the file (other robots in a recording, decode
+    /// errors, truncation).
+    pub note: Option<String>,
 }
 
 /// Scan spacing assumed for logs without usable timestamps (DP-SLAM logs have none): 10 Hz.
@@ -83,7 +89,47 @@ impl ReplayLog {
             scans,
             times_s,
             skipped_malformed: 0,
+            note: None,
         }
+    }
+
+    /// Reads the scans of an MCAP link recording (the first robot with scans when there are
+    /// several; the others are named in [`ReplayLog::note`]).
+    pub fn read_recording(path: &Path) -> Result<Self, ReplayError> {
+        use crate::record::{ScansError, read_scans};
+        let (rec, others) = match read_scans(path, None) {
+            Err(ScansError::Ambiguous { robots, .. }) => {
+                let ids: Vec<&str> = robots.split(", ").collect();
+                let first = ids.first().copied().unwrap_or_default();
+                let others = ids.get(1..).unwrap_or_default().join(", ");
+                (read_scans(path, Some(first))?, Some(others))
+            }
+            r => (r?, None),
+        };
+        if rec.scans.is_empty() {
+            return Err(ReplayError::NoScans(path.to_path_buf()));
+        }
+        let file = path
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_else(|| path.display().to_string());
+        let mut notes = Vec::new();
+        if let Some(o) = others {
+            notes.push(format!("replaying robot {}; also recorded: {o}", rec.robot));
+        }
+        if rec.decode_errors > 0 {
+            notes.push(format!(
+                "{} scans did not decode (first: {})",
+                rec.decode_errors,
+                rec.first_error.as_deref().unwrap_or("?")
+            ));
+        }
+        if let Some(t) = &rec.truncated {
+            notes.push(format!("recording truncated: {t}"));
+        }
+        let mut log = Self::from_scans(format!("{file} ({})", rec.robot), path, rec.scans);
+        log.note = (!notes.is_empty()).then(|| notes.join("; "));
+        Ok(log)
     }
 
     /// Reads a Carmen or DP-SLAM log (plain or gzip), skipping malformed lines (counted).
@@ -345,8 +391,22 @@ pub struct ReplayLoader {
 }
 
 impl ReplayLoader {
-    /// Starts reading `path`.
+    /// Starts reading the log at `path`.
     pub fn start(path: PathBuf) -> Self {
+        Self::spawn(path, ReplayLog::read)
+    }
+
+    /// Starts reading the MCAP recording at `path`.
+    pub fn start_recording(path: PathBuf) -> Self {
+        Self::spawn(path, |p, _, _| ReplayLog::read_recording(p))
+    }
+
+    fn spawn(
+        path: PathBuf,
+        read: impl FnOnce(&Path, &AtomicU64, &AtomicBool) -> Result<ReplayLog, ReplayError>
+        + Send
+        + 'static,
+    ) -> Self {
         let bytes_read = Arc::new(AtomicU64::new(0));
         let cancel = Arc::new(AtomicBool::new(false));
         let total_bytes = std::fs::metadata(&path).ok().map(|m| m.len());
@@ -357,7 +417,7 @@ impl ReplayLoader {
             let spawned = std::thread::Builder::new()
                 .name("log-loader".into())
                 .spawn(move || {
-                    let _ = tx.send(ReplayLog::read(&path, &bytes_read, &cancel));
+                    let _ = tx.send(read(&path, &bytes_read, &cancel));
                 });
             if let Err(e) = spawned {
                 tracing::error!("cannot start the log loader thread: {e}");
@@ -541,5 +601,51 @@ mod tests {
             .wait()
             .unwrap_err();
         assert!(e.to_string().contains("missing.log"), "{e}");
+    }
+
+    #[test]
+    fn an_mcap_recording_replays_its_first_robot_and_names_the_others() {
+        use crate::link::protocol::{self, ScanMsg, Stream};
+        use crate::link::{RawKind, RawMessage};
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("run.mcap");
+        let mut rec = crate::record::McapRecorder::create(&p).unwrap();
+        let raw = |robot: &str, payload: Vec<u8>| RawMessage {
+            key: format!("rescue/{robot}/scan"),
+            robot: robot.into(),
+            stream: Stream::Scan,
+            kind: RawKind::Sample,
+            payload,
+            received: std::time::SystemTime::now(),
+        };
+        for (k, s) in scans(12).iter().enumerate() {
+            let msg = protocol::encode(&ScanMsg::from_scan(3, k as u64, s)).unwrap();
+            rec.write(&raw("alpha", msg.clone())).unwrap();
+            rec.write(&raw("bravo", msg)).unwrap();
+        }
+        rec.write(&raw("alpha", vec![1, 2, 3])).unwrap();
+        rec.finish().unwrap();
+        assert_eq!(
+            crate::source::detect_file_kind(&p).unwrap(),
+            crate::source::FileKind::Mcap
+        );
+
+        let log = ReplayLoader::start_recording(p).wait().unwrap();
+        assert_eq!(log.scans.len(), 12);
+        assert_eq!(log.name, "run.mcap (alpha)");
+        let note = log.note.clone().unwrap();
+        assert!(
+            note.contains("bravo") && note.contains("did not decode"),
+            "{note}"
+        );
+        // Replayed to the end it is the same map as the scans mapped directly.
+        let mut r = Replay::new(Arc::new(log), MapperConfig::default()).unwrap();
+        r.seek(r.duration_s());
+        r.advance(0.0, Duration::from_secs(5));
+        assert_eq!(r.grid().first_difference(&mapped_directly(12)), None);
+        let garbage = dir.path().join("bad.mcap");
+        std::fs::write(&garbage, b"\x89MCAP0\r\nnot really").unwrap();
+        let e = ReplayLoader::start_recording(garbage).wait().unwrap_err();
+        assert!(e.to_string().contains("bad.mcap"), "{e}");
     }
 }

@@ -33,6 +33,17 @@ pub enum SourceStatus {
         /// The file.
         name: String,
     },
+    /// The live robot link.
+    Live {
+        /// Where it connects / listens.
+        endpoint: String,
+        /// True when the robot is the station's built-in simulated one.
+        simulated: bool,
+        /// Robots present on the link.
+        present: usize,
+        /// Robots known.
+        known: usize,
+    },
 }
 
 /// What a file given to Open is.
@@ -94,6 +105,23 @@ impl ReplaySource {
         }
     }
 
+    /// Starts reading an MCAP link recording in the background; its scans are replayed through
+    /// the fallback mapper like a log.
+    pub fn open_recording(path: PathBuf, config: MapperConfig) -> Self {
+        let robot_id = format!(
+            "mcap:{}",
+            path.file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default()
+        );
+        Self {
+            robot_id,
+            state: ReplayState::Loading(ReplayLoader::start_recording(path)),
+            config,
+            synced_run: None,
+        }
+    }
+
     /// A replay of a log already in memory (tests, benchmarks).
     pub fn from_log(
         log: ReplayLog,
@@ -135,6 +163,9 @@ impl ReplaySource {
                 return true;
             };
             match result.and_then(|log| {
+                if let Some(note) = &log.note {
+                    state.notify(NoticeLevel::Warning, format!("{}: {note}", log.name));
+                }
                 if log.skipped_malformed > 0 {
                     state.notify(
                         NoticeLevel::Warning,
@@ -210,6 +241,8 @@ pub enum Source {
     Idle,
     /// A recorded log through the fallback mapper.
     Replay(Box<ReplaySource>),
+    /// The live robot link (and maybe the built-in simulated robot).
+    Live(Box<crate::live::LiveSource>),
 }
 
 impl Source {
@@ -219,6 +252,7 @@ impl Source {
         match self {
             Source::Idle => false,
             Source::Replay(r) => r.pump(state, wall_dt_s, budget),
+            Source::Live(l) => l.pump(state),
         }
     }
 
@@ -236,6 +270,15 @@ impl Source {
                 },
                 ReplayState::Failed => SourceStatus::Idle,
             },
+            Source::Live(l) => {
+                let (present, known) = l.presence();
+                SourceStatus::Live {
+                    endpoint: l.endpoint().to_string(),
+                    simulated: l.is_simulated(),
+                    present,
+                    known,
+                }
+            }
         }
     }
 
@@ -243,7 +286,7 @@ impl Source {
     pub fn replay_mut(&mut self) -> Option<&mut Replay> {
         match self {
             Source::Replay(r) => r.replay_mut(),
-            Source::Idle => None,
+            Source::Idle | Source::Live(_) => None,
         }
     }
 }

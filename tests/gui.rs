@@ -421,3 +421,37 @@ fn map_view_snapshot_seed_colours() {
 fn map_view_snapshot_robocup_colours() {
     map_snapshot("map_view_robocup", ColorScheme::Robocup);
 }
+
+#[test]
+fn the_default_start_shows_the_simulated_robot_and_takes_victims() {
+    // What `rescue-station` with no arguments does: the built-in simulated robot, reached through
+    // the real Zenoh link on loopback.
+    let app = StationApp::new(AppConfig {
+        live: rescue_station::app::LiveChoice::Simulated,
+        ..AppConfig::default()
+    });
+    let mut h = harness(app);
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
+    // The live link keeps the window repainting, so step rather than run to a standstill.
+    while !h
+        .state()
+        .state
+        .robot()
+        .is_some_and(|r| r.shown().is_some_and(|l| l.grid.tile_count() > 0))
+    {
+        assert!(std::time::Instant::now() < deadline, "no map within 30 s");
+        h.step();
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    h.run_steps(2);
+    // SIMULATED is on the toolbar and on the robot's row.
+    assert!(h.query_all_by_label("SIMULATED").count() >= 2);
+    h.get_by_label("LIVE");
+    h.get_by_label("Victim (V)").click();
+    h.run_steps(2);
+    h.get_by_label("Map").click();
+    h.run_steps(2);
+    let markers = h.state().state.annotations().markers().to_vec();
+    assert_eq!(markers.len(), 1);
+    assert_eq!(markers[0].robot_id.as_deref(), Some("sim"));
+}

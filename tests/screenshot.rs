@@ -1,5 +1,6 @@
-//! Runs the real station window under Xvfb (scripts/screenshot.sh) and checks the screenshot
-//! shows a map. Skips with a message when Xvfb or ImageMagick is not installed (CI installs them).
+//! Runs the real station window under Xvfb (scripts/screenshot.sh), as a newcomer starts it (no
+//! arguments: the built-in simulated robot), and checks the screenshot shows a map being built.
+//! Skips with a message when Xvfb or ImageMagick is not installed (CI installs them).
 
 use std::path::Path;
 use std::process::Command;
@@ -37,14 +38,6 @@ fn the_real_window_shows_a_map_under_xvfb() {
         );
         return;
     }
-    let log = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../shared/data/mit-csail/mit-csail.clf"
-    );
-    if !Path::new(log).exists() {
-        eprintln!("skipping: {log} is absent");
-        return;
-    }
     let dir = tempfile::tempdir().unwrap();
     let shot = dir.path().join("station.png");
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/scripts/screenshot.sh");
@@ -52,10 +45,8 @@ fn the_real_window_shows_a_map_under_xvfb() {
         .arg(script)
         .arg(env!("CARGO_BIN_EXE_rescue-station"))
         .arg(&shot)
-        .arg("10")
-        .arg("--")
-        .arg("--open")
-        .arg(log)
+        // No arguments: the built-in simulated robot through the real link on loopback.
+        .arg("12")
         .output()
         .unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);

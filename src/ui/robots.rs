@@ -74,7 +74,11 @@ pub fn robots_ui(ui: &mut Ui, state: &mut AppState) {
                         for s in &r.health.streams {
                             ui.label(&s.name);
                             let age = s.last_message_age_s;
-                            let stale = age.is_none_or(|a| a > 2.0);
+                            // Streams the robot sends continuously go amber when they stop; info,
+                            // snapshots and path are replies to queries and arrive once.
+                            let periodic =
+                                matches!(s.name.as_str(), "scan" | "odom" | "pose" | "map/delta");
+                            let stale = periodic && age.is_none_or(|a| a > 2.0);
                             let text = age
                                 .map(super::format_duration)
                                 .unwrap_or_else(|| "never".into());

@@ -17,7 +17,7 @@ pub struct ToolbarActions {
 }
 
 /// Tools, undo/redo, view toggles and the source badge.
-pub fn toolbar_ui(ui: &mut Ui, state: &mut AppState, source: &SourceStatus) -> ToolbarActions {
+pub fn toolbar_ui(ui: &mut Ui, state: &mut AppState, sources: &[SourceStatus]) -> ToolbarActions {
     let mut actions = ToolbarActions::default();
     ui.horizontal(|ui| {
         for tool in [Tool::Select, Tool::Victim, Tool::Feature] {
@@ -59,15 +59,24 @@ pub fn toolbar_ui(ui: &mut Ui, state: &mut AppState, source: &SourceStatus) -> T
         ui.toggle_value(&mut state.show_rays, "Scan rays")
             .on_hover_text("R");
         ui.with_layout(egui::Layout::right_to_left(egui::Align::Center), |ui| {
-            match source {
-                SourceStatus::Idle => {
-                    if state.session_path.is_some() {
-                        super::tag(ui, "SESSION", Color32::from_rgb(70, 70, 90));
+            for source in sources {
+                match source {
+                    SourceStatus::Idle => {}
+                    SourceStatus::Loading { .. } | SourceStatus::Replay { .. } => {
+                        super::tag(ui, "REPLAY", Color32::from_rgb(60, 90, 150));
+                    }
+                    SourceStatus::Live { present, .. } => {
+                        let fill = if *present > 0 {
+                            Color32::from_rgb(30, 130, 60)
+                        } else {
+                            Color32::from_rgb(170, 40, 40)
+                        };
+                        super::tag(ui, "LIVE", fill);
                     }
                 }
-                SourceStatus::Loading { .. } | SourceStatus::Replay { .. } => {
-                    super::tag(ui, "REPLAY", Color32::from_rgb(60, 90, 150));
-                }
+            }
+            if sources.iter().all(|s| *s == SourceStatus::Idle) && state.session_path.is_some() {
+                super::tag(ui, "SESSION", Color32::from_rgb(70, 70, 90));
             }
             if state.robots.iter().any(|r| r.simulated) {
                 super::simulated_badge(ui);
@@ -81,20 +90,42 @@ pub fn toolbar_ui(ui: &mut Ui, state: &mut AppState, source: &SourceStatus) -> T
 pub fn status_ui(
     ui: &mut Ui,
     state: &mut AppState,
-    source: &SourceStatus,
+    sources: &[SourceStatus],
     autosave: Option<&AutosaveStatus>,
     frame_ms: f64,
 ) {
     ui.horizontal(|ui| {
-        let link = match source {
-            SourceStatus::Idle => "no live source".to_string(),
-            SourceStatus::Loading { name, progress } => match progress {
-                Some(p) => format!("reading {name} ({:.0} %)", p * 100.0),
-                None => format!("reading {name}"),
-            },
-            SourceStatus::Replay { name } => format!("replaying {name}"),
-        };
-        ui.label(link);
+        if sources.iter().all(|s| *s == SourceStatus::Idle) {
+            ui.label("no live source");
+        }
+        for source in sources {
+            let text = match source {
+                SourceStatus::Idle => continue,
+                SourceStatus::Loading { name, progress } => match progress {
+                    Some(p) => format!("reading {name} ({:.0} %)", p * 100.0),
+                    None => format!("reading {name}"),
+                },
+                SourceStatus::Replay { name } => format!("replaying {name}"),
+                SourceStatus::Live {
+                    endpoint,
+                    simulated,
+                    present,
+                    known,
+                } => {
+                    let who = if *simulated {
+                        "simulated robot"
+                    } else {
+                        "robots"
+                    };
+                    format!("link {endpoint}: {present}/{known} {who} present")
+                }
+            };
+            let color = match source {
+                SourceStatus::Live { present: 0, .. } => Color32::from_rgb(255, 120, 90),
+                _ => Color32::from_gray(220),
+            };
+            ui.label(RichText::new(text).color(color));
+        }
         ui.separator();
         let file = state
             .session_path

@@ -1,0 +1,340 @@
+//! The live source: the station end of the Zenoh robot link, optionally with the built-in simulated
+//! robot running in-process and reached through the real link on loopback.
+//!
+//! The link's worker thread keeps a [`StationState`] behind a mutex; each frame [`LiveSource::pump`]
+//! locks it briefly and copies into [`AppState::robots`] only what changed: tiles newer than our
+//! copy of each layer, new path poses, the latest scan, and (twice a second) the health numbers.
+
+use std::collections::HashMap;
+use std::time::{Duration, Instant};
+
+use crate::app_state::{AppState, NoticeLevel, RobotHealth, RobotView, StreamHealth};
+use crate::link::station::ResyncReason;
+use crate::link::zenoh_cfg::Endpoints;
+use crate::link::{
+    EventKind, LayerId, LayerKind, LinkConfig, LinkError, RobotState, StationConfig, StationEvent,
+    StationLink,
+};
+use crate::session::LayerSource;
+use crate::sim::{SimConfig, SimError, SimHandle};
+
+/// Why the live source could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum LiveError {
+    /// The station link failed.
+    #[error("robot link: {0}")]
+    Link(#[from] LinkError),
+    /// The simulated robot failed.
+    #[error("simulated robot: {0}")]
+    Sim(#[from] SimError),
+    /// No free loopback port for the simulated robot.
+    #[error("no free loopback port for the simulated robot: {0}")]
+    Port(std::io::Error),
+}
+
+/// How often link health (ages, rates) is copied: the numbers move continuously, the operator
+/// reads them at human speed.
+const HEALTH_PERIOD: Duration = Duration::from_millis(500);
+
+/// The live link, and the simulated robot when the station runs one.
+pub struct LiveSource {
+    link: StationLink,
+    sim: Option<SimHandle>,
+    endpoint: String,
+    events: std::sync::mpsc::Receiver<StationEvent>,
+    layers: HashMap<(String, LayerId), usize>,
+    revision: Option<u64>,
+    health_at: Option<Instant>,
+    scan_seen: HashMap<String, (u64, u64)>,
+}
+
+/// A free TCP port on 127.0.0.1 (the OS picks one; it is released at once for Zenoh to take).
+fn free_loopback_port() -> std::io::Result<u16> {
+    let l = std::net::TcpListener::bind(("127.0.0.1", 0))?;
+    Ok(l.local_addr()?.port())
+}
+
+impl LiveSource {
+    /// Connects to (or listens for) real robots.
+    pub fn connect(endpoints: Endpoints, station: StationConfig) -> Result<Self, LiveError> {
+        let endpoint = describe(&endpoints);
+        let link = StationLink::start(LinkConfig {
+            endpoints,
+            robot: None,
+            station,
+        })?;
+        Ok(Self::with(link, None, endpoint))
+    }
+
+    /// Starts the built-in simulated robot listening on a free loopback port and connects the
+    /// station to it through the real link.
+    pub fn simulated(sim: SimConfig, station: StationConfig) -> Result<Self, LiveError> {
+        let port = free_loopback_port().map_err(LiveError::Port)?;
+        let endpoint = format!("tcp/127.0.0.1:{port}");
+        let sim = crate::sim::spawn(SimConfig {
+            endpoints: Endpoints::listen(endpoint.clone()),
+            ..sim
+        })?;
+        let link = StationLink::start(LinkConfig {
+            endpoints: Endpoints::connect(endpoint.clone()),
+            robot: None,
+            station,
+        })?;
+        Ok(Self::with(link, Some(sim), endpoint))
+    }
+
+    fn with(link: StationLink, sim: Option<SimHandle>, endpoint: String) -> Self {
+        let events = link.subscribe();
+        Self {
+            link,
+            sim,
+            endpoint,
+            events,
+            layers: HashMap::new(),
+            revision: None,
+            health_at: None,
+            scan_seen: HashMap::new(),
+        }
+    }
+
+    /// Where the link connects or listens, for the status bar.
+    pub fn endpoint(&self) -> &str {
+        &self.endpoint
+    }
+
+    /// True when the station runs its own simulated robot.
+    pub fn is_simulated(&self) -> bool {
+        self.sim.is_some()
+    }
+
+    /// Robots present on the link / known.
+    pub fn presence(&self) -> (usize, usize) {
+        let st = self.link.lock_state();
+        let present = st.robots().values().filter(|r| r.health.present).count();
+        (present, st.robots().len())
+    }
+
+    /// Copies what changed into `state`. Returns true (the link always may bring more).
+    pub fn pump(&mut self, state: &mut AppState) -> bool {
+        for e in self.events.try_iter() {
+            if let Some((level, text)) = describe_event(&e) {
+                state.notify(level, text);
+            }
+        }
+        let now = Instant::now();
+        let health_due = self.health_at.is_none_or(|t| now - t >= HEALTH_PERIOD);
+        let st = self.link.lock_state();
+        if !health_due && self.revision == Some(st.revision()) {
+            return true;
+        }
+        self.revision = Some(st.revision());
+        if health_due {
+            self.health_at = Some(now);
+        }
+        let first_robot = state.robots.is_empty();
+        for (id, robot) in st.robots() {
+            let view = state.robot_entry(id, robot.name());
+            sync_robot(view, robot, &mut self.layers, &mut self.scan_seen);
+            if health_due {
+                view.health = health(robot, now);
+            }
+        }
+        drop(st);
+        if first_robot && !state.robots.is_empty() {
+            state.select_robot(0);
+            state.follow = true;
+        }
+        true
+    }
+}
+
+fn describe(e: &Endpoints) -> String {
+    let mut parts: Vec<String> = e.connect.iter().map(|c| format!("→ {c}")).collect();
+    parts.extend(e.listen.iter().map(|l| format!("listening {l}")));
+    if let Some(f) = &e.config_file {
+        parts.push(format!("config {}", f.display()));
+    }
+    if parts.is_empty() {
+        "zenoh defaults".into()
+    } else {
+        parts.join(", ")
+    }
+}
+
+fn describe_event(e: &StationEvent) -> Option<(NoticeLevel, String)> {
+    let r = &e.robot;
+    Some(match &e.kind {
+        EventKind::Presence { present: true } => {
+            (NoticeLevel::Info, format!("robot {r} is on the link"))
+        }
+        EventKind::Presence { present: false } => (
+            NoticeLevel::Warning,
+            format!("robot {r} LOST: its liveliness token is gone"),
+        ),
+        // A join resync is routine; the others mean the robot's map and ours went out of step.
+        EventKind::ResyncStarted(reason) if *reason != ResyncReason::Join => (
+            NoticeLevel::Info,
+            format!("robot {r}: map resync ({reason:?})"),
+        ),
+        _ => return None,
+    })
+}
+
+fn sync_robot(
+    view: &mut RobotView,
+    robot: &RobotState,
+    index: &mut HashMap<(String, LayerId), usize>,
+    scan_seen: &mut HashMap<String, (u64, u64)>,
+) {
+    view.name = robot.name().to_string();
+    if let Some(info) = robot.info() {
+        view.simulated = info.simulated;
+    }
+    for layer in robot.layers() {
+        let key = (robot.id().to_string(), layer.id());
+        let k = match index.get(&key) {
+            Some(&k) if k < view.layers.len() => k,
+            _ => {
+                let source = match layer.kind() {
+                    LayerKind::Onboard => LayerSource::Onboard {
+                        epoch: layer.epoch(),
+                    },
+                    LayerKind::Fallback => LayerSource::Fallback,
+                };
+                let Ok(grid) = crate::grid::BeliefGrid::new(layer.grid().resolution()) else {
+                    continue;
+                };
+                view.layers.push(crate::app_state::LiveLayer::new(
+                    layer.name(),
+                    source,
+                    layer.max_belief(),
+                    grid,
+                ));
+                let k = view.layers.len() - 1;
+                index.insert(key, k);
+                k
+            }
+        };
+        if let Some(l) = view.layers.get_mut(k) {
+            l.sync_from(layer.grid());
+        }
+    }
+    // Until the operator picks a map, show the robot's current one: its own grid, else the
+    // station's fallback mapper.
+    if !view.layer_chosen {
+        let current = robot
+            .current_layer(LayerKind::Onboard)
+            .or_else(|| robot.current_layer(LayerKind::Fallback));
+        if let Some(k) = current.and_then(|l| index.get(&(robot.id().to_string(), l.id()))) {
+            view.shown_layer = *k;
+        }
+    }
+    if let Some(path) = robot.current_path() {
+        let poses = path.poses();
+        let same_run = view.path.poses().first().map(|p| p.pose) == poses.first().map(|p| p.pose);
+        if !same_run || view.path.len() > poses.len() {
+            view.path = path.clone();
+        } else {
+            for p in poses.iter().skip(view.path.len()) {
+                view.path.push(p.timestamp, p.pose);
+            }
+        }
+        if view.start.is_none() {
+            view.start = path.start();
+        }
+    }
+    if let Some(s) = robot.last_scan() {
+        let seen = scan_seen.get(robot.id()).copied();
+        if seen != Some((s.epoch, s.seq)) {
+            scan_seen.insert(robot.id().to_string(), (s.epoch, s.seq));
+            view.latest_scan = Some(s.to_scan());
+        }
+    }
+}
+
+fn health(robot: &RobotState, now: Instant) -> RobotHealth {
+    let h = robot.health.summary(now);
+    RobotHealth {
+        present: Some(h.present),
+        streams: h
+            .streams
+            .iter()
+            .filter(|(name, _)| name.as_str() != "alive")
+            .map(|(name, s)| StreamHealth {
+                name: name.clone(),
+                last_message_age_s: s.age_s,
+                rate_hz: s.rate_hz,
+            })
+            .collect(),
+        resyncs: h.resyncs,
+        decode_errors: h.decode_errors,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_simulated_robot_reaches_the_station_through_the_link() {
+        let sim = SimConfig {
+            time_scale: 4.0,
+            ..SimConfig::default()
+        };
+        let mut live = LiveSource::simulated(sim, StationConfig::default()).unwrap();
+        assert!(live.is_simulated() && live.endpoint().starts_with("tcp/127.0.0.1:"));
+        let mut state = AppState::new();
+        let deadline = Instant::now() + Duration::from_secs(30);
+        loop {
+            live.pump(&mut state);
+            let ready = state.robot().is_some_and(|r| {
+                r.shown().is_some_and(|l| l.grid.tile_count() > 0)
+                    && r.path.len() > 3
+                    && r.latest_scan.is_some()
+                    && r.health.present == Some(true)
+                    && r.health
+                        .streams
+                        .iter()
+                        .any(|s| s.name == "scan" && s.rate_hz > 0.0)
+            });
+            if ready {
+                break;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "no map from the simulated robot within 30 s"
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        // Stop the robot, let the last messages land, then our copy must equal the link's, cell
+        // for cell.
+        drop(live.sim.take());
+        std::thread::sleep(Duration::from_millis(500));
+        live.health_at = None;
+        live.pump(&mut state);
+        let r = state.robot().unwrap();
+        assert_eq!(r.id, "sim");
+        assert!(r.simulated);
+        assert_eq!(
+            r.health.present,
+            Some(false),
+            "a stopped robot is shown as lost"
+        );
+        assert!(
+            state.notices.iter().any(|n| n.text.contains("LOST")),
+            "{:?}",
+            state.notices
+        );
+        assert!(state.follow, "a new live robot is followed");
+        let st = live.link.lock_state();
+        let robot = st.robot("sim").unwrap();
+        let onboard = robot.current_layer(LayerKind::Onboard).unwrap();
+        let shown = r.shown().unwrap();
+        assert!(
+            matches!(shown.source, LayerSource::Onboard { .. }),
+            "the robot's own map is shown"
+        );
+        assert_eq!(shown.grid.first_difference(onboard.grid()), None);
+        assert_eq!(r.path.len(), robot.current_path().unwrap().len());
+    }
+}
