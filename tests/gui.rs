@@ -455,3 +455,162 @@ fn the_default_start_shows_the_simulated_robot_and_takes_victims() {
     assert_eq!(markers.len(), 1);
     assert_eq!(markers[0].robot_id.as_deref(), Some("sim"));
 }
+
+fn screen_of(h: &Harness<'_, StationApp>, p: [f64; 2]) -> egui::Pos2 {
+    let s = &h.state().state;
+    let q = s.view.screen_from_map(&s.last_viewport.unwrap(), p);
+    egui::Pos2::new(q[0] as f32, q[1] as f32)
+}
+
+fn drag(h: &mut Harness<'_, StationApp>, from: egui::Pos2, to: egui::Pos2) {
+    h.hover_at(from);
+    h.run();
+    h.drag_at(from);
+    h.run();
+    for k in 1..=4 {
+        h.hover_at(from + (to - from) * (k as f32 / 4.0));
+        h.run();
+    }
+    h.drop_at(to);
+    h.run();
+}
+
+#[test]
+fn drag_moves_a_marker_as_one_undo_step_and_drag_elsewhere_pans() {
+    let mut h = harness(app(None));
+    drop_victim(&mut h);
+    let id = h.state().state.selection.unwrap();
+    let m0 = h.state().state.annotations().get(id).unwrap().clone();
+    h.key_press(Key::Escape); // select tool
+    h.run();
+    let from = screen_of(&h, [m0.x, m0.y]);
+    let to = from + egui::vec2(80.0, 40.0);
+    let view_before = h.state().state.view;
+    drag(&mut h, from, to);
+    let vp = h.state().state.last_viewport.unwrap();
+    let target = h
+        .state()
+        .state
+        .view
+        .map_from_screen(&vp, [f64::from(to.x), f64::from(to.y)]);
+    let m1 = h.state().state.annotations().get(id).unwrap().clone();
+    assert!(
+        (m1.x - target[0]).abs() < 0.05 && (m1.y - target[1]).abs() < 0.05,
+        "{m1:?} vs {target:?}"
+    );
+    assert_eq!(
+        h.state().state.view,
+        view_before,
+        "dragging a marker does not pan"
+    );
+    h.key_press_modifiers(Modifiers::COMMAND, Key::Z);
+    h.run();
+    let back = h.state().state.annotations().get(id).unwrap().clone();
+    assert_eq!((back.x, back.y), (m0.x, m0.y), "one undo puts it back");
+
+    // Dragging empty map pans: the map point under the pointer follows it.
+    let empty = screen_of(&h, [m0.x, m0.y]) + egui::vec2(-150.0, 90.0);
+    let before = h
+        .state()
+        .state
+        .view
+        .map_from_screen(&vp, [f64::from(empty.x), f64::from(empty.y)]);
+    let end = empty + egui::vec2(60.0, -30.0);
+    drag(&mut h, empty, end);
+    let after = h
+        .state()
+        .state
+        .view
+        .map_from_screen(&vp, [f64::from(end.x), f64::from(end.y)]);
+    assert!((after[0] - before[0]).abs() < 0.05 && (after[1] - before[1]).abs() < 0.05);
+    let still = h.state().state.annotations().get(id).unwrap().clone();
+    assert_eq!((still.x, still.y), (m0.x, m0.y), "panning moves no marker");
+}
+
+#[test]
+fn the_wheel_zooms_around_the_cursor() {
+    let mut h = harness(app(None));
+    let vp = h.state().state.last_viewport.unwrap();
+    let at = egui::Pos2::new(vp.min[0] as f32 + 120.0, vp.min[1] as f32 + 100.0);
+    let before_map = h
+        .state()
+        .state
+        .view
+        .map_from_screen(&vp, [f64::from(at.x), f64::from(at.y)]);
+    let before_zoom = h.state().state.view.points_per_metre;
+    h.hover_at(at);
+    h.run();
+    h.event(egui::Event::MouseWheel {
+        unit: egui::MouseWheelUnit::Line,
+        delta: egui::vec2(0.0, 3.0),
+        phase: egui::TouchPhase::Move,
+        source: egui::MouseWheelSource::Wheel,
+        modifiers: Modifiers::NONE,
+    });
+    h.run();
+    let v = h.state().state.view;
+    assert!(
+        v.points_per_metre > before_zoom * 1.05,
+        "{} → {}",
+        before_zoom,
+        v.points_per_metre
+    );
+    let after_map = v.map_from_screen(&vp, [f64::from(at.x), f64::from(at.y)]);
+    assert!(
+        (after_map[0] - before_map[0]).abs() < 0.02 && (after_map[1] - before_map[1]).abs() < 0.02
+    );
+}
+
+#[test]
+fn closing_with_unsaved_markers_asks_first() {
+    let mut h = harness(app(None));
+    drop_victim(&mut h);
+    h.input_mut()
+        .viewports
+        .entry(egui::ViewportId::ROOT)
+        .or_default()
+        .events
+        .push(egui::ViewportEvent::Close);
+    h.run();
+    h.get_by_label("Save the session before quitting?");
+    h.get_by_label("Cancel").click();
+    h.run();
+    assert!(
+        h.query_by_label("Save the session before quitting?")
+            .is_none()
+    );
+    assert_eq!(victims(&h).len(), 1);
+}
+
+#[test]
+fn victims_can_be_dropped_during_a_log_replay() {
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("run.log");
+    let mut text = String::new();
+    for k in 0..40 {
+        let x = 0.1 * f64::from(k);
+        text += &format!("FLASER 5 1.0 1.5 2.0 1.5 1.0 {x} 0.0 0.0 {x} 0.0 0.0 {k}.0 host {k}.0\n");
+    }
+    std::fs::write(&log, text).unwrap();
+    let mut a = StationApp::new(AppConfig::default());
+    a.open_path(&log).unwrap();
+    let mut h = harness(a);
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+    while h.state().state.robot().is_none() {
+        assert!(std::time::Instant::now() < deadline, "the log did not load");
+        h.step();
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    h.run_steps(2);
+    h.get_by_label("Pause").click();
+    h.run_steps(2);
+    assert!(!h.state_mut().replay_mut().unwrap().is_playing());
+    h.get_by_label("Play");
+    h.get_by_label("Victim (V)").click();
+    h.run_steps(2);
+    h.get_by_label("Map").click();
+    h.run_steps(2);
+    let m = h.state().state.annotations().markers()[0].clone();
+    assert_eq!(m.robot_id.as_deref(), Some("log:run.log"));
+    assert!(h.query_all_by_label("REPLAY").count() >= 1);
+}
