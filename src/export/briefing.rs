@@ -1,0 +1,443 @@
+//! The export model: one plain description of what every export draws (PDF briefing, annotated PNG,
+//! RoboCup GeoTIFF, victims CSV, nav2 map), built from a [`Session`] or from a headless mapping run, so
+//! the outputs can never disagree with each other.
+//!
+//! Positions are kept in the map frame; [`ExportModel::from_reference`] gives the "metres from the
+//! entry point" the rescue team reads: the offset along the map axes (x right, y up on the printed
+//! map) from the reference point, which is the first robot's start pose when known.
+
+use chrono::{DateTime, Utc};
+
+use crate::annotations::{FeatureKind, MarkerKind};
+use crate::geometry::Pose2;
+use crate::grid::{BeliefGrid, CellIndex, TILE_SHIFT, TILE_SIZE};
+use crate::session::{MapLayer, Mission, Session};
+use crate::trajectory::Trajectory;
+
+use super::ExportError;
+
+/// Belief bound used when no layer says otherwise (the mapper's default).
+pub const DEFAULT_MAX_BELIEF: i16 = 250;
+/// Resolution of an export with no map layer at all.
+pub const DEFAULT_RESOLUTION: f64 = 0.25;
+
+/// One robot as the exports show it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RobotTrack {
+    /// Link id.
+    pub id: String,
+    /// Display name (falls back to the id).
+    pub name: String,
+    /// Path in the map frame, oldest first.
+    pub path: Vec<Pose2>,
+    /// Start (entry) pose, if known.
+    pub start: Option<Pose2>,
+}
+
+/// A victim marker as exported.
+#[derive(Clone, Debug, PartialEq)]
+pub struct VictimEntry {
+    /// Victim number (as on the map).
+    pub number: u32,
+    /// Map-frame x (m).
+    pub x: f64,
+    /// Map-frame y (m).
+    pub y: f64,
+    /// When the operator marked it.
+    pub found: DateTime<Utc>,
+    /// The operator's note, may be multi-line.
+    pub note: String,
+    /// Robot the operator was watching.
+    pub robot_id: Option<String>,
+}
+
+/// A feature marker as exported, with the label printed next to it on the map (`F1`, `F2`, ...).
+#[derive(Clone, Debug, PartialEq)]
+pub struct FeatureEntry {
+    /// Map label, `F` + position in creation order.
+    pub label: String,
+    /// What it marks.
+    pub kind: FeatureKind,
+    /// Map-frame x (m).
+    pub x: f64,
+    /// Map-frame y (m).
+    pub y: f64,
+    /// When the operator marked it.
+    pub found: DateTime<Utc>,
+    /// The operator's note.
+    pub note: String,
+    /// Robot the operator was watching.
+    pub robot_id: Option<String>,
+}
+
+/// What positions are measured from.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Reference {
+    /// The first robot's start pose: the entry point the rescue team walks in from.
+    Entry(Pose2),
+    /// No start pose is known: the map frame's origin.
+    MapOrigin,
+}
+
+impl Reference {
+    /// The reference point in the map frame.
+    pub fn point_in_map(self) -> (f64, f64) {
+        match self {
+            Reference::Entry(p) => (p.x, p.y),
+            Reference::MapOrigin => (0.0, 0.0),
+        }
+    }
+
+    /// "entry point E" or "map origin", for captions.
+    pub fn describe(self) -> &'static str {
+        match self {
+            Reference::Entry(_) => "entry point E",
+            Reference::MapOrigin => "map origin (entry unknown)",
+        }
+    }
+}
+
+/// Which layer of each robot an export draws.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub enum LayerChoice {
+    /// Every robot's newest layer (what the station shows by default).
+    #[default]
+    Newest,
+    /// Exactly these `(robot id, layer index)` pairs, as the map view shows them; robots not listed
+    /// contribute no map (their paths and markers are still drawn).
+    Shown(Vec<(String, usize)>),
+}
+
+/// Everything an export draws. Build it with [`ExportModel::from_session`] or
+/// [`ExportModel::from_map_run`], or fill it in directly.
+#[derive(Clone, Debug)]
+pub struct ExportModel {
+    /// Mission metadata for title blocks and RoboCup file names.
+    pub mission: Mission,
+    /// The map: prior layers with the live map(s) over them.
+    pub grid: BeliefGrid,
+    /// Belief bound of `grid` (full intensity).
+    pub max_belief: i16,
+    /// Names of the layers composited into `grid`, bottom first.
+    pub layer_names: Vec<String>,
+    /// Robots, their paths and start poses.
+    pub robots: Vec<RobotTrack>,
+    /// Victims, by number.
+    pub victims: Vec<VictimEntry>,
+    /// Features, in creation order.
+    pub features: Vec<FeatureEntry>,
+    /// Direction of north in the map frame (radians, CCW from +x), when a compass reference is known.
+    pub north_in_map: Option<f64>,
+    /// When the export was made (title blocks, CSV header); passed in so outputs are reproducible.
+    pub exported: DateTime<Utc>,
+}
+
+impl ExportModel {
+    /// The model of a session: the chosen layers composited over the session's base (prior) layers,
+    /// every robot's path, and all markers.
+    pub fn from_session(
+        session: &Session,
+        choice: &LayerChoice,
+        exported: DateTime<Utc>,
+    ) -> Result<Self, ExportError> {
+        let mut layers: Vec<(String, &MapLayer)> = session
+            .base_layers
+            .iter()
+            .map(|l| (format!("{} (prior)", l.name), l))
+            .collect();
+        for robot in &session.robots {
+            let chosen: Vec<&MapLayer> = match choice {
+                LayerChoice::Newest => robot.layers.last().into_iter().collect(),
+                LayerChoice::Shown(list) => list
+                    .iter()
+                    .filter(|(id, _)| *id == robot.id)
+                    .filter_map(|(_, k)| robot.layers.get(*k))
+                    .collect(),
+            };
+            for l in chosen {
+                layers.push((format!("{} ({})", l.name, robot.id), l));
+            }
+        }
+        let top = layers.iter().rev().map(|(_, l)| l).next();
+        let resolution = top.map_or(DEFAULT_RESOLUTION, |l| l.grid.resolution);
+        let max_belief = top.map_or(DEFAULT_MAX_BELIEF, |l| l.max_belief.max(1));
+        let mut grid = BeliefGrid::new(resolution).map_err(|e| ExportError::Layer {
+            layer: "composite".into(),
+            what: e.to_string(),
+        })?;
+        let mut layer_names = Vec::new();
+        for (name, layer) in layers {
+            let src = layer.grid.decode().map_err(|e| ExportError::Layer {
+                layer: name.clone(),
+                what: e.to_string(),
+            })?;
+            composite_over(&mut grid, max_belief, &src, layer.max_belief.max(1));
+            layer_names.push(name);
+        }
+        let robots = session
+            .robots
+            .iter()
+            .map(|r| RobotTrack {
+                id: r.id.clone(),
+                name: if r.name.trim().is_empty() {
+                    r.id.clone()
+                } else {
+                    r.name.clone()
+                },
+                path: r.path.poses().iter().map(|p| p.pose).collect(),
+                start: r.start.or_else(|| r.path.start()),
+            })
+            .collect();
+        let victims = session
+            .annotations
+            .victims()
+            .into_iter()
+            .filter_map(|m| match m.kind {
+                MarkerKind::Victim { number } => Some(VictimEntry {
+                    number,
+                    x: m.x,
+                    y: m.y,
+                    found: m.created,
+                    note: m.note.clone(),
+                    robot_id: m.robot_id.clone(),
+                }),
+                MarkerKind::Feature { .. } => None,
+            })
+            .collect();
+        let features = session
+            .annotations
+            .features()
+            .into_iter()
+            .enumerate()
+            .filter_map(|(k, m)| match &m.kind {
+                MarkerKind::Feature { feature } => Some(FeatureEntry {
+                    label: format!("F{}", k + 1),
+                    kind: feature.clone(),
+                    x: m.x,
+                    y: m.y,
+                    found: m.created,
+                    note: m.note.clone(),
+                    robot_id: m.robot_id.clone(),
+                }),
+                MarkerKind::Victim { .. } => None,
+            })
+            .collect();
+        Ok(Self {
+            mission: session.mission.clone(),
+            grid,
+            max_belief,
+            layer_names,
+            robots,
+            victims,
+            features,
+            north_in_map: None,
+            exported,
+        })
+    }
+
+    /// The model of a headless mapping run (`rescue-station map LOG`): one robot, its path, no
+    /// markers. `name` names the robot and the layer (e.g. the log file name).
+    pub fn from_map_run(
+        grid: BeliefGrid,
+        max_belief: i16,
+        path: &Trajectory,
+        name: &str,
+        exported: DateTime<Utc>,
+    ) -> Self {
+        let mission = Mission {
+            name: format!("Map of {name}"),
+            started: None,
+            ..Mission::default()
+        };
+        Self {
+            mission,
+            grid,
+            max_belief: max_belief.max(1),
+            layer_names: vec![format!("fallback mapper ({name})")],
+            robots: vec![RobotTrack {
+                id: name.to_string(),
+                name: name.to_string(),
+                path: path.poses().iter().map(|p| p.pose).collect(),
+                start: path.start(),
+            }],
+            victims: Vec::new(),
+            features: Vec::new(),
+            north_in_map: None,
+            exported,
+        }
+    }
+
+    /// What positions are measured from: the first robot (in session order) with a known start.
+    pub fn reference(&self) -> Reference {
+        self.robots
+            .iter()
+            .find_map(|r| r.start)
+            .map_or(Reference::MapOrigin, Reference::Entry)
+    }
+
+    /// Offset `(Δx, Δy)` in metres of a map point from the reference point, along the map axes.
+    pub fn from_reference(&self, x_in_map: f64, y_in_map: f64) -> (f64, f64) {
+        let (rx, ry) = self.reference().point_in_map();
+        (x_in_map - rx, y_in_map - ry)
+    }
+
+    /// The mission name, or a placeholder that says it is missing.
+    pub fn title(&self) -> String {
+        let t = self.mission.name.trim();
+        if t.is_empty() {
+            "Unnamed mission".into()
+        } else {
+            t.to_string()
+        }
+    }
+
+    /// Every point an export must show: path poses, starts and markers (map frame).
+    pub fn points_of_interest(&self) -> Vec<(f64, f64)> {
+        let mut pts = Vec::new();
+        for r in &self.robots {
+            pts.extend(r.path.iter().map(|p| (p.x, p.y)));
+            pts.extend(r.start.iter().map(|p| (p.x, p.y)));
+        }
+        pts.extend(self.victims.iter().map(|v| (v.x, v.y)));
+        pts.extend(self.features.iter().map(|f| (f.x, f.y)));
+        pts.retain(|(x, y)| x.is_finite() && y.is_finite());
+        pts
+    }
+
+    /// Map-frame bounding box `(x_min, y_min, x_max, y_max)` of the known cells and every point of
+    /// interest; `None` when there is nothing at all.
+    pub fn extent_in_map(&self) -> Option<(f64, f64, f64, f64)> {
+        let mut b: Option<(f64, f64, f64, f64)> = None;
+        let mut add = |x: f64, y: f64| {
+            b = Some(match b {
+                None => (x, y, x, y),
+                Some((x0, y0, x1, y1)) => (x0.min(x), y0.min(y), x1.max(x), y1.max(y)),
+            });
+        };
+        if let Some((lo, hi)) = self.grid.known_bounds() {
+            let (x0, y0) = self.grid.cell_min_corner_in_map(lo);
+            let (x1, y1) = self
+                .grid
+                .cell_min_corner_in_map(CellIndex::new(hi.i + 1, hi.j + 1));
+            add(x0, y0);
+            add(x1, y1);
+        }
+        for (x, y) in self.points_of_interest() {
+            add(x, y);
+        }
+        b
+    }
+}
+
+/// Writes every non-zero cell of `src` (bound `src_max`) into `dst` (bound `dst_max`), rescaling
+/// beliefs to `dst`'s bound; where resolutions differ each `dst` cell samples `src` at its centre.
+/// Later layers win: this is how the live map covers a prior floor plan.
+pub fn composite_over(dst: &mut BeliefGrid, dst_max: i16, src: &BeliefGrid, src_max: i16) {
+    let scale = |v: i16| -> i16 {
+        let s = i32::from(v) * i32::from(dst_max.max(1)) / i32::from(src_max.max(1));
+        s.clamp(-i32::from(i16::MAX), i32::from(i16::MAX)) as i16
+    };
+    let version = dst.begin_change();
+    if src.resolution() == dst.resolution() {
+        for tile in src.tiles() {
+            let base = tile.index().min_cell();
+            for (off, &v) in tile.cells().iter().enumerate() {
+                if v != 0 {
+                    let c = CellIndex::new(
+                        base.i + (off as i32 & (TILE_SIZE - 1)),
+                        base.j + (off as i32 >> TILE_SHIFT),
+                    );
+                    dst.set_in_batch(c, scale(v), version);
+                }
+            }
+        }
+        return;
+    }
+    let Some((lo, hi)) = src.known_bounds() else {
+        return;
+    };
+    let (x0, y0) = src.cell_min_corner_in_map(lo);
+    let (x1, y1) = src.cell_min_corner_in_map(CellIndex::new(hi.i + 1, hi.j + 1));
+    let (Some(dlo), Some(dhi)) = (dst.cell_from_world(x0, y0), dst.cell_from_world(x1, y1)) else {
+        return;
+    };
+    for j in dlo.j..=dhi.j {
+        for i in dlo.i..=dhi.i {
+            let c = CellIndex::new(i, j);
+            let (cx, cy) = dst.world_from_cell(c);
+            if let Some(sc) = src.cell_from_world(cx, cy) {
+                let v = src.get(sc);
+                if v != 0 {
+                    dst.set_in_batch(c, scale(v), version);
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::annotations::Edit;
+    use crate::session::{EncodedGrid, LayerSource, RobotRecord};
+
+    fn layer(name: &str, g: &BeliefGrid, max: i16) -> MapLayer {
+        MapLayer {
+            name: name.into(),
+            source: LayerSource::Prior,
+            max_belief: max,
+            grid: EncodedGrid::encode(g),
+        }
+    }
+
+    #[test]
+    fn live_map_covers_the_prior_and_resolutions_are_reconciled() {
+        let mut prior = BeliefGrid::new(0.5).unwrap();
+        prior.set(CellIndex::new(0, 0), 100); // covers [0, 0.5)² → live cells (0..2, 0..2)
+        prior.set(CellIndex::new(4, 0), -100);
+        let mut live = BeliefGrid::new(0.25).unwrap();
+        live.set(CellIndex::new(1, 1), -250);
+        let mut s = Session::default();
+        s.base_layers.push(layer("plan", &prior, 100));
+        s.robots.push(RobotRecord {
+            id: "r1".into(),
+            layers: vec![layer("old", &BeliefGrid::new(0.25).unwrap(), 250), layer("onboard", &live, 250)],
+            start: Some(Pose2::new(1.0, 2.0, 0.0)),
+            ..RobotRecord::default()
+        });
+        let now = DateTime::from_timestamp(1_760_000_000, 0).unwrap();
+        let v = s.annotations.apply(Edit::AddVictim { x: 4.0, y: 6.0, robot_id: None }, now).unwrap();
+        s.annotations.apply(Edit::SetNote { id: v, note: "n".into() }, now).unwrap();
+        s.annotations
+            .apply(Edit::AddFeature { feature: FeatureKind::Hazard, x: 0.0, y: 0.0, robot_id: None }, now)
+            .unwrap();
+        let m = ExportModel::from_session(&s, &LayerChoice::Newest, now).unwrap();
+        assert_eq!(m.grid.resolution(), 0.25);
+        assert_eq!(m.max_belief, 250);
+        assert_eq!(m.grid.get(CellIndex::new(0, 0)), 250, "prior occupied rescaled to the live bound");
+        assert_eq!(m.grid.get(CellIndex::new(1, 1)), -250, "live map wins");
+        assert_eq!(m.grid.get(CellIndex::new(9, 1)), -250, "prior free cell, fine resampling");
+        assert_eq!(m.layer_names, vec!["plan (prior)".to_string(), "onboard (r1)".to_string()]);
+        assert_eq!(m.reference(), Reference::Entry(Pose2::new(1.0, 2.0, 0.0)));
+        assert_eq!(m.from_reference(4.0, 6.0), (3.0, 4.0));
+        assert_eq!(m.victims.len(), 1);
+        assert_eq!(m.features[0].label, "F1");
+        // Choosing the empty old layer drops the live map but keeps the prior.
+        let m2 = ExportModel::from_session(&s, &LayerChoice::Shown(vec![("r1".into(), 0)]), now).unwrap();
+        assert_eq!(m2.grid.get(CellIndex::new(1, 1)), 250);
+    }
+
+    #[test]
+    fn map_run_model_measures_from_the_start() {
+        let mut t = Trajectory::new();
+        t.push(0.0, Pose2::new(-3.0, 1.0, 0.5));
+        t.push(1.0, Pose2::new(0.0, 1.0, 0.5));
+        let m = ExportModel::from_map_run(BeliefGrid::new(0.1).unwrap(), 250, &t, "intel.clf", Utc::now());
+        assert_eq!(m.from_reference(0.0, 0.0), (3.0, -1.0));
+        let (x0, _, x1, _) = m.extent_in_map().unwrap();
+        assert_eq!((x0, x1), (-3.0, 0.0));
+        assert!(ExportModel::from_map_run(BeliefGrid::new(0.1).unwrap(), 250, &Trajectory::new(), "x", Utc::now())
+            .extent_in_map()
+            .is_none());
+    }
+}
