@@ -4,6 +4,8 @@
 //! the `ui` module is a thin egui layer over it. See ARCHITECTURE.md for the data flow.
 
 pub mod geometry;
+pub mod logs;
+pub mod odometry;
 pub mod scan;
 pub mod grid;
 pub mod mapper;
