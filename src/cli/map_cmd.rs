@@ -76,7 +76,8 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
     let mut path = Trajectory::new();
     let mut insert_time = Duration::ZERO;
     let mut n = 0u64;
-    for event in reader.by_ref() {
+    // `while let` (not `for … in by_ref()`): the loop body reads the reader's progress.
+    while let Some(event) = reader.next() {
         let event = event.context("cannot read the log")?;
         if let LogEvent::Scan(scan) = event {
             let t = Instant::now();
@@ -162,7 +163,8 @@ fn save_png(img: &image::RgbImage, path: &Path) -> anyhow::Result<()> {
     crate::fsutil::write_atomic(path, &bytes).with_context(|| format!("cannot write {}", path.display()))
 }
 
-fn progress_bar(total: u64) -> Option<indicatif::ProgressBar> {
+fn progress_bar(total: Option<u64>) -> Option<indicatif::ProgressBar> {
+    let total = total?;
     if !std::io::stderr().is_terminal() {
         return None;
     }
