@@ -1,7 +1,7 @@
 //! `rescue-station map LOG`: headless mapping with the fallback mapper.
 
 use std::io::IsTerminal;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
@@ -9,7 +9,7 @@ use clap::Args;
 use serde::Serialize;
 
 use super::{MapOutputs, MapperFlags};
-use crate::export::{nav2, raster};
+use crate::export::ExportModel;
 use crate::logs::{LogEvent, LogOptions, LogReader};
 use crate::mapper::Mapper;
 use crate::trajectory::Trajectory;
@@ -125,7 +125,8 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
         stats.insert_seconds,
         stats.cells_updated as f64 / stats.insert_seconds.max(1e-9)
     );
-    write_outputs(&mapper, &path, &stats, &args.outputs)
+    let name = args.log.file_name().map_or_else(|| args.log.display().to_string(), |n| n.to_string_lossy().into_owned());
+    write_outputs(&mapper, &path, &stats, &args.outputs, &name)
 }
 
 /// Writes the requested outputs of a mapping run.
@@ -134,19 +135,20 @@ pub fn write_outputs(
     path: &Trajectory,
     stats: &impl Serialize,
     outputs: &MapOutputs,
+    name: &str,
 ) -> anyhow::Result<()> {
-    let grid = mapper.grid();
-    if let Some(png) = &outputs.png {
-        let ppc = outputs
-            .pixels_per_cell
-            .unwrap_or_else(|| ((20.0 * grid.resolution()).round() as u32).max(1));
-        let poses: Vec<_> = path.poses().iter().map(|p| p.pose).collect();
-        let (img, _) = raster::plain_map_image(grid, mapper.config().max_belief, &poses, ppc);
-        save_png(&img, png)?;
-    }
-    if let Some(yaml) = &outputs.map_yaml {
-        nav2::write_map_yaml(grid, yaml)
-            .with_context(|| format!("cannot write nav2 map {}", yaml.display()))?;
+    let targets = outputs.targets();
+    if !targets.is_empty() {
+        // The same exports as `export SESSION`, from a model of this run (one robot, no markers).
+        let mut model = ExportModel::from_map_run(
+            mapper.grid().clone(),
+            mapper.config().max_belief,
+            path,
+            name,
+            chrono::Utc::now(),
+        );
+        model.north_in_map = outputs.export.north_deg.map(f64::to_radians);
+        super::export_cmd::run_exports(&model, &targets)?;
     }
     if let Some(js) = &outputs.stats_json {
         let text = serde_json::to_string_pretty(stats)?;
@@ -154,17 +156,6 @@ pub fn write_outputs(
             .with_context(|| format!("cannot write {}", js.display()))?;
     }
     Ok(())
-}
-
-fn save_png(img: &image::RgbImage, path: &Path) -> anyhow::Result<()> {
-    let mut bytes = Vec::new();
-    img.write_to(
-        &mut std::io::Cursor::new(&mut bytes),
-        image::ImageFormat::Png,
-    )
-    .context("cannot encode PNG")?;
-    crate::fsutil::write_atomic(path, &bytes)
-        .with_context(|| format!("cannot write {}", path.display()))
 }
 
 fn progress_bar(total: u64) -> Option<indicatif::ProgressBar> {

@@ -2,6 +2,7 @@
 //!
 //! Errors are reported here, once, with their context chain (`anyhow` at the edge).
 
+mod export_cmd;
 mod map_cmd;
 
 use std::path::PathBuf;
@@ -25,6 +26,9 @@ pub struct Cli {
 pub enum Command {
     /// Map a recorded log (Carmen .clf/.log[.gz], DP-SLAM) headlessly with the fallback mapper.
     Map(map_cmd::MapArgs),
+    /// Export a saved session for the rescue team: PDF briefing, annotated PNG, RoboCup GeoTIFF,
+    /// nav2 map, victims CSV.
+    Export(export_cmd::ExportArgs),
 }
 
 /// The mapper's numbers as flags (defaults are the seed's).
@@ -79,6 +83,46 @@ pub struct MapOutputs {
     /// Write run statistics as JSON.
     #[arg(long, value_name = "OUT.json")]
     pub stats_json: Option<PathBuf>,
+    /// The rescue-team exports (PDF, GeoTIFF, victims CSV, paper, north).
+    #[command(flatten)]
+    pub export: ExportFlags,
+}
+
+/// Export outputs shared by `map` and `export` (besides `--png`, `--pixels-per-cell`, `--map-yaml`).
+#[derive(Debug, Clone, Args, Default)]
+pub struct ExportFlags {
+    /// Write the PDF briefing: map page at a stated scale, then victim and feature tables.
+    #[arg(long, value_name = "OUT.pdf")]
+    pub pdf: Option<PathBuf>,
+    /// Write the RoboCup Rescue GeoTIFF (+ .tfw world file and _victims.csv beside it); OUT may be
+    /// an existing directory, then the file is named <competition>_<team>_<mission>.tif.
+    #[arg(long, value_name = "OUT.tif")]
+    pub geotiff: Option<PathBuf>,
+    /// Write the victims CSV in the RoboCup Rescue league layout.
+    #[arg(long, value_name = "OUT.csv")]
+    pub victims_csv: Option<PathBuf>,
+    /// Paper size of the PDF: a4 or letter.
+    #[arg(long, value_name = "a4|letter", default_value = "a4")]
+    pub paper: crate::export::Paper,
+    /// Direction of north in the map frame, degrees counter-clockwise from the map's +x axis, when
+    /// a compass reference is known (the exports then draw a north arrow).
+    #[arg(long, value_name = "DEG", allow_negative_numbers = true)]
+    pub north_deg: Option<f64>,
+}
+
+impl MapOutputs {
+    /// The export targets these flags request.
+    pub fn targets(&self) -> crate::export::ExportTargets {
+        crate::export::ExportTargets {
+            pdf: self.export.pdf.clone(),
+            png: self.png.clone(),
+            geotiff: self.export.geotiff.clone(),
+            map_yaml: self.map_yaml.clone(),
+            victims_csv: self.export.victims_csv.clone(),
+            paper: self.export.paper,
+            pixels_per_cell: self.pixels_per_cell,
+        }
+    }
 }
 
 /// Entry point of the binary.
@@ -87,6 +131,7 @@ pub fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Some(Command::Map(args)) => map_cmd::run(&args),
+        Some(Command::Export(args)) => export_cmd::run(&args),
         None => Err(anyhow::anyhow!(
             "the station window is not built yet; try `rescue-station map LOG --png out.png`"
         )),

@@ -337,30 +337,24 @@ pub fn side_files(tif: &Path) -> GeotiffFiles {
     }
 }
 
-/// Encodes RGB pixels as an LZW-compressed TIFF, strip by strip.
+/// Encodes RGB pixels as an LZW-compressed TIFF (the compression hector's Qt writer uses).
+///
+/// Written in one call: in tiff 0.11 `ImageEncoder::write_strip` alone does not switch the writer
+/// to the configured compression (only `write_data` does), so strip-wise writing would store raw
+/// strips under an LZW tag. Progress is therefore reported before and after.
 pub fn encode_tiff(img: &RgbImage, path: &Path, progress: &mut dyn FnMut(f32)) -> Result<Vec<u8>, ExportError> {
     let terr = |source| ExportError::Tiff {
         path: path.to_path_buf(),
         source,
     };
+    progress(0.0);
     let mut buf = Cursor::new(Vec::new());
-    {
-        let mut enc = TiffEncoder::new(&mut buf).map_err(terr)?.with_compression(Compression::Lzw);
-        let mut image = enc.new_image::<colortype::RGB8>(img.width(), img.height()).map_err(terr)?;
-        let raw = img.as_raw();
-        let mut start = 0usize;
-        loop {
-            let n = image.next_strip_sample_count() as usize;
-            if n == 0 {
-                break;
-            }
-            let strip = raw.get(start..start + n).ok_or_else(|| ExportError::Invalid("image buffer shorter than its size".into()))?;
-            image.write_strip(strip).map_err(terr)?;
-            start += n;
-            progress(start as f32 / raw.len().max(1) as f32);
-        }
-        image.finish().map_err(terr)?;
-    }
+    TiffEncoder::new(&mut buf)
+        .map_err(terr)?
+        .with_compression(Compression::Lzw)
+        .write_image::<colortype::RGB8>(img.width(), img.height(), img.as_raw())
+        .map_err(terr)?;
+    progress(1.0);
     Ok(buf.into_inner())
 }
 
@@ -414,5 +408,17 @@ mod tests {
         let lines: Vec<f64> = lay.world_file().lines().map(|l| l.parse().unwrap()).collect();
         assert_eq!(lines, vec![0.05, 0.0, 0.0, -0.05, -2.975, 6.975]);
         assert_eq!(lay.pixel_from_world(-3.0, 7.0), (0.0, 0.0));
+    }
+
+    #[test]
+    fn tiff_round_trips_losslessly() {
+        let img = RgbImage::from_fn(300, 200, |x, y| Rgb([(x % 7) as u8 * 30, ((x / 60 + y / 60) % 2) as u8 * 200, 5]));
+        let bytes = encode_tiff(&img, Path::new("p.tif"), &mut |_| {}).unwrap();
+        let mut dec = tiff::decoder::Decoder::new(Cursor::new(&bytes)).unwrap();
+        let tiff::decoder::DecodingResult::U8(raw) = dec.read_image().unwrap() else {
+            panic!("8-bit samples expected");
+        };
+        assert_eq!(raw, img.into_raw());
+        assert!(bytes.len() < 300 * 200 * 3 / 4, "LZW compresses flat colours: {}", bytes.len());
     }
 }

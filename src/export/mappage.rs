@@ -37,6 +37,10 @@ pub const WHITE: Rgb = [255, 255, 255];
 /// Secondary text.
 pub const GREY_TEXT: Rgb = [70, 70, 70];
 
+/// Victim marker radius in `u` (3 mm on paper).
+pub const VICTIM_RADIUS: f32 = 8.5;
+/// Feature marker half-size in `u`.
+pub const FEATURE_RADIUS: f32 = 6.5;
 /// Height of the title block in `u`.
 pub const TITLE_H: f32 = 50.0;
 /// Height of the legend band in `u`.
@@ -94,6 +98,8 @@ pub struct MapPage {
     pub scale_statement: String,
     /// Text at the bottom right of the title block, e.g. "Page 1 of 3".
     pub page_label: Option<String>,
+    /// Raster output: put grid lines on whole pixels (crisp, and never across a cell's centre).
+    pub snap_to_pixels: bool,
 }
 
 /// The belief raster (one pixel per cell) covering a placement, and where it goes on the canvas.
@@ -262,17 +268,19 @@ fn draw_map_area(c: &mut dyn Canvas, fonts: &Fonts, model: &ExportModel, page: &
     let (rx, ry) = model.reference().point_in_map();
     let spacing = grid_spacing(map.s, f64::from(5.0 * u));
     let (x0, y0, x1, y1) = map.extent();
-    let line_w = (0.4 * u).max(1.0);
+    let snap = page.snap_to_pixels;
+    let line_w = if snap { (0.4 * u).round().max(1.0) } else { 0.4 * u };
+    let start = |p: f32, w: f32| if snap { p.round() } else { p - w / 2.0 };
     let mut k = ((x0 - rx) / spacing).ceil();
     while rx + k * spacing <= x1 {
         let (px, _) = map.to_canvas(rx + k * spacing, 0.0);
-        c.fill(&Shape::rect(Rect::new(px - line_w / 2.0, map.rect.y, line_w, map.rect.h)), render::GRID_LINE);
+        c.fill(&Shape::rect(Rect::new(start(px, line_w), map.rect.y, line_w, map.rect.h)), render::GRID_LINE);
         k += 1.0;
     }
     let mut k = ((y0 - ry) / spacing).ceil();
     while ry + k * spacing <= y1 {
         let (_, py) = map.to_canvas(0.0, ry + k * spacing);
-        c.fill(&Shape::rect(Rect::new(map.rect.x, py - line_w / 2.0, map.rect.w, line_w)), render::GRID_LINE);
+        c.fill(&Shape::rect(Rect::new(map.rect.x, start(py, line_w), map.rect.w, line_w)), render::GRID_LINE);
         k += 1.0;
     }
     // Paths, thinned to what the canvas can show.
@@ -314,10 +322,10 @@ fn draw_map_area(c: &mut dyn Canvas, fonts: &Fonts, model: &ExportModel, page: &
             draw_entry(c, fonts, map, p, u, matches!(reference, Reference::Entry(e) if e == p));
         }
     }
-    let r = 7.0 * u;
+    let r = VICTIM_RADIUS * u;
     for f in &model.features {
         let (cx, cy) = map.to_canvas(f.x, f.y);
-        feature_marker(c, fonts, cx, cy, r * 0.8, &f.kind, &f.label, u);
+        feature_marker(c, fonts, cx, cy, FEATURE_RADIUS * u, &f.kind, &f.label, u);
     }
     for v in &model.victims {
         let (cx, cy) = map.to_canvas(v.x, v.y);
@@ -398,7 +406,7 @@ fn draw_legend(c: &mut dyn Canvas, fonts: &Fonts, model: &ExportModel, page: &Ma
     c.stroke(&Shape::polyline(&[(x2 + 1.0 * u, cy(0)), (x2 + 15.0 * u, cy(0))]), 1.6 * u, PATH_COLORS[0]);
     c.text(x2 + 22.0 * u, cy(0) + 2.6 * u, size, Weight::Regular, path_label, BLACK);
     c.fill(&entry_arrow(x2 + 7.0 * u, cy(1), 0.0, 8.0 * u), ENTRY_FILL);
-    c.text(x2 + 22.0 * u, cy(1) + 2.6 * u, size, Weight::Regular, "Entry E / start (points along heading)", BLACK);
+    c.text(x2 + 22.0 * u, cy(1) + 2.6 * u, size, Weight::Regular, "Entry E (arrow = start heading)", BLACK);
     victim_marker(c, fonts, x2 + 8.0 * u, cy(2), 5.5 * u, 1);
     c.text(x2 + 22.0 * u, cy(2) + 2.6 * u, size, Weight::Regular, "Victim and its number", BLACK);
     feature_marker(c, fonts, x2 + 4.0 * u, cy(3), 4.5 * u, &FeatureKind::Hazard, "F", u);

@@ -67,10 +67,10 @@ pub fn map_page_layout(model: &ExportModel, paper: Paper) -> (MapPage, u64) {
     let landscape = area(ph, pw);
     let n_p = fit_scale(ew, eh, f64::from(portrait.w), f64::from(portrait.h));
     let n_l = fit_scale(ew, eh, f64::from(landscape.w), f64::from(landscape.h));
-    let (page, rect, n, orientation) = if n_l < n_p {
-        (Rect::new(0.0, 0.0, ph, pw), landscape, n_l, "landscape")
+    let (page, rect, n) = if n_l < n_p {
+        (Rect::new(0.0, 0.0, ph, pw), landscape, n_l)
     } else {
-        (Rect::new(0.0, 0.0, pw, ph), portrait, n_p, "portrait")
+        (Rect::new(0.0, 0.0, pw, ph), portrait, n_p)
     };
     let s = 1.0 / (n as f64 * METRES_PER_POINT);
     let (cx, cy) = ((x0 + x1) / 2.0, (y0 + y1) / 2.0);
@@ -84,8 +84,9 @@ pub fn map_page_layout(model: &ExportModel, paper: Paper) -> (MapPage, u64) {
         page,
         u: 1.0,
         map,
-        scale_statement: format!("Scale 1:{n} on {} {orientation}: print at 100 %, not \"fit to page\"", paper.label()),
+        scale_statement: format!("Scale 1:{n} on {} · print at actual size", paper.label()),
         page_label: None,
+        snap_to_pixels: false,
     };
     (page, n)
 }
@@ -346,6 +347,8 @@ fn plan_pages(tables: &[Table; 2], model: &ExportModel, page_h: f32) -> Vec<Vec<
     let top = MARGIN + 10.0;
     let bottom = page_h - MARGIN - 24.0;
     let header_h = LEADING + 2.0 * PAD;
+    // Lines a row can have on a page holding only the table header.
+    let capacity = (((bottom - top - header_h - 2.0 * PAD) / LEADING).floor() as usize).max(3);
     let mut pages: Vec<Vec<Block>> = vec![Vec::new()];
     let mut y = top;
     let headings = [
@@ -379,8 +382,14 @@ fn plan_pages(tables: &[Table; 2], model: &ExportModel, page_h: f32) -> Vec<Vec<
             while first < total {
                 let room = ((bottom - y - 2.0 * PAD) / LEADING).floor().max(0.0) as usize;
                 let rest = total - first;
-                // Keep short rows whole; split only rows taller than what is left.
-                let take = if rest <= room { rest } else if room >= 3 && rest > room { room } else { 0 };
+                // Rows move whole to the next page; only a row taller than a whole page is split.
+                let take = if rest <= room {
+                    rest
+                } else if rest > capacity && room >= 3 {
+                    room
+                } else {
+                    0
+                };
                 if take == 0 {
                     pages.push(vec![Block::Header(t)]);
                     y = top + header_h;

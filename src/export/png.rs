@@ -88,6 +88,7 @@ pub fn layout(model: &ExportModel, opts: &PngOptions) -> Result<MapPage, ExportE
         map,
         scale_statement: format!("1 m = {} px  ({ppc} px per {r} m cell)", trim_number(ppc_f / r)),
         page_label: None,
+        snap_to_pixels: true,
     })
 }
 
