@@ -12,7 +12,7 @@ use chrono::{DateTime, Utc};
 use image::RgbImage;
 use rescue_station::annotations::{Edit, FeatureKind};
 use rescue_station::export::briefing::ExportModel;
-use rescue_station::export::{geotiff, nav2, pdf, png, ExportTargets, LayerChoice, Paper};
+use rescue_station::export::{ExportTargets, LayerChoice, Paper, geotiff, nav2, pdf, png};
 use rescue_station::geometry::Pose2;
 use rescue_station::grid::{BeliefGrid, CellIndex};
 use rescue_station::session::{EncodedGrid, LayerSource, MapLayer, Mission, RobotRecord, Session};
@@ -49,7 +49,13 @@ fn sample_session(victims: usize) -> Session {
         for i in 0..48 {
             let wall = i == 0 || j == 0 || i == 47 || j == 31;
             let pocket = (30..36).contains(&i) && (20..26).contains(&j);
-            let b = if wall { 250 } else if pocket { 0 } else { -250 };
+            let b = if wall {
+                250
+            } else if pocket {
+                0
+            } else {
+                -250
+            };
             g.set_in_batch(CellIndex::new(i, j), b, v);
         }
     }
@@ -62,18 +68,24 @@ fn sample_session(victims: usize) -> Session {
         let (a, b) = (w[0], w[1]);
         for k in 0..20 {
             let f = f64::from(k) / 20.0;
-            path.push(ts, Pose2::new(a.0 + (b.0 - a.0) * f, a.1 + (b.1 - a.1) * f, 0.3));
+            path.push(
+                ts,
+                Pose2::new(a.0 + (b.0 - a.0) * f, a.1 + (b.1 - a.1) * f, 0.3),
+            );
             ts += 0.5;
         }
     }
     path.push(ts, Pose2::new(10.5, 6.5, 0.3));
-    let mut s = Session::default();
-    s.mission = Mission {
-        name: "Warehouse collapse, run 2".into(),
-        operator: "Ana Duarte".into(),
-        started: Some(t(0)),
-        competition: "RoboCup 2026".into(),
-        team: "Rescue Station".into(),
+    let mut s = Session {
+        mission: Mission {
+            name: "Warehouse collapse, run 2".into(),
+            operator: "Ana Duarte".into(),
+            started: Some(t(0)),
+            competition: "RoboCup 2026".into(),
+            team: "Rescue Station".into(),
+            ..Mission::default()
+        },
+        ..Session::default()
     };
     s.robots.push(RobotRecord {
         id: "sim1".into(),
@@ -96,10 +108,23 @@ fn sample_session(victims: usize) -> Session {
             .unwrap_or((1.0 + (n % 10) as f64, 1.0 + (n / 10) as f64));
         let id = s
             .annotations
-            .apply(Edit::AddVictim { x, y, robot_id: Some("sim1".into()) }, t(60 * n as i64))
+            .apply(
+                Edit::AddVictim {
+                    x,
+                    y,
+                    robot_id: Some("sim1".into()),
+                },
+                t(60 * n as i64),
+            )
             .unwrap();
         s.annotations
-            .apply(Edit::SetNote { id, note: long_note(n + 1) }, t(60 * n as i64 + 5))
+            .apply(
+                Edit::SetNote {
+                    id,
+                    note: long_note(n + 1),
+                },
+                t(60 * n as i64 + 5),
+            )
             .unwrap();
     }
     for (feature, x, y, note) in [
@@ -109,10 +134,26 @@ fn sample_session(victims: usize) -> Session {
     ] {
         let id = s
             .annotations
-            .apply(Edit::AddFeature { feature, x, y, robot_id: None }, t(900))
+            .apply(
+                Edit::AddFeature {
+                    feature,
+                    x,
+                    y,
+                    robot_id: None,
+                },
+                t(900),
+            )
             .unwrap();
         if !note.is_empty() {
-            s.annotations.apply(Edit::SetNote { id, note: note.into() }, t(901)).unwrap();
+            s.annotations
+                .apply(
+                    Edit::SetNote {
+                        id,
+                        note: note.into(),
+                    },
+                    t(901),
+                )
+                .unwrap();
         }
     }
     s
@@ -140,11 +181,16 @@ fn png_shows_seed_colours_at_known_cells_and_markers_where_they_are() {
     let m = model(2);
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("map.png");
-    let opts = png::PngOptions { pixels_per_cell: Some(4) };
+    let opts = png::PngOptions {
+        pixels_per_cell: Some(4),
+    };
     let page = png::write_png(&m, &opts, &path, &mut |_| {}).unwrap();
     keep(&[&path]);
     let img = image::open(&path).unwrap().to_rgb8();
-    assert_eq!((img.width(), img.height()), (page.page.w as u32, page.page.h as u32));
+    assert_eq!(
+        (img.width(), img.height()),
+        (page.page.w as u32, page.page.h as u32)
+    );
     let px = |x: f64, y: f64| {
         let (cx, cy) = page.map.to_canvas(x, y);
         img.get_pixel(cx.floor() as u32, cy.floor() as u32).0
@@ -153,14 +199,21 @@ fn png_shows_seed_colours_at_known_cells_and_markers_where_they_are() {
         let (x, y) = cell_centre(&m, c);
         px(x, y)
     };
-    assert_eq!(at(OCC_HALF), [128, 0, 0], "half-believed occupied: red at half intensity");
+    assert_eq!(
+        at(OCC_HALF),
+        [128, 0, 0],
+        "half-believed occupied: red at half intensity"
+    );
     assert_eq!(at(WALL), [255, 0, 0]);
     assert_eq!(at(FREE_FULL), [0, 255, 0]);
     assert_eq!(at(FREE_WEAK), [0, 102, 0], "free at 100/250");
     assert_eq!(at(UNKNOWN), [0, 0, 0]);
     // Every cell is exactly 4×4 pixels: all 16 of the pillar cell (away from grid lines) agree,
     // and the pixels just outside are free.
-    let (x, y) = page.map.to_canvas(f64::from(OCC_HALF.i) * 0.25, f64::from(OCC_HALF.j + 1) * 0.25);
+    let (x, y) = page.map.to_canvas(
+        f64::from(OCC_HALF.i) * 0.25,
+        f64::from(OCC_HALF.j + 1) * 0.25,
+    );
     let (x, y) = (x as u32, y as u32);
     for dy in 0..4 {
         for dx in 0..4 {
@@ -174,13 +227,20 @@ fn png_shows_seed_colours_at_known_cells_and_markers_where_they_are() {
     let v = &m.victims[0];
     let (cx, cy) = page.map.to_canvas(v.x, v.y);
     let ring = img.get_pixel((cx + 0.88 * r) as u32, cy as u32).0;
-    assert!(ring[0] > 150 && ring[1] < 60 && ring[2] > 150, "ring {ring:?}");
+    assert!(
+        ring[0] > 150 && ring[1] < 60 && ring[2] > 150,
+        "ring {ring:?}"
+    );
     let inside = img.get_pixel((cx - 0.6 * r) as u32, cy as u32).0;
     assert_eq!(inside, [255, 255, 255], "white disc around the number");
     // The number is drawn: dark ink near the centre.
     let dark = (-3i32..=3)
         .flat_map(|dx| (-3i32..=3).map(move |dy| (dx, dy)))
-        .filter(|&(dx, dy)| img.get_pixel((cx as i32 + dx) as u32, (cy as i32 + dy) as u32).0[0] < 100)
+        .filter(|&(dx, dy)| {
+            img.get_pixel((cx as i32 + dx) as u32, (cy as i32 + dy) as u32)
+                .0[0]
+                < 100
+        })
         .count();
     assert!(dark > 5, "digit ink at the centre: {dark}");
     // The path: blue at a point on it, away from markers.
@@ -218,7 +278,10 @@ fn geotiff_uses_the_league_colours_and_its_world_file_locates_pixels() {
         .collect();
     assert_eq!(tfw.len(), 6);
     let (a, e, c, f) = (tfw[0], tfw[3], tfw[4], tfw[5]);
-    assert!((a - 1.0 / 60.0).abs() < 1e-9 && (e + 1.0 / 60.0).abs() < 1e-9, "{tfw:?}");
+    assert!(
+        (a - 1.0 / 60.0).abs() < 1e-9 && (e + 1.0 / 60.0).abs() < 1e-9,
+        "{tfw:?}"
+    );
     let px = |x: f64, y: f64| {
         // Invert the world file: x = c + a·col, y = f + e·row (pixel centres).
         let col = ((x - c) / a).round() as u32;
@@ -235,7 +298,11 @@ fn geotiff_uses_the_league_colours_and_its_world_file_locates_pixels() {
     assert_eq!(at(FREE_WEAK), [255, 255, 255]);
     // Unknown shows the checkerboard: metre square (8, 5) is odd, the lighter shade.
     assert_eq!(at(UNKNOWN), [237, 237, 238]);
-    assert_eq!(px(-2.5, 0.5), [237, 237, 238], "outside the map, square (-3, 0) is odd");
+    assert_eq!(
+        px(-2.5, 0.5),
+        [237, 237, 238],
+        "outside the map, square (-3, 0) is odd"
+    );
     assert_eq!(px(-1.5, 0.5), [226, 226, 227], "square (-2, 0) is even");
     // 0.5 m grid lines over free space.
     assert_eq!(px(4.004, 4.3), [190, 190, 191]);
@@ -245,9 +312,16 @@ fn geotiff_uses_the_league_colours_and_its_world_file_locates_pixels() {
     assert_eq!(px(v.x + 0.13, v.y), [240, 10, 10], "red disc of 0.175 m");
     assert_ne!(px(v.x + 0.2, v.y), [240, 10, 10], "disc radius");
     let hz = &m.features[0];
-    assert_eq!(px(hz.x, hz.y + 0.15), [255, 140, 0], "orange hazard diamond");
+    assert_eq!(
+        px(hz.x, hz.y + 0.15),
+        [255, 140, 0],
+        "orange hazard diamond"
+    );
     let csv = std::fs::read_to_string(&files.victims_csv).unwrap();
-    assert!(csv.starts_with("\"victims\"\n\"1.0\"\n\"Rescue Station\"\n"), "{csv}");
+    assert!(
+        csv.starts_with("\"victims\"\n\"1.0\"\n\"Rescue Station\"\n"),
+        "{csv}"
+    );
     assert!(csv.contains("\nid,time,name,x,y,z\n1,"), "{csv}");
     assert_eq!(csv.lines().filter(|l| l.starts_with("2,")).count(), 1);
 }
@@ -263,13 +337,21 @@ fn poppler(tool: &str) -> Command {
 
 fn pdf_text(path: &Path) -> String {
     let out = poppler("pdftotext").arg(path).arg("-").output().unwrap();
-    assert!(out.status.success(), "pdftotext: {}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "pdftotext: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     String::from_utf8(out.stdout).unwrap()
 }
 
 fn pdf_pages(path: &Path) -> usize {
     let out = poppler("pdfinfo").arg(path).output().unwrap();
-    assert!(out.status.success(), "pdfinfo: {}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "pdfinfo: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let info = String::from_utf8(out.stdout).unwrap();
     info.lines()
         .find_map(|l| l.strip_prefix("Pages:"))
@@ -303,9 +385,16 @@ fn pdf_text_is_extractable_and_tables_flow_across_pages() {
     let flat = squeeze(&text);
     assert!(text.contains("Warehouse collapse, run 2"), "{text}");
     assert!(text.contains("Scale 1:"), "{text}");
-    assert!(text.contains("Ana Duarte") && text.contains("Scout"), "{text}");
+    assert!(
+        text.contains("Ana Duarte") && text.contains("Scout"),
+        "{text}"
+    );
     for v in &small.victims {
-        assert!(flat.contains(&squeeze(&v.note)), "note of victim {} missing", v.number);
+        assert!(
+            flat.contains(&squeeze(&v.note)),
+            "note of victim {} missing",
+            v.number
+        );
     }
     assert!(flat.contains("gassmell,noopenflame"));
     assert!(text.contains("Hazard") && flat.contains("collapsedceiling"));
@@ -314,7 +403,11 @@ fn pdf_text_is_extractable_and_tables_flow_across_pages() {
     keep(&[&p60]);
     let text60 = squeeze(&pdf_text(&p60));
     for v in &many.victims {
-        assert!(text60.contains(&squeeze(&v.note)), "note of victim {} missing", v.number);
+        assert!(
+            text60.contains(&squeeze(&v.note)),
+            "note of victim {} missing",
+            v.number
+        );
         assert!(text60.contains(&format!("V{}NOTE", v.number)));
     }
     // A note longer than a page is continued on the next page, nothing lost.
@@ -340,20 +433,39 @@ fn pdf_text_is_extractable_and_tables_flow_across_pages() {
     // Every page renders.
     for (path, pages) in [(&p2, n2), (&p60, n60)] {
         let out_prefix = dir.path().join(path.file_stem().unwrap());
-        let out = poppler("pdftoppm").args(["-png", "-r", "30"]).arg(path).arg(&out_prefix).output().unwrap();
-        assert!(out.status.success(), "pdftoppm: {}", String::from_utf8_lossy(&out.stderr));
+        let out = poppler("pdftoppm")
+            .args(["-png", "-r", "30"])
+            .arg(path)
+            .arg(&out_prefix)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "pdftoppm: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
         let rendered = std::fs::read_dir(dir.path())
             .unwrap()
             .filter(|e| {
-                let name = e.as_ref().unwrap().file_name().to_string_lossy().into_owned();
-                name.starts_with(&*out_prefix.file_name().unwrap().to_string_lossy()) && name.ends_with(".png")
+                let name = e
+                    .as_ref()
+                    .unwrap()
+                    .file_name()
+                    .to_string_lossy()
+                    .into_owned();
+                name.starts_with(&*out_prefix.file_name().unwrap().to_string_lossy())
+                    && name.ends_with(".png")
             })
             .count();
         assert_eq!(rendered, pages);
     }
     // Letter paper: table pages are 612 × 792 points.
     let pl = write_pdf(&small, Paper::Letter, dir.path(), "letter.pdf");
-    let out = poppler("pdfinfo").args(["-f", "2", "-l", "2"]).arg(&pl).output().unwrap();
+    let out = poppler("pdfinfo")
+        .args(["-f", "2", "-l", "2"])
+        .arg(&pl)
+        .output()
+        .unwrap();
     let info = String::from_utf8_lossy(&out.stdout);
     assert!(info.contains("612 x 792"), "{info}");
     keep(&[&pl]);
@@ -366,7 +478,10 @@ fn nav2_map_reads_back_with_the_same_cell_classes() {
     let yaml = dir.path().join("room.yaml");
     nav2::write_map_yaml(&m.grid, &yaml).unwrap();
     let text = std::fs::read_to_string(&yaml).unwrap();
-    assert!(text.contains("mode: trinary") && text.contains("free_thresh: 0.196"), "{text}");
+    assert!(
+        text.contains("mode: trinary") && text.contains("free_thresh: 0.196"),
+        "{text}"
+    );
     let back = nav2::read_map_yaml(&yaml).unwrap().to_grid(250).unwrap();
     let (lo, hi) = m.grid.known_bounds().unwrap();
     for j in lo.j..=hi.j {
@@ -375,6 +490,36 @@ fn nav2_map_reads_back_with_the_same_cell_classes() {
             assert_eq!(m.grid.get(c).signum(), back.get(c).signum(), "{c:?}");
         }
     }
+}
+
+#[test]
+fn a_nav2_floor_plan_shows_under_the_live_map() {
+    let dir = tempfile::tempdir().unwrap();
+    // The plan: a wall far right of the room, where the live map knows nothing.
+    let mut plan = BeliefGrid::new(0.25).unwrap();
+    for j in 0..32 {
+        plan.set(CellIndex::new(60, j), 100);
+    }
+    plan.set(FREE_FULL, 100); // the live map says free here, and wins
+    let yaml = dir.path().join("plan.yaml");
+    nav2::write_map_yaml(&plan, &yaml).unwrap();
+    let mut s = sample_session(0);
+    s.base_layers
+        .push(rescue_station::export::briefing::prior_layer_from_nav2(&yaml, 250).unwrap());
+    let m = ExportModel::from_session(&s, &LayerChoice::Newest, t(0)).unwrap();
+    assert_eq!(m.grid.get(CellIndex::new(60, 7)), 250, "prior wall");
+    assert_eq!(m.grid.get(FREE_FULL), -250, "live map over the prior");
+    assert_eq!(m.layer_names[0], "plan (prior)");
+    let (img, page) = png::render_png(
+        &m,
+        &png::PngOptions {
+            pixels_per_cell: Some(2),
+        },
+        &mut |_| {},
+    )
+    .unwrap();
+    let (x, y) = page.map.to_canvas(60.0 * 0.25 + 0.125, 7.0 * 0.25 + 0.125);
+    assert_eq!(img.get_pixel(x as u32, y as u32).0, [255, 0, 0]);
 }
 
 fn station() -> Command {
@@ -404,26 +549,55 @@ fn export_command_writes_every_output_of_a_session() {
         .args(["--paper", "letter", "--north-deg", "90"])
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    for f in ["brief.pdf", "brief.png", "nav.yaml", "nav.pgm", "victims.csv"] {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for f in [
+        "brief.pdf",
+        "brief.png",
+        "nav.yaml",
+        "nav.pgm",
+        "victims.csv",
+    ] {
         assert!(dir.path().join(f).is_file(), "{f} missing");
     }
     let base = "RoboCup-2026_Rescue-Station_Warehouse-collapse-run-2";
     for ext in [".tif", ".tfw", "_victims.csv"] {
-        assert!(tifdir.join(format!("{base}{ext}")).is_file(), "{ext} missing");
+        assert!(
+            tifdir.join(format!("{base}{ext}")).is_file(),
+            "{ext} missing"
+        );
     }
     let text = pdf_text(&dir.path().join("brief.pdf"));
     assert!(text.contains("North (compass)"), "{text}");
     let csv = std::fs::read_to_string(dir.path().join("victims.csv")).unwrap();
-    assert_eq!(csv.lines().filter(|l| l.chars().next().is_some_and(|c| c.is_ascii_digit())).count(), 3);
+    assert_eq!(
+        csv.lines()
+            .filter(|l| l.chars().next().is_some_and(|c| c.is_ascii_digit()))
+            .count(),
+        3
+    );
     // Nothing asked, a missing session, a bad layer: clear errors.
     let out = station().arg("export").arg(&session).output().unwrap();
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("nothing to export"));
-    let out = station().arg("export").arg(dir.path().join("nope.json")).arg("--pdf").arg("x.pdf").output().unwrap();
+    let out = station()
+        .arg("export")
+        .arg(dir.path().join("nope.json"))
+        .arg("--pdf")
+        .arg("x.pdf")
+        .output()
+        .unwrap();
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("nope.json"));
-    let out = station().arg("export").arg(&session).args(["--png", "x.png", "--layer", "sim1"]).output().unwrap();
+    let out = station()
+        .arg("export")
+        .arg(&session)
+        .args(["--png", "x.png", "--layer", "sim1"])
+        .output()
+        .unwrap();
     assert!(String::from_utf8_lossy(&out.stderr).contains("ROBOT_ID:INDEX"));
 }
 
@@ -462,13 +636,20 @@ fn map_command_has_the_same_exports() {
         .arg(dir.path().join("m.png"))
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     assert!(pdf_text(&dir.path().join("m.pdf")).contains("Map of corridor.clf"));
     for f in ["m.tif", "m.tfw", "m_victims.csv", "v.csv", "m.png"] {
         assert!(dir.path().join(f).is_file(), "{f} missing");
     }
     let csv = std::fs::read_to_string(dir.path().join("v.csv")).unwrap();
-    assert!(csv.ends_with("id,time,name,x,y,z\n"), "no victims in a mapping run: {csv}");
+    assert!(
+        csv.ends_with("id,time,name,x,y,z\n"),
+        "no victims in a mapping run: {csv}"
+    );
 }
 
 #[test]
@@ -484,7 +665,10 @@ fn export_all_reports_progress_and_the_files() {
     let mut seen = Vec::new();
     let files = rescue_station::export::export_all(&m, &targets, &mut |f| seen.push(f)).unwrap();
     assert_eq!(files.len(), 3);
-    assert!(seen.windows(2).all(|w| w[1] >= w[0] - 1e-6), "monotonic: {seen:?}");
+    assert!(
+        seen.windows(2).all(|w| w[1] >= w[0] - 1e-6),
+        "monotonic: {seen:?}"
+    );
     assert_eq!(seen.last().copied(), Some(1.0));
     assert!(seen.iter().any(|&f| f > 0.1 && f < 0.9));
 }

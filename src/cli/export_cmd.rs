@@ -9,6 +9,7 @@ use anyhow::{Context, bail};
 use clap::Args;
 
 use super::ExportFlags;
+use crate::export::briefing::{DEFAULT_MAX_BELIEF, prior_layer_from_nav2};
 use crate::export::{ExportModel, ExportTargets, LayerChoice, export_all};
 use crate::session::Session;
 
@@ -34,6 +35,9 @@ pub struct ExportArgs {
     /// robot's newest layer.
     #[arg(long = "layer", value_name = "ROBOT:INDEX")]
     pub layers: Vec<String>,
+    /// Draw a nav2 map (e.g. a floor plan) under the live map, as a prior layer; repeatable.
+    #[arg(long = "prior", value_name = "MAP.yaml")]
+    pub priors: Vec<PathBuf>,
 }
 
 fn parse_layer(s: &str) -> anyhow::Result<(String, usize)> {
@@ -58,16 +62,28 @@ pub fn run(args: &ExportArgs) -> anyhow::Result<()> {
         pixels_per_cell: args.pixels_per_cell,
     };
     if targets.is_empty() {
-        bail!("nothing to export: give at least one of --pdf, --png, --geotiff, --map-yaml, --victims-csv");
+        bail!(
+            "nothing to export: give at least one of --pdf, --png, --geotiff, --map-yaml, --victims-csv"
+        );
     }
-    let loaded = Session::load(&args.session).context("cannot load the session")?;
+    let mut loaded = Session::load(&args.session).context("cannot load the session")?;
     for w in &loaded.warnings {
         tracing::warn!("{}: {w}", args.session.display());
+    }
+    for prior in &args.priors {
+        let layer = prior_layer_from_nav2(prior, DEFAULT_MAX_BELIEF)
+            .with_context(|| format!("cannot use {} as a prior map", prior.display()))?;
+        loaded.session.base_layers.push(layer);
     }
     let choice = if args.layers.is_empty() {
         LayerChoice::Newest
     } else {
-        LayerChoice::Shown(args.layers.iter().map(|s| parse_layer(s)).collect::<anyhow::Result<_>>()?)
+        LayerChoice::Shown(
+            args.layers
+                .iter()
+                .map(|s| parse_layer(s))
+                .collect::<anyhow::Result<_>>()?,
+        )
     };
     let mut model = ExportModel::from_session(&loaded.session, &choice, chrono::Utc::now())
         .with_context(|| format!("cannot use the map of {}", args.session.display()))?;
@@ -79,7 +95,8 @@ pub fn run(args: &ExportArgs) -> anyhow::Result<()> {
 pub fn run_exports(model: &ExportModel, targets: &ExportTargets) -> anyhow::Result<()> {
     let bar = std::io::stderr().is_terminal().then(|| {
         let p = indicatif::ProgressBar::new(1000);
-        if let Ok(style) = indicatif::ProgressStyle::with_template("exporting {bar:40} {percent}%") {
+        if let Ok(style) = indicatif::ProgressStyle::with_template("exporting {bar:40} {percent}%")
+        {
             p.set_style(style);
         }
         p

@@ -125,7 +125,10 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
         stats.insert_seconds,
         stats.cells_updated as f64 / stats.insert_seconds.max(1e-9)
     );
-    let name = args.log.file_name().map_or_else(|| args.log.display().to_string(), |n| n.to_string_lossy().into_owned());
+    let name = args.log.file_name().map_or_else(
+        || args.log.display().to_string(),
+        |n| n.to_string_lossy().into_owned(),
+    );
     write_outputs(&mapper, &path, &stats, &args.outputs, &name)
 }
 

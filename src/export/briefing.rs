@@ -329,6 +329,31 @@ impl ExportModel {
     }
 }
 
+/// A nav2 map (YAML + image) as a prior layer to show under the live map, e.g. a floor plan:
+/// occupied = `max_belief`, free = −`max_belief`, unknown left out.
+pub fn prior_layer_from_nav2(
+    yaml: &std::path::Path,
+    max_belief: i16,
+) -> Result<MapLayer, ExportError> {
+    let map = super::nav2::read_map_yaml(yaml)?;
+    let grid = map
+        .to_grid(max_belief.max(1))
+        .ok_or_else(|| ExportError::Layer {
+            layer: yaml.display().to_string(),
+            what: format!("resolution {} is not usable", map.resolution),
+        })?;
+    let name = yaml.file_stem().map_or_else(
+        || "prior map".to_string(),
+        |s| s.to_string_lossy().into_owned(),
+    );
+    Ok(MapLayer {
+        name,
+        source: crate::session::LayerSource::Prior,
+        max_belief: max_belief.max(1),
+        grid: crate::session::EncodedGrid::encode(&grid),
+    })
+}
+
 /// Writes every non-zero cell of `src` (bound `src_max`) into `dst` (bound `dst_max`), rescaling
 /// beliefs to `dst`'s bound; where resolutions differ each `dst` cell samples `src` at its centre.
 /// Later layers win: this is how the live map covers a prior floor plan.
@@ -401,29 +426,70 @@ mod tests {
         s.base_layers.push(layer("plan", &prior, 100));
         s.robots.push(RobotRecord {
             id: "r1".into(),
-            layers: vec![layer("old", &BeliefGrid::new(0.25).unwrap(), 250), layer("onboard", &live, 250)],
+            layers: vec![
+                layer("old", &BeliefGrid::new(0.25).unwrap(), 250),
+                layer("onboard", &live, 250),
+            ],
             start: Some(Pose2::new(1.0, 2.0, 0.0)),
             ..RobotRecord::default()
         });
         let now = DateTime::from_timestamp(1_760_000_000, 0).unwrap();
-        let v = s.annotations.apply(Edit::AddVictim { x: 4.0, y: 6.0, robot_id: None }, now).unwrap();
-        s.annotations.apply(Edit::SetNote { id: v, note: "n".into() }, now).unwrap();
+        let v = s
+            .annotations
+            .apply(
+                Edit::AddVictim {
+                    x: 4.0,
+                    y: 6.0,
+                    robot_id: None,
+                },
+                now,
+            )
+            .unwrap();
         s.annotations
-            .apply(Edit::AddFeature { feature: FeatureKind::Hazard, x: 0.0, y: 0.0, robot_id: None }, now)
+            .apply(
+                Edit::SetNote {
+                    id: v,
+                    note: "n".into(),
+                },
+                now,
+            )
+            .unwrap();
+        s.annotations
+            .apply(
+                Edit::AddFeature {
+                    feature: FeatureKind::Hazard,
+                    x: 0.0,
+                    y: 0.0,
+                    robot_id: None,
+                },
+                now,
+            )
             .unwrap();
         let m = ExportModel::from_session(&s, &LayerChoice::Newest, now).unwrap();
         assert_eq!(m.grid.resolution(), 0.25);
         assert_eq!(m.max_belief, 250);
-        assert_eq!(m.grid.get(CellIndex::new(0, 0)), 250, "prior occupied rescaled to the live bound");
+        assert_eq!(
+            m.grid.get(CellIndex::new(0, 0)),
+            250,
+            "prior occupied rescaled to the live bound"
+        );
         assert_eq!(m.grid.get(CellIndex::new(1, 1)), -250, "live map wins");
-        assert_eq!(m.grid.get(CellIndex::new(9, 1)), -250, "prior free cell, fine resampling");
-        assert_eq!(m.layer_names, vec!["plan (prior)".to_string(), "onboard (r1)".to_string()]);
+        assert_eq!(
+            m.grid.get(CellIndex::new(9, 1)),
+            -250,
+            "prior free cell, fine resampling"
+        );
+        assert_eq!(
+            m.layer_names,
+            vec!["plan (prior)".to_string(), "onboard (r1)".to_string()]
+        );
         assert_eq!(m.reference(), Reference::Entry(Pose2::new(1.0, 2.0, 0.0)));
         assert_eq!(m.from_reference(4.0, 6.0), (3.0, 4.0));
         assert_eq!(m.victims.len(), 1);
         assert_eq!(m.features[0].label, "F1");
         // Choosing the empty old layer drops the live map but keeps the prior.
-        let m2 = ExportModel::from_session(&s, &LayerChoice::Shown(vec![("r1".into(), 0)]), now).unwrap();
+        let m2 = ExportModel::from_session(&s, &LayerChoice::Shown(vec![("r1".into(), 0)]), now)
+            .unwrap();
         assert_eq!(m2.grid.get(CellIndex::new(1, 1)), 250);
     }
 
@@ -432,12 +498,26 @@ mod tests {
         let mut t = Trajectory::new();
         t.push(0.0, Pose2::new(-3.0, 1.0, 0.5));
         t.push(1.0, Pose2::new(0.0, 1.0, 0.5));
-        let m = ExportModel::from_map_run(BeliefGrid::new(0.1).unwrap(), 250, &t, "intel.clf", Utc::now());
+        let m = ExportModel::from_map_run(
+            BeliefGrid::new(0.1).unwrap(),
+            250,
+            &t,
+            "intel.clf",
+            Utc::now(),
+        );
         assert_eq!(m.from_reference(0.0, 0.0), (3.0, -1.0));
         let (x0, _, x1, _) = m.extent_in_map().unwrap();
         assert_eq!((x0, x1), (-3.0, 0.0));
-        assert!(ExportModel::from_map_run(BeliefGrid::new(0.1).unwrap(), 250, &Trajectory::new(), "x", Utc::now())
+        assert!(
+            ExportModel::from_map_run(
+                BeliefGrid::new(0.1).unwrap(),
+                250,
+                &Trajectory::new(),
+                "x",
+                Utc::now()
+            )
             .extent_in_map()
-            .is_none());
+            .is_none()
+        );
     }
 }

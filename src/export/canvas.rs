@@ -80,7 +80,11 @@ impl Shape {
     pub fn polygon(pts: &[(f32, f32)]) -> Self {
         let mut segs = Vec::with_capacity(pts.len() + 1);
         for (k, &(x, y)) in pts.iter().enumerate() {
-            segs.push(if k == 0 { Seg::Move(x, y) } else { Seg::Line(x, y) });
+            segs.push(if k == 0 {
+                Seg::Move(x, y)
+            } else {
+                Seg::Line(x, y)
+            });
         }
         if !pts.is_empty() {
             segs.push(Seg::Close);
@@ -92,14 +96,23 @@ impl Shape {
     pub fn polyline(pts: &[(f32, f32)]) -> Self {
         let mut segs = Vec::with_capacity(pts.len());
         for (k, &(x, y)) in pts.iter().enumerate() {
-            segs.push(if k == 0 { Seg::Move(x, y) } else { Seg::Line(x, y) });
+            segs.push(if k == 0 {
+                Seg::Move(x, y)
+            } else {
+                Seg::Line(x, y)
+            });
         }
         Self { segs }
     }
 
     /// A rectangle.
     pub fn rect(r: Rect) -> Self {
-        Self::polygon(&[(r.x, r.y), (r.right(), r.y), (r.right(), r.bottom()), (r.x, r.bottom())])
+        Self::polygon(&[
+            (r.x, r.y),
+            (r.right(), r.y),
+            (r.right(), r.bottom()),
+            (r.x, r.bottom()),
+        ])
     }
 
     /// A circle from four cubic curves.
@@ -146,7 +159,10 @@ impl Shape {
                         let b = 3.0 * u * u * t;
                         let c = 3.0 * u * t * t;
                         let d = t * t * t;
-                        cur.push((a * x0 + b * x1 + c * x2 + d * x, a * y0 + b * y1 + c * y2 + d * y));
+                        cur.push((
+                            a * x0 + b * x1 + c * x2 + d * x,
+                            a * y0 + b * y1 + c * y2 + d * y,
+                        ));
                     }
                 }
                 Seg::Close => {
@@ -302,7 +318,12 @@ impl<'f> RasterCanvas<'f> {
             return None;
         }
         let (nx, ny) = (-dy / len * half, dx / len * half);
-        Some(vec![(a.0 + nx, a.1 + ny), (b.0 + nx, b.1 + ny), (b.0 - nx, b.1 - ny), (a.0 - nx, a.1 - ny)])
+        Some(vec![
+            (a.0 + nx, a.1 + ny),
+            (b.0 + nx, b.1 + ny),
+            (b.0 - nx, b.1 - ny),
+            (a.0 - nx, a.1 - ny),
+        ])
     }
 
     /// A polygon approximating a disc, in the same orientation as [`Self::segment_quad`].
@@ -335,15 +356,27 @@ fn orient_positive(mut lp: Vec<(f32, f32)>) -> Vec<(f32, f32)> {
 /// The rectangle a shape is, if it is exactly an axis-aligned rectangle.
 fn as_axis_rect(shape: &Shape) -> Option<Rect> {
     let pts: Vec<(f32, f32)> = match shape.segs.as_slice() {
-        [Seg::Move(a, b), Seg::Line(c, d), Seg::Line(e, f), Seg::Line(g, h), Seg::Close] => {
+        [
+            Seg::Move(a, b),
+            Seg::Line(c, d),
+            Seg::Line(e, f),
+            Seg::Line(g, h),
+            Seg::Close,
+        ] => {
             vec![(*a, *b), (*c, *d), (*e, *f), (*g, *h)]
         }
         _ => return None,
     };
     let xs: Vec<f32> = pts.iter().map(|p| p.0).collect();
     let ys: Vec<f32> = pts.iter().map(|p| p.1).collect();
-    let aligned = (pts[0].1 == pts[1].1 && pts[1].0 == pts[2].0 && pts[2].1 == pts[3].1 && pts[3].0 == pts[0].0)
-        || (pts[0].0 == pts[1].0 && pts[1].1 == pts[2].1 && pts[2].0 == pts[3].0 && pts[3].1 == pts[0].1);
+    let aligned = (pts[0].1 == pts[1].1
+        && pts[1].0 == pts[2].0
+        && pts[2].1 == pts[3].1
+        && pts[3].0 == pts[0].0)
+        || (pts[0].0 == pts[1].0
+            && pts[1].1 == pts[2].1
+            && pts[2].0 == pts[3].0
+            && pts[3].1 == pts[0].1);
     if !aligned {
         return None;
     }
@@ -386,10 +419,13 @@ impl Canvas for RasterCanvas<'_> {
     fn stroke(&mut self, shape: &Shape, width: f32, color: Rgb) {
         let half = (width / 2.0).max(0.5);
         for (pts, closed) in shape.flatten(16) {
-            let mut segs: Vec<((f32, f32), (f32, f32))> = pts.windows(2).filter_map(|w| match w {
-                [a, b] => Some((*a, *b)),
-                _ => None,
-            }).collect();
+            let mut segs: Vec<((f32, f32), (f32, f32))> = pts
+                .windows(2)
+                .filter_map(|w| match w {
+                    [a, b] => Some((*a, *b)),
+                    _ => None,
+                })
+                .collect();
             if closed && let (Some(&first), Some(&last)) = (pts.first(), pts.last()) {
                 segs.push((last, first));
             }
@@ -404,7 +440,9 @@ impl Canvas for RasterCanvas<'_> {
                     None => (x0, y0, x1, y1),
                     Some((p, q, r, s)) => (p.min(x0), q.min(y0), r.max(x1), s.max(y1)),
                 };
-                if (merged.2 - merged.0) * (merged.3 - merged.1) > MAX_BUFFER_PIXELS && !group.is_empty() {
+                if (merged.2 - merged.0) * (merged.3 - merged.1) > MAX_BUFFER_PIXELS
+                    && !group.is_empty()
+                {
                     self.fill_loops(&group, color);
                     group.clear();
                     gb = Some((x0, y0, x1, y1));
@@ -499,7 +537,10 @@ mod tests {
     use image::Rgb as Px;
 
     fn canvas() -> RasterCanvas<'static> {
-        RasterCanvas::new(RgbImage::from_pixel(100, 60, Px([0, 0, 0])), fonts().unwrap())
+        RasterCanvas::new(
+            RgbImage::from_pixel(100, 60, Px([0, 0, 0])),
+            fonts().unwrap(),
+        )
     }
 
     #[test]
@@ -519,13 +560,21 @@ mod tests {
     fn strokes_cover_their_width_and_clips_hold() {
         let mut c = canvas();
         c.push_clip(Rect::new(0.0, 0.0, 50.0, 60.0));
-        c.stroke(&Shape::polyline(&[(5.0, 20.5), (95.0, 20.5)]), 3.0, [0, 0, 255]);
+        c.stroke(
+            &Shape::polyline(&[(5.0, 20.5), (95.0, 20.5)]),
+            3.0,
+            [0, 0, 255],
+        );
         c.pop_clip();
         assert_eq!(c.img.get_pixel(20, 20).0, [0, 0, 255]);
         assert_eq!(c.img.get_pixel(20, 24).0, [0, 0, 0]);
         assert_eq!(c.img.get_pixel(70, 20).0, [0, 0, 0], "clipped");
         // A polyline with a sharp turn: the join is covered once, fully.
-        c.stroke(&Shape::polyline(&[(10.0, 40.0), (30.0, 40.0), (10.0, 41.0)]), 4.0, [255, 255, 255]);
+        c.stroke(
+            &Shape::polyline(&[(10.0, 40.0), (30.0, 40.0), (10.0, 41.0)]),
+            4.0,
+            [255, 255, 255],
+        );
         assert_eq!(c.img.get_pixel(29, 40).0, [255, 255, 255]);
     }
 
@@ -540,7 +589,11 @@ mod tests {
             .map(|(x, y, _)| (x, y))
             .collect();
         assert!(ink.len() > 50);
-        assert!(ink.iter().all(|&(x, y)| (5..40).contains(&x) && (24..=41).contains(&y)), "{ink:?}");
+        assert!(
+            ink.iter()
+                .all(|&(x, y)| (5..40).contains(&x) && (24..=41).contains(&y)),
+            "{ink:?}"
+        );
     }
 
     #[test]

@@ -56,7 +56,11 @@ pub fn victims_csv(model: &ExportModel) -> String {
     out.push_str("id,time,name,x,y,z\n");
     for v in &model.victims {
         let note = one_line(&v.note);
-        let name = if note.is_empty() { format!("victim_{}", v.number) } else { note };
+        let name = if note.is_empty() {
+            format!("victim_{}", v.number)
+        } else {
+            note
+        };
         let _ = writeln!(
             out,
             "{},{},{},{:.3},{:.3},{:.3}",
@@ -87,11 +91,31 @@ mod tests {
     #[test]
     fn layout_matches_the_league_file() {
         let t = DateTime::from_timestamp(1_760_000_000, 0).unwrap(); // 2025-10-09 08:53:20 UTC
-        let mut m = ExportModel::from_map_run(BeliefGrid::new(0.25).unwrap(), 250, &Trajectory::new(), "x", t);
+        let mut m = ExportModel::from_map_run(
+            BeliefGrid::new(0.25).unwrap(),
+            250,
+            &Trajectory::new(),
+            "x",
+            t,
+        );
         m.mission.team = "Team \"Blue\"".into();
         m.mission.name = "Final 1".into();
-        m.victims.push(VictimEntry { number: 1, x: 1.5, y: -2.25, found: t, note: "conscious, leg trapped\nunder table".into(), robot_id: None });
-        m.victims.push(VictimEntry { number: 3, x: 0.0, y: 0.0, found: t, note: String::new(), robot_id: None });
+        m.victims.push(VictimEntry {
+            number: 1,
+            x: 1.5,
+            y: -2.25,
+            found: t,
+            note: "conscious, leg trapped\nunder table".into(),
+            robot_id: None,
+        });
+        m.victims.push(VictimEntry {
+            number: 3,
+            x: 0.0,
+            y: 0.0,
+            found: t,
+            note: String::new(),
+            robot_id: None,
+        });
         let csv = victims_csv(&m);
         let expected = "\"victims\"\n\"1.0\"\n\"Team \"\"Blue\"\"\"\n\"2025-10-09\"\n\"08:53:20\"\n\"Final 1\"\n\nid,time,name,x,y,z\n\
             1,08:53:20,\"conscious, leg trapped / under table\",1.500,-2.250,0.000\n\

@@ -50,7 +50,13 @@ pub fn fonts() -> Result<&'static Fonts, ExportError> {
 /// would draw as boxes.
 pub fn clean_text(s: &str) -> String {
     s.chars()
-        .map(|c| if c == '\t' || (c.is_control() && c != '\n') { ' ' } else { c })
+        .map(|c| {
+            if c == '\t' || (c.is_control() && c != '\n') {
+                ' '
+            } else {
+                c
+            }
+        })
         .collect()
 }
 
@@ -109,10 +115,7 @@ impl Fonts {
         // ab_glyph puts the glyph top (font units, y up) in `bounds.min.y`; DejaVu digits: 1493 / 2048 em.
         let font = self.font(weight);
         let g = font.glyph_id('0');
-        let h = font
-            .outline(g)
-            .map(|o| o.bounds.min.y)
-            .unwrap_or(1493.0);
+        let h = font.outline(g).map(|o| o.bounds.min.y).unwrap_or(1493.0);
         h / self.upem(weight) * size
     }
 
@@ -172,9 +175,18 @@ mod tests {
     #[test]
     fn wrapping_keeps_breaks_and_splits_long_words() {
         let f = fonts().unwrap();
-        let lines = f.wrap(Weight::Regular, 10.0, "conscious, leg trapped under a table\n\nsecond\tpara", 80.0);
+        let lines = f.wrap(
+            Weight::Regular,
+            10.0,
+            "conscious, leg trapped under a table\n\nsecond\tpara",
+            80.0,
+        );
         assert!(lines.len() >= 4, "{lines:?}");
-        assert!(lines.iter().all(|l| f.width(Weight::Regular, 10.0, l) <= 80.0));
+        assert!(
+            lines
+                .iter()
+                .all(|l| f.width(Weight::Regular, 10.0, l) <= 80.0)
+        );
         assert!(lines.contains(&String::new()), "blank line kept: {lines:?}");
         assert_eq!(lines.last().map(String::as_str), Some("second para"));
         let long = "x".repeat(200);

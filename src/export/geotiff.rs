@@ -62,6 +62,9 @@ pub const SCALE: render::Rgb = [0, 50, 140];
 /// Victim disc radius (m).
 pub const VICTIM_RADIUS_M: f64 = 0.175;
 
+/// Largest GeoTIFF drawn, in pixels (≈ 750 MB of RGB).
+pub const MAX_GEOTIFF_PIXELS: f64 = 250e6;
+
 /// Options of the GeoTIFF export.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct GeotiffOptions {
@@ -98,7 +101,10 @@ pub struct GeotiffLayout {
 impl GeotiffLayout {
     /// `pixel_from_world`: continuous pixel coordinates of a map point.
     pub fn pixel_from_world(&self, x_in_map: f64, y_in_map: f64) -> (f64, f64) {
-        ((x_in_map - self.x0) * self.pixels_per_metre, (self.y1 - y_in_map) * self.pixels_per_metre)
+        (
+            (x_in_map - self.x0) * self.pixels_per_metre,
+            (self.y1 - y_in_map) * self.pixels_per_metre,
+        )
     }
 
     fn placement(&self) -> MapPlacement {
@@ -138,7 +144,10 @@ fn sanitize(part: &str) -> String {
         }
         out.push(c);
     }
-    out.trim_matches(|c| c == '-' || c == '.').chars().take(60).collect()
+    out.trim_matches(|c| c == '-' || c == '.')
+        .chars()
+        .take(60)
+        .collect()
 }
 
 /// `<competition>_<team>_<mission>`, sanitised; empty parts are left out; `rescue-map` when all are.
@@ -148,11 +157,15 @@ pub fn robocup_base_name(mission: &Mission) -> String {
         .map(|p| sanitize(p))
         .filter(|p| !p.is_empty())
         .collect();
-    let name = if parts.is_empty() { "rescue-map".to_string() } else { parts.join("_") };
+    let name = if parts.is_empty() {
+        "rescue-map".to_string()
+    } else {
+        parts.join("_")
+    };
     // Windows refuses device names even with an extension.
     const RESERVED: [&str; 22] = [
-        "CON", "PRN", "AUX", "NUL", "COM1", "COM2", "COM3", "COM4", "COM5", "COM6", "COM7", "COM8", "COM9", "LPT1", "LPT2",
-        "LPT3", "LPT4", "LPT5", "LPT6", "LPT7", "LPT8", "LPT9",
+        "CON", "PRN", "AUX", "NUL", "COM1", "COM2", "COM3", "COM4", "COM5", "COM6", "COM7", "COM8",
+        "COM9", "LPT1", "LPT2", "LPT3", "LPT4", "LPT5", "LPT6", "LPT7", "LPT8", "LPT9",
     ];
     if RESERVED.iter().any(|r| r.eq_ignore_ascii_case(&name)) {
         format!("{name}-map")
@@ -169,22 +182,32 @@ pub fn default_pixels_per_cell(resolution: f64) -> u32 {
 /// Lays the image out.
 pub fn layout(model: &ExportModel, opts: &GeotiffOptions) -> Result<GeotiffLayout, ExportError> {
     let r = model.grid.resolution();
-    let ppc = opts.pixels_per_cell.unwrap_or_else(|| default_pixels_per_cell(r));
+    let ppc = opts
+        .pixels_per_cell
+        .unwrap_or_else(|| default_pixels_per_cell(r));
     if ppc == 0 || ppc > 64 {
-        return Err(ExportError::Invalid(format!("pixels per cell must be between 1 and 64, got {ppc}")));
+        return Err(ExportError::Invalid(format!(
+            "pixels per cell must be between 1 and 64, got {ppc}"
+        )));
     }
     let (x0, y0, x1, y1) = model.extent_in_map().unwrap_or((0.0, 0.0, 1.0, 1.0));
     let (ix0, iy0) = (x0.floor() - 3.0, y0.floor() - 1.0);
     let (ix1, iy1) = (x1.ceil() + 1.0, y1.ceil() + 3.0);
     let mut ppm = f64::from(ppc) / r;
-    let side_m = (ix1 - ix0).max(iy1 - iy0);
+    let (w_m, h_m) = (ix1 - ix0, iy1 - iy0);
     let limit = f64::from(MAX_RASTER_SIDE);
-    if side_m * ppm > limit {
-        // Fewer pixels per cell, but never fewer than one.
-        ppm = (limit / side_m).floor().max(1.0 / r);
-        if side_m * ppm > limit {
-            return Err(ExportError::Invalid(format!("the map spans {side_m} m: too large for a GeoTIFF")));
-        }
+    let fits =
+        |ppm: f64| w_m.max(h_m) * ppm <= limit && w_m * h_m * ppm * ppm <= MAX_GEOTIFF_PIXELS;
+    // Fewer pixels per cell for huge maps, but never fewer than one.
+    let mut k = ppc;
+    while !fits(ppm) && k > 1 {
+        k -= 1;
+        ppm = f64::from(k) / r;
+    }
+    if !fits(ppm) {
+        return Err(ExportError::Invalid(format!(
+            "the map spans {w_m} m × {h_m} m: too large for a GeoTIFF"
+        )));
     }
     Ok(GeotiffLayout {
         width: ((ix1 - ix0) * ppm).round() as u32,
@@ -196,14 +219,23 @@ pub fn layout(model: &ExportModel, opts: &GeotiffOptions) -> Result<GeotiffLayou
 }
 
 /// Draws the league map.
-pub fn render_geotiff(model: &ExportModel, lay: &GeotiffLayout, title: &str, progress: &mut dyn FnMut(f32)) -> Result<RgbImage, ExportError> {
+pub fn render_geotiff(
+    model: &ExportModel,
+    lay: &GeotiffLayout,
+    title: &str,
+    progress: &mut dyn FnMut(f32),
+) -> Result<RgbImage, ExportError> {
     let fonts = fonts()?;
     let ppm = lay.pixels_per_metre;
     // Checkerboard of map-frame metre squares.
     let mut img = RgbImage::from_fn(lay.width, lay.height, |px, py| {
         let mx = (lay.x0 + (f64::from(px) + 0.5) / ppm).floor() as i64;
         let my = (lay.y1 - (f64::from(py) + 0.5) / ppm).floor() as i64;
-        Rgb(if (mx + my).rem_euclid(2) == 0 { CHECKER_DARK } else { CHECKER_LIGHT })
+        Rgb(if (mx + my).rem_euclid(2) == 0 {
+            CHECKER_DARK
+        } else {
+            CHECKER_LIGHT
+        })
     });
     progress(0.1);
     // Cells: free and occupied only; unknown shows the checkerboard.
@@ -216,12 +248,21 @@ pub fn render_geotiff(model: &ExportModel, lay: &GeotiffLayout, title: &str, pro
             if color == render::ROBOCUP_UNKNOWN {
                 continue;
             }
-            let c = CellIndex::new(base.i + (off as i32 & (TILE_SIZE - 1)), base.j + (off as i32 >> TILE_SHIFT));
+            let c = CellIndex::new(
+                base.i + (off as i32 & (TILE_SIZE - 1)),
+                base.j + (off as i32 >> TILE_SHIFT),
+            );
             let (cx0, cy0) = g.cell_min_corner_in_map(c);
             let (px0, py1) = lay.pixel_from_world(cx0, cy0);
             let (px1, py0) = lay.pixel_from_world(cx0 + r, cy0 + r);
-            let (px0, px1) = (px0.round().max(0.0) as u32, (px1.round().max(0.0) as u32).min(lay.width));
-            let (py0, py1) = (py0.round().max(0.0) as u32, (py1.round().max(0.0) as u32).min(lay.height));
+            let (px0, px1) = (
+                px0.round().max(0.0) as u32,
+                (px1.round().max(0.0) as u32).min(lay.width),
+            );
+            let (py0, py1) = (
+                py0.round().max(0.0) as u32,
+                (py1.round().max(0.0) as u32).min(lay.height),
+            );
             for py in py0..py1 {
                 for px in px0..px1 {
                     img.put_pixel(px, py, Rgb(color));
@@ -272,18 +313,40 @@ pub fn render_geotiff(model: &ExportModel, lay: &GeotiffLayout, title: &str, pro
     for f in &model.features {
         let (cx, cy) = map.to_canvas(f.x, f.y);
         let (shape, color) = match f.kind {
-            FeatureKind::Hazard => (Shape::diamond(cx, cy, rad * std::f32::consts::SQRT_2), HAZARD),
-            _ => (Shape::rect(Rect::new(cx - rad, cy - rad, 2.0 * rad, 2.0 * rad)), OTHER_FEATURE),
+            FeatureKind::Hazard => (
+                Shape::diamond(cx, cy, rad * std::f32::consts::SQRT_2),
+                HAZARD,
+            ),
+            _ => (
+                Shape::rect(Rect::new(cx - rad, cy - rad, 2.0 * rad, 2.0 * rad)),
+                OTHER_FEATURE,
+            ),
         };
         canvas.fill(&shape, color);
         let number = f.label.trim_start_matches('F');
-        centred(&mut canvas, fonts, cx, cy, label_size(number, ppm), number, [0, 0, 0]);
+        centred(
+            &mut canvas,
+            fonts,
+            cx,
+            cy,
+            label_size(number, ppm),
+            number,
+            [0, 0, 0],
+        );
     }
     for v in &model.victims {
         let (cx, cy) = map.to_canvas(v.x, v.y);
         canvas.fill(&Shape::circle(cx, cy, rad), VICTIM);
         let n = v.number.to_string();
-        centred(&mut canvas, fonts, cx, cy, label_size(&n, ppm), &n, [255, 255, 255]);
+        centred(
+            &mut canvas,
+            fonts,
+            cx,
+            cy,
+            label_size(&n, ppm),
+            &n,
+            [255, 255, 255],
+        );
     }
     progress(0.45);
     draw_scale_mark(&mut canvas, fonts, ppm as f32, title);
@@ -292,10 +355,22 @@ pub fn render_geotiff(model: &ExportModel, lay: &GeotiffLayout, title: &str, pro
 
 /// hector's text sizes: 0.3 m for one character, half that for longer labels.
 fn label_size(label: &str, ppm: f64) -> f32 {
-    (if label.chars().count() < 2 { 0.3 * ppm } else { 0.17 * ppm }) as f32
+    (if label.chars().count() < 2 {
+        0.3 * ppm
+    } else {
+        0.17 * ppm
+    }) as f32
 }
 
-fn centred(c: &mut dyn Canvas, fonts: &Fonts, cx: f32, cy: f32, size: f32, s: &str, col: render::Rgb) {
+fn centred(
+    c: &mut dyn Canvas,
+    fonts: &Fonts,
+    cx: f32,
+    cy: f32,
+    size: f32,
+    s: &str,
+    col: render::Rgb,
+) {
     let w = fonts.width(Weight::Bold, size, s);
     let cap = fonts.cap_height(Weight::Bold, size);
     c.text(cx - w / 2.0, cy + cap / 2.0, size, Weight::Bold, s, col);
@@ -304,7 +379,9 @@ fn centred(c: &mut dyn Canvas, fonts: &Fonts, cx: f32, cy: f32, size: f32, s: &s
 /// The 1 m scale mark, x/y axes and file name in the top-left 3 m margin.
 fn draw_scale_mark(c: &mut dyn Canvas, fonts: &Fonts, m: f32, title: &str) {
     let w = (m / 40.0).max(1.5);
-    let line = |c: &mut dyn Canvas, a: (f32, f32), b: (f32, f32)| c.stroke(&Shape::polyline(&[a, b]), w, SCALE);
+    let line = |c: &mut dyn Canvas, a: (f32, f32), b: (f32, f32)| {
+        c.stroke(&Shape::polyline(&[a, b]), w, SCALE)
+    };
     // 1 m bar with end ticks.
     let (bx, by) = (1.2 * m, 1.0 * m);
     line(c, (bx, by), (bx + m, by));
@@ -312,7 +389,14 @@ fn draw_scale_mark(c: &mut dyn Canvas, fonts: &Fonts, m: f32, title: &str) {
     line(c, (bx + m, by - 0.1 * m), (bx + m, by + 0.1 * m));
     let size = 0.25 * m;
     let lw = fonts.width(Weight::Regular, size, "1m");
-    c.text(bx + m / 2.0 - lw / 2.0, by + 0.4 * m, size, Weight::Regular, "1m", SCALE);
+    c.text(
+        bx + m / 2.0 - lw / 2.0,
+        by + 0.4 * m,
+        size,
+        Weight::Regular,
+        "1m",
+        SCALE,
+    );
     // Axes: x right, y up, 1 m each.
     let (ox, oy) = (0.6 * m, 2.7 * m);
     let a = 0.15 * m;
@@ -322,14 +406,31 @@ fn draw_scale_mark(c: &mut dyn Canvas, fonts: &Fonts, m: f32, title: &str) {
     line(c, (ox, oy), (ox, oy - m));
     line(c, (ox, oy - m), (ox - a, oy - m + a));
     line(c, (ox, oy - m), (ox + a, oy - m + a));
-    c.text(ox + m + 0.1 * m, oy + 0.1 * m, size, Weight::Regular, "x", SCALE);
-    c.text(ox - 0.08 * m, oy - m - 0.15 * m, size, Weight::Regular, "y", SCALE);
+    c.text(
+        ox + m + 0.1 * m,
+        oy + 0.1 * m,
+        size,
+        Weight::Regular,
+        "x",
+        SCALE,
+    );
+    c.text(
+        ox - 0.08 * m,
+        oy - m - 0.15 * m,
+        size,
+        Weight::Regular,
+        "y",
+        SCALE,
+    );
     c.text(0.2 * m, 0.45 * m, 0.22 * m, Weight::Regular, title, SCALE);
 }
 
 /// Where the side files of a `.tif` go.
 pub fn side_files(tif: &Path) -> GeotiffFiles {
-    let stem = tif.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "map".into());
+    let stem = tif
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "map".into());
     GeotiffFiles {
         tif: tif.to_path_buf(),
         tfw: tif.with_extension("tfw"),
@@ -342,7 +443,11 @@ pub fn side_files(tif: &Path) -> GeotiffFiles {
 /// Written in one call: in tiff 0.11 `ImageEncoder::write_strip` alone does not switch the writer
 /// to the configured compression (only `write_data` does), so strip-wise writing would store raw
 /// strips under an LZW tag. Progress is therefore reported before and after.
-pub fn encode_tiff(img: &RgbImage, path: &Path, progress: &mut dyn FnMut(f32)) -> Result<Vec<u8>, ExportError> {
+pub fn encode_tiff(
+    img: &RgbImage,
+    path: &Path,
+    progress: &mut dyn FnMut(f32),
+) -> Result<Vec<u8>, ExportError> {
     let terr = |source| ExportError::Tiff {
         path: path.to_path_buf(),
         source,
@@ -360,7 +465,12 @@ pub fn encode_tiff(img: &RgbImage, path: &Path, progress: &mut dyn FnMut(f32)) -
 
 /// Writes the GeoTIFF, its world file and the victims CSV. `out` is the `.tif` path, or an existing
 /// directory to write `<competition>_<team>_<mission>.tif` into.
-pub fn write_geotiff(model: &ExportModel, opts: &GeotiffOptions, out: &Path, progress: &mut dyn FnMut(f32)) -> Result<GeotiffFiles, ExportError> {
+pub fn write_geotiff(
+    model: &ExportModel,
+    opts: &GeotiffOptions,
+    out: &Path,
+    progress: &mut dyn FnMut(f32),
+) -> Result<GeotiffFiles, ExportError> {
     let tif = if out.is_dir() {
         out.join(format!("{}.tif", robocup_base_name(&model.mission)))
     } else if out.extension().is_none() {
@@ -370,7 +480,10 @@ pub fn write_geotiff(model: &ExportModel, opts: &GeotiffOptions, out: &Path, pro
     };
     let files = side_files(&tif);
     let lay = layout(model, opts)?;
-    let title = tif.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let title = tif
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
     let img = render_geotiff(model, &lay, &title, &mut |f| progress(f * 0.5))?;
     let bytes = encode_tiff(&img, &tif, &mut |f| progress(0.5 + f * 0.45))?;
     drop(img);
@@ -393,9 +506,15 @@ mod tests {
             name: "Final: run 2?".into(),
             ..Mission::default()
         };
-        assert_eq!(robocup_base_name(&m), "RoboCup-2026_Hector-Darmstadt_Final-run-2");
+        assert_eq!(
+            robocup_base_name(&m),
+            "RoboCup-2026_Hector-Darmstadt_Final-run-2"
+        );
         assert_eq!(robocup_base_name(&Mission::default()), "rescue-map");
-        let m = Mission { name: "con".into(), ..Mission::default() };
+        let m = Mission {
+            name: "con".into(),
+            ..Mission::default()
+        };
         assert_eq!(robocup_base_name(&m), "con-map");
         let f = side_files(Path::new("/tmp/a_b_c.tif"));
         assert_eq!(f.tfw, Path::new("/tmp/a_b_c.tfw"));
@@ -404,21 +523,37 @@ mod tests {
 
     #[test]
     fn world_file_names_the_top_left_pixel_centre() {
-        let lay = GeotiffLayout { width: 100, height: 50, x0: -3.0, y1: 7.0, pixels_per_metre: 20.0 };
-        let lines: Vec<f64> = lay.world_file().lines().map(|l| l.parse().unwrap()).collect();
+        let lay = GeotiffLayout {
+            width: 100,
+            height: 50,
+            x0: -3.0,
+            y1: 7.0,
+            pixels_per_metre: 20.0,
+        };
+        let lines: Vec<f64> = lay
+            .world_file()
+            .lines()
+            .map(|l| l.parse().unwrap())
+            .collect();
         assert_eq!(lines, vec![0.05, 0.0, 0.0, -0.05, -2.975, 6.975]);
         assert_eq!(lay.pixel_from_world(-3.0, 7.0), (0.0, 0.0));
     }
 
     #[test]
     fn tiff_round_trips_losslessly() {
-        let img = RgbImage::from_fn(300, 200, |x, y| Rgb([(x % 7) as u8 * 30, ((x / 60 + y / 60) % 2) as u8 * 200, 5]));
+        let img = RgbImage::from_fn(300, 200, |x, y| {
+            Rgb([(x % 7) as u8 * 30, ((x / 60 + y / 60) % 2) as u8 * 200, 5])
+        });
         let bytes = encode_tiff(&img, Path::new("p.tif"), &mut |_| {}).unwrap();
         let mut dec = tiff::decoder::Decoder::new(Cursor::new(&bytes)).unwrap();
         let tiff::decoder::DecodingResult::U8(raw) = dec.read_image().unwrap() else {
             panic!("8-bit samples expected");
         };
         assert_eq!(raw, img.into_raw());
-        assert!(bytes.len() < 300 * 200 * 3 / 4, "LZW compresses flat colours: {}", bytes.len());
+        assert!(
+            bytes.len() < 300 * 200 * 3 / 4,
+            "LZW compresses flat colours: {}",
+            bytes.len()
+        );
     }
 }

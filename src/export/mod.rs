@@ -169,9 +169,13 @@ pub fn export_all(
     .max(1) as f32;
     let mut done = 0.0f32;
     let mut written = Vec::new();
-    let step = |done: f32, f: f32, progress: &mut dyn FnMut(f32)| progress((done + f.clamp(0.0, 1.0)) / jobs);
+    let step = |done: f32, f: f32, progress: &mut dyn FnMut(f32)| {
+        progress((done + f.clamp(0.0, 1.0)) / jobs)
+    };
     if let Some(path) = &targets.pdf {
-        let opts = pdf::PdfOptions { paper: targets.paper };
+        let opts = pdf::PdfOptions {
+            paper: targets.paper,
+        };
         pdf::write_pdf(model, &opts, path, &mut |f| step(done, f, progress))?;
         written.push(path.clone());
         done += 1.0;

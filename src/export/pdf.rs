@@ -44,17 +44,21 @@ const METRES_PER_POINT: f64 = 0.0254 / 72.0;
 /// Space around the map's content, metres.
 const MAP_MARGIN_M: f64 = 0.5;
 
-/// The standard scale denominators tried, smallest first.
+/// The standard scale denominators tried: 1, 1.5, 2, 2.5, 3, 4, 5, 7.5 × 10ᵏ from 1:10 on — round
+/// numbers a reader can work with (1 cm on paper = 3 m at 1:300).
 fn scale_candidates() -> impl Iterator<Item = u64> {
-    (1..8u32).flat_map(|e| [1u64, 2, 5].map(|m| m * 10u64.pow(e)).into_iter().chain(std::iter::once(25 * 10u64.pow(e - 1))))
+    (1..8u32).flat_map(|e| [10u64, 15, 20, 25, 30, 40, 50, 75].map(move |m| m * 10u64.pow(e) / 10))
 }
 
 /// The smallest standard scale 1:N at which `extent_m` fits in `area` points.
 fn fit_scale(extent_w_m: f64, extent_h_m: f64, area_w_pt: f64, area_h_pt: f64) -> u64 {
-    let needed = (extent_w_m / (area_w_pt * METRES_PER_POINT)).max(extent_h_m / (area_h_pt * METRES_PER_POINT));
+    let needed = (extent_w_m / (area_w_pt * METRES_PER_POINT))
+        .max(extent_h_m / (area_h_pt * METRES_PER_POINT));
     let mut all: Vec<u64> = scale_candidates().collect();
     all.sort_unstable();
-    all.into_iter().find(|&n| n as f64 >= needed).unwrap_or(100_000_000)
+    all.into_iter()
+        .find(|&n| n as f64 >= needed)
+        .unwrap_or(100_000_000)
 }
 
 /// Lays out page 1 for a paper size: orientation, scale and the map's placement.
@@ -62,7 +66,14 @@ pub fn map_page_layout(model: &ExportModel, paper: Paper) -> (MapPage, u64) {
     let (pw, ph) = paper.size_pt();
     let (x0, y0, x1, y1) = model.extent_in_map().unwrap_or((-5.0, -5.0, 5.0, 5.0));
     let (ew, eh) = (x1 - x0 + 2.0 * MAP_MARGIN_M, y1 - y0 + 2.0 * MAP_MARGIN_M);
-    let area = |w: f32, h: f32| Rect::new(20.0, TITLE_H + 8.0, w - 40.0, h - TITLE_H - 8.0 - LEGEND_H - 4.0);
+    let area = |w: f32, h: f32| {
+        Rect::new(
+            20.0,
+            TITLE_H + 8.0,
+            w - 40.0,
+            h - TITLE_H - 8.0 - LEGEND_H - 4.0,
+        )
+    };
     let portrait = area(pw, ph);
     let landscape = area(ph, pw);
     let n_p = fit_scale(ew, eh, f64::from(portrait.w), f64::from(portrait.h));
@@ -187,7 +198,14 @@ impl Canvas for PdfCanvas<'_, '_> {
             opacity: NormalizedF32::ONE,
             rule: FillRule::NonZero,
         }));
-        self.surface.draw_text(Point::from_xy(x, baseline), font, size, &line, false, TextDirection::Auto);
+        self.surface.draw_text(
+            Point::from_xy(x, baseline),
+            font,
+            size,
+            &line,
+            false,
+            TextDirection::Auto,
+        );
     }
 
     fn image(&mut self, img: &RgbImage, rect: Rect) {
@@ -206,7 +224,8 @@ impl Canvas for PdfCanvas<'_, '_> {
         let Ok(image) = Image::from_custom(pixels, false) else {
             return;
         };
-        self.surface.push_transform(&Transform::from_translate(rect.x, rect.y));
+        self.surface
+            .push_transform(&Transform::from_translate(rect.x, rect.y));
         self.surface.draw_image(image, size);
         self.surface.pop();
     }
@@ -276,25 +295,62 @@ fn metres(v: f64) -> String {
 
 fn build_tables(fonts: &Fonts, model: &ExportModel, text_w: f32) -> [Table; 2] {
     let wrap = |s: &str, w: f32| fonts.wrap(Weight::Regular, BODY, s, w - 6.0);
-    let found = |t: chrono::DateTime<chrono::Utc>| vec![t.format("%H:%M:%S").to_string(), t.format("%Y-%m-%d").to_string()];
+    let found = |t: chrono::DateTime<chrono::Utc>| {
+        vec![
+            t.format("%H:%M:%S").to_string(),
+            t.format("%Y-%m-%d").to_string(),
+        ]
+    };
     let dist = |dx: f64, dy: f64| metres(dx.hypot(dy));
     let fixed = 28.0 + 3.0 * 46.0 + 60.0 + 52.0;
     let victims = Table {
         columns: vec![
-            Column { title: "No.", width: 28.0, align: Align::Left },
-            Column { title: "Δx (m)", width: 46.0, align: Align::Right },
-            Column { title: "Δy (m)", width: 46.0, align: Align::Right },
-            Column { title: "Dist. (m)", width: 46.0, align: Align::Right },
-            Column { title: "Found (UTC)", width: 60.0, align: Align::Left },
-            Column { title: "Robot", width: 52.0, align: Align::Left },
-            Column { title: "Note", width: text_w - fixed, align: Align::Left },
+            Column {
+                title: "No.",
+                width: 28.0,
+                align: Align::Left,
+            },
+            Column {
+                title: "Δx (m)",
+                width: 46.0,
+                align: Align::Right,
+            },
+            Column {
+                title: "Δy (m)",
+                width: 46.0,
+                align: Align::Right,
+            },
+            Column {
+                title: "Dist. (m)",
+                width: 46.0,
+                align: Align::Right,
+            },
+            Column {
+                title: "Found (UTC)",
+                width: 60.0,
+                align: Align::Left,
+            },
+            Column {
+                title: "Robot",
+                width: 52.0,
+                align: Align::Left,
+            },
+            Column {
+                title: "Note",
+                width: text_w - fixed,
+                align: Align::Left,
+            },
         ],
         rows: model
             .victims
             .iter()
             .map(|v| {
                 let (dx, dy) = model.from_reference(v.x, v.y);
-                let note = if v.note.trim().is_empty() { "—".to_string() } else { v.note.clone() };
+                let note = if v.note.trim().is_empty() {
+                    "—".to_string()
+                } else {
+                    v.note.clone()
+                };
                 Row {
                     cells: vec![
                         vec![v.number.to_string()],
@@ -311,20 +367,52 @@ fn build_tables(fonts: &Fonts, model: &ExportModel, text_w: f32) -> [Table; 2] {
     };
     let features = Table {
         columns: vec![
-            Column { title: "ID", width: 28.0, align: Align::Left },
-            Column { title: "Kind", width: 60.0, align: Align::Left },
-            Column { title: "Δx (m)", width: 46.0, align: Align::Right },
-            Column { title: "Δy (m)", width: 46.0, align: Align::Right },
-            Column { title: "Dist. (m)", width: 46.0, align: Align::Right },
-            Column { title: "Found (UTC)", width: 60.0, align: Align::Left },
-            Column { title: "Note", width: text_w - (fixed - 52.0 + 60.0), align: Align::Left },
+            Column {
+                title: "ID",
+                width: 28.0,
+                align: Align::Left,
+            },
+            Column {
+                title: "Kind",
+                width: 60.0,
+                align: Align::Left,
+            },
+            Column {
+                title: "Δx (m)",
+                width: 46.0,
+                align: Align::Right,
+            },
+            Column {
+                title: "Δy (m)",
+                width: 46.0,
+                align: Align::Right,
+            },
+            Column {
+                title: "Dist. (m)",
+                width: 46.0,
+                align: Align::Right,
+            },
+            Column {
+                title: "Found (UTC)",
+                width: 60.0,
+                align: Align::Left,
+            },
+            Column {
+                title: "Note",
+                width: text_w - (fixed - 52.0 + 60.0),
+                align: Align::Left,
+            },
         ],
         rows: model
             .features
             .iter()
             .map(|f| {
                 let (dx, dy) = model.from_reference(f.x, f.y);
-                let note = if f.note.trim().is_empty() { "—".to_string() } else { f.note.clone() };
+                let note = if f.note.trim().is_empty() {
+                    "—".to_string()
+                } else {
+                    f.note.clone()
+                };
                 Row {
                     cells: vec![
                         vec![f.label.clone()],
@@ -348,12 +436,19 @@ fn plan_pages(tables: &[Table; 2], model: &ExportModel, page_h: f32) -> Vec<Vec<
     let bottom = page_h - MARGIN - 24.0;
     let header_h = LEADING + 2.0 * PAD;
     // Lines a row can have on a page holding only the table header.
-    let capacity = (((bottom - top - header_h - 2.0 * PAD) / LEADING).floor() as usize).max(3);
+    let capacity =
+        (((bottom - top - 26.0 - header_h - 2.0 * PAD) / LEADING).floor() as usize).max(3);
     let mut pages: Vec<Vec<Block>> = vec![Vec::new()];
     let mut y = top;
     let headings = [
-        (format!("Victims ({})", model.victims.len()), "No victims were marked."),
-        (format!("Features ({})", model.features.len()), "No features were marked."),
+        (
+            format!("Victims ({})", model.victims.len()),
+            "No victims were marked.",
+        ),
+        (
+            format!("Features ({})", model.features.len()),
+            "No features were marked.",
+        ),
     ];
     for (t, (table, (heading, none))) in tables.iter().zip(headings.iter()).enumerate() {
         // A heading needs room for itself, the header and one line.
@@ -391,8 +486,11 @@ fn plan_pages(tables: &[Table; 2], model: &ExportModel, page_h: f32) -> Vec<Vec<
                     0
                 };
                 if take == 0 {
-                    pages.push(vec![Block::Header(t)]);
-                    y = top + header_h;
+                    pages.push(vec![
+                        Block::Heading(format!("{heading}, continued")),
+                        Block::Header(t),
+                    ]);
+                    y = top + 26.0 + header_h;
                     continue;
                 }
                 if let Some(p) = pages.last_mut() {
@@ -408,7 +506,11 @@ fn plan_pages(tables: &[Table; 2], model: &ExportModel, page_h: f32) -> Vec<Vec<
 }
 
 /// Renders the briefing to PDF bytes.
-pub fn pdf_bytes(model: &ExportModel, opts: &PdfOptions, progress: &mut dyn FnMut(f32)) -> Result<Vec<u8>, ExportError> {
+pub fn pdf_bytes(
+    model: &ExportModel,
+    opts: &PdfOptions,
+    progress: &mut dyn FnMut(f32),
+) -> Result<Vec<u8>, ExportError> {
     let fonts = fonts()?;
     let regular = Font::new(REGULAR_TTF.into(), 0).ok_or(ExportError::Font)?;
     let bold = Font::new(BOLD_TTF.into(), 0).ok_or(ExportError::Font)?;
@@ -437,7 +539,8 @@ pub fn pdf_bytes(model: &ExportModel, opts: &PdfOptions, progress: &mut dyn FnMu
     // Page 1: the map.
     let (mut layout, _) = map_page_layout(model, opts.paper);
     layout.page_label = Some(format!("Page 1 of {total}"));
-    let settings = PageSettings::from_wh(layout.page.w, layout.page.h).ok_or_else(|| ExportError::Pdf("bad page size".into()))?;
+    let settings = PageSettings::from_wh(layout.page.w, layout.page.h)
+        .ok_or_else(|| ExportError::Pdf("bad page size".into()))?;
     {
         let mut page = doc.start_page_with(settings);
         let mut surface = page.surface();
@@ -446,12 +549,15 @@ pub fn pdf_bytes(model: &ExportModel, opts: &PdfOptions, progress: &mut dyn FnMu
             regular: regular.clone(),
             bold: bold.clone(),
         };
-        draw_map_page(&mut canvas, fonts, model, &layout, &mut |f| progress(f * 0.5));
+        draw_map_page(&mut canvas, fonts, model, &layout, &mut |f| {
+            progress(f * 0.5)
+        });
         surface.finish();
         page.finish();
     }
     // Table pages.
-    let settings = PageSettings::from_wh(pw, ph).ok_or_else(|| ExportError::Pdf("bad page size".into()))?;
+    let settings =
+        PageSettings::from_wh(pw, ph).ok_or_else(|| ExportError::Pdf("bad page size".into()))?;
     for (k, blocks) in pages.iter().enumerate() {
         let mut page = doc.start_page_with(settings.clone());
         let mut surface = page.surface();
@@ -460,18 +566,34 @@ pub fn pdf_bytes(model: &ExportModel, opts: &PdfOptions, progress: &mut dyn FnMu
             regular: regular.clone(),
             bold: bold.clone(),
         };
-        draw_table_page(&mut canvas, fonts, model, &tables, blocks, (pw, ph), k + 2, total);
+        draw_table_page(
+            &mut canvas,
+            fonts,
+            model,
+            &tables,
+            blocks,
+            (pw, ph),
+            k + 2,
+            total,
+        );
         surface.finish();
         page.finish();
         progress(0.5 + 0.2 * (k + 1) as f32 / pages.len() as f32);
     }
-    let bytes = doc.finish().map_err(|e| ExportError::Pdf(format!("{e:?}")))?;
+    let bytes = doc
+        .finish()
+        .map_err(|e| ExportError::Pdf(format!("{e:?}")))?;
     progress(1.0);
     Ok(bytes)
 }
 
 /// Writes the briefing PDF.
-pub fn write_pdf(model: &ExportModel, opts: &PdfOptions, path: &Path, progress: &mut dyn FnMut(f32)) -> Result<(), ExportError> {
+pub fn write_pdf(
+    model: &ExportModel,
+    opts: &PdfOptions,
+    path: &Path,
+    progress: &mut dyn FnMut(f32),
+) -> Result<(), ExportError> {
     let bytes = pdf_bytes(model, opts, &mut |f| progress(f * 0.98))?;
     write_file(path, &bytes)?;
     progress(1.0);
@@ -504,20 +626,35 @@ fn draw_table_page(
                 y += LEADING + 14.0;
             }
             Block::Header(t) => {
-                let Some(table) = tables.get(*t) else { continue };
+                let Some(table) = tables.get(*t) else {
+                    continue;
+                };
                 let h = LEADING + 2.0 * PAD;
                 c.fill(&Shape::rect(Rect::new(x, y, text_w, h)), [225, 225, 225]);
                 let mut cx = x;
                 for col in &table.columns {
                     let tw = fonts.width(Weight::Bold, 8.0, col.title);
-                    let tx = if col.align == Align::Right { cx + col.width - 3.0 - tw } else { cx + 3.0 };
-                    c.text(tx, y + PAD + 8.5, 8.0, Weight::Bold, col.title, mappage::BLACK);
+                    let tx = if col.align == Align::Right {
+                        cx + col.width - 3.0 - tw
+                    } else {
+                        cx + 3.0
+                    };
+                    c.text(
+                        tx,
+                        y + PAD + 8.5,
+                        8.0,
+                        Weight::Bold,
+                        col.title,
+                        mappage::BLACK,
+                    );
                     cx += col.width;
                 }
                 y += h;
             }
             Block::Row(t, r, first, count) => {
-                let (Some(table), Some(row)) = (tables.get(*t), tables.get(*t).and_then(|t| t.rows.get(*r))) else {
+                let (Some(table), Some(row)) =
+                    (tables.get(*t), tables.get(*t).and_then(|t| t.rows.get(*r)))
+                else {
                     continue;
                 };
                 let h = *count as f32 * LEADING + 2.0 * PAD;
@@ -534,14 +671,40 @@ fn draw_table_page(
                         Vec::new()
                     };
                     for (k, line) in shown.iter().enumerate() {
-                        let weight = if std::ptr::eq(col, &table.columns[0]) { Weight::Bold } else { Weight::Regular };
+                        let weight = if std::ptr::eq(col, &table.columns[0]) {
+                            Weight::Bold
+                        } else {
+                            Weight::Regular
+                        };
                         let tw = fonts.width(weight, BODY, line);
-                        let tx = if col.align == Align::Right { cx + col.width - 3.0 - tw } else { cx + 3.0 };
-                        c.text(tx, y + PAD + 8.5 + k as f32 * LEADING, BODY, weight, line, mappage::BLACK);
+                        let tx = if col.align == Align::Right {
+                            cx + col.width - 3.0 - tw
+                        } else {
+                            cx + 3.0
+                        };
+                        c.text(
+                            tx,
+                            y + PAD + 8.5 + k as f32 * LEADING,
+                            BODY,
+                            weight,
+                            line,
+                            mappage::BLACK,
+                        );
                     }
                     if *first > 0 && std::ptr::eq(col, &table.columns[0]) {
-                        let label = row.cells.first().and_then(|l| l.first()).map_or(String::new(), |n| format!("{n} (cont.)"));
-                        c.text(cx + 3.0, y + PAD + 8.5, 7.0, Weight::Regular, &label, mappage::GREY_TEXT);
+                        let label = row
+                            .cells
+                            .first()
+                            .and_then(|l| l.first())
+                            .map_or(String::new(), |n| format!("{n} (cont.)"));
+                        c.text(
+                            cx + 3.0,
+                            y + PAD + 8.5,
+                            7.0,
+                            Weight::Regular,
+                            &label,
+                            mappage::GREY_TEXT,
+                        );
                     }
                     cx += col.width;
                 }
@@ -552,15 +715,35 @@ fn draw_table_page(
     }
     // Footer.
     let fy = ph - MARGIN + 4.0;
-    c.fill(&Shape::rect(Rect::new(x, fy - 12.0, text_w, 0.5)), grey_line);
-    let left = fit_line(fonts, Weight::Regular, 7.5, &format!("Rescue map: {}", model.title()), text_w - 80.0);
+    c.fill(
+        &Shape::rect(Rect::new(x, fy - 12.0, text_w, 0.5)),
+        grey_line,
+    );
+    let left = fit_line(
+        fonts,
+        Weight::Regular,
+        7.5,
+        &format!("Rescue map: {}", model.title()),
+        text_w - 80.0,
+    );
     c.text(x, fy, 7.5, Weight::Regular, &left, mappage::GREY_TEXT);
     let right = format!("Page {number} of {total}");
     let rw = fonts.width(Weight::Regular, 7.5, &right);
-    c.text(x + text_w - rw, fy, 7.5, Weight::Regular, &right, mappage::GREY_TEXT);
+    c.text(
+        x + text_w - rw,
+        fy,
+        7.5,
+        Weight::Regular,
+        &right,
+        mappage::GREY_TEXT,
+    );
     let note = match model.reference() {
-        Reference::Entry(_) => "Δx, Δy: metres from entry point E (yellow arrow on page 1) along the map axes: x to the right, y up.",
-        Reference::MapOrigin => "Δx, Δy: metres from the map origin (no entry point recorded): x to the right, y up on page 1.",
+        Reference::Entry(_) => {
+            "Δx, Δy: metres from entry point E (yellow arrow on page 1) along the map axes: x to the right, y up."
+        }
+        Reference::MapOrigin => {
+            "Δx, Δy: metres from the map origin (no entry point recorded): x to the right, y up on page 1."
+        }
     };
     c.text(x, fy + 10.0, 7.0, Weight::Regular, note, mappage::GREY_TEXT);
 }
@@ -573,8 +756,14 @@ mod tests {
     fn scales_are_standard_and_fit() {
         // 40 m across 500 pt (176 mm) needs at least 1:227 → 1:250.
         assert_eq!(fit_scale(40.0, 10.0, 500.0, 700.0), 250);
-        assert_eq!(fit_scale(5.0, 5.0, 500.0, 700.0), 50);
+        assert_eq!(fit_scale(5.0, 5.0, 500.0, 700.0), 30);
         let list: Vec<u64> = scale_candidates().collect();
-        assert!(list.contains(&200) && list.contains(&250) && list.contains(&2500));
+        assert!(
+            list.contains(&200)
+                && list.contains(&250)
+                && list.contains(&300)
+                && list.contains(&2500)
+        );
+        assert!(list.windows(2).all(|w| w[0] < w[1]));
     }
 }

@@ -10,7 +10,7 @@ use std::path::Path;
 use image::{Rgb, RgbImage};
 
 use super::briefing::ExportModel;
-use super::canvas::{Rect, RasterCanvas};
+use super::canvas::{RasterCanvas, Rect};
 use super::fonts::fonts;
 use super::mappage::{LEGEND_H, MIN_PAGE_W, MapPage, MapPlacement, TITLE_H, draw_map_page};
 use super::raster::MAX_RASTER_SIDE;
@@ -26,6 +26,9 @@ pub struct PngOptions {
 /// Largest pixels-per-cell accepted (a typo of 1000 should not allocate gigabytes).
 pub const MAX_PIXELS_PER_CELL: u32 = 64;
 
+/// Largest PNG accepted, in pixels (≈ 750 MB of RGB while drawing).
+pub const MAX_PNG_PIXELS: f64 = 250e6;
+
 /// Map margin around everything drawn, metres.
 const MARGIN_M: f64 = 1.0;
 
@@ -37,7 +40,9 @@ pub fn default_pixels_per_cell(resolution: f64) -> u32 {
 /// Lays the page out: which cells, how big, where.
 pub fn layout(model: &ExportModel, opts: &PngOptions) -> Result<MapPage, ExportError> {
     let r = model.grid.resolution();
-    let mut ppc = opts.pixels_per_cell.unwrap_or_else(|| default_pixels_per_cell(r));
+    let mut ppc = opts
+        .pixels_per_cell
+        .unwrap_or_else(|| default_pixels_per_cell(r));
     if ppc == 0 || ppc > MAX_PIXELS_PER_CELL {
         return Err(ExportError::Invalid(format!(
             "pixels per cell must be between 1 and {MAX_PIXELS_PER_CELL}, got {ppc}"
@@ -76,8 +81,18 @@ pub fn layout(model: &ExportModel, opts: &PngOptions) -> Result<MapPage, ExportE
     let legend_h = (LEGEND_H * u).round();
     let width = cols * ppc_f + 2.0 * f64::from(margin);
     let height = rows * ppc_f + f64::from(title_h + legend_h);
+    if width * height > MAX_PNG_PIXELS {
+        return Err(ExportError::Invalid(format!(
+            "a {width}×{height} PNG is too large; use a smaller --pixels-per-cell (now {ppc})"
+        )));
+    }
     let map = MapPlacement {
-        rect: Rect::new(margin, title_h, (cols * ppc_f) as f32, (rows * ppc_f) as f32),
+        rect: Rect::new(
+            margin,
+            title_h,
+            (cols * ppc_f) as f32,
+            (rows * ppc_f) as f32,
+        ),
         x0: i_lo * r,
         y1: j_hi * r,
         s: ppc_f / r,
@@ -86,7 +101,10 @@ pub fn layout(model: &ExportModel, opts: &PngOptions) -> Result<MapPage, ExportE
         page: Rect::new(0.0, 0.0, width as f32, height as f32),
         u,
         map,
-        scale_statement: format!("1 m = {} px  ({ppc} px per {r} m cell)", trim_number(ppc_f / r)),
+        scale_statement: format!(
+            "1 m = {} px  ({ppc} px per {r} m cell)",
+            trim_number(ppc_f / r)
+        ),
         page_label: None,
         snap_to_pixels: true,
     })
@@ -114,8 +132,14 @@ pub fn render_png(
 /// Encodes an RGB image as PNG bytes.
 pub fn encode_png(img: &RgbImage) -> Result<Vec<u8>, ExportError> {
     let mut bytes = Vec::new();
-    img.write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png)
-        .map_err(|source| ExportError::Image { what: "PNG", source })?;
+    img.write_to(
+        &mut std::io::Cursor::new(&mut bytes),
+        image::ImageFormat::Png,
+    )
+    .map_err(|source| ExportError::Image {
+        what: "PNG",
+        source,
+    })?;
     Ok(bytes)
 }
 
