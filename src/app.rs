@@ -73,6 +73,8 @@ pub struct StationApp {
     last_frame: Option<Instant>,
     frame_ms: f64,
     mapper_config: MapperConfig,
+    export_dialog: Option<crate::export_job::ExportRequest>,
+    export_job: Option<crate::export_job::ExportJob>,
 }
 
 impl StationApp {
@@ -99,6 +101,8 @@ impl StationApp {
             last_frame: None,
             frame_ms: 0.0,
             mapper_config: config.mapper,
+            export_dialog: None,
+            export_job: None,
         };
         let live = match config.live {
             LiveChoice::None => None,
@@ -332,6 +336,90 @@ impl StationApp {
                 ctx.send_viewport_cmd(egui::ViewportCommand::Close);
             }
             SessionAction::CancelQuit => self.quit_prompt = false,
+            SessionAction::ExportDialog => {
+                let dir = self
+                    .state
+                    .session_path
+                    .as_deref()
+                    .and_then(Path::parent)
+                    .map(Path::to_path_buf)
+                    .or_else(|| std::env::current_dir().ok())
+                    .unwrap_or_default();
+                self.export_dialog = Some(crate::export_job::ExportRequest::new(
+                    dir,
+                    &self.state.mission.name,
+                ));
+            }
+            SessionAction::ChooseExportFolder => {
+                if let Some(req) = &mut self.export_dialog
+                    && let Some(dir) = rfd::FileDialog::new()
+                        .set_title("Export into this folder")
+                        .set_directory(&req.dir)
+                        .pick_folder()
+                {
+                    req.dir = dir;
+                }
+            }
+            SessionAction::Export(req) => {
+                if let Err(e) = self.start_export(&req) {
+                    self.state
+                        .notify(NoticeLevel::Error, format!("not exported: {e}"));
+                }
+            }
+        }
+    }
+
+    /// Starts an export of the session as shown (each robot's selected layer) on a worker thread.
+    pub fn start_export(&mut self, req: &crate::export_job::ExportRequest) -> Result<(), String> {
+        if self.export_job.is_some() {
+            return Err("an export is already running".into());
+        }
+        let targets = req.targets()?;
+        let choice = crate::export::LayerChoice::Shown(
+            self.state
+                .robots
+                .iter()
+                .filter(|r| !r.layers.is_empty())
+                .map(|r| (r.id.clone(), r.shown_layer.min(r.layers.len() - 1)))
+                .collect(),
+        );
+        self.export_job = Some(crate::export_job::ExportJob::start(
+            session_snapshot(&self.state, true),
+            choice,
+            targets,
+            Utc::now(),
+        ));
+        Ok(())
+    }
+
+    /// The export in progress: fraction done.
+    pub fn export_progress(&self) -> Option<f32> {
+        self.export_job
+            .as_ref()
+            .map(crate::export_job::ExportJob::progress)
+    }
+
+    fn poll_export(&mut self) {
+        let Some(result) = self
+            .export_job
+            .as_ref()
+            .and_then(crate::export_job::ExportJob::poll)
+        else {
+            return;
+        };
+        let dir = self
+            .export_job
+            .take()
+            .map(|j| j.dir().display().to_string())
+            .unwrap_or_default();
+        match result {
+            Ok(files) => self.state.notify(
+                NoticeLevel::Info,
+                format!("exported {} files to {dir}", files.len()),
+            ),
+            Err(e) => self
+                .state
+                .notify(NoticeLevel::Error, format!("export failed: {e}")),
         }
     }
 
@@ -460,12 +548,14 @@ impl StationApp {
             }
         });
         let autosave_status = self.autosaver.as_ref().map(Autosaver::status);
+        let export_progress = self.export_progress();
         egui::Panel::bottom("status").show(ui, |ui| {
             crate::ui::status::status_ui(
                 ui,
                 &mut self.state,
                 &source_status,
                 autosave_status.as_ref(),
+                export_progress,
                 self.frame_ms,
             );
         });
@@ -507,6 +597,15 @@ impl StationApp {
             map_view_ui(ui, &mut self.state, &mut self.map, now);
         });
 
+        self.poll_export();
+        if let Some(req) = &mut self.export_dialog {
+            let (a, close) =
+                crate::ui::session_ui::export_dialog_ui(&ctx, req, self.export_job.is_some());
+            actions.extend(a);
+            if close {
+                self.export_dialog = None;
+            }
+        }
         self.confirm_delete_ui(&ctx, now);
         crate::ui::session_ui::mission_ui(&ctx, &mut self.state, &mut self.mission_open);
         if let Some(offer) = &self.restore_offer
@@ -532,7 +631,7 @@ impl StationApp {
         // Anything the frame changed is autosaved now, not one frame later.
         self.autosave_if_needed();
 
-        if busy {
+        if busy || self.export_job.is_some() {
             ctx.request_repaint();
         } else {
             // Ages and clocks in the panels move on even when nothing else does.
@@ -597,6 +696,12 @@ fn maps_version(state: &AppState) -> u64 {
 
 /// A maps-only session built on the writer thread from grids copied here.
 fn maps_snapshot(state: &AppState) -> impl FnOnce() -> Session + Send + 'static {
+    session_snapshot(state, false)
+}
+
+/// The session (with the annotations and mission when `full`), built on another thread from
+/// copies made here: copying grids is a memcpy, encoding them is the slow part.
+fn session_snapshot(state: &AppState, full: bool) -> impl FnOnce() -> Session + Send + 'static {
     let robots: Vec<crate::app_state::RobotView> = state
         .robots
         .iter()
@@ -606,7 +711,14 @@ fn maps_snapshot(state: &AppState) -> impl FnOnce() -> Session + Send + 'static 
         })
         .collect();
     let base: Vec<crate::app_state::LiveLayer> = state.base_layers.clone();
+    let (mission, annotations) = if full {
+        (state.mission.clone(), state.annotations().clone())
+    } else {
+        Default::default()
+    };
     move || Session {
+        mission,
+        annotations,
         robots: robots
             .iter()
             .map(crate::app_state::RobotView::to_record)

@@ -9,6 +9,7 @@ pub mod app_state;
 pub mod autosave;
 pub mod cli;
 pub mod export;
+pub mod export_job;
 pub mod fsutil;
 pub mod geometry;
 pub mod grid;

@@ -614,3 +614,51 @@ fn victims_can_be_dropped_during_a_log_replay() {
     assert_eq!(m.robot_id.as_deref(), Some("log:run.log"));
     assert!(h.query_all_by_label("REPLAY").count() >= 1);
 }
+
+#[test]
+fn export_from_the_file_menu_writes_the_briefing() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut a = app(None);
+    a.state.mission.name = "Yellow arena".into();
+    let mut h = harness(a);
+    drop_victim(&mut h);
+    h.key_press(Key::Escape);
+    h.run();
+    h.get_by_label("File").click();
+    h.run();
+    h.get_by_label("Export…  (PDF, PNG, GeoTIFF)").click();
+    h.run();
+    h.get_by_label("Export for the rescue team");
+    // The folder field takes a typed path (the Choose… dialog cannot run headless).
+    let folder = h.get_by_label("Folder");
+    folder.click();
+    h.run();
+    h.key_combination_modifiers(Modifiers::COMMAND, &[Key::A]);
+    h.run();
+    h.get_by_label("Folder")
+        .type_text(&dir.path().display().to_string());
+    h.run();
+    h.get_by_label("Export").click();
+    h.run_steps(2);
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    while h.state().export_progress().is_some() {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "export did not finish"
+        );
+        h.step();
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    let notice = h.state().state.notices.last().unwrap().text.clone();
+    assert!(notice.starts_with("exported"), "{notice}");
+    let pdf = std::fs::read(dir.path().join("Yellow_arena.pdf")).unwrap();
+    assert!(pdf.starts_with(b"%PDF"));
+    assert!(image::open(dir.path().join("Yellow_arena.png")).is_ok());
+    let csv = std::fs::read_dir(dir.path())
+        .unwrap()
+        .filter_map(Result::ok)
+        .find(|e| e.file_name().to_string_lossy().ends_with("_victims.csv"))
+        .expect("victims CSV beside the GeoTIFF");
+    let text = std::fs::read_to_string(csv.path()).unwrap();
+    assert!(text.lines().count() >= 2, "{text}");
+}

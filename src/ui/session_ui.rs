@@ -32,6 +32,12 @@ pub enum SessionAction {
     QuitWithoutSaving,
     /// Stay.
     CancelQuit,
+    /// Open the export dialog.
+    ExportDialog,
+    /// Pick the export folder with a file dialog.
+    ChooseExportFolder,
+    /// Run this export.
+    Export(crate::export_job::ExportRequest),
 }
 
 /// Label of the restore button in the restore prompt.
@@ -72,6 +78,11 @@ pub fn menu_bar_ui(
             }
             if ui.button("Save As…  (Ctrl+Shift+S)").clicked() {
                 action = Some(SessionAction::SaveAsDialog);
+                ui.close();
+            }
+            ui.separator();
+            if ui.button("Export…  (PDF, PNG, GeoTIFF)").clicked() {
+                action = Some(SessionAction::ExportDialog);
                 ui.close();
             }
             ui.separator();
@@ -227,4 +238,80 @@ pub fn quit_prompt_ui(ctx: &egui::Context) -> Option<SessionAction> {
         action = Some(SessionAction::CancelQuit);
     }
     action
+}
+
+/// Label of the button that starts an export.
+pub const EXPORT_LABEL: &str = "Export";
+
+/// The export dialog: which files, where, paper. `busy` disables Export while one runs.
+pub fn export_dialog_ui(
+    ctx: &egui::Context,
+    request: &mut crate::export_job::ExportRequest,
+    busy: bool,
+) -> (Option<SessionAction>, bool) {
+    let mut action = None;
+    let mut close = false;
+    let modal = Modal::new(Id::unique("export-dialog")).show(ctx, |ui| {
+        ui.set_max_width(560.0);
+        ui.heading("Export for the rescue team");
+        ui.checkbox(
+            &mut request.pdf,
+            "PDF briefing (map page, victims and features tables)",
+        );
+        ui.checkbox(&mut request.png, "Annotated map (PNG)");
+        ui.checkbox(
+            &mut request.geotiff,
+            "RoboCup GeoTIFF with world file and victims CSV",
+        );
+        ui.checkbox(&mut request.nav2, "nav2 map (YAML + PGM)");
+        ui.horizontal(|ui| {
+            ui.label("Paper");
+            for p in [crate::export::Paper::A4, crate::export::Paper::Letter] {
+                ui.radio_value(&mut request.paper, p, p.label());
+            }
+        });
+        egui::Grid::new("export-grid")
+            .num_columns(2)
+            .show(ui, |ui| {
+                let l = ui.label("Folder");
+                let mut dir = request.dir.display().to_string();
+                ui.horizontal(|ui| {
+                    if ui
+                        .add(TextEdit::singleline(&mut dir).desired_width(330.0))
+                        .labelled_by(l.id)
+                        .changed()
+                    {
+                        request.dir = PathBuf::from(&dir);
+                    }
+                    if ui.button("Choose…").clicked() {
+                        action = Some(SessionAction::ChooseExportFolder);
+                    }
+                });
+                ui.end_row();
+                let l = ui.label("File name");
+                ui.add(TextEdit::singleline(&mut request.base).desired_width(330.0))
+                    .labelled_by(l.id);
+                ui.end_row();
+            });
+        ui.label(
+            RichText::new("The map of each robot is drawn as shown now (its selected layer).")
+                .color(Color32::from_gray(170)),
+        );
+        ui.horizontal(|ui| {
+            if ui
+                .add_enabled(
+                    !busy,
+                    egui::Button::new(RichText::new(EXPORT_LABEL).strong()),
+                )
+                .clicked()
+            {
+                action = Some(SessionAction::Export(request.clone()));
+                close = true;
+            }
+            if ui.button("Close").clicked() {
+                close = true;
+            }
+        });
+    });
+    (action, close || modal.should_close())
 }

@@ -92,6 +92,7 @@ pub fn status_ui(
     state: &mut AppState,
     sources: &[SourceStatus],
     autosave: Option<&AutosaveStatus>,
+    export_progress: Option<f32>,
     frame_ms: f64,
 ) {
     ui.horizontal(|ui| {
@@ -153,6 +154,14 @@ pub fn status_ui(
             None => {
                 ui.label(RichText::new("autosave off").color(Color32::from_rgb(255, 170, 60)));
             }
+        }
+        if let Some(p) = export_progress {
+            ui.separator();
+            ui.add(
+                egui::ProgressBar::new(p)
+                    .desired_width(160.0)
+                    .text(format!("exporting {:.0} %", p * 100.0)),
+            );
         }
         ui.separator();
         let (m, _) = crate::view::scale_bar(state.view.points_per_metre, 100.0);
