@@ -314,6 +314,8 @@ pub struct AppState {
     pub cursor_in_map: Option<[f64; 2]>,
     /// The map viewport of the last frame (for fit and centre without a frame at hand).
     pub last_viewport: Option<ScreenRect>,
+    /// A fit was asked for before the map was ever drawn: redo it once the viewport is known.
+    pub fit_pending: bool,
     /// File the session was opened from or last saved to.
     pub session_path: Option<PathBuf>,
     /// Messages for the operator.
@@ -350,6 +352,7 @@ impl AppState {
             show_grid: true,
             cursor_in_map: None,
             last_viewport: None,
+            fit_pending: false,
             session_path: None,
             notices: Vec::new(),
             changes: 0,
@@ -701,9 +704,9 @@ impl AppState {
 
     /// Fits the view to [`AppState::map_extent`] in `viewport` (or the last one drawn).
     pub fn fit_to_map(&mut self, viewport: Option<ScreenRect>) {
-        let vp = viewport
-            .or(self.last_viewport)
-            .unwrap_or(ScreenRect::new([0.0, 0.0], [800.0, 600.0]));
+        let known = viewport.or(self.last_viewport);
+        self.fit_pending = known.is_none();
+        let vp = known.unwrap_or(ScreenRect::new([0.0, 0.0], [800.0, 600.0]));
         if let Some(b) = self.map_extent() {
             self.view = ViewTransform::fit(&vp, b, 24.0);
         }
@@ -985,6 +988,13 @@ mod tests {
         let vis = s.view.visible_map_box(&vp);
         // Known cells span x 0..10 m, y 0..5 m.
         assert!(vis.min[0] <= 0.0 && vis.max[0] >= 10.0 && vis.min[1] <= 0.0 && vis.max[1] >= 5.0);
+        // Asked before any frame: done again once the viewport is known.
+        let mut early = with_robot();
+        early.fit_to_map(None);
+        assert!(early.fit_pending);
+        early.fit_to_map(Some(vp));
+        assert!(!early.fit_pending);
+        assert_eq!(early.view, s.view);
         s.follow = true;
         s.apply_follow();
         assert_eq!(s.view.center_in_map, [2.0, 1.5]);

@@ -73,6 +73,9 @@ pub fn map_view_ui(
     response.widget_info(|| egui::WidgetInfo::labeled(egui::Role::Canvas, true, MAP_LABEL));
     let viewport = screen_rect(rect);
     state.last_viewport = Some(viewport);
+    if state.fit_pending {
+        state.fit_to_map(Some(viewport));
+    }
 
     handle_input(ui, &response, state, mv, &viewport, now);
     state.apply_follow();
