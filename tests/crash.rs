@@ -49,13 +49,37 @@ fn station(display: &str, data: &Path, runtime: &Path) -> Reaped {
     )
 }
 
-fn xdotool(display: &str, args: &[&str]) {
-    let ok = Command::new("xdotool")
+fn try_xdotool(display: &str, args: &[&str]) -> bool {
+    Command::new("xdotool")
         .env("DISPLAY", display)
         .args(args)
+        .stderr(Stdio::null())
         .status()
-        .is_ok_and(|s| s.success());
-    assert!(ok, "xdotool {args:?} failed");
+        .is_ok_and(|s| s.success())
+}
+
+fn xdotool(display: &str, args: &[&str]) {
+    assert!(try_xdotool(display, args), "xdotool {args:?} failed");
+}
+
+/// The station window's X id, waiting for it to appear.
+fn find_window(display: &str) -> String {
+    let t0 = Instant::now();
+    loop {
+        let out = Command::new("xdotool")
+            .env("DISPLAY", display)
+            .args(["search", "--onlyvisible", "--name", "Rescue Station"])
+            .output()
+            .unwrap();
+        if let Some(w) = String::from_utf8_lossy(&out.stdout).lines().next() {
+            return w.to_string();
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(60),
+            "the station window did not appear"
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
 }
 
 fn victims_in(path: &Path) -> Vec<serde_json::Value> {
@@ -118,24 +142,35 @@ fn a_victim_survives_sigkill_and_the_next_start_keeps_it_for_restore() {
 
     let autosave = data.join("autosave.json");
     let mut first = station(&display, &data, &runtime);
-    // The window is 1400×900 at the origin; the map fills its middle.
-    std::thread::sleep(Duration::from_secs(6));
+    // The first frame writes the autosave: then the window is up and drawing.
+    let t1 = Instant::now();
+    while !autosave.exists() {
+        assert!(
+            t1.elapsed() < Duration::from_secs(60),
+            "the station did not start"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let window = find_window(&display);
+    // Wait for the simulated robot's map (the maps autosave is written when the first map data
+    // arrives), so the victim is placed on its map.
+    let maps = data.join("autosave-maps.json");
+    while !maps.exists() {
+        assert!(
+            t1.elapsed() < Duration::from_secs(60),
+            "no map from the simulated robot"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
     // Without a window manager nobody gives the window the keyboard focus: take it.
-    let search = Command::new("xdotool")
-        .env("DISPLAY", &display)
-        .args(["search", "--name", "Rescue Station"])
-        .output()
-        .unwrap();
-    let window = String::from_utf8_lossy(&search.stdout)
-        .lines()
-        .next()
-        .unwrap_or_default()
-        .to_string();
-    assert!(
-        !window.is_empty(),
-        "the station window is not on the display"
-    );
-    xdotool(&display, &["windowfocus", &window]);
+    let t2 = Instant::now();
+    while !try_xdotool(&display, &["windowfocus", &window]) {
+        assert!(
+            t2.elapsed() < Duration::from_secs(20),
+            "cannot focus the station window"
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
     xdotool(&display, &["mousemove", "700", "450"]);
     xdotool(&display, &["key", "v"]);
     xdotool(&display, &["click", "1"]);
@@ -158,7 +193,8 @@ fn a_victim_survives_sigkill_and_the_next_start_keeps_it_for_restore() {
     // The next start finds the crashed autosave and waits for the operator: it must not overwrite
     // it (or move it aside) while the restore prompt is up.
     let second = station(&display, &data, &runtime);
-    std::thread::sleep(Duration::from_secs(6));
+    find_window(&display);
+    std::thread::sleep(Duration::from_secs(3));
     assert_eq!(
         victims_in(&autosave).len(),
         1,
