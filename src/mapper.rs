@@ -14,7 +14,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::geometry::Pose2;
-use crate::grid::{BeliefGrid, CellIndex, GridError, MAX_CELL_INDEX, TILE_CELLS};
+use crate::grid::{BeliefGrid, CellIndex, GridError, MAX_CELL_INDEX, TILE_CELLS, TILE_SIZE};
 use crate::scan::LaserScan;
 
 /// The mapper's numbers. Defaults are the seed's.
@@ -314,16 +314,26 @@ impl Walk {
     /// x steps are used up; never more steps in an axis than the end cell allows.
     #[inline(always)]
     fn step(&mut self) {
+        if self.decide() {
+            self.cell.i += self.step_i;
+        } else {
+            self.cell.j += self.step_j;
+        }
+    }
+
+    /// The decision of [`Walk::step`] without moving `cell`: true for a step along x. The mapper
+    /// tracks the position itself, as an offset inside the current tile.
+    #[inline(always)]
+    fn decide(&mut self) -> bool {
         let go_i = self.left_j == 0 || (self.err < 0.0 && self.left_i > 0);
         if go_i {
-            self.cell.i += self.step_i;
             self.err += self.ady;
             self.left_i -= 1;
         } else {
-            self.cell.j += self.step_j;
             self.err -= self.adx;
             self.left_j -= 1;
         }
+        go_i
     }
 }
 
@@ -354,21 +364,35 @@ fn trace_beam(
     if n == 0 {
         return 1;
     }
-    let (mut tile, mut off) = walk.cell.tile_and_offset();
+    // Position as a tile, the cell's local coordinates in it and its offset in the tile's array:
+    // a step is one add to the offset, and only leaving the tile costs a table look-up.
+    let (mut tile, o) = walk.cell.tile_and_offset();
+    let mut base = tile.min_cell();
+    let (mut li, mut lj) = (walk.cell.i - base.i, walk.cell.j - base.j);
+    let mut off = o as i32;
+    let (di, dj) = (walk.step_i, walk.step_j);
     let Some(mut cells) = grid.tile_cells_mut(tile, version) else {
         return 1;
     };
     for k in 0..n {
-        let c = &mut cells[off & (TILE_CELLS - 1)];
+        let c = &mut cells[(off as usize) & (TILE_CELLS - 1)];
         *c = c.saturating_sub(dec).max(min);
         if k + 1 == n {
             break;
         }
-        walk.step();
-        let (t, o) = walk.cell.tile_and_offset();
-        off = o;
-        if t != tile {
+        if walk.decide() {
+            li += di;
+            off += di;
+        } else {
+            lj += dj;
+            off += dj * TILE_SIZE;
+        }
+        if (li as u32 | lj as u32) >= TILE_SIZE as u32 {
+            let cell = CellIndex::new(base.i + li, base.j + lj);
+            let (t, o) = cell.tile_and_offset();
             tile = t;
+            base = tile.min_cell();
+            (li, lj, off) = (cell.i - base.i, cell.j - base.j, o as i32);
             match grid.tile_cells_mut(tile, version) {
                 Some(c) => cells = c,
                 None => return u64::from(k) + 2,
