@@ -42,6 +42,8 @@ fn long_note(n: usize) -> String {
 }
 
 /// A 12 m × 8 m room at 0.25 m: walls around, free inside, an unexplored pocket, a pillar.
+// `..Mission::default()` keeps this compiling when the session format gains mission fields.
+#[allow(clippy::needless_update)]
 fn sample_session(victims: usize) -> Session {
     let mut g = BeliefGrid::new(0.25).unwrap();
     let v = g.begin_change();

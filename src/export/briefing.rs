@@ -494,6 +494,12 @@ mod tests {
     }
 
     #[test]
+    fn the_model_can_go_to_a_worker_thread() {
+        fn send_sync<T: Send + Sync + 'static>() {}
+        send_sync::<ExportModel>();
+    }
+
+    #[test]
     fn map_run_model_measures_from_the_start() {
         let mut t = Trajectory::new();
         t.push(0.0, Pose2::new(-3.0, 1.0, 0.5));

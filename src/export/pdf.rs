@@ -293,6 +293,18 @@ fn metres(v: f64) -> String {
     format!("{v:.1}").replace('-', "−")
 }
 
+/// The display name of a robot id ("—" when none is recorded).
+fn robot_name(model: &ExportModel, id: Option<&str>) -> String {
+    match id {
+        None => "—".into(),
+        Some(id) => model
+            .robots
+            .iter()
+            .find(|r| r.id == id)
+            .map_or_else(|| id.to_string(), |r| r.name.clone()),
+    }
+}
+
 fn build_tables(fonts: &Fonts, model: &ExportModel, text_w: f32) -> [Table; 2] {
     let wrap = |s: &str, w: f32| fonts.wrap(Weight::Regular, BODY, s, w - 6.0);
     let found = |t: chrono::DateTime<chrono::Utc>| {
@@ -358,7 +370,7 @@ fn build_tables(fonts: &Fonts, model: &ExportModel, text_w: f32) -> [Table; 2] {
                         vec![metres(dy)],
                         vec![dist(dx, dy)],
                         found(v.found),
-                        wrap(v.robot_id.as_deref().unwrap_or("—"), 52.0),
+                        wrap(&robot_name(model, v.robot_id.as_deref()), 52.0),
                         wrap(&note, text_w - fixed),
                     ],
                 }
