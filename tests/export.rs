@@ -417,6 +417,7 @@ fn pdf_text_is_extractable_and_tables_flow_across_pages() {
     let words: Vec<String> = (0..1500).map(|k| format!("w{k}")).collect();
     huge.victims[0].note = format!("HUGESTART {} HUGEEND", words.join(" "));
     let ph = write_pdf(&huge, Paper::A4, dir.path(), "huge.pdf");
+    keep(&[&ph]);
     let th = pdf_text(&ph);
     assert!(th.contains("(cont.)"), "continued row is marked");
     assert!(pdf_pages(&ph) >= 3);

@@ -674,20 +674,29 @@ fn draw_table_page(
                     c.fill(&Shape::rect(Rect::new(x, y, text_w, h)), [244, 244, 244]);
                 }
                 let mut cx = x;
-                for (col, lines) in table.columns.iter().zip(&row.cells) {
-                    let shown: Vec<&String> = if *first == 0 {
-                        lines.iter().take(*count).collect()
-                    } else if std::ptr::eq(col, table.columns.last().unwrap_or(col)) {
-                        lines.iter().skip(*first).take(*count).collect()
+                for (ci, (col, lines)) in table.columns.iter().zip(&row.cells).enumerate() {
+                    // The first column names the row: bold, and marked on the pages that continue it.
+                    let weight = if ci == 0 {
+                        Weight::Bold
                     } else {
-                        Vec::new()
+                        Weight::Regular
                     };
-                    for (k, line) in shown.iter().enumerate() {
-                        let weight = if std::ptr::eq(col, &table.columns[0]) {
-                            Weight::Bold
-                        } else {
-                            Weight::Regular
-                        };
+                    if ci == 0 && *first > 0 {
+                        let label = lines
+                            .first()
+                            .map_or(String::new(), |n| format!("{n} (cont.)"));
+                        c.text(
+                            cx + 3.0,
+                            y + PAD + 8.5,
+                            7.0,
+                            Weight::Regular,
+                            &label,
+                            mappage::GREY_TEXT,
+                        );
+                        cx += col.width;
+                        continue;
+                    }
+                    for (k, line) in lines.iter().skip(*first).take(*count).enumerate() {
                         let tw = fonts.width(weight, BODY, line);
                         let tx = if col.align == Align::Right {
                             cx + col.width - 3.0 - tw
@@ -701,21 +710,6 @@ fn draw_table_page(
                             weight,
                             line,
                             mappage::BLACK,
-                        );
-                    }
-                    if *first > 0 && std::ptr::eq(col, &table.columns[0]) {
-                        let label = row
-                            .cells
-                            .first()
-                            .and_then(|l| l.first())
-                            .map_or(String::new(), |n| format!("{n} (cont.)"));
-                        c.text(
-                            cx + 3.0,
-                            y + PAD + 8.5,
-                            7.0,
-                            Weight::Regular,
-                            &label,
-                            mappage::GREY_TEXT,
                         );
                     }
                     cx += col.width;
