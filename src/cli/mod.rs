@@ -71,10 +71,10 @@ impl MapperFlags {
 /// Output files shared by the commands that produce a map.
 #[derive(Debug, Clone, Args, Default)]
 pub struct MapOutputs {
-    /// Write the map as PNG (seed colours, 1 m grid, path in blue).
+    /// Write the annotated map page as PNG (seed colours, 1 m grid, path, entry, legend, scale bar).
     #[arg(long, value_name = "OUT.png")]
     pub png: Option<PathBuf>,
-    /// Pixels per cell in the PNG (default: about 20 pixels per metre).
+    /// Pixels per cell in the PNG and GeoTIFF (defaults: about 20 and 60 pixels per metre).
     #[arg(long, value_name = "N")]
     pub pixels_per_cell: Option<u32>,
     /// Write a nav2 map_server map: OUT.yaml + OUT.pgm.
