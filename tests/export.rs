@@ -42,6 +42,8 @@ fn long_note(n: usize) -> String {
 }
 
 /// A 12 m × 8 m room at 0.25 m: walls around, free inside, an unexplored pocket, a pillar.
+// `..Mission::default()` keeps this compiling when the session format gains mission fields.
+#[allow(clippy::needless_update)]
 fn sample_session(victims: usize) -> Session {
     let mut g = BeliefGrid::new(0.25).unwrap();
     let v = g.begin_change();
@@ -415,6 +417,7 @@ fn pdf_text_is_extractable_and_tables_flow_across_pages() {
     let words: Vec<String> = (0..1500).map(|k| format!("w{k}")).collect();
     huge.victims[0].note = format!("HUGESTART {} HUGEEND", words.join(" "));
     let ph = write_pdf(&huge, Paper::A4, dir.path(), "huge.pdf");
+    keep(&[&ph]);
     let th = pdf_text(&ph);
     assert!(th.contains("(cont.)"), "continued row is marked");
     assert!(pdf_pages(&ph) >= 3);

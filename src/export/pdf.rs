@@ -293,6 +293,18 @@ fn metres(v: f64) -> String {
     format!("{v:.1}").replace('-', "−")
 }
 
+/// The display name of a robot id ("—" when none is recorded).
+fn robot_name(model: &ExportModel, id: Option<&str>) -> String {
+    match id {
+        None => "—".into(),
+        Some(id) => model
+            .robots
+            .iter()
+            .find(|r| r.id == id)
+            .map_or_else(|| id.to_string(), |r| r.name.clone()),
+    }
+}
+
 fn build_tables(fonts: &Fonts, model: &ExportModel, text_w: f32) -> [Table; 2] {
     let wrap = |s: &str, w: f32| fonts.wrap(Weight::Regular, BODY, s, w - 6.0);
     let found = |t: chrono::DateTime<chrono::Utc>| {
@@ -358,7 +370,7 @@ fn build_tables(fonts: &Fonts, model: &ExportModel, text_w: f32) -> [Table; 2] {
                         vec![metres(dy)],
                         vec![dist(dx, dy)],
                         found(v.found),
-                        wrap(v.robot_id.as_deref().unwrap_or("—"), 52.0),
+                        wrap(&robot_name(model, v.robot_id.as_deref()), 52.0),
                         wrap(&note, text_w - fixed),
                     ],
                 }
@@ -662,20 +674,29 @@ fn draw_table_page(
                     c.fill(&Shape::rect(Rect::new(x, y, text_w, h)), [244, 244, 244]);
                 }
                 let mut cx = x;
-                for (col, lines) in table.columns.iter().zip(&row.cells) {
-                    let shown: Vec<&String> = if *first == 0 {
-                        lines.iter().take(*count).collect()
-                    } else if std::ptr::eq(col, table.columns.last().unwrap_or(col)) {
-                        lines.iter().skip(*first).take(*count).collect()
+                for (ci, (col, lines)) in table.columns.iter().zip(&row.cells).enumerate() {
+                    // The first column names the row: bold, and marked on the pages that continue it.
+                    let weight = if ci == 0 {
+                        Weight::Bold
                     } else {
-                        Vec::new()
+                        Weight::Regular
                     };
-                    for (k, line) in shown.iter().enumerate() {
-                        let weight = if std::ptr::eq(col, &table.columns[0]) {
-                            Weight::Bold
-                        } else {
-                            Weight::Regular
-                        };
+                    if ci == 0 && *first > 0 {
+                        let label = lines
+                            .first()
+                            .map_or(String::new(), |n| format!("{n} (cont.)"));
+                        c.text(
+                            cx + 3.0,
+                            y + PAD + 8.5,
+                            7.0,
+                            Weight::Regular,
+                            &label,
+                            mappage::GREY_TEXT,
+                        );
+                        cx += col.width;
+                        continue;
+                    }
+                    for (k, line) in lines.iter().skip(*first).take(*count).enumerate() {
                         let tw = fonts.width(weight, BODY, line);
                         let tx = if col.align == Align::Right {
                             cx + col.width - 3.0 - tw
@@ -689,21 +710,6 @@ fn draw_table_page(
                             weight,
                             line,
                             mappage::BLACK,
-                        );
-                    }
-                    if *first > 0 && std::ptr::eq(col, &table.columns[0]) {
-                        let label = row
-                            .cells
-                            .first()
-                            .and_then(|l| l.first())
-                            .map_or(String::new(), |n| format!("{n} (cont.)"));
-                        c.text(
-                            cx + 3.0,
-                            y + PAD + 8.5,
-                            7.0,
-                            Weight::Regular,
-                            &label,
-                            mappage::GREY_TEXT,
                         );
                     }
                     cx += col.width;
