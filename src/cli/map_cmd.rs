@@ -84,10 +84,10 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
             insert_time += t.elapsed();
             path.push(scan.timestamp, scan.sensor_pose_in_map);
             n += 1;
-            if n % 64 == 0 {
-                if let Some(p) = &progress {
-                    p.set_position(reader.bytes_read());
-                }
+            if n.is_multiple_of(64)
+                && let Some(p) = &progress
+            {
+                p.set_position(reader.bytes_read());
             }
         }
     }
