@@ -51,7 +51,7 @@ pub fn schema_text(stream: Stream) -> &'static str {
             "RobotInfo { robot_id: String, name: String, simulated: bool, epoch: u64, onboard_mapper: bool, sensor: SensorInfo { model: String, beams: u32, angle_min: f64, angle_increment: f64, max_range_m: f64, reliable_range_m: f64, rate_hz: f64, robot_from_sensor: Pose2 }, mapper: Option<MapperConfig { max_belief: i16, min_belief: i16, increment: i16, decrement: i16, reliable_distance: f64, resolution: f64 }>, software: String }"
         }
         Stream::MapDelta | Stream::MapSnapshot => {
-            "MapUpdate { epoch: u64, base_version: u64, version: u64, resolution: f64, max_belief: i16, tiles: Vec<WireTile { tx: i32, ty: i32, version: u64, rle: Vec<u8> /* (u16 count, i16 value) LE runs over 64x64 cells, row-major */ }> }"
+            "MapUpdate { epoch: u64, base_version: u64, version: u64, resolution: f64, max_belief: i16, tiles: Vec<WireTile { tx: i32, ty: i32, version: u64, cells: enum TileCells { Rle(Vec<u8>) /* (u16 count, i16 value) LE runs over 64x64 cells, row-major */, Patch(Vec<u8>) /* LEB128 (offset gap, zigzag value) pairs against the tile at base_version */ } }> }"
         }
         Stream::Pose => {
             "PoseMsg { epoch: u64, timestamp: f64, sensor_pose_in_map: Pose2 { x: f64, y: f64, theta: f64 } }"

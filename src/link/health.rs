@@ -59,7 +59,7 @@ impl StreamHealth {
 
     /// Bytes per second over the last [`RATE_WINDOW`].
     pub fn bytes_per_s(&self, now: Instant) -> f64 {
-        self.window(now).map(|(_, b)| *b as f64).sum::<f64>() / RATE_WINDOW.as_secs_f64()
+        self.window(now).fold(0.0, |acc, (_, b)| acc + *b as f64) / RATE_WINDOW.as_secs_f64()
     }
 }
 
@@ -101,7 +101,9 @@ impl LinkHealth {
 
     /// Bytes per second over every stream.
     pub fn bytes_per_s(&self, now: Instant) -> f64 {
-        self.streams.values().map(|s| s.bytes_per_s(now)).sum()
+        self.streams
+            .values()
+            .fold(0.0, |acc, s| acc + s.bytes_per_s(now))
     }
 
     /// A plain, serialisable copy of the numbers at `now`.

@@ -10,7 +10,9 @@ use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
 use crate::geometry::Pose2;
-use crate::grid::{GridDelta, MAX_CELL_INDEX, TILE_CELLS, TILE_SHIFT, TileData, TileIndex};
+use crate::grid::{
+    BeliefGrid, GridDelta, MAX_CELL_INDEX, TILE_CELLS, TILE_SHIFT, TileData, TileIndex,
+};
 use crate::mapper::MapperConfig;
 use crate::scan::{LaserScan, OdometryReading};
 use crate::trajectory::{TimedPose, Trajectory};
@@ -229,8 +231,21 @@ pub struct RobotInfo {
     pub software: String,
 }
 
-/// One tile of a map message: whole-tile cells, run-length encoded as in session files
-/// (`(u16 count, i16 value)` little-endian pairs covering the 4096 cells row-major).
+/// The cells of one tile in a map message.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum TileCells {
+    /// All 4096 cells, run-length encoded as in session files: `(u16 count, i16 value)`
+    /// little-endian pairs covering the tile row-major (see [`crate::session::rle_encode`]).
+    Rle(Vec<u8>),
+    /// Only the cells that differ from the tile at the update's `base_version` (a tile the
+    /// receiver does not have yet counts as all zeros): pairs of LEB128 varints `(gap, zigzag(value))`
+    /// where `gap` is the cell offset minus the previous changed offset (the first counts from 0;
+    /// offsets strictly increase). Valid only on top of exactly `base_version`, which the station's
+    /// delta rule guarantees.
+    Patch(Vec<u8>),
+}
+
+/// One tile of a map message.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct WireTile {
     /// Tile column (cells `i ∈ [64·tx, 64·tx+64)`).
@@ -239,17 +254,93 @@ pub struct WireTile {
     pub ty: i32,
     /// The tile's change stamp in the robot's grid.
     pub version: u64,
-    /// Run-length data, see [`crate::session::rle_encode`].
-    pub rle: Vec<u8>,
+    /// Its cells.
+    pub cells: TileCells,
 }
 
-/// `rescue/<id>/map/delta` (and, with `base_version` 0, the `map/snapshot` reply): the tiles of the
-/// robot's grid that changed after `base_version`, as they are at `version`.
+fn push_varint(out: &mut Vec<u8>, mut v: u32) {
+    loop {
+        let b = (v & 0x7f) as u8;
+        v >>= 7;
+        if v == 0 {
+            out.push(b);
+            return;
+        }
+        out.push(b | 0x80);
+    }
+}
+
+fn read_varint(bytes: &[u8], pos: &mut usize) -> Option<u32> {
+    let mut v: u32 = 0;
+    for shift in [0u32, 7, 14, 21, 28] {
+        let b = *bytes.get(*pos)?;
+        *pos += 1;
+        v |= u32::from(b & 0x7f).checked_shl(shift)?;
+        if b & 0x80 == 0 {
+            return Some(v);
+        }
+    }
+    None
+}
+
+/// Encodes the cells of `new` that differ from `old` as a [`TileCells::Patch`] body.
+pub fn encode_patch(old: &[i16], new: &[i16]) -> Vec<u8> {
+    let mut out = Vec::new();
+    let mut last = 0usize;
+    for (k, (&a, &b)) in old.iter().zip(new).enumerate() {
+        if a != b {
+            push_varint(&mut out, (k - last) as u32);
+            last = k;
+            let v = i32::from(b);
+            push_varint(&mut out, ((v << 1) ^ (v >> 31)) as u32);
+        }
+    }
+    out
+}
+
+/// Applies a patch body to a tile's cells; `Err` names what is wrong, leaving `cells` unchanged.
+pub fn apply_patch(cells: &mut [i16], patch: &[u8]) -> Result<(), String> {
+    let changes = decode_patch(patch)?;
+    for (k, v) in changes {
+        match cells.get_mut(k) {
+            Some(c) => *c = v,
+            None => return Err(format!("cell offset {k} outside the tile")),
+        }
+    }
+    Ok(())
+}
+
+fn decode_patch(patch: &[u8]) -> Result<Vec<(usize, i16)>, String> {
+    let mut out = Vec::new();
+    let mut pos = 0;
+    let mut offset: Option<usize> = None;
+    while pos < patch.len() {
+        let gap = read_varint(patch, &mut pos).ok_or("truncated or overlong varint")? as usize;
+        let z = read_varint(patch, &mut pos).ok_or("truncated or overlong varint")?;
+        let k = match offset {
+            None => gap,
+            Some(_) if gap == 0 => return Err("repeated cell offset".into()),
+            Some(o) => o + gap,
+        };
+        if k >= TILE_CELLS {
+            return Err(format!("cell offset {k} outside the tile"));
+        }
+        let v = ((z >> 1) as i32) ^ -((z & 1) as i32);
+        let v = i16::try_from(v).map_err(|_| format!("value {v} outside i16"))?;
+        out.push((k, v));
+        offset = Some(k);
+    }
+    Ok(out)
+}
+
+/// `rescue/<id>/map/delta` (and, with `base_version` 0 and whole tiles, the `map/snapshot`
+/// reply): the tiles of the robot's grid that changed after `base_version`, as they are at
+/// `version`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct MapUpdate {
     /// The robot's epoch.
     pub epoch: u64,
-    /// Version the receiver must hold for this update to apply (0 for a snapshot).
+    /// Version the receiver must hold for this update to apply (0 = from an empty grid).
     pub base_version: u64,
     /// Version of the robot's grid once applied.
     pub version: u64,
@@ -262,48 +353,100 @@ pub struct MapUpdate {
 }
 
 impl MapUpdate {
-    /// Builds an update from a grid delta (run-length encoding each tile).
+    /// An update with whole tiles (a snapshot when `delta` is `changes_since(0)`).
     pub fn from_delta(epoch: u64, max_belief: i16, delta: &GridDelta) -> MapUpdate {
+        Self::build(epoch, max_belief, delta, None)
+    }
+
+    /// An update whose tiles are patches against `base` (the grid at `delta.from_version`), or
+    /// whole tiles where that is smaller.
+    pub fn from_delta_against(
+        epoch: u64,
+        max_belief: i16,
+        delta: &GridDelta,
+        base: &BeliefGrid,
+    ) -> MapUpdate {
+        Self::build(epoch, max_belief, delta, Some(base))
+    }
+
+    fn build(
+        epoch: u64,
+        max_belief: i16,
+        delta: &GridDelta,
+        base: Option<&BeliefGrid>,
+    ) -> MapUpdate {
+        let zeros = [0i16; TILE_CELLS];
+        let tiles = delta
+            .tiles
+            .iter()
+            .map(|t| {
+                let rle = crate::session::rle_encode(&t.cells);
+                let cells = match base {
+                    Some(b) => {
+                        let old = b.tile(t.index).map_or(&zeros, |x| x.cells());
+                        let patch = encode_patch(old, &t.cells);
+                        if patch.len() < rle.len() {
+                            TileCells::Patch(patch)
+                        } else {
+                            TileCells::Rle(rle)
+                        }
+                    }
+                    None => TileCells::Rle(rle),
+                };
+                WireTile {
+                    tx: t.index.tx,
+                    ty: t.index.ty,
+                    version: t.version,
+                    cells,
+                }
+            })
+            .collect();
         MapUpdate {
             epoch,
             base_version: delta.from_version,
             version: delta.to_version,
             resolution: delta.resolution,
             max_belief,
-            tiles: delta
-                .tiles
-                .iter()
-                .map(|t| WireTile {
-                    tx: t.index.tx,
-                    ty: t.index.ty,
-                    version: t.version,
-                    rle: crate::session::rle_encode(&t.cells),
-                })
-                .collect(),
+            tiles,
         }
     }
 
-    /// True when this is a full snapshot (applies to an empty grid).
+    /// True when this applies to an empty grid.
     pub fn is_snapshot(&self) -> bool {
         self.base_version == 0
     }
 
-    /// Decodes the tiles into a grid delta. Validation has already run in [`decode`], so this only
-    /// fails on an update built by hand.
-    pub fn to_grid_delta(&self) -> Result<GridDelta, ProtocolError> {
+    /// The whole tiles this update sets on top of `base` (which must be the receiver's grid at
+    /// `base_version`; tiles it lacks count as zeros).
+    pub fn to_grid_delta(&self, base: &BeliefGrid) -> Result<GridDelta, ProtocolError> {
         let mut tiles = Vec::with_capacity(self.tiles.len());
         for t in &self.tiles {
-            let cells = crate::session::rle_decode(&t.rle).map_err(|covered| {
-                invalid(
-                    "tiles.rle",
-                    format!(
-                        "tile ({}, {}) runs cover {covered} cells, expected {TILE_CELLS}",
-                        t.tx, t.ty
-                    ),
-                )
-            })?;
+            let index = TileIndex { tx: t.tx, ty: t.ty };
+            let cells = match &t.cells {
+                TileCells::Rle(rle) => crate::session::rle_decode(rle).map_err(|covered| {
+                    invalid(
+                        "tiles.cells",
+                        format!(
+                            "tile ({}, {}) runs cover {covered} cells, expected {TILE_CELLS}",
+                            t.tx, t.ty
+                        ),
+                    )
+                })?,
+                TileCells::Patch(p) => {
+                    let mut cells = base
+                        .tile(index)
+                        .map_or_else(|| vec![0; TILE_CELLS], |x| x.cells().to_vec());
+                    apply_patch(&mut cells, p).map_err(|e| {
+                        invalid(
+                            "tiles.cells",
+                            format!("tile ({}, {}) patch: {e}", t.tx, t.ty),
+                        )
+                    })?;
+                    cells
+                }
+            };
             tiles.push(TileData {
-                index: TileIndex { tx: t.tx, ty: t.ty },
+                index,
                 version: t.version,
                 cells,
             });
@@ -316,9 +459,36 @@ impl MapUpdate {
         })
     }
 
-    /// Total run-length bytes (the bulk of the frame).
-    pub fn rle_bytes(&self) -> usize {
-        self.tiles.iter().map(|t| t.rle.len()).sum()
+    /// Applies the update to `grid`, which must be at `base_version` (or, for an update from an
+    /// empty grid, anything: whole tiles replace). Changes nothing on error.
+    pub fn apply_to(&self, grid: &mut BeliefGrid) -> Result<(), ProtocolError> {
+        let patched = self
+            .tiles
+            .iter()
+            .any(|t| matches!(t.cells, TileCells::Patch(_)));
+        if patched && grid.version() != self.base_version {
+            return Err(invalid(
+                "base_version",
+                format!(
+                    "patches apply on version {}, the grid is at {}",
+                    self.base_version,
+                    grid.version()
+                ),
+            ));
+        }
+        let delta = self.to_grid_delta(grid)?;
+        grid.apply_delta(&delta)
+            .map_err(|e| invalid("tiles", e.to_string()))
+    }
+
+    /// Payload bytes of the tiles (the bulk of the frame).
+    pub fn cell_bytes(&self) -> usize {
+        self.tiles
+            .iter()
+            .map(|t| match &t.cells {
+                TileCells::Rle(b) | TileCells::Patch(b) => b.len(),
+            })
+            .sum()
     }
 }
 
@@ -529,25 +699,42 @@ impl WireMessage for MapUpdate {
                     ),
                 ));
             }
-            if t.rle.len() % 4 != 0 || t.rle.len() > 4 * TILE_CELLS {
-                return Err(invalid(
-                    "tiles.rle",
-                    format!("tile ({}, {}): {} run bytes", t.tx, t.ty, t.rle.len()),
-                ));
-            }
-            let covered: usize = t
-                .rle
-                .chunks_exact(4)
-                .map(|c| usize::from(u16::from_le_bytes([c[0], c[1]])))
-                .sum();
-            if covered != TILE_CELLS {
-                return Err(invalid(
-                    "tiles.rle",
-                    format!(
-                        "tile ({}, {}) runs cover {covered} cells, expected {TILE_CELLS}",
-                        t.tx, t.ty
-                    ),
-                ));
+            match &t.cells {
+                TileCells::Rle(rle) => {
+                    if rle.len() % 4 != 0 || rle.len() > 4 * TILE_CELLS {
+                        return Err(invalid(
+                            "tiles.cells",
+                            format!("tile ({}, {}): {} run bytes", t.tx, t.ty, rle.len()),
+                        ));
+                    }
+                    let covered: usize = rle
+                        .chunks_exact(4)
+                        .map(|c| usize::from(u16::from_le_bytes([c[0], c[1]])))
+                        .sum();
+                    if covered != TILE_CELLS {
+                        return Err(invalid(
+                            "tiles.cells",
+                            format!(
+                                "tile ({}, {}) runs cover {covered} cells, expected {TILE_CELLS}",
+                                t.tx, t.ty
+                            ),
+                        ));
+                    }
+                }
+                TileCells::Patch(p) => {
+                    if p.len() > 6 * TILE_CELLS {
+                        return Err(invalid(
+                            "tiles.cells",
+                            format!("tile ({}, {}): {} patch bytes", t.tx, t.ty, p.len()),
+                        ));
+                    }
+                    decode_patch(p).map_err(|e| {
+                        invalid(
+                            "tiles.cells",
+                            format!("tile ({}, {}) patch: {e}", t.tx, t.ty),
+                        )
+                    })?;
+                }
             }
         }
         Ok(())
@@ -697,7 +884,8 @@ mod tests {
         assert_eq!(bytes[0], PROTOCOL_VERSION);
         let back: MapUpdate = decode(Stream::MapSnapshot, &bytes).unwrap();
         assert_eq!(back, u);
-        let g = BeliefGrid::from_snapshot(&back.to_grid_delta().unwrap()).unwrap();
+        let mut g = BeliefGrid::new(0.25).unwrap();
+        back.apply_to(&mut g).unwrap();
         assert_eq!(g.get(CellIndex::new(3, 4)), -30);
         assert_eq!(g.get(CellIndex::new(-200, 70)), 250);
         // Two mostly empty tiles travel in a few dozen bytes, not 2 × 8 KB.
@@ -743,14 +931,35 @@ mod tests {
             })
         ));
         let mut u = sample_update();
-        u.tiles[1].rle.truncate(4);
+        if let TileCells::Rle(r) = &mut u.tiles[1].cells {
+            r.truncate(4);
+        }
         assert!(matches!(
             decode::<MapUpdate>(Stream::MapDelta, &encode(&u).unwrap()),
             Err(ProtocolError::Invalid {
-                field: "tiles.rle",
+                field: "tiles.cells",
                 ..
             })
         ));
+        for bad_patch in [
+            vec![0x80],
+            vec![0xff, 0xff, 0xff, 0xff, 0xff, 0x01],
+            vec![5, 2, 0, 2],
+            vec![0x80, 0x20, 2],
+        ] {
+            let mut u = sample_update();
+            u.tiles[0].cells = TileCells::Patch(bad_patch.clone());
+            assert!(
+                matches!(
+                    decode::<MapUpdate>(Stream::MapDelta, &encode(&u).unwrap()),
+                    Err(ProtocolError::Invalid {
+                        field: "tiles.cells",
+                        ..
+                    })
+                ),
+                "{bad_patch:?}"
+            );
+        }
         let mut u = sample_update();
         u.resolution = f64::NAN;
         assert!(decode::<MapUpdate>(Stream::MapDelta, &encode(&u).unwrap()).is_err());
@@ -770,6 +979,79 @@ mod tests {
                 ..
             })
         ));
+    }
+
+    #[test]
+    fn patches_carry_only_changed_cells_and_apply_exactly() {
+        let mut robot = BeliefGrid::new(0.05).unwrap();
+        for k in 0..300 {
+            robot.set(CellIndex::new(k, k / 3), -250);
+        }
+        let mut station = BeliefGrid::from_snapshot(&robot.snapshot()).unwrap();
+        let base = robot.clone();
+        let v = robot.begin_change();
+        for k in 0..20 {
+            robot.set_in_batch(CellIndex::new(k * 13, 2), 30, v);
+        }
+        let d = robot.changes_since(base.version());
+        let whole = encode(&MapUpdate::from_delta(1, 250, &d)).unwrap();
+        let patched = MapUpdate::from_delta_against(1, 250, &d, &base);
+        assert!(
+            patched
+                .tiles
+                .iter()
+                .all(|t| matches!(t.cells, TileCells::Patch(_)))
+        );
+        let bytes = encode(&patched).unwrap();
+        assert!(
+            bytes.len() * 5 < whole.len(),
+            "patch {} vs whole {}",
+            bytes.len(),
+            whole.len()
+        );
+        let back: MapUpdate = decode(Stream::MapDelta, &bytes).unwrap();
+        // A patch refuses a grid at another version.
+        let mut stale = BeliefGrid::new(0.05).unwrap();
+        assert!(back.apply_to(&mut stale).is_err());
+        back.apply_to(&mut station).unwrap();
+        assert_eq!(station.first_difference(&robot), None);
+        assert_eq!(station.version(), robot.version());
+    }
+
+    proptest::proptest! {
+        /// The decoder takes any bytes on any stream without panicking.
+        #[test]
+        fn decoding_random_bytes_never_panics(bytes in proptest::collection::vec(proptest::num::u8::ANY, 0..600)) {
+            for s in Stream::ALL {
+                let _ = decode::<MapUpdate>(s, &bytes);
+                let _ = decode::<ScanMsg>(s, &bytes);
+                let _ = decode::<PoseMsg>(s, &bytes);
+                let _ = decode::<OdomMsg>(s, &bytes);
+                let _ = decode::<RobotInfo>(s, &bytes);
+                let _ = decode::<PathMsg>(s, &bytes);
+            }
+        }
+
+        /// Random mutations of a valid update either decode into something that applies cleanly
+        /// or are refused; nothing panics.
+        #[test]
+        fn mutated_updates_are_refused_or_apply(pos in 0usize..4000, byte in proptest::num::u8::ANY, cut in 0usize..4000) {
+            let mut robot = BeliefGrid::new(0.25).unwrap();
+            for k in 0..50 {
+                robot.set(CellIndex::new(k * 5 - 100, k), (k as i16 - 25) * 10);
+            }
+            let base = robot.clone();
+            robot.set(CellIndex::new(3, 3), 99);
+            let d = robot.changes_since(base.version());
+            let mut bytes = encode(&MapUpdate::from_delta_against(1, 250, &d, &base)).unwrap();
+            let n = bytes.len();
+            bytes[pos % n] = byte;
+            bytes.truncate(n - cut % n);
+            if let Ok(u) = decode::<MapUpdate>(Stream::MapDelta, &bytes) {
+                let mut g = base.clone();
+                let _ = u.apply_to(&mut g);
+            }
+        }
     }
 
     #[test]

@@ -134,14 +134,18 @@ impl RobotLink {
             Priority::DataHigh,
             false,
         )?;
+        // Poses build the station's path: reliable and not dropped either (3 Hz, 40 bytes).
         let pose_pub = declare(
             Stream::Pose,
-            CongestionControl::Drop,
+            CongestionControl::Block,
             Reliability::Reliable,
             Priority::Data,
-            true,
+            false,
         )?;
-        // Scans and odometry are latest-value: drop under congestion, best effort.
+        // Scans and odometry are latest-value: best effort, dropped under congestion. Zenoh keeps
+        // only two batches per priority and drops after 1 ms of waiting, so the frequent odometry
+        // gets its own (lower) priority and is batched, leaving the scans' queue free; scans are
+        // express for the fallback mapper's latency.
         let scan_pub = declare(
             Stream::Scan,
             CongestionControl::Drop,
@@ -153,8 +157,8 @@ impl RobotLink {
             Stream::Odom,
             CongestionControl::Drop,
             Reliability::BestEffort,
-            Priority::Data,
-            true,
+            Priority::DataLow,
+            false,
         )?;
         let info_pub = declare(
             Stream::Info,
@@ -286,10 +290,12 @@ impl RobotLink {
                 )));
             }
             let delta = grid.changes_since(have);
+            // Patches against what the station holds at `have`: only the changed cells travel.
+            let update = MapUpdate::from_delta_against(self.epoch, s.max_belief, &delta, &s.mirror);
             s.mirror
                 .apply_delta(&delta)
                 .map_err(|e| LinkError::Config(e.to_string()))?;
-            protocol::encode(&MapUpdate::from_delta(self.epoch, s.max_belief, &delta))?
+            protocol::encode(&update)?
         };
         let n = bytes.len();
         self.delta_pub
@@ -347,6 +353,14 @@ impl RobotLink {
             .map_err(|e| LinkError::zenoh("publish odom", e))?;
         self.stats.odoms += 1;
         Ok(())
+    }
+
+    /// True when some subscriber (a station, a recorder) listens to this robot's scans.
+    pub fn has_subscribers(&self) -> bool {
+        self.scan_pub
+            .matching_status()
+            .wait()
+            .is_ok_and(|m| m.matching())
     }
 
     /// Publishing counters so far.

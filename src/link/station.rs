@@ -12,8 +12,9 @@
 //! (robot restarted), a late join or a reconnect each query `map/snapshot`; deltas arriving while
 //! the query is out are buffered and replayed on top of the snapshot. Deltas the mirror already
 //! covers are stale and ignored. A robot that restarts its map without taking a new epoch breaks
-//! the protocol, but is still caught: by its delta from an empty grid (base 0), by a snapshot below
-//! the mirror's version, or by several stale deltas in a row (which trigger a resync).
+//! the protocol, but is still caught: by a whole map from an empty grid (base 0) newer than the
+//! mirror, by a snapshot below the mirror's version, or by several stale deltas in a row (which
+//! trigger a resync).
 //!
 //! # Nothing is lost
 //! A new epoch opens new layers; the previous epoch's layers stay, read-only. A snapshot whose
@@ -929,7 +930,6 @@ impl StationState {
         u: &MapUpdate,
         now: Instant,
     ) -> Result<u64, String> {
-        let delta = u.to_grid_delta().map_err(|e| e.to_string())?;
         let Some(r) = self.robots.get_mut(robot) else {
             return Err("unknown robot".into());
         };
@@ -939,7 +939,7 @@ impl StationState {
         let LayerGrid::Mirror { grid, max_belief } = &mut layer.grid else {
             return Err("not a mirror".into());
         };
-        grid.apply_delta(&delta).map_err(|e| e.to_string())?;
+        u.apply_to(grid).map_err(|e| e.to_string())?;
         *max_belief = u.max_belief;
         let (id, version) = (layer.id, grid.version());
         self.emit(
@@ -1020,9 +1020,21 @@ impl StationState {
                             Vec::new(),
                         ));
                     }
+                } else if u.version <= have {
+                    r.health.stale_deltas += 1;
+                    r.consecutive_stale += 1;
+                    if r.consecutive_stale >= self.config.stale_resync_threshold {
+                        actions.extend(self.start_resync(
+                            robot,
+                            ResyncReason::StaleDeltas,
+                            now,
+                            Vec::new(),
+                        ));
+                    }
                 } else if u.base_version == 0 {
-                    // A delta from an empty grid while we hold a map of this epoch: the robot
-                    // started its map over without a new epoch. Keep ours, start a new mirror.
+                    // A whole map from an empty grid, newer than ours, in the same epoch: the
+                    // robot started its map over without a new epoch. Keep ours, start a new
+                    // mirror. (An older one is a late duplicate, stale above.)
                     tracing::warn!(
                         "robot {robot}: map restarted within epoch {}; keeping the old map as a layer",
                         u.epoch
@@ -1034,17 +1046,6 @@ impl StationState {
                     r.health.deltas_applied += 1;
                     if let Err(e) = self.mirror_from(robot, &u, " (after reset)", now) {
                         self.count_apply_error(robot, &e, now);
-                    }
-                } else if u.version <= have {
-                    r.health.stale_deltas += 1;
-                    r.consecutive_stale += 1;
-                    if r.consecutive_stale >= self.config.stale_resync_threshold {
-                        actions.extend(self.start_resync(
-                            robot,
-                            ResyncReason::StaleDeltas,
-                            now,
-                            Vec::new(),
-                        ));
                     }
                 } else {
                     let reason = ResyncReason::Gap {

@@ -250,10 +250,10 @@ impl StationLink {
 
     fn shutdown(&mut self) {
         self.stop.store(true, Ordering::SeqCst);
-        if let Some(w) = self.worker.take() {
-            if w.join().is_err() {
-                tracing::error!("the station link worker panicked");
-            }
+        if let Some(w) = self.worker.take()
+            && w.join().is_err()
+        {
+            tracing::error!("the station link worker panicked");
         }
         if let Err(e) = self.session.close().wait() {
             tracing::debug!("closing the station session: {e}");

@@ -252,12 +252,12 @@ impl Arena {
                     g.segment
                 ));
             }
-            if let GlassBehaviour::Spurious { probability } = g.behaviour {
-                if !(0.0..=1.0).contains(&probability) {
-                    return Err(format!(
-                        "glass[{k}].behaviour.spurious.probability must lie in [0, 1], got {probability}"
-                    ));
-                }
+            if let GlassBehaviour::Spurious { probability } = g.behaviour
+                && !(0.0..=1.0).contains(&probability)
+            {
+                return Err(format!(
+                    "glass[{k}].behaviour.spurious.probability must lie in [0, 1], got {probability}"
+                ));
             }
         }
         for (k, v) in self.victims.iter().enumerate() {
@@ -307,10 +307,11 @@ impl Arena {
                 .map(|d| &d.segment),
         );
         for s in opaque_segments {
-            if let Some(d) = ray_segment(x, y, dx, dy, s) {
-                if d <= max_range && opaque.is_none_or(|o| d < o) {
-                    opaque = Some(d);
-                }
+            if let Some(d) = ray_segment(x, y, dx, dy, s)
+                && d <= max_range
+                && opaque.is_none_or(|o| d < o)
+            {
+                opaque = Some(d);
             }
         }
         let limit = opaque.unwrap_or(max_range);

@@ -10,7 +10,7 @@ pub mod robot;
 
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex, PoisonError};
+use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -52,6 +52,9 @@ pub struct SimConfig {
     pub sensor: SensorModel,
     /// Odometry and compass errors.
     pub odometry: OdometryModel,
+    /// Before driving, wait up to this long for a subscriber (station, recorder), so that it sees
+    /// the run from its first scan.
+    pub wait_for_station: Option<Duration>,
 }
 
 impl Default for SimConfig {
@@ -71,6 +74,7 @@ impl Default for SimConfig {
             pilot: PilotKind::Route,
             sensor: SensorModel::hokuyo_pb9_11(),
             odometry: OdometryModel::default(),
+            wait_for_station: None,
         }
     }
 }
@@ -133,8 +137,11 @@ pub struct SimHandle {
     epoch: u64,
     locators: Vec<String>,
     stop: Arc<AtomicBool>,
+    paused: Arc<AtomicBool>,
+    paused_ack: Arc<AtomicBool>,
     status: Arc<Mutex<SimStatus>>,
-    thread: Option<JoinHandle<SimWorld>>,
+    world: Arc<Mutex<Option<SimWorld>>>,
+    thread: Option<JoinHandle<()>>,
 }
 
 impl std::fmt::Debug for SimHandle {
@@ -233,12 +240,17 @@ fn start(config: SimConfig, world: SimWorld, epoch: u64) -> Result<SimHandle, Si
     )?;
     let locators = link.locators();
     let stop = Arc::new(AtomicBool::new(false));
+    let paused = Arc::new(AtomicBool::new(false));
+    let paused_ack = Arc::new(AtomicBool::new(false));
     let status = Arc::new(Mutex::new(SimStatus::default()));
+    let world = Arc::new(Mutex::new(Some(world)));
     let runner = Runner {
         config,
-        world,
+        world: world.clone(),
         link,
         stop: stop.clone(),
+        paused: paused.clone(),
+        paused_ack: paused_ack.clone(),
         status: status.clone(),
     };
     let robot_id = runner.config.robot_id.clone();
@@ -251,9 +263,16 @@ fn start(config: SimConfig, world: SimWorld, epoch: u64) -> Result<SimHandle, Si
         epoch,
         locators,
         stop,
+        paused,
+        paused_ack,
         status,
+        world,
         thread: Some(thread),
     })
+}
+
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(PoisonError::into_inner)
 }
 
 impl SimHandle {
@@ -274,13 +293,36 @@ impl SimHandle {
 
     /// A copy of the live numbers.
     pub fn status(&self) -> SimStatus {
-        self.status
-            .lock()
-            .unwrap_or_else(PoisonError::into_inner)
-            .clone()
+        lock(&self.status).clone()
     }
 
-    /// True once the run ended (time up or stopped).
+    /// Runs `f` on the world (arena, ground truth, onboard map); the robot waits meanwhile.
+    /// `None` once the robot has been stopped.
+    pub fn with_world<R>(&self, f: impl FnOnce(&SimWorld) -> R) -> Option<R> {
+        lock(&self.world).as_ref().map(f)
+    }
+
+    /// Pauses the robot and waits (up to 2 s) until it has stopped between two steps; the session
+    /// stays up and nothing is published while paused. Returns false if it did not confirm.
+    pub fn pause(&self) -> bool {
+        self.paused.store(true, Ordering::SeqCst);
+        let until = Instant::now() + Duration::from_secs(2);
+        while Instant::now() < until {
+            if self.paused_ack.load(Ordering::SeqCst) || self.is_finished() {
+                return true;
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        false
+    }
+
+    /// Resumes a paused robot.
+    pub fn resume(&self) {
+        self.paused_ack.store(false, Ordering::SeqCst);
+        self.paused.store(false, Ordering::SeqCst);
+    }
+
+    /// True when the run ended (time up or stopped).
     pub fn is_finished(&self) -> bool {
         self.thread.as_ref().is_none_or(JoinHandle::is_finished)
     }
@@ -288,70 +330,100 @@ impl SimHandle {
     /// Stops the robot, closes its session, and returns its world (for [`spawn_resumed`]).
     pub fn stop(mut self) -> Option<SimWorld> {
         self.stop.store(true, Ordering::SeqCst);
-        self.thread.take().and_then(|t| t.join().ok())
+        self.finish()
     }
 
     /// Waits until the run ends by itself (`seconds` elapsed), then returns the world.
     pub fn join(mut self) -> Option<SimWorld> {
-        self.thread.take().and_then(|t| t.join().ok())
+        self.finish()
+    }
+
+    fn finish(&mut self) -> Option<SimWorld> {
+        let t = self.thread.take()?;
+        if t.join().is_err() {
+            tracing::error!("simulator thread {} panicked", self.robot_id);
+            return None;
+        }
+        lock(&self.world).take()
     }
 }
 
 impl Drop for SimHandle {
     fn drop(&mut self) {
         self.stop.store(true, Ordering::SeqCst);
-        if let Some(t) = self.thread.take() {
-            if t.join().is_err() {
-                tracing::error!("simulator thread {} panicked", self.robot_id);
-            }
+        if let Some(t) = self.thread.take()
+            && t.join().is_err()
+        {
+            tracing::error!("simulator thread {} panicked", self.robot_id);
         }
     }
 }
 
 struct Runner {
     config: SimConfig,
-    world: SimWorld,
+    world: Arc<Mutex<Option<SimWorld>>>,
     link: RobotLink,
     stop: Arc<AtomicBool>,
+    paused: Arc<AtomicBool>,
+    paused_ack: Arc<AtomicBool>,
     status: Arc<Mutex<SimStatus>>,
 }
 
 impl Runner {
-    fn run(mut self) -> SimWorld {
-        let started = Instant::now();
-        let t0 = self.world.time();
+    fn run(mut self) {
+        // Wall-clock pacing: simulated time `t` is due at `base + (t - t_base) / time_scale`.
+        if let Some(limit) = self.config.wait_for_station {
+            let until = Instant::now() + limit;
+            while !self.link.has_subscribers()
+                && Instant::now() < until
+                && !self.stop.load(Ordering::SeqCst)
+            {
+                std::thread::sleep(Duration::from_millis(10));
+            }
+        }
+        let time = |w: &Mutex<Option<SimWorld>>| lock(w).as_ref().map_or(0.0, SimWorld::time);
+        let mut base = Instant::now();
+        let mut t_base = time(&self.world);
+        let t0 = t_base;
         let mut steps: u64 = 0;
         let mut errors_logged = false;
         while !self.stop.load(Ordering::SeqCst) {
-            if self
-                .config
-                .seconds
-                .is_some_and(|s| self.world.time() - t0 >= s)
-            {
+            if self.paused.load(Ordering::SeqCst) {
+                self.paused_ack.store(true, Ordering::SeqCst);
+                std::thread::sleep(Duration::from_millis(5));
+                base = Instant::now();
+                t_base = time(&self.world);
+                continue;
+            }
+            let mut guard = lock(&self.world);
+            let Some(world) = guard.as_mut() else {
+                break;
+            };
+            if self.config.seconds.is_some_and(|s| world.time() - t0 >= s) {
                 break;
             }
-            let frame = self.world.step();
+            let frame = world.step();
             steps += 1;
             let mut record = None;
+            let link = &mut self.link;
             let result = (|| -> Result<(), LinkError> {
-                if steps % 2 == 0 {
-                    self.link.publish_odom(&self.world.odometry())?;
+                if steps.is_multiple_of(2) {
+                    link.publish_odom(&world.odometry())?;
                 }
                 if let Some(f) = &frame {
-                    self.link.publish_scan(f.seq, &f.scan)?;
+                    link.publish_scan(f.seq, &f.scan)?;
                     let scan_published = Instant::now();
-                    self.world.map_frame(f);
+                    world.map_frame(f);
                     let mut delta_published = None;
-                    if let Some(m) = self.world.mapper() {
-                        self.link
-                            .publish_pose(f.scan.timestamp, f.scan.sensor_pose_in_map)?;
-                        if self.link.publish_map(m.grid())?.is_some() {
+                    if let Some(m) = world.mapper() {
+                        link.publish_pose(f.scan.timestamp, f.scan.sensor_pose_in_map)?;
+                        if link.publish_map(m.grid())?.is_some() {
                             delta_published = Some(Instant::now());
                         }
                     }
                     record = Some(PublishRecord {
                         seq: f.seq,
-                        map_version: self.world.mapper().map_or(0, |m| m.grid().version()),
+                        map_version: world.mapper().map_or(0, |m| m.grid().version()),
                         scan_published,
                         delta_published,
                     });
@@ -371,13 +443,14 @@ impl Runner {
                     Some(e.to_string())
                 }
             };
+            let t = world.time();
             {
-                let mut s = self.status.lock().unwrap_or_else(PoisonError::into_inner);
-                s.sim_time = self.world.time();
-                s.truth = self.world.truth();
-                s.estimate = self.world.estimate();
-                s.scans = self.world.scans();
-                s.map_version = self.world.mapper().map_or(0, |m| m.grid().version());
+                let mut s = lock(&self.status);
+                s.sim_time = t;
+                s.truth = world.truth();
+                s.estimate = world.estimate();
+                s.scans = world.scans();
+                s.map_version = world.mapper().map_or(0, |m| m.grid().version());
                 if let Some(r) = record {
                     s.link = self.link.stats();
                     s.published.push_back(r);
@@ -389,20 +462,15 @@ impl Runner {
                     s.last_error = error;
                 }
             }
-            // Pace against the wall clock.
-            let due = started
-                + Duration::from_secs_f64((self.world.time() - t0) / self.config.time_scale);
+            drop(guard);
+            let due = base + Duration::from_secs_f64((t - t_base) / self.config.time_scale);
             let now = Instant::now();
             if due > now {
                 std::thread::sleep(due - now);
             }
         }
-        {
-            let mut s = self.status.lock().unwrap_or_else(PoisonError::into_inner);
-            s.link = self.link.stats();
-            s.finished = true;
-        }
-        drop(self.link);
-        self.world
+        let mut s = lock(&self.status);
+        s.link = self.link.stats();
+        s.finished = true;
     }
 }

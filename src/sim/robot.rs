@@ -115,10 +115,9 @@ impl SensorModel {
                 for &(d, g) in &hit.glass {
                     if let Some(GlassBehaviour::Spurious { probability }) =
                         arena.glass.get(g).map(|g| g.behaviour)
+                        && rng.random::<f64>() < probability
                     {
-                        if rng.random::<f64>() < probability {
-                            return rng.random_range(0.1..d.max(0.1 + 1e-6)) as f32;
-                        }
+                        return rng.random_range(0.1..d.max(0.1 + 1e-6)) as f32;
                     }
                 }
                 let Some(r) = hit.opaque else {

@@ -167,6 +167,22 @@ fn stale_answers_and_duplicates_are_ignored() {
 }
 
 #[test]
+fn a_first_delta_overtaken_by_the_snapshot_is_stale_not_a_reset() {
+    let now = Instant::now();
+    let mut st = StationState::new(StationConfig::default());
+    let mut robot = FakeRobot::new(3);
+    let first = robot.step();
+    let q = snapshot_query(&st.on_presence("r", true, now)).unwrap();
+    robot.step();
+    st.on_reply("r", Stream::MapSnapshot, q, &robot.snapshot(), now);
+    assert!(st.on_sample("r", Stream::MapDelta, &first, now).is_empty());
+    let r = st.robot("r").unwrap();
+    assert_eq!(r.layers().len(), 1);
+    assert_eq!(r.health.stale_deltas, 1);
+    assert_eq!(mirror(&st, "r").first_difference(&robot.grid), None);
+}
+
+#[test]
 fn a_new_epoch_keeps_the_old_map_as_a_layer() {
     let now = Instant::now();
     let mut st = StationState::new(StationConfig::default());
@@ -225,13 +241,18 @@ fn a_map_reset_without_new_epoch_is_detected_and_kept() {
     assert_eq!(r.layers()[0].grid().first_difference(&run1.grid), None);
     assert_eq!(mirror(&st, "r").first_difference(&run2.grid), None);
 
-    // Without a presence change: the restarted map's first delta (from an empty grid) shows it.
+    // Without a presence change: a restarted map's first delta (from an empty grid) that is newer
+    // than the mirror shows it at once (its link came up after 15 scans).
     for _ in 0..9 {
         st.on_sample("r", Stream::MapDelta, &run2.step(), now);
     }
     assert_eq!(mirror(&st, "r").first_difference(&run2.grid), None);
     let mut run3 = FakeRobot::new(7);
     run3.k = 5000;
+    for _ in 0..14 {
+        run3.step();
+    }
+    run3.published = 0;
     assert!(
         st.on_sample("r", Stream::MapDelta, &run3.step(), now)
             .is_empty()
