@@ -17,9 +17,22 @@ use crate::trajectory::Trajectory;
 /// Arguments of `map`.
 #[derive(Debug, Args)]
 pub struct MapArgs {
-    /// The log to map: Carmen `.clf`/`.log` (optionally gzipped) or DP-SLAM.
-    #[arg(value_name = "LOG")]
-    pub log: PathBuf,
+    /// The log to map: Carmen `.clf`/`.log` (optionally gzipped), DP-SLAM, or a link recording
+    /// (`.mcap`, re-mapped from its scans). Omit it to map from the live link (`--connect`).
+    #[arg(value_name = "LOG", required_unless_present_any = ["connect", "listen"])]
+    pub log: Option<PathBuf>,
+    /// Live link: where to connect / listen (instead of LOG).
+    #[command(flatten)]
+    pub link: super::live::LinkFlags,
+    /// Live link or recording: the robot to map (default: the first one heard).
+    #[arg(long, value_name = "ID")]
+    pub robot: Option<String>,
+    /// Live link: stop after this many seconds (default: at Ctrl+C).
+    #[arg(long, value_name = "N")]
+    pub seconds: Option<f64>,
+    /// Live link: write the station's fallback map of the robot's scans instead of its own map.
+    #[arg(long)]
+    pub fallback: bool,
     /// Skip malformed lines (counted and reported) instead of stopping at the first one.
     #[arg(long)]
     pub skip_malformed: bool,
@@ -64,14 +77,24 @@ pub struct MapStats {
 
 /// Runs `map`.
 pub fn run(args: &MapArgs) -> anyhow::Result<()> {
+    let log = match &args.log {
+        Some(log) if args.link.is_set() => {
+            anyhow::bail!("give either LOG ({}) or --connect/--listen, not both", log.display())
+        }
+        Some(log) => log,
+        None => return super::live::map_live(args),
+    };
+    if super::live::is_mcap(log) {
+        return super::live::map_recording(args, log);
+    }
     let config = args.mapper.config();
     let mut mapper = Mapper::new(config).context("invalid mapper settings")?;
     let options = LogOptions {
         skip_malformed: args.skip_malformed,
         ..LogOptions::default()
     };
-    let mut reader = LogReader::open(&args.log, options)
-        .with_context(|| format!("cannot open log {}", args.log.display()))?;
+    let mut reader = LogReader::open(log, options)
+        .with_context(|| format!("cannot open log {}", log.display()))?;
     let progress = progress_bar(reader.total_bytes());
     let mut path = Trajectory::new();
     let mut insert_time = Duration::ZERO;
@@ -96,7 +119,7 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
     }
     let malformed = reader.stats().skipped_malformed;
     if malformed > 0 {
-        tracing::warn!("skipped {malformed} malformed lines in {}", args.log.display());
+        tracing::warn!("skipped {malformed} malformed lines in {}", log.display());
     }
     let grid = mapper.grid();
     let census = grid.census();
@@ -134,13 +157,23 @@ pub fn write_outputs(
     stats: &impl Serialize,
     outputs: &MapOutputs,
 ) -> anyhow::Result<()> {
-    let grid = mapper.grid();
+    write_grid_outputs(mapper.grid(), mapper.config().max_belief, path, stats, outputs)
+}
+
+/// Writes the requested outputs for a grid (a mapper's, or a robot's own map from the link).
+pub fn write_grid_outputs(
+    grid: &crate::grid::BeliefGrid,
+    max_belief: i16,
+    path: &Trajectory,
+    stats: &impl Serialize,
+    outputs: &MapOutputs,
+) -> anyhow::Result<()> {
     if let Some(png) = &outputs.png {
         let ppc = outputs
             .pixels_per_cell
             .unwrap_or_else(|| ((20.0 * grid.resolution()).round() as u32).max(1));
         let poses: Vec<_> = path.poses().iter().map(|p| p.pose).collect();
-        let (img, _) = raster::plain_map_image(grid, mapper.config().max_belief, &poses, ppc);
+        let (img, _) = raster::plain_map_image(grid, max_belief, &poses, ppc);
         save_png(&img, png)?;
     }
     if let Some(yaml) = &outputs.map_yaml {

@@ -2,7 +2,10 @@
 //!
 //! Errors are reported here, once, with their context chain (`anyhow` at the edge).
 
+mod live;
 mod map_cmd;
+mod record_cmd;
+mod sim_cmd;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -23,8 +26,13 @@ pub struct Cli {
 /// The subcommands.
 #[derive(Debug, Subcommand)]
 pub enum Command {
-    /// Map a recorded log (Carmen .clf/.log[.gz], DP-SLAM) headlessly with the fallback mapper.
+    /// Map a recorded log (Carmen .clf/.log[.gz], DP-SLAM, link recording .mcap) headlessly with
+    /// the fallback mapper, or the live link (`--connect`).
     Map(map_cmd::MapArgs),
+    /// Run the built-in simulated robot on the Zenoh link.
+    Sim(sim_cmd::SimArgs),
+    /// Record every link message into an MCAP file.
+    Record(record_cmd::RecordArgs),
 }
 
 /// The mapper's numbers as flags (defaults are the seed's).
@@ -87,6 +95,8 @@ pub fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Some(Command::Map(args)) => map_cmd::run(&args),
+        Some(Command::Sim(args)) => sim_cmd::run(&args),
+        Some(Command::Record(args)) => record_cmd::run(&args),
         None => Err(anyhow::anyhow!(
             "the station window is not built yet; try `rescue-station map LOG --png out.png`"
         )),

@@ -1,0 +1,323 @@
+//! Link flags shared by the live commands, and `map` fed from the live link or from a recording.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use clap::Args;
+use serde::Serialize;
+
+use super::map_cmd::{MapArgs, write_grid_outputs};
+use crate::grid::GridCensus;
+use crate::link::station::{FallbackPolicy, LayerKind, StationConfig};
+use crate::link::{Endpoints, HealthSummary, LinkConfig, StationLink};
+use crate::mapper::Mapper;
+use crate::trajectory::Trajectory;
+
+/// Where the Zenoh session connects and listens.
+#[derive(Debug, Clone, Args, Default)]
+pub struct LinkFlags {
+    /// Zenoh endpoint to connect to, e.g. `tcp/192.168.1.20:7447` (repeatable).
+    #[arg(long, value_name = "ENDPOINT")]
+    pub connect: Vec<String>,
+    /// Zenoh endpoint to listen on, e.g. `tcp/0.0.0.0:7447` (repeatable).
+    #[arg(long, value_name = "ENDPOINT")]
+    pub listen: Vec<String>,
+    /// Zenoh config file (JSON5) to start from: TLS, user/password, access control.
+    #[arg(long, value_name = "FILE")]
+    pub zenoh_config: Option<PathBuf>,
+}
+
+impl LinkFlags {
+    /// True when any endpoint or config file is given.
+    pub fn is_set(&self) -> bool {
+        !(self.connect.is_empty() && self.listen.is_empty() && self.zenoh_config.is_none())
+    }
+
+    /// The endpoints.
+    pub fn endpoints(&self) -> Endpoints {
+        Endpoints {
+            connect: self.connect.clone(),
+            listen: self.listen.clone(),
+            config_file: self.zenoh_config.clone(),
+        }
+    }
+}
+
+/// Set once Ctrl+C is pressed (the handler lives for the rest of the process).
+pub fn interrupt_flag() -> Arc<AtomicBool> {
+    let flag = Arc::new(AtomicBool::new(false));
+    let f = flag.clone();
+    let spawned = std::thread::Builder::new()
+        .name("ctrl-c".into())
+        .spawn(move || {
+            match tokio::runtime::Builder::new_current_thread()
+                .enable_all()
+                .build()
+            {
+                Ok(rt) => {
+                    if rt.block_on(tokio::signal::ctrl_c()).is_ok() {
+                        f.store(true, Ordering::SeqCst);
+                    }
+                }
+                Err(e) => tracing::warn!("Ctrl+C will not stop cleanly: {e}"),
+            }
+        });
+    if let Err(e) = spawned {
+        tracing::warn!("Ctrl+C will not stop cleanly: {e}");
+    }
+    flag
+}
+
+/// Waits until `seconds` pass, Ctrl+C, or `done()` turns true. Returns true if interrupted.
+pub fn wait_until(seconds: Option<f64>, mut done: impl FnMut() -> bool) -> bool {
+    let interrupted = interrupt_flag();
+    let start = Instant::now();
+    loop {
+        if interrupted.load(Ordering::SeqCst) {
+            return true;
+        }
+        if seconds.is_some_and(|s| start.elapsed().as_secs_f64() >= s) || done() {
+            return false;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// What `map --connect ... --stats-json` writes.
+#[derive(Debug, Serialize)]
+struct LiveMapStats {
+    robot: String,
+    robot_name: String,
+    layer: String,
+    layer_kind: &'static str,
+    epoch: u64,
+    grid_version: u64,
+    seconds: f64,
+    interrupted: bool,
+    robots_seen: Vec<String>,
+    layers_kept: usize,
+    cells_free: u64,
+    cells_occupied: u64,
+    cells_unknown_in_bounds: u64,
+    tiles: usize,
+    resolution: f64,
+    path_poses: usize,
+    path_length_m: f64,
+    fallback_scans: Option<u64>,
+    link: HealthSummary,
+}
+
+/// `map --connect/--listen`: maps from the live link until `--seconds` or Ctrl+C, then writes the
+/// robot's own grid (or, with `--fallback`, the station's fallback map of its scans).
+pub fn map_live(args: &MapArgs) -> anyhow::Result<()> {
+    let mapper = args.mapper.config();
+    mapper.validate().context("invalid mapper settings")?;
+    let link = StationLink::start(LinkConfig {
+        endpoints: args.link.endpoints(),
+        robot: args.robot.clone(),
+        station: StationConfig {
+            fallback: if args.fallback {
+                FallbackPolicy::Always
+            } else {
+                FallbackPolicy::Auto
+            },
+            fallback_mapper: mapper,
+            ..StationConfig::default()
+        },
+    })
+    .context("cannot start the station link")?;
+    match args.seconds {
+        Some(s) => tracing::info!("mapping from the link for {s} s (Ctrl+C ends early)"),
+        None => tracing::info!("mapping from the link until Ctrl+C"),
+    }
+    let started = Instant::now();
+    let interrupted = wait_until(args.seconds, || false);
+    let seconds = started.elapsed().as_secs_f64();
+    let state = link.lock_state();
+    let now = Instant::now();
+    let mut robots: Vec<&crate::link::RobotState> = state.robots().values().collect();
+    robots.sort_by_key(|r| state.first_seen(r.id()));
+    let robots_seen: Vec<String> = robots.iter().map(|r| r.id().to_string()).collect();
+    let Some(robot) = robots.first() else {
+        bail!(
+            "no robot was heard on the link in {seconds:.1} s (endpoints: connect {:?}, listen {:?})",
+            args.link.connect,
+            args.link.listen
+        );
+    };
+    if robots.len() > 1 {
+        tracing::warn!(
+            "several robots on the link ({}); writing {} (choose with --robot)",
+            robots_seen.join(", "),
+            robot.id()
+        );
+    }
+    let wanted = if args.fallback {
+        LayerKind::Fallback
+    } else {
+        LayerKind::Onboard
+    };
+    let layer = match robot.current_layer(wanted) {
+        Some(l) => l,
+        None if !args.fallback => match robot.current_layer(LayerKind::Fallback) {
+            Some(l) => {
+                tracing::info!(
+                    "robot {} sends no map of its own; writing the station's map of its scans",
+                    robot.id()
+                );
+                l
+            }
+            None => bail!(
+                "robot {} sent no map and no scans in {seconds:.1} s",
+                robot.id()
+            ),
+        },
+        None => bail!(
+            "robot {} sent no scans to map in {seconds:.1} s",
+            robot.id()
+        ),
+    };
+    let path = robot
+        .track(layer.epoch())
+        .map(|t| t.path.clone())
+        .unwrap_or_default();
+    let grid = layer.grid();
+    let census: GridCensus = grid.census();
+    let stats = LiveMapStats {
+        robot: robot.id().to_string(),
+        robot_name: robot.name().to_string(),
+        layer: layer.name().to_string(),
+        layer_kind: match layer.kind() {
+            LayerKind::Onboard => "onboard",
+            LayerKind::Fallback => "fallback",
+        },
+        epoch: layer.epoch(),
+        grid_version: grid.version(),
+        seconds,
+        interrupted,
+        robots_seen,
+        layers_kept: robot.layers().len(),
+        cells_free: census.free,
+        cells_occupied: census.occupied,
+        cells_unknown_in_bounds: census.unknown_in_bounds,
+        tiles: grid.tile_count(),
+        resolution: grid.resolution(),
+        path_poses: path.len(),
+        path_length_m: path.length_m(),
+        fallback_scans: layer.fallback_mapper().map(Mapper::scans),
+        link: robot.health.summary(now),
+    };
+    tracing::info!(
+        "robot {}: {} ({} free, {} occupied cells, version {}), path {} poses; {} resyncs, {} decode errors",
+        stats.robot,
+        stats.layer,
+        stats.cells_free,
+        stats.cells_occupied,
+        stats.grid_version,
+        stats.path_poses,
+        stats.link.resyncs,
+        stats.link.decode_errors
+    );
+    write_grid_outputs(grid, layer.max_belief(), &path, &stats, &args.outputs)
+}
+
+/// What `map run.mcap --stats-json` writes.
+#[derive(Debug, Serialize)]
+struct RecordingMapStats {
+    robot: String,
+    robots_in_recording: Vec<String>,
+    epochs: Vec<u64>,
+    scans: u64,
+    scan_decode_errors: u64,
+    truncated: Option<String>,
+    beams_used: u64,
+    beams_discarded: u64,
+    cells_free: u64,
+    cells_occupied: u64,
+    cells_unknown_in_bounds: u64,
+    tiles: usize,
+    resolution: f64,
+}
+
+/// True for files the MCAP reader takes.
+pub fn is_mcap(path: &Path) -> bool {
+    path.extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("mcap"))
+}
+
+/// `map run.mcap`: re-maps a link recording from its scans with the fallback mapper.
+pub fn map_recording(args: &MapArgs, path: &Path) -> anyhow::Result<()> {
+    let mut mapper = Mapper::new(args.mapper.config()).context("invalid mapper settings")?;
+    let rec = crate::record::read_scans(path, args.robot.as_deref())
+        .with_context(|| format!("cannot read the recording {}", path.display()))?;
+    if rec.scans.is_empty() {
+        bail!(
+            "{}: no scans recorded for robot {:?}",
+            path.display(),
+            rec.robot
+        );
+    }
+    if let Some(t) = &rec.truncated {
+        tracing::warn!(
+            "{}: recording ends early ({t}); mapping what precedes",
+            path.display()
+        );
+    }
+    if rec.decode_errors > 0 {
+        tracing::warn!(
+            "{}: {} scans did not decode and were skipped; first: {}",
+            path.display(),
+            rec.decode_errors,
+            rec.first_error.as_deref().unwrap_or("")
+        );
+    }
+    if rec.epochs.len() > 1 {
+        tracing::warn!(
+            "{}: robot {} restarted {} times during the recording; its map frames differ, mapping them together",
+            path.display(),
+            rec.robot,
+            rec.epochs.len() - 1
+        );
+    }
+    let mut traj = Trajectory::new();
+    for s in &rec.scans {
+        mapper.insert_scan(s);
+        traj.push(s.timestamp, s.sensor_pose_in_map);
+    }
+    let grid = mapper.grid();
+    let census = grid.census();
+    let st = mapper.stats();
+    let stats = RecordingMapStats {
+        robot: rec.robot.clone(),
+        robots_in_recording: rec.robots.iter().cloned().collect(),
+        epochs: rec.epochs.clone(),
+        scans: mapper.scans(),
+        scan_decode_errors: rec.decode_errors,
+        truncated: rec.truncated.clone(),
+        beams_used: st.beams_used,
+        beams_discarded: st.beams_discarded,
+        cells_free: census.free,
+        cells_occupied: census.occupied,
+        cells_unknown_in_bounds: census.unknown_in_bounds,
+        tiles: grid.tile_count(),
+        resolution: grid.resolution(),
+    };
+    tracing::info!(
+        "{}: {} scans of robot {}, {} beams used, {} discarded",
+        path.display(),
+        stats.scans,
+        stats.robot,
+        stats.beams_used,
+        stats.beams_discarded
+    );
+    write_grid_outputs(
+        grid,
+        mapper.config().max_belief,
+        &traj,
+        &stats,
+        &args.outputs,
+    )
+}

@@ -1,0 +1,90 @@
+//! `rescue-station record`: writes every link message into an MCAP file.
+
+use std::path::PathBuf;
+use std::sync::atomic::Ordering;
+use std::sync::mpsc::RecvTimeoutError;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use clap::Args;
+
+use super::live::{LinkFlags, interrupt_flag};
+use crate::link::station::{FallbackPolicy, StationConfig};
+use crate::link::{LinkConfig, StationLink};
+use crate::record::McapRecorder;
+
+/// Arguments of `record`.
+#[derive(Debug, Args)]
+pub struct RecordArgs {
+    /// Where to connect / listen (one is required).
+    #[command(flatten)]
+    pub link: LinkFlags,
+    /// The MCAP file to write.
+    #[arg(long, value_name = "FILE.mcap")]
+    pub out: PathBuf,
+    /// Stop after this many seconds (default: at Ctrl+C).
+    #[arg(long, value_name = "N")]
+    pub seconds: Option<f64>,
+    /// Record only this robot.
+    #[arg(long, value_name = "ID")]
+    pub robot: Option<String>,
+}
+
+/// Runs `record`.
+pub fn run(args: &RecordArgs) -> anyhow::Result<()> {
+    if !args.link.is_set() {
+        bail!("record needs --connect ENDPOINT or --listen ENDPOINT (or --zenoh-config FILE)");
+    }
+    let mut recorder = McapRecorder::create(&args.out)
+        .with_context(|| format!("cannot create {}", args.out.display()))?;
+    // A station that maps nothing: it still asks for snapshots and paths on join and after gaps, so
+    // the recording can be replayed from any point the station could.
+    let link = StationLink::start(LinkConfig {
+        endpoints: args.link.endpoints(),
+        robot: args.robot.clone(),
+        station: StationConfig {
+            fallback: FallbackPolicy::Never,
+            ..StationConfig::default()
+        },
+    })
+    .context("cannot start the link")?;
+    let tap = link.tap();
+    let interrupted = interrupt_flag();
+    let started = Instant::now();
+    tracing::info!("recording the link into {}", args.out.display());
+    loop {
+        if interrupted.load(Ordering::SeqCst) {
+            break;
+        }
+        if args
+            .seconds
+            .is_some_and(|s| started.elapsed().as_secs_f64() >= s)
+        {
+            break;
+        }
+        match tap.recv_timeout(Duration::from_millis(50)) {
+            Ok(m) => recorder
+                .write(&m)
+                .with_context(|| format!("cannot write {}", args.out.display()))?,
+            Err(RecvTimeoutError::Timeout) => {}
+            Err(RecvTimeoutError::Disconnected) => break,
+        }
+    }
+    link.stop();
+    while let Ok(m) = tap.try_recv() {
+        recorder
+            .write(&m)
+            .with_context(|| format!("cannot write {}", args.out.display()))?;
+    }
+    let stats = recorder
+        .finish()
+        .with_context(|| format!("cannot finish {}", args.out.display()))?;
+    tracing::info!(
+        "wrote {} messages ({} bytes of payload) on {} topics to {}",
+        stats.messages,
+        stats.bytes,
+        stats.per_topic.len(),
+        args.out.display()
+    );
+    Ok(())
+}

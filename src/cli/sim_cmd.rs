@@ -1,0 +1,129 @@
+//! `rescue-station sim`: the built-in simulated robot, headless, on the real Zenoh link.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::Args;
+
+use super::MapperFlags;
+use super::live::{LinkFlags, wait_until};
+use crate::sim::{self, Arena, PilotKind, SimConfig};
+
+/// Arguments of `sim`.
+#[derive(Debug, Args)]
+pub struct SimArgs {
+    /// Link id: keys are `rescue/<ID>/...` (letters, digits, `_`, `-`).
+    #[arg(long, default_value = "sim", value_name = "ID")]
+    pub robot_id: String,
+    /// Display name (default: "Simulated robot <ID>").
+    #[arg(long)]
+    pub name: Option<String>,
+    /// Arena file (JSON, see docs/ARENA.md); default: the built-in yellow arena.
+    #[arg(long, value_name = "FILE")]
+    pub arena: Option<PathBuf>,
+    /// Where to listen / connect; default `--listen tcp/127.0.0.1:7447`.
+    #[command(flatten)]
+    pub link: LinkFlags,
+    /// Stop after this many simulated seconds (default: at Ctrl+C).
+    #[arg(long, value_name = "N")]
+    pub seconds: Option<f64>,
+    /// Cruise speed in m/s.
+    #[arg(long, default_value_t = 0.3)]
+    pub speed: f64,
+    /// Simulated seconds per wall-clock second.
+    #[arg(long, default_value_t = 1.0)]
+    pub time_scale: f64,
+    /// Random seed (sensor noise, odometry errors, wandering).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Wander instead of driving the arena's waypoint route.
+    #[arg(long)]
+    pub wander: bool,
+    /// No onboard mapper: publish only scans and odometry (the station maps them).
+    #[arg(long)]
+    pub scans_only: bool,
+    /// Epoch to announce (default: Unix time in ms, new at every start).
+    #[arg(long, value_name = "N")]
+    pub epoch: Option<u64>,
+    /// Before driving, wait up to N seconds for a station or recorder to subscribe.
+    #[arg(long, value_name = "N")]
+    pub wait_for_station: Option<f64>,
+    /// Onboard mapper numbers.
+    #[command(flatten)]
+    pub mapper: MapperFlags,
+}
+
+/// Runs `sim`.
+pub fn run(args: &SimArgs) -> anyhow::Result<()> {
+    let arena = match &args.arena {
+        Some(p) => Arena::load(p).with_context(|| format!("cannot load arena {}", p.display()))?,
+        None => Arena::yellow(),
+    };
+    let mut endpoints = args.link.endpoints();
+    if endpoints.connect.is_empty()
+        && endpoints.listen.is_empty()
+        && endpoints.config_file.is_none()
+    {
+        endpoints.listen.push("tcp/127.0.0.1:7447".into());
+    }
+    let config = SimConfig {
+        robot_id: args.robot_id.clone(),
+        name: args
+            .name
+            .clone()
+            .unwrap_or_else(|| format!("Simulated robot {}", args.robot_id)),
+        arena,
+        endpoints,
+        seconds: args.seconds,
+        speed: args.speed,
+        time_scale: args.time_scale,
+        seed: args.seed,
+        scans_only: args.scans_only,
+        epoch: args.epoch,
+        mapper: args.mapper.config(),
+        pilot: if args.wander {
+            PilotKind::Wander
+        } else {
+            PilotKind::Route
+        },
+        wait_for_station: args
+            .wait_for_station
+            .filter(|s| s.is_finite() && *s > 0.0)
+            .map(std::time::Duration::from_secs_f64),
+        ..SimConfig::default()
+    };
+    let handle = sim::spawn(config).context("cannot start the simulated robot")?;
+    tracing::info!(
+        "simulated robot {} (epoch {}) on {}; {}",
+        handle.robot_id(),
+        handle.epoch(),
+        if handle.locators().is_empty() {
+            "no listening endpoint".to_string()
+        } else {
+            handle.locators().join(", ")
+        },
+        if args.scans_only {
+            "publishing scans and odometry only"
+        } else {
+            "mapping onboard"
+        }
+    );
+    let interrupted = wait_until(None, || handle.is_finished());
+    let status = handle.status();
+    drop(handle);
+    tracing::info!(
+        "{} after {:.1} simulated s: {} scans, map version {}, {} deltas ({} bytes), {} snapshot replies{}",
+        if interrupted { "stopped" } else { "finished" },
+        status.sim_time,
+        status.scans,
+        status.map_version,
+        status.link.deltas,
+        status.link.delta_bytes,
+        status.link.snapshot_replies,
+        status
+            .last_error
+            .map(|e| format!("; last link error: {e}"))
+            .unwrap_or_default()
+    );
+    Ok(())
+}
