@@ -3,17 +3,19 @@
 //! The library holds every part that knows nothing of the GUI (grid, mapper, logs, link, exports);
 //! the `ui` module is a thin egui layer over it. See ARCHITECTURE.md for the data flow.
 
-pub mod geometry;
-pub mod scan;
-pub mod grid;
-pub mod mapper;
+pub mod annotations;
+pub mod cli;
 pub mod export;
 pub mod fsutil;
-pub mod render;
-pub mod trajectory;
-pub mod cli;
-pub mod annotations;
-pub mod session;
+pub mod geometry;
+pub mod grid;
 pub mod link;
-pub mod sim;
+pub mod logs;
+pub mod mapper;
+pub mod odometry;
 pub mod record;
+pub mod render;
+pub mod scan;
+pub mod session;
+pub mod sim;
+pub mod trajectory;

@@ -14,7 +14,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::geometry::Pose2;
-use crate::grid::{BeliefGrid, CellIndex, GridError, MAX_CELL_INDEX, TILE_CELLS};
+use crate::grid::{BeliefGrid, CellIndex, GridError, MAX_CELL_INDEX, TILE_CELLS, TILE_SIZE};
 use crate::scan::LaserScan;
 
 /// The mapper's numbers. Defaults are the seed's.
@@ -74,7 +74,9 @@ pub enum ConfigError {
     #[error(transparent)]
     Grid(#[from] GridError),
     /// A beam would span an absurd number of cells.
-    #[error("reliable distance {reliable} m at {resolution} m cells is over a million cells per beam")]
+    #[error(
+        "reliable distance {reliable} m at {resolution} m cells is over a million cells per beam"
+    )]
     BeamTooLong {
         /// reliable_distance.
         reliable: f64,
@@ -280,8 +282,16 @@ impl Walk {
         let j1 = y1.floor();
         let dx = x1 - x0;
         let dy = y1 - y0;
-        let (step_i, fx) = if dx > 0.0 { (1, i0 + 1.0 - x0) } else { (-1, x0 - i0) };
-        let (step_j, fy) = if dy > 0.0 { (1, j0 + 1.0 - y0) } else { (-1, y0 - j0) };
+        let (step_i, fx) = if dx > 0.0 {
+            (1, i0 + 1.0 - x0)
+        } else {
+            (-1, x0 - i0)
+        };
+        let (step_j, fy) = if dy > 0.0 {
+            (1, j0 + 1.0 - y0)
+        } else {
+            (-1, y0 - j0)
+        };
         let adx = dx.abs();
         let ady = dy.abs();
         let left_i = (i1 - i0).abs() as u32;
@@ -304,16 +314,26 @@ impl Walk {
     /// x steps are used up; never more steps in an axis than the end cell allows.
     #[inline(always)]
     fn step(&mut self) {
+        if self.decide() {
+            self.cell.i += self.step_i;
+        } else {
+            self.cell.j += self.step_j;
+        }
+    }
+
+    /// The decision of [`Walk::step`] without moving `cell`: true for a step along x. The mapper
+    /// tracks the position itself, as an offset inside the current tile.
+    #[inline(always)]
+    fn decide(&mut self) -> bool {
         let go_i = self.left_j == 0 || (self.err < 0.0 && self.left_i > 0);
         if go_i {
-            self.cell.i += self.step_i;
             self.err += self.ady;
             self.left_i -= 1;
         } else {
-            self.cell.j += self.step_j;
             self.err -= self.adx;
             self.left_j -= 1;
         }
+        go_i
     }
 }
 
@@ -344,21 +364,35 @@ fn trace_beam(
     if n == 0 {
         return 1;
     }
-    let (mut tile, mut off) = walk.cell.tile_and_offset();
+    // Position as a tile, the cell's local coordinates in it and its offset in the tile's array:
+    // a step is one add to the offset, and only leaving the tile costs a table look-up.
+    let (mut tile, o) = walk.cell.tile_and_offset();
+    let mut base = tile.min_cell();
+    let (mut li, mut lj) = (walk.cell.i - base.i, walk.cell.j - base.j);
+    let mut off = o as i32;
+    let (di, dj) = (walk.step_i, walk.step_j);
     let Some(mut cells) = grid.tile_cells_mut(tile, version) else {
         return 1;
     };
     for k in 0..n {
-        let c = &mut cells[off & (TILE_CELLS - 1)];
+        let c = &mut cells[(off as usize) & (TILE_CELLS - 1)];
         *c = c.saturating_sub(dec).max(min);
         if k + 1 == n {
             break;
         }
-        walk.step();
-        let (t, o) = walk.cell.tile_and_offset();
-        off = o;
-        if t != tile {
+        if walk.decide() {
+            li += di;
+            off += di;
+        } else {
+            lj += dj;
+            off += dj * TILE_SIZE;
+        }
+        if (li as u32 | lj as u32) >= TILE_SIZE as u32 {
+            let cell = CellIndex::new(base.i + li, base.j + lj);
+            let (t, o) = cell.tile_and_offset();
             tile = t;
+            base = tile.min_cell();
+            (li, lj, off) = (cell.i - base.i, cell.j - base.j, o as i32);
             match grid.tile_cells_mut(tile, version) {
                 Some(c) => cells = c,
                 None => return u64::from(k) + 2,
@@ -395,7 +429,10 @@ mod tests {
     #[test]
     fn defaults_are_the_seeds() {
         let c = MapperConfig::default();
-        assert_eq!((c.max_belief, c.min_belief, c.increment, c.decrement), (250, -250, 10, 10));
+        assert_eq!(
+            (c.max_belief, c.min_belief, c.increment, c.decrement),
+            (250, -250, 10, 10)
+        );
         assert_eq!((c.reliable_distance, c.resolution), (3.0, 0.25));
         assert!(c.validate().is_ok());
     }
@@ -429,7 +466,10 @@ mod tests {
             m.insert_scan(&door_scan(1.1));
             let v = m.grid().get(door);
             if k < 50 {
-                assert!(v < 250, "after {k} readings the door is not yet fully occupied ({v})");
+                assert!(
+                    v < 250,
+                    "after {k} readings the door is not yet fully occupied ({v})"
+                );
             }
         }
         assert_eq!(m.grid().get(door), 250, "fully occupied after exactly 50");
@@ -470,11 +510,26 @@ mod tests {
     fn bad_configs_are_refused() {
         let base = MapperConfig::default();
         for bad in [
-            MapperConfig { min_belief: 5, ..base },
-            MapperConfig { increment: 0, ..base },
-            MapperConfig { reliable_distance: f64::NAN, ..base },
-            MapperConfig { resolution: 0.0, ..base },
-            MapperConfig { resolution: 1e-9, ..base },
+            MapperConfig {
+                min_belief: 5,
+                ..base
+            },
+            MapperConfig {
+                increment: 0,
+                ..base
+            },
+            MapperConfig {
+                reliable_distance: f64::NAN,
+                ..base
+            },
+            MapperConfig {
+                resolution: 0.0,
+                ..base
+            },
+            MapperConfig {
+                resolution: 1e-9,
+                ..base
+            },
         ] {
             assert!(Mapper::new(bad).is_err(), "{bad:?}");
         }
@@ -482,7 +537,14 @@ mod tests {
 
     #[test]
     fn configurable_numbers_are_used() {
-        let cfg = MapperConfig { max_belief: 100, min_belief: -30, increment: 40, decrement: 7, reliable_distance: 1.5, resolution: 0.1 };
+        let cfg = MapperConfig {
+            max_belief: 100,
+            min_belief: -30,
+            increment: 40,
+            decrement: 7,
+            reliable_distance: 1.5,
+            resolution: 0.1,
+        };
         let mut m = Mapper::new(cfg).unwrap();
         let mut s = scan_one(1.0, 0.0);
         s.sensor_pose_in_map = Pose2::new(0.05, 0.05, 0.0);
@@ -583,7 +645,11 @@ mod tests {
 
     #[test]
     fn a_beam_walks_through_tile_boundaries() {
-        let cfg = MapperConfig { resolution: 0.05, reliable_distance: 30.0, ..MapperConfig::default() };
+        let cfg = MapperConfig {
+            resolution: 0.05,
+            reliable_distance: 30.0,
+            ..MapperConfig::default()
+        };
         let mut m = Mapper::new(cfg).unwrap();
         let mut s = scan_one(20.0, 0.3);
         s.sensor_pose_in_map = Pose2::new(-1.0, -1.0, 0.0);

@@ -221,7 +221,15 @@ pub fn map_live(args: &MapArgs) -> anyhow::Result<()> {
         stats.link.resyncs,
         stats.link.decode_errors
     );
-    write_grid_outputs(grid, layer.max_belief(), &path, &stats, &args.outputs)
+    let name = format!("{} ({})", robot.name(), layer.name());
+    write_grid_outputs(
+        grid,
+        layer.max_belief(),
+        &path,
+        &stats,
+        &args.outputs,
+        &name,
+    )
 }
 
 /// What `map run.mcap --stats-json` writes.
@@ -313,11 +321,16 @@ pub fn map_recording(args: &MapArgs, path: &Path) -> anyhow::Result<()> {
         stats.beams_used,
         stats.beams_discarded
     );
+    let name = path.file_name().map_or_else(
+        || path.display().to_string(),
+        |n| n.to_string_lossy().into_owned(),
+    );
     write_grid_outputs(
         grid,
         mapper.config().max_belief,
         &traj,
         &stats,
         &args.outputs,
+        &name,
     )
 }

@@ -1,7 +1,7 @@
 //! `rescue-station map LOG`: headless mapping with the fallback mapper.
 
 use std::io::IsTerminal;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
@@ -9,7 +9,7 @@ use clap::Args;
 use serde::Serialize;
 
 use super::{MapOutputs, MapperFlags};
-use crate::export::{nav2, raster};
+use crate::export::ExportModel;
 use crate::logs::{LogEvent, LogOptions, LogReader};
 use crate::mapper::Mapper;
 use crate::trajectory::Trajectory;
@@ -95,7 +95,7 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
     };
     let mut reader = LogReader::open(log, options)
         .with_context(|| format!("cannot open log {}", log.display()))?;
-    let progress = progress_bar(reader.total_bytes());
+    let progress = progress_bar(reader.total_bytes().unwrap_or(0));
     let mut path = Trajectory::new();
     let mut insert_time = Duration::ZERO;
     let mut n = 0u64;
@@ -107,9 +107,7 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
             insert_time += t.elapsed();
             path.push(scan.timestamp, scan.sensor_pose_in_map);
             n += 1;
-            if n.is_multiple_of(64)
-                && let Some(p) = &progress
-            {
+            if let Some(p) = progress.as_ref().filter(|_| n.is_multiple_of(64)) {
                 p.set_position(reader.bytes_read());
             }
         }
@@ -147,7 +145,11 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
         stats.insert_seconds,
         stats.cells_updated as f64 / stats.insert_seconds.max(1e-9)
     );
-    write_outputs(&mapper, &path, &stats, &args.outputs)
+    let name = log.file_name().map_or_else(
+        || log.display().to_string(),
+        |n| n.to_string_lossy().into_owned(),
+    );
+    write_outputs(&mapper, &path, &stats, &args.outputs, &name)
 }
 
 /// Writes the requested outputs of a mapping run.
@@ -156,8 +158,9 @@ pub fn write_outputs(
     path: &Trajectory,
     stats: &impl Serialize,
     outputs: &MapOutputs,
+    name: &str,
 ) -> anyhow::Result<()> {
-    write_grid_outputs(mapper.grid(), mapper.config().max_belief, path, stats, outputs)
+    write_grid_outputs(mapper.grid(), mapper.config().max_belief, path, stats, outputs, name)
 }
 
 /// Writes the requested outputs for a grid (a mapper's, or a robot's own map from the link).
@@ -167,18 +170,15 @@ pub fn write_grid_outputs(
     path: &Trajectory,
     stats: &impl Serialize,
     outputs: &MapOutputs,
+    name: &str,
 ) -> anyhow::Result<()> {
-    if let Some(png) = &outputs.png {
-        let ppc = outputs
-            .pixels_per_cell
-            .unwrap_or_else(|| ((20.0 * grid.resolution()).round() as u32).max(1));
-        let poses: Vec<_> = path.poses().iter().map(|p| p.pose).collect();
-        let (img, _) = raster::plain_map_image(grid, max_belief, &poses, ppc);
-        save_png(&img, png)?;
-    }
-    if let Some(yaml) = &outputs.map_yaml {
-        nav2::write_map_yaml(grid, yaml)
-            .with_context(|| format!("cannot write nav2 map {}", yaml.display()))?;
+    let targets = outputs.targets();
+    if !targets.is_empty() {
+        // The same exports as `export SESSION`, from a model of this run (one robot, no markers).
+        let mut model =
+            ExportModel::from_map_run(grid.clone(), max_belief, path, name, chrono::Utc::now());
+        model.north_in_map = outputs.export.north_deg.map(f64::to_radians);
+        super::export_cmd::run_exports(&model, &targets)?;
     }
     if let Some(js) = &outputs.stats_json {
         let text = serde_json::to_string_pretty(stats)?;
@@ -188,19 +188,14 @@ pub fn write_grid_outputs(
     Ok(())
 }
 
-fn save_png(img: &image::RgbImage, path: &Path) -> anyhow::Result<()> {
-    let mut bytes = Vec::new();
-    img.write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png)
-        .context("cannot encode PNG")?;
-    crate::fsutil::write_atomic(path, &bytes).with_context(|| format!("cannot write {}", path.display()))
-}
-
 fn progress_bar(total: u64) -> Option<indicatif::ProgressBar> {
     if !std::io::stderr().is_terminal() {
         return None;
     }
     let p = indicatif::ProgressBar::new(total);
-    if let Ok(style) = indicatif::ProgressStyle::with_template("{bar:40} {bytes}/{total_bytes} {eta}") {
+    if let Ok(style) =
+        indicatif::ProgressStyle::with_template("{bar:40} {bytes}/{total_bytes} {eta}")
+    {
         p.set_style(style);
     }
     Some(p)

@@ -161,7 +161,7 @@ fn world_params(config: &SimConfig) -> WorldParams {
         pilot: config.pilot,
         mapper: (!config.scans_only).then_some(config.mapper),
         sensor: config.sensor.clone(),
-        odometry: config.odometry,
+        odometry: config.odometry.clone(),
         clock_origin_unix: crate::link::unix_now(),
     }
 }

@@ -13,6 +13,7 @@ use super::arena::{Arena, GlassBehaviour};
 use crate::geometry::{Pose2, normalize_angle};
 use crate::link::protocol::SensorInfo;
 use crate::mapper::{Mapper, MapperConfig};
+use crate::odometry::{OdometryConfig, OdometryFusion};
 use crate::scan::{LaserScan, OdometryReading};
 use crate::trajectory::Trajectory;
 
@@ -136,8 +137,8 @@ impl SensorModel {
     }
 }
 
-/// Wheel odometry and compass errors.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+/// Wheel odometry and compass errors, and how the robot fuses them.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct OdometryModel {
     /// Relative σ of travelled distance.
     pub translation_noise: f64,
@@ -147,8 +148,8 @@ pub struct OdometryModel {
     pub turn_slip: f64,
     /// Compass σ, radians.
     pub compass_noise_rad: f64,
-    /// Fraction of the compass innovation applied per physics step (complementary filter).
-    pub compass_gain: f64,
+    /// The robot's wheel + compass fusion (heading corrected by the compass while turning).
+    pub fusion: OdometryConfig,
 }
 
 impl Default for OdometryModel {
@@ -158,7 +159,7 @@ impl Default for OdometryModel {
             rotation_noise: 0.03,
             turn_slip: 0.06,
             compass_noise_rad: 2f64.to_radians(),
-            compass_gain: 0.02,
+            fusion: OdometryConfig::default(),
         }
     }
 }
@@ -365,6 +366,7 @@ pub struct SimWorld {
     odom_pose: Pose2,
     last_twist: Twist,
     last_compass: f64,
+    fusion: OdometryFusion,
     blocked: bool,
     blocked_steps: u64,
     travelled_m: f64,
@@ -393,6 +395,11 @@ impl SimWorld {
             _ => Box::new(WanderPilot::default()),
         };
         let start = arena.start;
+        let mut fusion = OdometryFusion::new(params.odometry.fusion.clone());
+        // A non-finite start was refused when the arena was validated.
+        if let Err(e) = fusion.reset(start) {
+            tracing::warn!("sim: start pose refused by the odometry fusion: {e}");
+        }
         Ok(Self {
             rng: StdRng::seed_from_u64(params.seed),
             arena,
@@ -406,6 +413,7 @@ impl SimWorld {
             odom_pose: start,
             last_twist: Twist::default(),
             last_compass: start.theta,
+            fusion,
             blocked: false,
             blocked_steps: 0,
             travelled_m: 0.0,
@@ -516,7 +524,7 @@ impl SimWorld {
         };
 
         // Wheel odometry: noisy, and turns over-read (slip).
-        let m = self.params.odometry;
+        let m = &self.params.odometry;
         let ds_m = ds * (1.0 + m.translation_noise * gauss(&mut self.rng));
         let dth_m = dtheta * (1.0 + m.turn_slip + m.rotation_noise * gauss(&mut self.rng));
         let omid = self.odom_pose.theta + dth_m / 2.0;
@@ -525,17 +533,16 @@ impl SimWorld {
             self.odom_pose.y + ds_m * omid.sin(),
             normalize_angle(self.odom_pose.theta + dth_m),
         );
-        // The estimate: wheels for motion, compass pulling the heading back (complementary filter).
+        // The estimate: the robot's own odometry + compass fusion (`crate::odometry`).
         self.last_compass =
             normalize_angle(self.truth.theta + m.compass_noise_rad * gauss(&mut self.rng));
-        let mut theta = self.estimate.theta + dth_m;
-        theta += m.compass_gain * normalize_angle(self.last_compass - theta);
-        let emid = (self.estimate.theta + theta) / 2.0;
-        self.estimate = Pose2::new(
-            self.estimate.x + ds_m * emid.cos(),
-            self.estimate.y + ds_m * emid.sin(),
-            normalize_angle(theta),
-        );
+        if let Err(e) = self
+            .fusion
+            .update_twist(dt, ds_m / dt, dth_m / dt, Some(self.last_compass))
+        {
+            tracing::debug!("sim odometry update refused: {e}");
+        }
+        self.estimate = self.fusion.pose();
         self.t = t_next;
 
         if self.t + 1e-9 < self.next_scan_t {
