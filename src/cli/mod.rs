@@ -3,8 +3,11 @@
 //! Errors are reported here, once, with their context chain (`anyhow` at the edge).
 
 mod export_cmd;
+mod live;
 mod map_cmd;
 mod station_cmd;
+mod record_cmd;
+mod sim_cmd;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -28,8 +31,13 @@ pub struct Cli {
 /// The subcommands.
 #[derive(Debug, Subcommand)]
 pub enum Command {
-    /// Map a recorded log (Carmen .clf/.log[.gz], DP-SLAM) headlessly with the fallback mapper.
+    /// Map a recorded log (Carmen .clf/.log[.gz], DP-SLAM, link recording .mcap) headlessly with
+    /// the fallback mapper, or the live link (`--connect`).
     Map(map_cmd::MapArgs),
+    /// Run the built-in simulated robot on the Zenoh link.
+    Sim(sim_cmd::SimArgs),
+    /// Record every link message into an MCAP file.
+    Record(record_cmd::RecordArgs),
     /// Export a saved session for the rescue team: PDF briefing, annotated PNG, RoboCup GeoTIFF,
     /// nav2 map, victims CSV.
     Export(export_cmd::ExportArgs),
@@ -135,6 +143,8 @@ pub fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Some(Command::Map(args)) => map_cmd::run(&args),
+        Some(Command::Sim(args)) => sim_cmd::run(&args),
+        Some(Command::Record(args)) => record_cmd::run(&args),
         Some(Command::Export(args)) => export_cmd::run(&args),
         None => station_cmd::run_station(&cli.station),
     };
