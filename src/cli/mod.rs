@@ -5,9 +5,9 @@
 mod export_cmd;
 mod live;
 mod map_cmd;
-mod station_cmd;
 mod record_cmd;
 mod sim_cmd;
+mod station_cmd;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
