@@ -433,12 +433,14 @@ fn the_default_start_shows_the_simulated_robot_and_takes_victims() {
     let mut h = harness(app);
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
     // The live link keeps the window repainting, so step rather than run to a standstill.
-    while !h
-        .state()
-        .state
-        .robot()
-        .is_some_and(|r| r.shown().is_some_and(|l| l.grid.tile_count() > 0))
-    {
+    loop {
+        let state = &h.state().state;
+        if state
+            .robot()
+            .is_some_and(|r| r.shown().is_some_and(|l| l.grid.tile_count() > 0))
+        {
+            break;
+        }
         assert!(std::time::Instant::now() < deadline, "no map within 30 s");
         h.step();
         std::thread::sleep(std::time::Duration::from_millis(50));
