@@ -39,6 +39,8 @@ pub enum LiveChoice {
 pub struct AppConfig {
     /// The live link.
     pub live: LiveChoice,
+    /// The station side of the link (e.g. run the fallback mapper for every robot).
+    pub station: StationConfig,
     /// Data directory for autosave and recent files; `None` disables both.
     pub data_dir: Option<PathBuf>,
     /// A session, log or recording to open at start.
@@ -108,10 +110,10 @@ impl StationApp {
             LiveChoice::None => None,
             LiveChoice::Simulated => Some(LiveSource::simulated(
                 SimConfig::default(),
-                StationConfig::default(),
+                config.station.clone(),
             )),
             LiveChoice::Link(endpoints) => {
-                Some(LiveSource::connect(endpoints, StationConfig::default()))
+                Some(LiveSource::connect(endpoints, config.station.clone()))
             }
         };
         match live {

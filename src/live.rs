@@ -337,4 +337,51 @@ mod tests {
         assert_eq!(shown.grid.first_difference(onboard.grid()), None);
         assert_eq!(r.path.len(), robot.current_path().unwrap().len());
     }
+
+    #[test]
+    fn with_the_fallback_mapper_both_maps_are_offered_and_the_operator_choice_sticks() {
+        let sim = SimConfig {
+            time_scale: 4.0,
+            ..SimConfig::default()
+        };
+        let station = StationConfig {
+            fallback: crate::link::FallbackPolicy::Always,
+            ..StationConfig::default()
+        };
+        let mut live = LiveSource::simulated(sim, station).unwrap();
+        let mut state = AppState::new();
+        let deadline = Instant::now() + Duration::from_secs(30);
+        let has = |state: &AppState, fallback: bool| {
+            state.robot().is_some_and(|r| {
+                r.layers.iter().any(|l| {
+                    matches!(l.source, LayerSource::Fallback) == fallback && l.grid.tile_count() > 0
+                })
+            })
+        };
+        while !(has(&state, true) && has(&state, false)) {
+            assert!(
+                Instant::now() < deadline,
+                "no onboard and fallback maps within 30 s"
+            );
+            live.pump(&mut state);
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        let r = state.robot().unwrap();
+        assert!(
+            matches!(r.shown().unwrap().source, LayerSource::Onboard { .. }),
+            "the robot's own map is shown first"
+        );
+        let fallback = r
+            .layers
+            .iter()
+            .position(|l| matches!(l.source, LayerSource::Fallback))
+            .unwrap();
+        state.select_layer(fallback);
+        for _ in 0..5 {
+            std::thread::sleep(Duration::from_millis(100));
+            live.pump(&mut state);
+        }
+        let r = state.robot().unwrap();
+        assert_eq!(r.shown_layer, fallback, "the operator's choice is kept");
+    }
 }

@@ -31,6 +31,11 @@ pub struct StationArgs {
     /// recordings are replayed through the fallback mapper).
     #[arg(long, value_name = "FILE")]
     pub open: Option<PathBuf>,
+    /// Run the station's fallback mapper on every robot's scans, beside the robot's own map (the
+    /// robots panel then lets the operator choose which one is shown). Default: only for robots
+    /// that send no map.
+    #[arg(long)]
+    pub fallback: bool,
 }
 
 impl StationArgs {
@@ -59,8 +64,17 @@ pub fn run_station(args: &StationArgs) -> anyhow::Result<()> {
             crate::autosave::DATA_DIR_ENV
         );
     }
+    let station = crate::link::StationConfig {
+        fallback: if args.fallback {
+            crate::link::FallbackPolicy::Always
+        } else {
+            crate::link::FallbackPolicy::Auto
+        },
+        ..crate::link::StationConfig::default()
+    };
     let config = AppConfig {
         live: args.live(),
+        station,
         data_dir,
         open: args.open.clone(),
         mapper: MapperConfig::default(),
