@@ -79,11 +79,6 @@ pub const PATH_BLUE: Rgb = [40, 110, 255];
 /// 1 m grid lines over the seed shading: dim enough not to read as a wall or free space.
 pub const GRID_LINE: Rgb = [70, 70, 70];
 
-/// Victim markers: a red disc with the victim number in white (map view and exports).
-pub const VICTIM_RED: Rgb = [215, 25, 32];
-/// Feature markers: an orange diamond with the feature label beside it (map view and exports).
-pub const FEATURE_ORANGE: Rgb = [255, 145, 0];
-
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -7,8 +7,9 @@ use egui::{
     Shape, Stroke, StrokeKind, Ui, Vec2,
 };
 
-use crate::annotations::{Marker, MarkerId, MarkerKind};
+use crate::annotations::{FeatureKind, Marker, MarkerId, MarkerKind};
 use crate::app_state::{AppState, MARKER_HIT_POINTS, Tool};
+use crate::export::mappage;
 use crate::geometry::Pose2;
 use crate::render::{self, ColorScheme};
 use crate::view::{ScreenRect, ViewTransform, format_length, grid_spacing_m, scale_bar};
@@ -398,8 +399,10 @@ fn paint_rays(
     }
 }
 
-/// Victims: red disc, white number. Features: orange diamond, label beside it. Same look as the
-/// exports.
+/// Marker look, the same as the exports' map page ([`crate::export::mappage`]): victims are a
+/// white disc in a magenta ring with the number in black (magenta never occurs in the seed
+/// shading, so a victim cannot be mistaken for a wall); hazards an orange diamond, other features a
+/// cyan square, both outlined in black, with their label beside them.
 pub fn paint_marker(painter: &Painter, c: Pos2, m: &Marker, selected: bool) {
     let r = MARKER_RADIUS;
     if selected {
@@ -407,32 +410,22 @@ pub fn paint_marker(painter: &Painter, c: Pos2, m: &Marker, selected: bool) {
     }
     match &m.kind {
         MarkerKind::Victim { number } => {
-            painter.circle(
-                c,
-                r,
-                rgb(render::VICTIM_RED),
-                Stroke::new(2.0, Color32::WHITE),
-            );
+            painter.circle_filled(c, r, rgb(mappage::VICTIM_RING));
+            painter.circle_filled(c, r * 0.76, rgb(mappage::VICTIM_FILL));
             painter.text(
                 c,
                 Align2::CENTER_CENTER,
                 number.to_string(),
-                FontId::proportional(if *number < 100 { 15.0 } else { 11.0 }),
-                Color32::WHITE,
+                FontId::proportional(match number {
+                    0..=9 => 14.0,
+                    10..=99 => 12.0,
+                    _ => 9.0,
+                }),
+                Color32::BLACK,
             );
         }
         MarkerKind::Feature { feature } => {
-            let pts = vec![
-                c + Vec2::new(0.0, -r),
-                c + Vec2::new(r, 0.0),
-                c + Vec2::new(0.0, r),
-                c + Vec2::new(-r, 0.0),
-            ];
-            painter.add(Shape::convex_polygon(
-                pts,
-                rgb(render::FEATURE_ORANGE),
-                Stroke::new(2.0, Color32::from_gray(20)),
-            ));
+            paint_feature_shape(painter, c, r, feature);
             let galley = painter.layout_no_wrap(
                 feature.label().to_string(),
                 FontId::proportional(14.0),
@@ -443,7 +436,7 @@ pub fn paint_marker(painter: &Painter, c: Pos2, m: &Marker, selected: bool) {
                 galley.size(),
             )
             .expand(3.0);
-            // Near the right edge the label goes to the left of the diamond, so it stays readable.
+            // Near the right edge the label goes to the left of the marker, so it stays readable.
             if text_rect.max.x > painter.clip_rect().max.x {
                 text_rect =
                     text_rect.translate(Vec2::new(-(text_rect.width() + 2.0 * r + 12.0), 0.0));
@@ -452,10 +445,42 @@ pub fn paint_marker(painter: &Painter, c: Pos2, m: &Marker, selected: bool) {
             painter.rect_stroke(
                 text_rect,
                 3.0,
-                Stroke::new(1.0, rgb(render::FEATURE_ORANGE)),
+                Stroke::new(1.0, feature_fill(feature)),
                 StrokeKind::Inside,
             );
             painter.galley(text_rect.min + Vec2::splat(3.0), galley, Color32::WHITE);
+        }
+    }
+}
+
+fn feature_fill(feature: &FeatureKind) -> Color32 {
+    match feature {
+        FeatureKind::Hazard => rgb(mappage::HAZARD_FILL),
+        _ => rgb(mappage::FEATURE_FILL),
+    }
+}
+
+/// A feature's shape: orange diamond for a hazard, cyan square otherwise, outlined in black.
+pub fn paint_feature_shape(painter: &Painter, c: Pos2, r: f32, feature: &FeatureKind) {
+    let outline = Stroke::new(2.0, Color32::BLACK);
+    match feature {
+        FeatureKind::Hazard => {
+            let d = r * 1.2;
+            painter.add(Shape::convex_polygon(
+                vec![
+                    c + Vec2::new(0.0, -d),
+                    c + Vec2::new(d, 0.0),
+                    c + Vec2::new(0.0, d),
+                    c + Vec2::new(-d, 0.0),
+                ],
+                feature_fill(feature),
+                outline,
+            ));
+        }
+        _ => {
+            let rect = Rect::from_center_size(c, Vec2::splat(1.7 * r));
+            painter.rect_filled(rect, 0.0, feature_fill(feature));
+            painter.rect_stroke(rect, 0.0, outline, StrokeKind::Inside);
         }
     }
 }

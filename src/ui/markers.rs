@@ -104,29 +104,14 @@ fn plural(n: usize) -> &'static str {
     if n == 1 { "" } else { "s" }
 }
 
-/// A small marker icon (without the number for victims larger than two digits).
+/// A small marker icon, drawn like the marker on the map (features without their label: the list
+/// row says what they are).
 fn paint_icon(ui: &Ui, rect: egui::Rect, m: &crate::annotations::Marker) {
     let painter = ui.painter_at(rect.expand(2.0));
     match &m.kind {
         MarkerKind::Victim { .. } => paint_marker(&painter, rect.center(), m, false),
-        MarkerKind::Feature { .. } => {
-            // Without the label: the list row says what it is.
-            let c = rect.center();
-            let r = 9.0;
-            painter.add(egui::Shape::convex_polygon(
-                vec![
-                    c + Vec2::new(0.0, -r),
-                    c + Vec2::new(r, 0.0),
-                    c + Vec2::new(0.0, r),
-                    c + Vec2::new(-r, 0.0),
-                ],
-                Color32::from_rgb(
-                    crate::render::FEATURE_ORANGE[0],
-                    crate::render::FEATURE_ORANGE[1],
-                    crate::render::FEATURE_ORANGE[2],
-                ),
-                egui::Stroke::new(1.5, Color32::from_gray(20)),
-            ));
+        MarkerKind::Feature { feature } => {
+            super::map_view::paint_feature_shape(&painter, rect.center(), 8.0, feature);
         }
     }
 }
