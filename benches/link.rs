@@ -136,10 +136,7 @@ fn run(seconds: f64, resolution: f64, scans_only: bool) {
         &format!("scan published → {label} mirror updated"),
         scan_to_grid,
     );
-    summary(
-        "  of which delta published → applied",
-        delta_to_grid,
-    );
+    summary("  of which delta published → applied", delta_to_grid);
     let snapshot = sim
         .with_world(|w| {
             let g = w.mapper().map(|m| m.grid().snapshot());

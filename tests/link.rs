@@ -98,8 +98,11 @@ fn run_for(sim: &SimHandle, wall: Duration) {
 
 #[test]
 fn sim_to_station_mirrors_the_map_cell_for_cell_and_the_path() {
-    let sim = sim::spawn(sim_config("mirror", Endpoints::listen(ANY_PORT), 1)).unwrap();
-    let st = station(Endpoints::connect(sim.locators()[0].clone()));
+    let (sim, st) = sim::spawn_loopback(
+        sim_config("mirror", Endpoints::default(), 1),
+        StationConfig::default(),
+    )
+    .unwrap();
     run_for(&sim, Duration::from_secs(3));
     let (grid, path) = robot_map(&sim);
     assert_same_map(&synced_mirror(&st, "mirror", &grid), &grid);

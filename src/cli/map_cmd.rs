@@ -79,7 +79,10 @@ pub struct MapStats {
 pub fn run(args: &MapArgs) -> anyhow::Result<()> {
     let log = match &args.log {
         Some(log) if args.link.is_set() => {
-            anyhow::bail!("give either LOG ({}) or --connect/--listen, not both", log.display())
+            anyhow::bail!(
+                "give either LOG ({}) or --connect/--listen, not both",
+                log.display()
+            )
         }
         Some(log) => log,
         None => return super::live::map_live(args),
@@ -160,7 +163,14 @@ pub fn write_outputs(
     outputs: &MapOutputs,
     name: &str,
 ) -> anyhow::Result<()> {
-    write_grid_outputs(mapper.grid(), mapper.config().max_belief, path, stats, outputs, name)
+    write_grid_outputs(
+        mapper.grid(),
+        mapper.config().max_belief,
+        path,
+        stats,
+        outputs,
+        name,
+    )
 }
 
 /// Writes the requested outputs for a grid (a mapper's, or a robot's own map from the link).

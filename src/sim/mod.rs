@@ -176,6 +176,30 @@ pub fn spawn(config: SimConfig) -> Result<SimHandle, SimError> {
     start(config, world, epoch)
 }
 
+/// The built-in demo: a simulated robot listening on a free loopback port and a station connected
+/// to it over the real Zenoh link (what `rescue-station` without arguments shows). `sim.endpoints`
+/// is replaced by `tcp/127.0.0.1:0`.
+pub fn spawn_loopback(
+    sim: SimConfig,
+    station: crate::link::StationConfig,
+) -> Result<(SimHandle, crate::link::StationLink), SimError> {
+    let handle = spawn(SimConfig {
+        endpoints: Endpoints::listen("tcp/127.0.0.1:0"),
+        ..sim
+    })?;
+    let endpoint = handle
+        .locators()
+        .first()
+        .cloned()
+        .ok_or_else(|| SimError::Config("the simulated robot listens nowhere".into()))?;
+    let link = crate::link::StationLink::start(crate::link::LinkConfig {
+        endpoints: Endpoints::connect(endpoint),
+        robot: None,
+        station,
+    })?;
+    Ok((handle, link))
+}
+
 /// Restarts a stopped robot from its world (same map, path and pose) with `epoch` (pass the old
 /// epoch for "same epoch" semantics: map versions continue).
 pub fn spawn_resumed(
