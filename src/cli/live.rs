@@ -221,14 +221,15 @@ pub fn map_live(args: &MapArgs) -> anyhow::Result<()> {
         stats.link.resyncs,
         stats.link.decode_errors
     );
-    let name = format!("{} ({})", robot.name(), layer.name());
+    let layer_name = format!("{} of {} over the link", layer.name(), robot.id());
     write_grid_outputs(
         grid,
         layer.max_belief(),
         &path,
         &stats,
         &args.outputs,
-        &name,
+        robot.name(),
+        Some(&layer_name),
     )
 }
 
@@ -332,5 +333,6 @@ pub fn map_recording(args: &MapArgs, path: &Path) -> anyhow::Result<()> {
         &stats,
         &args.outputs,
         &name,
+        None,
     )
 }

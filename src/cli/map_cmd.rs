@@ -170,10 +170,12 @@ pub fn write_outputs(
         stats,
         outputs,
         name,
+        None,
     )
 }
 
-/// Writes the requested outputs for a grid (a mapper's, or a robot's own map from the link).
+/// Writes the requested outputs for a grid (a mapper's, or a robot's own map from the link);
+/// `layer` names the map in the exports when it is not the fallback mapper's.
 pub fn write_grid_outputs(
     grid: &crate::grid::BeliefGrid,
     max_belief: i16,
@@ -181,6 +183,7 @@ pub fn write_grid_outputs(
     stats: &impl Serialize,
     outputs: &MapOutputs,
     name: &str,
+    layer: Option<&str>,
 ) -> anyhow::Result<()> {
     let targets = outputs.targets();
     if !targets.is_empty() {
@@ -188,6 +191,9 @@ pub fn write_grid_outputs(
         let mut model =
             ExportModel::from_map_run(grid.clone(), max_belief, path, name, chrono::Utc::now());
         model.north_in_map = outputs.export.north_deg.map(f64::to_radians);
+        if let Some(layer) = layer {
+            model.layer_names = vec![layer.to_string()];
+        }
         super::export_cmd::run_exports(&model, &targets)?;
     }
     if let Some(js) = &outputs.stats_json {
