@@ -7,6 +7,7 @@ mod live;
 mod map_cmd;
 mod record_cmd;
 mod sim_cmd;
+mod station_cmd;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -22,6 +23,9 @@ pub struct Cli {
     /// Headless tool to run; without one, the station window opens.
     #[command(subcommand)]
     pub command: Option<Command>,
+    /// Station window flags (without a subcommand).
+    #[command(flatten)]
+    pub station: station_cmd::StationArgs,
 }
 
 /// The subcommands.
@@ -142,9 +146,7 @@ pub fn main() -> ExitCode {
         Some(Command::Sim(args)) => sim_cmd::run(&args),
         Some(Command::Record(args)) => record_cmd::run(&args),
         Some(Command::Export(args)) => export_cmd::run(&args),
-        None => Err(anyhow::anyhow!(
-            "the station window is not built yet; try `rescue-station map LOG --png out.png`"
-        )),
+        None => station_cmd::run_station(&cli.station),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
