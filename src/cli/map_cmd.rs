@@ -79,7 +79,10 @@ pub struct MapStats {
 pub fn run(args: &MapArgs) -> anyhow::Result<()> {
     let log = match &args.log {
         Some(log) if args.link.is_set() => {
-            anyhow::bail!("give either LOG ({}) or --connect/--listen, not both", log.display())
+            anyhow::bail!(
+                "give either LOG ({}) or --connect/--listen, not both",
+                log.display()
+            )
         }
         Some(log) => log,
         None => return super::live::map_live(args),
@@ -160,10 +163,19 @@ pub fn write_outputs(
     outputs: &MapOutputs,
     name: &str,
 ) -> anyhow::Result<()> {
-    write_grid_outputs(mapper.grid(), mapper.config().max_belief, path, stats, outputs, name)
+    write_grid_outputs(
+        mapper.grid(),
+        mapper.config().max_belief,
+        path,
+        stats,
+        outputs,
+        name,
+        None,
+    )
 }
 
-/// Writes the requested outputs for a grid (a mapper's, or a robot's own map from the link).
+/// Writes the requested outputs for a grid (a mapper's, or a robot's own map from the link);
+/// `layer` names the map in the exports when it is not the fallback mapper's.
 pub fn write_grid_outputs(
     grid: &crate::grid::BeliefGrid,
     max_belief: i16,
@@ -171,6 +183,7 @@ pub fn write_grid_outputs(
     stats: &impl Serialize,
     outputs: &MapOutputs,
     name: &str,
+    layer: Option<&str>,
 ) -> anyhow::Result<()> {
     let targets = outputs.targets();
     if !targets.is_empty() {
@@ -178,6 +191,9 @@ pub fn write_grid_outputs(
         let mut model =
             ExportModel::from_map_run(grid.clone(), max_belief, path, name, chrono::Utc::now());
         model.north_in_map = outputs.export.north_deg.map(f64::to_radians);
+        if let Some(layer) = layer {
+            model.layer_names = vec![layer.to_string()];
+        }
         super::export_cmd::run_exports(&model, &targets)?;
     }
     if let Some(js) = &outputs.stats_json {
