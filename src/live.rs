@@ -27,9 +27,6 @@ pub enum LiveError {
     /// The simulated robot failed.
     #[error("simulated robot: {0}")]
     Sim(#[from] SimError),
-    /// No free loopback port for the simulated robot.
-    #[error("no free loopback port for the simulated robot: {0}")]
-    Port(std::io::Error),
 }
 
 /// How often link health (ages, rates) is copied: the numbers move continuously, the operator
@@ -48,12 +45,6 @@ pub struct LiveSource {
     scan_seen: HashMap<String, (u64, u64)>,
 }
 
-/// A free TCP port on 127.0.0.1 (the OS picks one; it is released at once for Zenoh to take).
-fn free_loopback_port() -> std::io::Result<u16> {
-    let l = std::net::TcpListener::bind(("127.0.0.1", 0))?;
-    Ok(l.local_addr()?.port())
-}
-
 impl LiveSource {
     /// Connects to (or listens for) real robots.
     pub fn connect(endpoints: Endpoints, station: StationConfig) -> Result<Self, LiveError> {
@@ -66,20 +57,15 @@ impl LiveSource {
         Ok(Self::with(link, None, endpoint))
     }
 
-    /// Starts the built-in simulated robot listening on a free loopback port and connects the
-    /// station to it through the real link.
+    /// Starts the built-in simulated robot listening on a free loopback port (the OS picks it) and
+    /// connects the station to it through the real link ([`crate::sim::spawn_loopback`]).
     pub fn simulated(sim: SimConfig, station: StationConfig) -> Result<Self, LiveError> {
-        let port = free_loopback_port().map_err(LiveError::Port)?;
-        let endpoint = format!("tcp/127.0.0.1:{port}");
-        let sim = crate::sim::spawn(SimConfig {
-            endpoints: Endpoints::listen(endpoint.clone()),
-            ..sim
-        })?;
-        let link = StationLink::start(LinkConfig {
-            endpoints: Endpoints::connect(endpoint.clone()),
-            robot: None,
-            station,
-        })?;
+        let (sim, link) = crate::sim::spawn_loopback(sim, station)?;
+        let endpoint = sim
+            .locators()
+            .first()
+            .cloned()
+            .unwrap_or_else(|| "loopback".into());
         Ok(Self::with(link, Some(sim), endpoint))
     }
 
