@@ -72,7 +72,7 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
     };
     let mut reader = LogReader::open(&args.log, options)
         .with_context(|| format!("cannot open log {}", args.log.display()))?;
-    let progress = progress_bar(reader.total_bytes());
+    let progress = reader.total_bytes().and_then(progress_bar);
     let mut path = Trajectory::new();
     let mut insert_time = Duration::ZERO;
     let mut n = 0u64;
