@@ -3,6 +3,8 @@
 //! The library holds every part that knows nothing of the GUI (grid, mapper, logs, link, exports);
 //! the `ui` module is a thin egui layer over it. See ARCHITECTURE.md for the data flow.
 
+pub mod annotations;
+pub mod cli;
 pub mod export;
 pub mod fsutil;
 pub mod geometry;
@@ -12,7 +14,5 @@ pub mod mapper;
 pub mod odometry;
 pub mod render;
 pub mod scan;
-pub mod trajectory;
-pub mod cli;
-pub mod annotations;
 pub mod session;
+pub mod trajectory;
