@@ -13,6 +13,7 @@ pub mod logs;
 pub mod mapper;
 pub mod odometry;
 pub mod render;
+pub mod ros2;
 pub mod scan;
 pub mod session;
 pub mod trajectory;

@@ -1,0 +1,111 @@
+//! ROS 2 robots without ROS: the station talks to a robot running rmw_zenoh (or a DDS robot behind
+//! zenoh-bridge-ros2dds) over its own Zenoh session.
+//!
+//! - [`msgs`]: our serde structs of the ROS messages, CDR with the encapsulation header;
+//! - [`keys`]: key expressions of both formats, liveliness tokens, attachments, type hashes;
+//! - [`tf`]: the transform tree that places a scan (`odom ← base_link ← laser`);
+//! - [`convert`]: LaserScan → mapper scan, OccupancyGrid(+Update) → map layer, Path → trajectory;
+//! - [`state`]: one robot as plain state (presence, per-topic health, fallback map, robot map);
+//! - [`source`]: the Zenoh subscriptions feeding that state;
+//! - [`markers`]: the operator's victims as a `MarkerArray` for RViz / Foxglove;
+//! - [`record`]: MCAP recording with `ros2msg` schemas.
+//!
+//! Formats and the occupancy → belief mapping: docs/ROS2.md.
+
+pub mod convert;
+pub mod keys;
+pub mod markers;
+pub mod msgs;
+pub mod record;
+pub mod source;
+pub mod state;
+pub mod tf;
+
+use std::path::PathBuf;
+
+use zenoh::Wait;
+
+pub use keys::KeyFormat;
+pub use source::{RawRos2, Ros2Source};
+pub use state::{Role, Ros2Config, Ros2Robot, TopicNames};
+
+/// Errors of the ROS 2 layer.
+#[derive(Debug, thiserror::Error)]
+pub enum Ros2Error {
+    /// Zenoh refused something.
+    #[error("zenoh: cannot {what}: {error}")]
+    Zenoh {
+        /// What we tried.
+        what: String,
+        /// Zenoh's message.
+        error: String,
+    },
+    /// Bad session settings.
+    #[error("zenoh configuration: {0}")]
+    Config(String),
+    /// A message could not be encoded.
+    #[error(transparent)]
+    Cdr(#[from] msgs::CdrError),
+    /// A name or setting.
+    #[error(transparent)]
+    State(#[from] state::StateError),
+    /// The worker thread could not start.
+    #[error("cannot start the ROS 2 worker thread: {0}")]
+    Thread(std::io::Error),
+}
+
+impl Ros2Error {
+    pub(crate) fn zenoh(what: impl Into<String>, error: impl std::fmt::Display) -> Self {
+        Self::Zenoh {
+            what: what.into(),
+            error: error.to_string(),
+        }
+    }
+}
+
+/// Where the session connects / listens.
+#[derive(Clone, Debug, Default)]
+pub struct SessionEndpoints {
+    /// `tcp/HOST:7447`...
+    pub connect: Vec<String>,
+    /// `tcp/0.0.0.0:7447`...
+    pub listen: Vec<String>,
+    /// A Zenoh JSON5 config file (endpoints above are added to it).
+    pub config_file: Option<PathBuf>,
+}
+
+/// Opens a peer session with multicast scouting off (explicit endpoints only) and timestamping on
+/// (zenoh-ext's cache needs it for the latched marker topic, as rmw_zenoh enables it).
+pub fn open_session(endpoints: &SessionEndpoints) -> Result<zenoh::Session, Ros2Error> {
+    let mut config = match &endpoints.config_file {
+        Some(p) => zenoh::Config::from_file(p)
+            .map_err(|e| Ros2Error::Config(format!("{}: {e}", p.display())))?,
+        None => {
+            let mut c = zenoh::Config::default();
+            let set = |c: &mut zenoh::Config, k: &str, v: &str| {
+                c.insert_json5(k, v)
+                    .map_err(|e| Ros2Error::Config(format!("{k} = {v}: {e}")))
+            };
+            set(&mut c, "mode", "\"peer\"")?;
+            set(&mut c, "scouting/multicast/enabled", "false")?;
+            c
+        }
+    };
+    let list = |v: &[String]| serde_json::to_string(v).unwrap_or_else(|_| "[]".into());
+    if !endpoints.connect.is_empty() {
+        config
+            .insert_json5("connect/endpoints", &list(&endpoints.connect))
+            .map_err(|e| Ros2Error::Config(format!("connect endpoints {:?}: {e}", endpoints.connect)))?;
+    }
+    if !endpoints.listen.is_empty() {
+        config
+            .insert_json5("listen/endpoints", &list(&endpoints.listen))
+            .map_err(|e| Ros2Error::Config(format!("listen endpoints {:?}: {e}", endpoints.listen)))?;
+    }
+    config
+        .insert_json5("timestamping/enabled", "{ router: true, peer: true, client: true }")
+        .map_err(|e| Ros2Error::Config(format!("timestamping: {e}")))?;
+    zenoh::open(config)
+        .wait()
+        .map_err(|e| Ros2Error::zenoh("open the session", e))
+}

@@ -1,0 +1,549 @@
+//! The station's view of one ROS 2 robot, as plain state (no Zenoh in here, so every rule is testable
+//! with bytes): presence from liveliness tokens, per-topic health, the transform tree, the fallback
+//! mapper fed from `/scan`, the robot's own `/map` (+ `/map_updates`) as a layer, and its `Path`.
+//!
+//! Scans wait up to [`Ros2Config::scan_wait`] for the transform at their stamp (odometry often
+//! arrives just after the scan it belongs to); after that they are placed with the nearest sample
+//! within the tf tolerance, or dropped and counted.
+
+use std::collections::{BTreeMap, BTreeSet, VecDeque};
+use std::time::{Duration, Instant};
+
+use serde::Serialize;
+
+use crate::mapper::{ConfigError, Mapper, MapperConfig};
+use crate::trajectory::Trajectory;
+
+use super::convert::{RosMapLayer, scan_from_ros, trajectory_from_path};
+use super::keys::{self, EntityKind, KeyError, KeyFormat, KnownType, Naming};
+use super::msgs;
+use super::tf::{TfBuffer, TfError, planar};
+
+/// What a subscribed topic is for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Role {
+    /// `sensor_msgs/LaserScan`.
+    Scan,
+    /// `nav_msgs/Odometry`.
+    Odom,
+    /// `tf2_msgs/TFMessage`, dynamic.
+    Tf,
+    /// `tf2_msgs/TFMessage`, static (latched).
+    TfStatic,
+    /// `nav_msgs/OccupancyGrid` (latched).
+    Map,
+    /// `map_msgs/OccupancyGridUpdate`.
+    MapUpdates,
+    /// `nav_msgs/Path`.
+    Path,
+}
+
+impl Role {
+    /// Every role.
+    pub const ALL: [Role; 7] = [
+        Role::Scan,
+        Role::Odom,
+        Role::Tf,
+        Role::TfStatic,
+        Role::Map,
+        Role::MapUpdates,
+        Role::Path,
+    ];
+
+    /// The message type.
+    pub fn known_type(self) -> KnownType {
+        match self {
+            Role::Scan => keys::LASER_SCAN,
+            Role::Odom => keys::ODOMETRY,
+            Role::Tf | Role::TfStatic => keys::TF_MESSAGE,
+            Role::Map => keys::OCCUPANCY_GRID,
+            Role::MapUpdates => keys::OCCUPANCY_GRID_UPDATE,
+            Role::Path => keys::PATH,
+        }
+    }
+
+    /// Latched topics, fetched from the publisher's history on late join.
+    pub fn is_latched(self) -> bool {
+        matches!(self, Role::Map | Role::TfStatic)
+    }
+}
+
+/// Topic names, relative ones resolved under the namespace (`scan` → `/robot1/scan`).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct TopicNames {
+    /// LaserScan topic.
+    pub scan: String,
+    /// Odometry topic.
+    pub odom: String,
+    /// Dynamic transforms.
+    pub tf: String,
+    /// Static transforms.
+    pub tf_static: String,
+    /// The robot's map.
+    pub map: String,
+    /// Partial map updates.
+    pub map_updates: String,
+    /// The robot's path.
+    pub path: String,
+}
+
+impl Default for TopicNames {
+    fn default() -> Self {
+        Self {
+            scan: "scan".into(),
+            odom: "odom".into(),
+            tf: "tf".into(),
+            tf_static: "tf_static".into(),
+            map: "map".into(),
+            map_updates: "map_updates".into(),
+            path: "path".into(),
+        }
+    }
+}
+
+impl TopicNames {
+    /// The name configured for a role.
+    pub fn get(&self, role: Role) -> &str {
+        match role {
+            Role::Scan => &self.scan,
+            Role::Odom => &self.odom,
+            Role::Tf => &self.tf,
+            Role::TfStatic => &self.tf_static,
+            Role::Map => &self.map,
+            Role::MapUpdates => &self.map_updates,
+            Role::Path => &self.path,
+        }
+    }
+}
+
+/// How to reach and interpret one ROS 2 robot.
+#[derive(Clone, Debug)]
+pub struct Ros2Config {
+    /// Key layout and domain.
+    pub naming: Naming,
+    /// Robot namespace (`/robot1`, or empty).
+    pub namespace: String,
+    /// Topic names.
+    pub topics: TopicNames,
+    /// Frame the fallback map and the path are built in.
+    pub fixed_frame: String,
+    /// Fallback mapper settings.
+    pub mapper: MapperConfig,
+    /// How long a scan may wait for its transform.
+    pub scan_wait: Duration,
+    /// Scans held at most while waiting (older ones are placed or dropped first).
+    pub pending_limit: usize,
+}
+
+impl Default for Ros2Config {
+    fn default() -> Self {
+        Self {
+            naming: Naming {
+                format: KeyFormat::RmwZenoh,
+                domain: 0,
+            },
+            namespace: String::new(),
+            topics: TopicNames::default(),
+            fixed_frame: "odom".into(),
+            mapper: MapperConfig::default(),
+            scan_wait: Duration::from_millis(500),
+            pending_limit: 64,
+        }
+    }
+}
+
+impl Ros2Config {
+    /// The full ROS name of a role's topic.
+    pub fn topic(&self, role: Role) -> Result<String, KeyError> {
+        keys::resolve_topic(&self.namespace, self.topics.get(role))
+    }
+
+    /// The station-side id of this robot: `ros2:<namespace>` (or `ros2:/`).
+    pub fn robot_id(&self) -> String {
+        let ns = self.namespace.trim_end_matches('/');
+        if ns.is_empty() {
+            "ros2:/".to_string()
+        } else if ns.starts_with('/') {
+            format!("ros2:{ns}")
+        } else {
+            format!("ros2:/{ns}")
+        }
+    }
+}
+
+/// Health of one subscribed topic, shown like a native robot's streams.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct TopicHealth {
+    /// Full ROS name.
+    pub topic: String,
+    /// Messages received.
+    pub messages: u64,
+    /// Payload bytes received.
+    pub bytes: u64,
+    /// Messages that did not decode (or were refused: bad sizes, frames).
+    pub decode_errors: u64,
+    /// Messages lost, from gaps in rmw_zenoh's per-publisher sequence numbers.
+    pub lost: u64,
+    /// Live publishers announced by liveliness tokens.
+    pub publishers: usize,
+    /// Set when a publisher announces another type on this topic.
+    pub type_mismatch: Option<String>,
+    /// Last error, for the operator.
+    pub last_error: Option<String>,
+    #[serde(skip)]
+    last_at: Option<Instant>,
+    #[serde(skip)]
+    last_seq: BTreeMap<[u8; 16], i64>,
+}
+
+impl TopicHealth {
+    /// Time since the last message.
+    pub fn age(&self, now: Instant) -> Option<Duration> {
+        self.last_at.map(|t| now.saturating_duration_since(t))
+    }
+}
+
+/// Counters of the scan pipeline.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+pub struct ScanCounters {
+    /// Scans inserted into the fallback map.
+    pub inserted: u64,
+    /// Scans dropped: no transform to the fixed frame at their stamp.
+    pub no_transform: u64,
+    /// Scans dropped because too many were waiting.
+    pub overflow: u64,
+}
+
+/// Events the GUI / CLI may want to report once.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Ros2Event {
+    /// First publisher of our topics appeared, or the last one left.
+    Presence(bool),
+    /// A full `/map` arrived (count so far).
+    MapReceived(u64),
+}
+
+/// One ROS 2 robot as the station sees it.
+pub struct Ros2Robot {
+    config: Ros2Config,
+    topics: BTreeMap<Role, String>,
+    health: BTreeMap<Role, TopicHealth>,
+    publishers: BTreeSet<String>,
+    tf: TfBuffer,
+    pending: VecDeque<(Instant, msgs::LaserScan)>,
+    mapper: Mapper,
+    path: Trajectory,
+    robot_path: Option<Trajectory>,
+    map: Option<RosMapLayer>,
+    counters: ScanCounters,
+    bad_tokens: u64,
+    events: Vec<Ros2Event>,
+    revision: u64,
+}
+
+/// Errors building the state.
+#[derive(Debug, thiserror::Error)]
+pub enum StateError {
+    /// A topic name.
+    #[error(transparent)]
+    Name(#[from] KeyError),
+    /// Mapper settings.
+    #[error(transparent)]
+    Mapper(#[from] ConfigError),
+}
+
+impl Ros2Robot {
+    /// Fresh state for a robot.
+    pub fn new(config: Ros2Config) -> Result<Self, StateError> {
+        let mut topics = BTreeMap::new();
+        let mut health = BTreeMap::new();
+        for role in Role::ALL {
+            let t = config.topic(role)?;
+            health.insert(
+                role,
+                TopicHealth {
+                    topic: t.clone(),
+                    ..TopicHealth::default()
+                },
+            );
+            topics.insert(role, t);
+        }
+        Ok(Self {
+            mapper: Mapper::new(config.mapper)?,
+            config,
+            topics,
+            health,
+            publishers: BTreeSet::new(),
+            tf: TfBuffer::new(),
+            pending: VecDeque::new(),
+            path: Trajectory::new(),
+            robot_path: None,
+            map: None,
+            counters: ScanCounters::default(),
+            bad_tokens: 0,
+            events: Vec::new(),
+            revision: 0,
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &Ros2Config {
+        &self.config
+    }
+
+    /// Full topic name of a role.
+    pub fn topic(&self, role: Role) -> &str {
+        self.topics.get(&role).map(String::as_str).unwrap_or("")
+    }
+
+    /// Bumped on every change (for views that redraw on change).
+    pub fn revision(&self) -> u64 {
+        self.revision
+    }
+
+    /// Whether any publisher of our topics is alive.
+    pub fn is_present(&self) -> bool {
+        !self.publishers.is_empty()
+    }
+
+    /// Per-topic health.
+    pub fn health(&self) -> &BTreeMap<Role, TopicHealth> {
+        &self.health
+    }
+
+    /// Scan counters.
+    pub fn scan_counters(&self) -> ScanCounters {
+        self.counters
+    }
+
+    /// Liveliness tokens we could not parse.
+    pub fn bad_tokens(&self) -> u64 {
+        self.bad_tokens
+    }
+
+    /// The fallback mapper (fed from `/scan`).
+    pub fn mapper(&self) -> &Mapper {
+        &self.mapper
+    }
+
+    /// Sensor poses of the inserted scans, in the fixed frame.
+    pub fn path(&self) -> &Trajectory {
+        &self.path
+    }
+
+    /// The robot's own path (last `nav_msgs/Path`).
+    pub fn robot_path(&self) -> Option<&Trajectory> {
+        self.robot_path.as_ref()
+    }
+
+    /// The robot's own map.
+    pub fn map(&self) -> Option<&RosMapLayer> {
+        self.map.as_ref()
+    }
+
+    /// Takes the events since the last call.
+    pub fn drain_events(&mut self) -> Vec<Ros2Event> {
+        std::mem::take(&mut self.events)
+    }
+
+    /// Which role a full topic name plays, if any.
+    pub fn role_of(&self, full_topic: &str) -> Option<Role> {
+        self.topics
+            .iter()
+            .find(|(_, t)| t.as_str() == full_topic)
+            .map(|(r, _)| *r)
+    }
+
+    /// A liveliness token appeared (`alive`) or went away.
+    pub fn on_token(&mut self, key: &str, alive: bool) {
+        let entity = match keys::parse_token(key) {
+            Ok(e) => e,
+            Err(e) => {
+                self.bad_tokens += 1;
+                tracing::debug!("{e}");
+                return;
+            }
+        };
+        if entity.format != self.config.naming.format
+            || entity.kind != EntityKind::Publisher
+            || entity.domain.is_some_and(|d| d != self.config.naming.domain)
+        {
+            return;
+        }
+        let Some(topic) = &entity.topic else { return };
+        let Some(role) = self.role_of(&topic.name) else {
+            return;
+        };
+        let was_present = self.is_present();
+        if alive {
+            self.publishers.insert(key.to_string());
+        } else {
+            self.publishers.remove(key);
+        }
+        let expected = role.known_type().ros_name;
+        let count = self
+            .publishers
+            .iter()
+            .filter_map(|k| keys::parse_token(k).ok())
+            .filter(|e| e.topic.as_ref().is_some_and(|t| t.name == topic.name))
+            .count();
+        if let Some(h) = self.health.get_mut(&role) {
+            h.publishers = count;
+            if alive && topic.type_name != expected {
+                let msg = format!(
+                    "{} is published as {}, expected {expected}",
+                    topic.name, topic.type_name
+                );
+                tracing::warn!("{msg}");
+                h.type_mismatch = Some(msg);
+            }
+        }
+        if was_present != self.is_present() {
+            self.events.push(Ros2Event::Presence(self.is_present()));
+        }
+        self.revision += 1;
+    }
+
+    fn error(&mut self, role: Role, what: String) {
+        tracing::debug!("{}: {what}", self.topic(role));
+        if let Some(h) = self.health.get_mut(&role) {
+            h.decode_errors += 1;
+            h.last_error = Some(what);
+        }
+        self.revision += 1;
+    }
+
+    /// One message on a role's topic: payload CDR bytes and rmw_zenoh attachment, if any.
+    pub fn on_sample(&mut self, role: Role, payload: &[u8], attachment: Option<&[u8]>, now: Instant) {
+        if let Some(h) = self.health.get_mut(&role) {
+            h.messages += 1;
+            h.bytes += payload.len() as u64;
+            h.last_at = Some(now);
+            if let Some(a) = attachment.and_then(keys::Attachment::parse) {
+                if let Some(prev) = h.last_seq.insert(a.gid, a.sequence_number) {
+                    let gap = a.sequence_number.saturating_sub(prev);
+                    if gap > 1 {
+                        h.lost += (gap - 1) as u64;
+                    }
+                }
+            }
+        }
+        self.revision += 1;
+        let result = match role {
+            Role::Scan => msgs::decode::<msgs::LaserScan>(payload).map(|s| {
+                self.pending.push_back((now, s));
+                if self.pending.len() > self.config.pending_limit {
+                    self.pending.pop_front();
+                    self.counters.overflow += 1;
+                }
+            }),
+            Role::Odom => msgs::decode::<msgs::Odometry>(payload).map(|o| {
+                if self.tf.insert_odometry(&o) == super::tf::Insert::Rejected {
+                    self.error(role, "odometry pose is not finite".into());
+                }
+            }),
+            Role::Tf | Role::TfStatic => msgs::decode::<msgs::TfMessage>(payload).map(|m| {
+                let rejected = self.tf.insert_message(&m, role == Role::TfStatic);
+                if rejected > 0 {
+                    self.error(role, format!("{rejected} unusable transforms in one message"));
+                }
+            }),
+            Role::Map => msgs::decode::<msgs::OccupancyGrid>(payload).map(|g| {
+                let r = match &mut self.map {
+                    Some(layer) => layer.replace(&g),
+                    None => RosMapLayer::from_msg(&g, self.config.mapper.max_belief).map(|l| {
+                        self.map = Some(l);
+                    }),
+                };
+                match r {
+                    Ok(()) => {
+                        let n = self.map.as_ref().map_or(0, RosMapLayer::maps_received);
+                        self.events.push(Ros2Event::MapReceived(n));
+                    }
+                    Err(e) => self.error(role, e.to_string()),
+                }
+            }),
+            Role::MapUpdates => msgs::decode::<msgs::OccupancyGridUpdate>(payload).map(|u| {
+                let r = match &mut self.map {
+                    Some(layer) => layer.apply_update(&u),
+                    None => Err(super::convert::MapError::NoMap),
+                };
+                if let Err(e) = r {
+                    self.error(role, e.to_string());
+                }
+            }),
+            Role::Path => msgs::decode::<msgs::Path>(payload).map(|p| {
+                self.robot_path = Some(trajectory_from_path(&p));
+            }),
+        };
+        if let Err(e) = result {
+            self.error(role, e.to_string());
+        }
+        self.place_scans(now);
+    }
+
+    /// Places waiting scans whose transform is known; after `scan_wait`, with the nearest sample or
+    /// not at all.
+    fn place_scans(&mut self, now: Instant) {
+        while let Some((arrived, scan)) = self.pending.front() {
+            let stamp = scan.header.stamp.as_secs_f64();
+            let waited_out = now.saturating_duration_since(*arrived) >= self.config.scan_wait;
+            // Hold the scan while its stamp is newer than the newest odometry we have (the odometry
+            // for it is probably on its way), unless it has waited long enough.
+            let ahead = self
+                .tf
+                .newest_stamp_on_chain(&self.config.fixed_frame, &scan.header.frame_id)
+                .is_some_and(|newest| newest < stamp);
+            if ahead && !waited_out {
+                return;
+            }
+            let lookup = self.tf.lookup(&self.config.fixed_frame, &scan.header.frame_id, stamp);
+            match lookup {
+                Ok(t) => {
+                    let Some((_, scan)) = self.pending.pop_front() else { return };
+                    let sensor = planar(&t);
+                    let ls = scan_from_ros(&scan, sensor, None);
+                    let st = self.mapper.insert_scan(&ls);
+                    if st.scans_rejected == 0 {
+                        self.path.push(ls.timestamp, ls.sensor_pose_in_map);
+                    }
+                    self.counters.inserted += 1;
+                }
+                Err(e) if waited_out => {
+                    self.pending.pop_front();
+                    self.counters.no_transform += 1;
+                    let what = match e {
+                        TfError::NotConnected { .. } | TfError::NoSampleAt { .. } | TfError::Loop(_) => {
+                            e.to_string()
+                        }
+                    };
+                    if let Some(h) = self.health.get_mut(&Role::Scan) {
+                        h.last_error = Some(what);
+                    }
+                }
+                Err(_) => return,
+            }
+        }
+    }
+
+    /// Time passes: places or drops scans that waited long enough.
+    pub fn tick(&mut self, now: Instant) {
+        let before = self.pending.len();
+        self.place_scans(now);
+        if self.pending.len() != before {
+            self.revision += 1;
+        }
+    }
+
+    /// Places every waiting scan now (end of a headless run).
+    pub fn flush(&mut self) {
+        let far = Instant::now() + self.config.scan_wait + Duration::from_secs(1);
+        self.place_scans(far);
+    }
+
+    /// Scans waiting for their transform.
+    pub fn pending_scans(&self) -> usize {
+        self.pending.len()
+    }
+}
