@@ -1,0 +1,468 @@
+//! The station against a third-party ROS 2 robot side: tests/ros2_peer/peer.py, which builds and
+//! serializes its messages with `rosbags` and talks rmw_zenoh's wire format (or
+//! zenoh-bridge-ros2dds') through the `eclipse-zenoh` Python binding. Real Zenoh sessions on
+//! loopback with explicit tcp/127.0.0.1 endpoints. `.ci/run` installs the Python packages.
+
+use std::io::{BufRead, BufReader, Write};
+use std::net::TcpListener;
+use std::path::{Path, PathBuf};
+use std::process::{Child, ChildStdin, Command, Stdio};
+use std::sync::mpsc::{Receiver, channel};
+use std::time::{Duration, Instant};
+
+use rescue_station::geometry::Pose2;
+use rescue_station::mapper::{Mapper, MapperConfig};
+use rescue_station::ros2::convert::belief_from_occupancy;
+use rescue_station::ros2::keys::{KeyFormat, Naming};
+use rescue_station::ros2::source::lock;
+use rescue_station::ros2::{Role, Ros2Config, Ros2Robot, Ros2Source, SessionEndpoints, open_session};
+use rescue_station::scan::LaserScan;
+use serde_json::json;
+
+fn free_port() -> u16 {
+    TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .expect("a free loopback port")
+}
+
+fn peer_script() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/ros2_peer/peer.py")
+}
+
+/// The Python side must be installed (`.ci/run` does it); say how if it is not.
+fn check_python() {
+    let ok = Command::new("python3")
+        .args(["-c", "import zenoh, zenoh.ext, rosbags, numpy"])
+        .status()
+        .is_ok_and(|s| s.success());
+    assert!(
+        ok,
+        "the ROS 2 peer needs Python packages: python3 -m pip install eclipse-zenoh==1.10.2 rosbags==0.11.9 (see .ci/run)"
+    );
+}
+
+struct Peer {
+    child: Child,
+    stdin: Option<ChildStdin>,
+    lines: Receiver<String>,
+    _dir: tempfile::TempDir,
+}
+
+impl Peer {
+    fn spawn(scenario: serde_json::Value) -> Peer {
+        check_python();
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("scenario.json");
+        std::fs::write(&path, scenario.to_string()).unwrap();
+        let mut child = Command::new("python3")
+            .arg(peer_script())
+            .arg(&path)
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("python3 runs");
+        let stdout = child.stdout.take().unwrap();
+        let (tx, rx) = channel();
+        std::thread::spawn(move || {
+            for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+                if tx.send(line).is_err() {
+                    break;
+                }
+            }
+        });
+        let stdin = child.stdin.take();
+        Peer {
+            child,
+            stdin,
+            lines: rx,
+            _dir: dir,
+        }
+    }
+
+    /// Waits for a stdout line starting with `prefix`; returns it.
+    fn expect(&self, prefix: &str, timeout: Duration) -> String {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            match self.lines.recv_timeout(left) {
+                Ok(l) if l.starts_with(prefix) => return l,
+                Ok(_) => {}
+                Err(_) => panic!("the peer never printed {prefix:?}"),
+            }
+        }
+    }
+}
+
+impl Drop for Peer {
+    fn drop(&mut self) {
+        drop(self.stdin.take());
+        let deadline = Instant::now() + Duration::from_secs(5);
+        while Instant::now() < deadline {
+            if let Ok(Some(_)) = self.child.try_wait() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// Walls of a 10 m × 8 m room with a 1 m pillar, as segments in the odom frame.
+fn arena() -> Vec<[f64; 4]> {
+    let mut w = vec![
+        [-5.0, -4.0, 5.0, -4.0],
+        [5.0, -4.0, 5.0, 4.0],
+        [5.0, 4.0, -5.0, 4.0],
+        [-5.0, 4.0, -5.0, -4.0],
+    ];
+    let (cx, cy, h) = (0.0, 0.0, 0.5);
+    w.extend([
+        [cx - h, cy - h, cx + h, cy - h],
+        [cx + h, cy - h, cx + h, cy + h],
+        [cx + h, cy + h, cx - h, cy + h],
+        [cx - h, cy + h, cx - h, cy - h],
+    ]);
+    w
+}
+
+fn cast(walls: &[[f64; 4]], x: f64, y: f64, a: f64) -> f64 {
+    let (dx, dy) = (a.cos(), a.sin());
+    let mut best = f64::INFINITY;
+    for [x1, y1, x2, y2] in walls {
+        let (ex, ey) = (x2 - x1, y2 - y1);
+        let den = dx * ey - dy * ex;
+        if den.abs() < 1e-12 {
+            continue;
+        }
+        let t = ((x1 - x) * ey - (y1 - y) * ex) / den;
+        let u = ((x1 - x) * dy - (y1 - y) * dx) / den;
+        if t > 0.0 && (0.0..=1.0).contains(&u) {
+            best = best.min(t);
+        }
+    }
+    best
+}
+
+const LASER_OFFSET: (f64, f64) = (0.15, 0.0);
+const RANGE_MIN: f32 = 0.05;
+const RANGE_MAX: f32 = 6.0;
+
+struct Frame {
+    t: f64,
+    odom: Pose2,
+    ranges: Vec<f32>,
+}
+
+/// A loop around the pillar; beams past 6 m come back as +inf (no return), as REP 117 says.
+fn trajectory(n: usize) -> Vec<Frame> {
+    let walls = arena();
+    let angle_min = (-std::f64::consts::FRAC_PI_2) as f32;
+    let inc = (std::f64::consts::PI / 180.0) as f32;
+    (0..n)
+        .map(|k| {
+            let s = k as f64 / n as f64 * std::f64::consts::TAU;
+            let odom = Pose2::new(3.0 * s.cos(), 2.2 * s.sin(), s + std::f64::consts::FRAC_PI_2);
+            let sensor = odom.compose(&Pose2::new(LASER_OFFSET.0, LASER_OFFSET.1, 0.0));
+            let ranges = (0..181)
+                .map(|b| {
+                    let a = sensor.theta + f64::from(angle_min) + f64::from(inc) * f64::from(b);
+                    let r = cast(&walls, sensor.x, sensor.y, a);
+                    if r > f64::from(RANGE_MAX) { f32::INFINITY } else { r as f32 }
+                })
+                .collect();
+            Frame {
+                t: 1000.0 + k as f64 * 0.05,
+                odom,
+                ranges,
+            }
+        })
+        .collect()
+}
+
+fn frames_json(frames: &[Frame]) -> serde_json::Value {
+    let angle_min = (-std::f64::consts::FRAC_PI_2) as f32;
+    let inc = (std::f64::consts::PI / 180.0) as f32;
+    frames
+        .iter()
+        .map(|f| {
+            json!({
+                "t": f.t,
+                "odom": [f.odom.x, f.odom.y, f.odom.theta],
+                "scan": {
+                    "angle_min": angle_min, "angle_increment": inc,
+                    "range_min": RANGE_MIN, "range_max": RANGE_MAX,
+                    // JSON has no infinity: the peer reads null as +inf.
+                    "ranges": f.ranges.iter().map(|r| if r.is_finite() { json!(r) } else { json!(null) }).collect::<Vec<_>>(),
+                },
+            })
+        })
+        .collect()
+}
+
+/// The map the native fallback mapper builds from the same scans at the same poses.
+fn native_map(frames: &[Frame], config: MapperConfig) -> Mapper {
+    let mut m = Mapper::new(config).unwrap();
+    for f in frames {
+        let ranges = f
+            .ranges
+            .iter()
+            .map(|&r| if r.is_finite() && r >= RANGE_MIN && r < RANGE_MAX { r } else { f32::NAN })
+            .collect();
+        m.insert_scan(&LaserScan {
+            timestamp: f.t,
+            angle_min: f64::from((-std::f64::consts::FRAC_PI_2) as f32),
+            angle_increment: f64::from((std::f64::consts::PI / 180.0) as f32),
+            ranges,
+            sensor_pose_in_map: f.odom.compose(&Pose2::new(LASER_OFFSET.0, LASER_OFFSET.1, 0.0)),
+            odom_pose: None,
+        });
+    }
+    m
+}
+
+fn station(port: u16, format: KeyFormat, namespace: &str, mapper: MapperConfig) -> (zenoh::Session, Ros2Source) {
+    let session = open_session(&SessionEndpoints {
+        connect: vec![format!("tcp/127.0.0.1:{port}")],
+        ..SessionEndpoints::default()
+    })
+    .unwrap();
+    let robot = Ros2Robot::new(Ros2Config {
+        naming: Naming { format, domain: 7 },
+        namespace: namespace.into(),
+        mapper,
+        ..Ros2Config::default()
+    })
+    .unwrap();
+    let source = Ros2Source::start(&session, robot, None).unwrap();
+    (session, source)
+}
+
+fn wait_until(timeout: Duration, mut f: impl FnMut() -> bool) -> bool {
+    let deadline = Instant::now() + timeout;
+    while Instant::now() < deadline {
+        if f() {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    f()
+}
+
+fn truncated_and_bogus_scans(frames: &[Frame]) -> Vec<String> {
+    // A real scan cut short, one whose ranges claim 2^31 floats, and a non-CDR encapsulation.
+    use rescue_station::ros2::msgs;
+    let s = msgs::LaserScan {
+        header: msgs::Header {
+            frame_id: "laser".into(),
+            ..msgs::Header::default()
+        },
+        ranges: frames[0].ranges.clone(),
+        ..msgs::LaserScan::default()
+    };
+    let good = msgs::encode(&s).unwrap();
+    let mut huge = good.clone();
+    // ranges' length follows header (4+4 stamp, 4+6 "laser\0" → 18, padded to 20) and 7 floats.
+    let at = 4 + 20 + 28;
+    huge[at..at + 4].copy_from_slice(&0x8000_0000u32.to_le_bytes());
+    let mut xcdr = good.clone();
+    xcdr[1] = 0x07;
+    let hex = |b: &[u8]| b.iter().map(|x| format!("{x:02x}")).collect::<String>();
+    vec![hex(&good[..good.len() / 2]), hex(&huge), hex(&xcdr), hex(&good[..3])]
+}
+
+#[test]
+fn scans_over_rmw_zenoh_map_like_the_native_mapper_and_bad_cdr_loses_nothing() {
+    let frames = trajectory(160);
+    let config = MapperConfig {
+        resolution: 0.1,
+        ..MapperConfig::default()
+    };
+    let port = free_port();
+    let bad = truncated_and_bogus_scans(&frames);
+    let peer = Peer::spawn(json!({
+        "endpoint": format!("tcp/127.0.0.1:{port}"),
+        "domain": 7,
+        "namespace": "/robot1",
+        "laser_offset": [LASER_OFFSET.0, LASER_OFFSET.1, 0.2],
+        "frames": frames_json(&frames),
+        "malformed": {"10": bad, "90": bad},
+        "rate_hz": 200.0,
+    }));
+    peer.expect("peer: ready", Duration::from_secs(20));
+    let (_session, source) = station(port, KeyFormat::RmwZenoh, "/robot1", config);
+    peer.expect("peer: done", Duration::from_secs(30));
+    let state = source.state().clone();
+    let all_in = wait_until(Duration::from_secs(10), || {
+        lock(&state).scan_counters().inserted == frames.len() as u64
+    });
+    let st = lock(&state);
+    assert!(all_in, "inserted {:?} of {}", st.scan_counters(), frames.len());
+    assert!(st.is_present(), "liveliness tokens make the robot present");
+    let scan_h = &st.health()[&Role::Scan];
+    assert_eq!(scan_h.topic, "/robot1/scan");
+    assert_eq!(scan_h.messages, frames.len() as u64 + 8);
+    assert_eq!(scan_h.decode_errors, 8, "every malformed payload is counted: {:?}", scan_h.last_error);
+    assert_eq!(scan_h.publishers, 1);
+    assert_eq!(scan_h.lost, 0);
+    assert_eq!(st.health()[&Role::Odom].messages, frames.len() as u64);
+    assert_eq!(st.health()[&Role::Odom].decode_errors, 0);
+    assert_eq!(st.health()[&Role::TfStatic].messages, 1, "latched base_link→laser arrives once");
+    let native = native_map(&frames, config);
+    assert_eq!(st.mapper().grid().first_difference(native.grid()), None);
+    assert!(native.grid().census().occupied > 300, "the arena is really mapped");
+    assert_eq!(st.path().len(), frames.len());
+}
+
+fn grid_json(w: u32, h: u32) -> (Vec<i8>, serde_json::Value) {
+    let data: Vec<i8> = (0..w * h)
+        .map(|k| match k % 7 {
+            0 => -1,
+            1 => 0,
+            2 => 100,
+            3 => 50,
+            4 => 65,
+            5 => 12,
+            _ => 0,
+        })
+        .collect();
+    let v = json!({"resolution": 0.05, "width": w, "height": h, "origin": [-2.0, -1.5], "data": data});
+    (data, v)
+}
+
+#[test]
+fn late_joiner_gets_the_latched_map_and_its_updates() {
+    let (w, h) = (120u32, 80u32);
+    let (mut expected, map) = grid_json(w, h);
+    let updates = vec![
+        json!({"x": 10, "y": 5, "width": 3, "height": 2, "data": [100, 100, 100, 0, 0, 0]}),
+        json!({"x": 117, "y": 79, "width": 3, "height": 1, "data": [-1, 77, 100]}),
+    ];
+    for u in &updates {
+        let (x, y, uw) = (u["x"].as_u64().unwrap(), u["y"].as_u64().unwrap(), u["width"].as_u64().unwrap());
+        for (k, v) in u["data"].as_array().unwrap().iter().enumerate() {
+            let (dx, dy) = (k as u64 % uw, k as u64 / uw);
+            expected[((y + dy) * u64::from(w) + x + dx) as usize] = v.as_i64().unwrap() as i8;
+        }
+    }
+    let port = free_port();
+    let peer = Peer::spawn(json!({
+        "endpoint": format!("tcp/127.0.0.1:{port}"),
+        "domain": 7,
+        "map": map,
+        "map_updates": updates,
+    }));
+    // The map is published before the station exists: it can only come from the publisher's cache.
+    peer.expect("peer: ready", Duration::from_secs(20));
+    std::thread::sleep(Duration::from_millis(300));
+    let (_session, source) = station(port, KeyFormat::RmwZenoh, "", MapperConfig::default());
+    peer.expect("peer: done", Duration::from_secs(30));
+    let state = source.state().clone();
+    let ok = wait_until(Duration::from_secs(10), || {
+        lock(&state).map().is_some_and(|m| m.updates_applied() == 2)
+    });
+    let st = lock(&state);
+    assert!(ok, "map {:?}", st.health()[&Role::Map]);
+    let layer = st.map().unwrap();
+    assert_eq!(layer.maps_received(), 1);
+    let occ = layer.occupancy();
+    assert_eq!((occ.width, occ.height, occ.resolution), (w, h, 0.05));
+    assert_eq!(occ.data, expected, "the station's layer equals the published grid");
+    for y in 0..h {
+        for x in 0..w {
+            let v = expected[(y * w + x) as usize];
+            let b = layer.grid().get(layer.cell_of(x, y).unwrap());
+            assert_eq!(Some(b), belief_from_occupancy(v, 250), "cell ({x}, {y}) = {v}");
+        }
+    }
+    assert_eq!(layer.cell_of(0, 0).map(|c| (c.i, c.j)), Some((-40, -30)));
+    assert_eq!(st.health()[&Role::MapUpdates].decode_errors, 0);
+}
+
+#[test]
+fn dds_robot_behind_zenoh_bridge_ros2dds() {
+    let frames = trajectory(60);
+    let (expected, map) = grid_json(40, 30);
+    let port = free_port();
+    let dir = tempfile::tempdir().unwrap();
+    let go = dir.path().join("go");
+    let peer = Peer::spawn(json!({
+        "endpoint": format!("tcp/127.0.0.1:{port}"),
+        "format": "bridge",
+        "namespace": "/robot2",
+        "laser_offset": [LASER_OFFSET.0, LASER_OFFSET.1, 0.2],
+        "frames": frames_json(&frames),
+        "map": map,
+        "go_file": go.to_str().unwrap(),
+        "rate_hz": 200.0,
+    }));
+    peer.expect("peer: ready", Duration::from_secs(20));
+    std::thread::sleep(Duration::from_millis(300));
+    let config = MapperConfig {
+        resolution: 0.1,
+        ..MapperConfig::default()
+    };
+    let (_session, source) = station(port, KeyFormat::Bridge, "/robot2", config);
+    std::thread::sleep(Duration::from_millis(500));
+    std::fs::File::create(&go).unwrap().flush().unwrap();
+    peer.expect("peer: done", Duration::from_secs(30));
+    let state = source.state().clone();
+    let ok = wait_until(Duration::from_secs(10), || {
+        let s = lock(&state);
+        s.scan_counters().inserted == frames.len() as u64 && s.map().is_some()
+    });
+    let st = lock(&state);
+    assert!(ok, "{:?} map {:?}", st.scan_counters(), st.health()[&Role::Map]);
+    assert!(st.is_present(), "bridge tokens make the robot present");
+    assert_eq!(st.map().unwrap().occupancy().data, expected);
+    let native = native_map(&frames, config);
+    assert_eq!(st.mapper().grid().first_difference(native.grid()), None);
+}
+
+#[test]
+fn ros_tools_see_the_victims_as_a_marker_array() {
+    use rescue_station::annotations::{Annotations, Edit};
+    use rescue_station::ros2::markers::MarkerPublisher;
+    let port = free_port();
+    let session = open_session(&SessionEndpoints {
+        listen: vec![format!("tcp/127.0.0.1:{port}")],
+        ..SessionEndpoints::default()
+    })
+    .unwrap();
+    let naming = Naming {
+        format: KeyFormat::RmwZenoh,
+        domain: 7,
+    };
+    let mut publisher = MarkerPublisher::new(&session, &naming, "/rescue_station/victims").unwrap();
+    let mut notes = Annotations::new();
+    let now = chrono::Utc::now();
+    notes
+        .apply(Edit::AddVictim { x: 2.5, y: -1.0, robot_id: None }, now)
+        .unwrap();
+    // Published before the ROS side exists: it must come from the latched cache.
+    publisher.publish(notes.markers(), "odom").unwrap();
+    let peer = Peer::spawn(json!({
+        "endpoint": format!("tcp/127.0.0.1:{port}"),
+        "mode": "connect",
+        "domain": 7,
+        "markers_topic": "/rescue_station/victims",
+        "markers_only": true,
+    }));
+    let line = peer.expect("peer: markers", Duration::from_secs(20));
+    let arr: serde_json::Value = serde_json::from_str(line.trim_start_matches("peer: markers ")).unwrap();
+    assert_eq!(arr[0][3], 3, "DELETEALL first");
+    assert_eq!(arr[1][0], "victims");
+    assert_eq!((arr[1][1].as_i64(), arr[1][5].as_f64(), arr[1][6].as_f64()), (Some(1), Some(2.5), Some(-1.0)));
+    assert_eq!(arr[1][4], "odom");
+    assert_eq!(arr[2][7], "Victim 1");
+    notes
+        .apply(Edit::AddVictim { x: 0.0, y: 3.0, robot_id: None }, now)
+        .unwrap();
+    publisher.publish(notes.markers(), "odom").unwrap();
+    let line = peer.expect("peer: markers", Duration::from_secs(10));
+    let arr: serde_json::Value = serde_json::from_str(line.trim_start_matches("peer: markers ")).unwrap();
+    assert_eq!(arr.as_array().map(Vec::len), Some(5));
+    assert_eq!(arr[4][7], "Victim 2");
+}
