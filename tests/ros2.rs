@@ -466,3 +466,82 @@ fn ros_tools_see_the_victims_as_a_marker_array() {
     assert_eq!(arr.as_array().map(Vec::len), Some(5));
     assert_eq!(arr[4][7], "Victim 2");
 }
+
+fn station_cli(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_rescue-station"))
+        .args(args)
+        .output()
+        .expect("the station binary runs")
+}
+
+#[test]
+fn headless_map_and_record_of_a_ros2_robot() {
+    use rescue_station::export::nav2::{OccupancyMap, read_map_yaml};
+    let frames = trajectory(60);
+    let (_, map) = grid_json(40, 30);
+    let dir = tempfile::tempdir().unwrap();
+    let run_cmd = |cmd: &str, extra: &[&str]| {
+        let port = free_port();
+        let peer = Peer::spawn(json!({
+            "endpoint": format!("tcp/127.0.0.1:{port}"),
+            "domain": 7,
+            "namespace": "/robot1",
+            "laser_offset": [LASER_OFFSET.0, LASER_OFFSET.1, 0.2],
+            "frames": frames_json(&frames),
+            "map": map,
+            "rate_hz": 100.0,
+        }));
+        peer.expect("peer: ready", Duration::from_secs(20));
+        let endpoint = format!("tcp/127.0.0.1:{port}");
+        let mut args = vec![cmd, "--connect", &endpoint, "--ros2", "--domain", "7", "--namespace", "/robot1", "--seconds", "4"];
+        args.extend_from_slice(extra);
+        let out = station_cli(&args);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        peer.expect("peer: done", Duration::from_secs(5));
+    };
+    let run = |extra: &[&str]| run_cmd("map", extra);
+
+    // Fallback map of the scans, as nav2 YAML: equal to the native mapper's export.
+    let yaml = dir.path().join("fallback.yaml");
+    let stats = dir.path().join("stats.json");
+    run(&["--resolution", "0.1", "--map-yaml", yaml.to_str().unwrap(), "--stats-json", stats.to_str().unwrap()]);
+    let got = read_map_yaml(&yaml).unwrap();
+    let native = native_map(&frames, MapperConfig { resolution: 0.1, ..MapperConfig::default() });
+    let want = OccupancyMap::from_grid(native.grid()).unwrap();
+    assert_eq!((got.width, got.height, &got.data), (want.width, want.height, &want.data));
+    let st: serde_json::Value = serde_json::from_slice(&std::fs::read(&stats).unwrap()).unwrap();
+    assert_eq!(st["scans"]["inserted"], frames.len());
+    assert_eq!(st["present"], true);
+
+    // The robot's own latched /map, saved as it published it.
+    let robot_yaml = dir.path().join("robot.yaml");
+    run(&["--robot-map", "--map-yaml", robot_yaml.to_str().unwrap()]);
+    let got = read_map_yaml(&robot_yaml).unwrap();
+    assert_eq!((got.width, got.height, got.resolution, got.origin), (40, 30, 0.05, (-2.0, -1.5)));
+
+    // MCAP recording, read back by the third-party mcap-ros2-support decoder.
+    let mcap = dir.path().join("rec.mcap");
+    run_cmd("record", &["--out", mcap.to_str().unwrap()]);
+    let check = r#"
+import sys, collections
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+n = collections.Counter()
+with open(sys.argv[1], "rb") as f:
+    r = make_reader(f, decoder_factories=[DecoderFactory()])
+    assert r.get_header().profile == "ros2", r.get_header().profile
+    for schema, channel, message, msg in r.iter_decoded_messages():
+        n[channel.topic] += 1
+        if channel.topic == "/robot1/scan":
+            assert len(msg.ranges) == 181 and msg.header.frame_id == "laser"
+        if channel.topic == "/robot1/map":
+            assert (msg.info.width, msg.info.height) == (40, 30)
+print(dict(n))
+"#;
+    let out = Command::new("python3").args(["-c", check, mcap.to_str().unwrap()]).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let counts = String::from_utf8_lossy(&out.stdout);
+    assert!(counts.contains(&format!("'/robot1/scan': {}", frames.len())), "{counts}");
+    assert!(counts.contains("'/robot1/map': 1"), "{counts}");
+    assert!(counts.contains(&format!("'/robot1/odom': {}", frames.len())), "{counts}");
+}

@@ -18,8 +18,20 @@ use crate::trajectory::Trajectory;
 #[derive(Debug, Args)]
 pub struct MapArgs {
     /// The log to map: Carmen `.clf`/`.log` (optionally gzipped) or DP-SLAM.
-    #[arg(value_name = "LOG")]
-    pub log: PathBuf,
+    #[arg(value_name = "LOG", required_unless_present_any = ["connect", "listen", "zenoh_config"])]
+    pub log: Option<PathBuf>,
+    /// Map a live robot instead of a log: where it is.
+    #[command(flatten)]
+    pub live: super::ros2_cmd::ConnectFlags,
+    /// Live ROS 2 robot settings.
+    #[command(flatten)]
+    pub ros2: super::ros2_cmd::Ros2Flags,
+    /// Live: how long to listen (s).
+    #[arg(long, default_value_t = 30.0, value_name = "N")]
+    pub seconds: f64,
+    /// Live ROS 2: save the robot's own /map (nav2 YAML via --map-yaml) instead of the fallback map.
+    #[arg(long)]
+    pub robot_map: bool,
     /// Skip malformed lines (counted and reported) instead of stopping at the first one.
     #[arg(long)]
     pub skip_malformed: bool,
@@ -65,13 +77,27 @@ pub struct MapStats {
 /// Runs `map`.
 pub fn run(args: &MapArgs) -> anyhow::Result<()> {
     let config = args.mapper.config();
+    let log = match (&args.log, args.live.is_set()) {
+        (Some(log), false) => log,
+        (None, true) => {
+            return super::ros2_cmd::map_live(
+                &args.live,
+                &args.ros2,
+                config,
+                args.seconds,
+                args.robot_map,
+                &args.outputs,
+            );
+        }
+        _ => anyhow::bail!("give either a LOG or --connect/--listen, not both"),
+    };
     let mut mapper = Mapper::new(config).context("invalid mapper settings")?;
     let options = LogOptions {
         skip_malformed: args.skip_malformed,
         ..LogOptions::default()
     };
-    let mut reader = LogReader::open(&args.log, options)
-        .with_context(|| format!("cannot open log {}", args.log.display()))?;
+    let mut reader = LogReader::open(log, options)
+        .with_context(|| format!("cannot open log {}", log.display()))?;
     let progress = progress_bar(reader.total_bytes().unwrap_or(0));
     let mut path = Trajectory::new();
     let mut insert_time = Duration::ZERO;
@@ -96,7 +122,7 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
     if malformed > 0 {
         tracing::warn!(
             "skipped {malformed} malformed lines in {}",
-            args.log.display()
+            log.display()
         );
     }
     let grid = mapper.grid();

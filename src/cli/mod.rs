@@ -3,6 +3,7 @@
 //! Errors are reported here, once, with their context chain (`anyhow` at the edge).
 
 mod map_cmd;
+mod ros2_cmd;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -25,6 +26,8 @@ pub struct Cli {
 pub enum Command {
     /// Map a recorded log (Carmen .clf/.log[.gz], DP-SLAM) headlessly with the fallback mapper.
     Map(map_cmd::MapArgs),
+    /// Record a ROS 2 robot's topics (--ros2) into MCAP (ros2msg schemas, CDR) for ROS 2 tools and Foxglove.
+    Record(ros2_cmd::RecordArgs),
 }
 
 /// The mapper's numbers as flags (defaults are the seed's).
@@ -87,6 +90,7 @@ pub fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Some(Command::Map(args)) => map_cmd::run(&args),
+        Some(Command::Record(args)) => ros2_cmd::record(&args),
         None => Err(anyhow::anyhow!(
             "the station window is not built yet; try `rescue-station map LOG --png out.png`"
         )),

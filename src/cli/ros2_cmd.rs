@@ -1,0 +1,329 @@
+//! The ROS 2 side of the command line: `map --connect … --ros2` (live mapping of a ROS 2 robot's
+//! scans, or saving its `/map` with `--robot-map`) and `record --ros2` (MCAP of its topics).
+
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use clap::Args;
+use serde::Serialize;
+
+use super::MapOutputs;
+use crate::export::nav2::{self, OccupancyMap};
+use crate::mapper::MapperConfig;
+use crate::ros2::keys::{KeyFormat, Naming};
+use crate::ros2::record::McapRecorder;
+use crate::ros2::source::{RawSink, lock};
+use crate::ros2::state::{Role, ScanCounters, TopicHealth};
+use crate::ros2::{Ros2Config, Ros2Robot, Ros2Source, SessionEndpoints, TopicNames, open_session};
+
+/// Where the Zenoh session goes.
+#[derive(Debug, Clone, Args, Default)]
+pub struct ConnectFlags {
+    /// Connect to a Zenoh endpoint (the robot's router, e.g. `tcp/ROBOT:7447`); repeatable.
+    #[arg(long, value_name = "ENDPOINT")]
+    pub connect: Vec<String>,
+    /// Listen on a Zenoh endpoint (e.g. `tcp/0.0.0.0:7447`); repeatable.
+    #[arg(long, value_name = "ENDPOINT")]
+    pub listen: Vec<String>,
+    /// A Zenoh JSON5 configuration file (the endpoints above are added to it).
+    #[arg(long, value_name = "FILE")]
+    pub zenoh_config: Option<PathBuf>,
+}
+
+impl ConnectFlags {
+    /// True when any endpoint or config is given.
+    pub fn is_set(&self) -> bool {
+        !self.connect.is_empty() || !self.listen.is_empty() || self.zenoh_config.is_some()
+    }
+
+    /// As the session wants them.
+    pub fn endpoints(&self) -> SessionEndpoints {
+        SessionEndpoints {
+            connect: self.connect.clone(),
+            listen: self.listen.clone(),
+            config_file: self.zenoh_config.clone(),
+        }
+    }
+}
+
+/// Which robot, and how its topics are named.
+#[derive(Debug, Clone, Args)]
+pub struct Ros2Flags {
+    /// The robot runs ROS 2 (rmw_zenoh, or DDS behind zenoh-bridge-ros2dds with --bridge).
+    #[arg(long)]
+    pub ros2: bool,
+    /// The robot is a DDS robot behind zenoh-bridge-ros2dds (keys are bare topic names).
+    #[arg(long)]
+    pub bridge: bool,
+    /// ROS domain id (rmw_zenoh keys start with it).
+    #[arg(long, default_value_t = 0)]
+    pub domain: u32,
+    /// Robot namespace: relative topic names resolve under it (`/robot1` → `/robot1/scan`).
+    #[arg(long, default_value = "")]
+    pub namespace: String,
+    /// LaserScan topic.
+    #[arg(long, default_value = "scan")]
+    pub scan_topic: String,
+    /// Odometry topic.
+    #[arg(long, default_value = "odom")]
+    pub odom_topic: String,
+    /// TF topic (give `/tf` for a global tree under a namespaced robot).
+    #[arg(long, default_value = "tf")]
+    pub tf_topic: String,
+    /// Static TF topic.
+    #[arg(long, default_value = "tf_static")]
+    pub tf_static_topic: String,
+    /// OccupancyGrid topic.
+    #[arg(long, default_value = "map")]
+    pub map_topic: String,
+    /// OccupancyGridUpdate topic.
+    #[arg(long, default_value = "map_updates")]
+    pub map_updates_topic: String,
+    /// nav_msgs/Path topic.
+    #[arg(long, default_value = "path")]
+    pub path_topic: String,
+    /// Frame the fallback map is built in.
+    #[arg(long, default_value = "odom")]
+    pub fixed_frame: String,
+}
+
+impl Ros2Flags {
+    /// The source configuration these flags describe.
+    pub fn config(&self, mapper: MapperConfig) -> Ros2Config {
+        Ros2Config {
+            naming: Naming {
+                format: if self.bridge {
+                    KeyFormat::Bridge
+                } else {
+                    KeyFormat::RmwZenoh
+                },
+                domain: self.domain,
+            },
+            namespace: self.namespace.clone(),
+            topics: TopicNames {
+                scan: self.scan_topic.clone(),
+                odom: self.odom_topic.clone(),
+                tf: self.tf_topic.clone(),
+                tf_static: self.tf_static_topic.clone(),
+                map: self.map_topic.clone(),
+                map_updates: self.map_updates_topic.clone(),
+                path: self.path_topic.clone(),
+            },
+            fixed_frame: self.fixed_frame.clone(),
+            mapper,
+            ..Ros2Config::default()
+        }
+    }
+}
+
+/// What `--stats-json` writes for a live ROS 2 run.
+#[derive(Debug, Serialize)]
+pub struct Ros2RunStats {
+    /// Station-side robot id.
+    pub robot: String,
+    /// Seconds run.
+    pub seconds: f64,
+    /// Whether the robot was present (liveliness) at the end.
+    pub present: bool,
+    /// Scan pipeline counters.
+    pub scans: ScanCounters,
+    /// Per-topic health.
+    pub topics: std::collections::BTreeMap<Role, TopicHealth>,
+    /// Messages dropped because the station fell behind.
+    pub dropped: u64,
+    /// Cells with belief > 0 in the fallback map.
+    pub cells_occupied: u64,
+    /// Cells with belief < 0 in the fallback map.
+    pub cells_free: u64,
+}
+
+fn run_source(
+    connect: &ConnectFlags,
+    ros2: &Ros2Flags,
+    mapper: MapperConfig,
+    seconds: f64,
+    sink: Option<RawSink>,
+) -> anyhow::Result<(Arc<Mutex<Ros2Robot>>, u64, f64)> {
+    anyhow::ensure!(
+        ros2.ros2,
+        "live mapping of native robots comes with the robot link; for a ROS 2 robot add --ros2"
+    );
+    anyhow::ensure!(
+        seconds.is_finite() && seconds > 0.0,
+        "--seconds must be a positive number, got {seconds}"
+    );
+    let endpoints = connect.endpoints();
+    let session = open_session(&endpoints)
+        .with_context(|| format!("cannot open a Zenoh session ({endpoints:?})"))?;
+    let robot = Ros2Robot::new(ros2.config(mapper)).context("invalid ROS 2 settings")?;
+    let id = ros2.config(mapper).robot_id();
+    let source = Ros2Source::start(&session, robot, sink).context("cannot subscribe to the robot")?;
+    tracing::info!("listening to {id} for {seconds} s");
+    let start = Instant::now();
+    let mut present = false;
+    while start.elapsed().as_secs_f64() < seconds {
+        std::thread::sleep(Duration::from_millis(50));
+        let mut st = lock(source.state());
+        for e in st.drain_events() {
+            match e {
+                crate::ros2::state::Ros2Event::Presence(p) if p != present => {
+                    present = p;
+                    tracing::info!("{id} {}", if p { "present" } else { "gone" });
+                }
+                crate::ros2::state::Ros2Event::MapReceived(n) => tracing::info!("map #{n} received"),
+                crate::ros2::state::Ros2Event::Presence(_) => {}
+            }
+        }
+    }
+    let dropped = source.dropped();
+    let state = source.stop();
+    lock(&state).flush();
+    if let Err(e) = session.close().wait_close() {
+        tracing::debug!("closing the session: {e}");
+    }
+    Ok((state, dropped, start.elapsed().as_secs_f64()))
+}
+
+trait WaitClose {
+    fn wait_close(self) -> Result<(), zenoh::Error>;
+}
+
+impl<T: zenoh::Wait<To = zenoh::Result<()>>> WaitClose for T {
+    fn wait_close(self) -> Result<(), zenoh::Error> {
+        self.wait()
+    }
+}
+
+/// `map --connect … --ros2 [--robot-map]`.
+pub fn map_live(
+    connect: &ConnectFlags,
+    ros2: &Ros2Flags,
+    mapper: MapperConfig,
+    seconds: f64,
+    robot_map: bool,
+    outputs: &MapOutputs,
+) -> anyhow::Result<()> {
+    let (state, dropped, secs) = run_source(connect, ros2, mapper, seconds, None)?;
+    let st = lock(&state);
+    let census = st.mapper().grid().census();
+    let stats = Ros2RunStats {
+        robot: st.config().robot_id(),
+        seconds: secs,
+        present: st.is_present(),
+        scans: st.scan_counters(),
+        topics: st.health().clone(),
+        dropped,
+        cells_occupied: census.occupied,
+        cells_free: census.free,
+    };
+    for (role, h) in st.health() {
+        if h.messages > 0 || h.decode_errors > 0 {
+            tracing::info!(
+                "{} ({role:?}): {} messages, {} bad, {} lost{}",
+                h.topic,
+                h.messages,
+                h.decode_errors,
+                h.lost,
+                h.last_error.as_deref().map(|e| format!(", last error: {e}")).unwrap_or_default()
+            );
+        }
+    }
+    tracing::info!(
+        "{} scans mapped, {} without a transform to {}",
+        stats.scans.inserted,
+        stats.scans.no_transform,
+        st.config().fixed_frame
+    );
+    if robot_map {
+        let layer = st
+            .map()
+            .with_context(|| format!("no map arrived on {} in {secs:.1} s", st.topic(Role::Map)))?;
+        let raw = layer.occupancy();
+        // Trinary by the belief's sign: below 50 % free, above occupied, the rest unknown.
+        let trinary = OccupancyMap {
+            data: raw
+                .data
+                .iter()
+                .map(|&v| match v {
+                    0..=49 => 0,
+                    51..=100 => 100,
+                    _ => -1,
+                })
+                .collect(),
+            ..raw.clone()
+        };
+        if let Some(yaml) = &outputs.map_yaml {
+            nav2::write_occupancy_map(&trinary, yaml)
+                .with_context(|| format!("cannot write nav2 map {}", yaml.display()))?;
+        }
+        if let Some(js) = &outputs.stats_json {
+            let text = serde_json::to_string_pretty(&stats)?;
+            crate::fsutil::write_atomic(js, text.as_bytes())
+                .with_context(|| format!("cannot write {}", js.display()))?;
+        }
+        anyhow::ensure!(outputs.png.is_none(), "--png is for the fallback map; drop --robot-map");
+        return Ok(());
+    }
+    anyhow::ensure!(
+        st.mapper().scans() > 0,
+        "no scan could be mapped from {} in {secs:.1} s (scans seen: {}, without transform: {})",
+        st.topic(Role::Scan),
+        st.health().get(&Role::Scan).map_or(0, |h| h.messages),
+        stats.scans.no_transform
+    );
+    super::map_cmd::write_outputs(st.mapper(), st.path(), &stats, outputs)
+}
+
+/// Arguments of `record`.
+#[derive(Debug, Args)]
+pub struct RecordArgs {
+    /// Where the robot is.
+    #[command(flatten)]
+    pub connect: ConnectFlags,
+    /// Which robot.
+    #[command(flatten)]
+    pub ros2: Ros2Flags,
+    /// How long to record (s).
+    #[arg(long, default_value_t = 60.0)]
+    pub seconds: f64,
+    /// The MCAP file to write.
+    #[arg(long, value_name = "OUT.mcap")]
+    pub out: PathBuf,
+}
+
+/// `record --ros2 …`: the robot's topics into MCAP (ros2msg schemas, CDR as received).
+pub fn record(args: &RecordArgs) -> anyhow::Result<()> {
+    let recorder = McapRecorder::create(&args.out)
+        .with_context(|| format!("cannot create {}", args.out.display()))?;
+    let recorder = Arc::new(Mutex::new(Some(recorder)));
+    let failure: Arc<Mutex<Option<String>>> = Arc::new(Mutex::new(None));
+    let sink: RawSink = {
+        let recorder = recorder.clone();
+        let failure = failure.clone();
+        Box::new(move |m| {
+            let mut guard = lock(&recorder);
+            if let Some(r) = guard.as_mut() {
+                let published = m.published_ns.unwrap_or(m.received_ns);
+                if let Err(e) = r.write(&m.topic, m.ros_type, &m.payload, m.received_ns, published) {
+                    *lock(&failure) = Some(e.to_string());
+                    *guard = None;
+                }
+            }
+        })
+    };
+    let (_state, dropped, secs) = run_source(&args.connect, &args.ros2, MapperConfig::default(), args.seconds, Some(sink))?;
+    if let Some(e) = lock(&failure).take() {
+        anyhow::bail!("recording into {} failed: {e}", args.out.display());
+    }
+    let recorder = lock(&recorder).take().context("the recorder is gone")?;
+    let n = recorder
+        .finish()
+        .with_context(|| format!("cannot finish {}", args.out.display()))?;
+    tracing::info!(
+        "recorded {n} messages in {secs:.1} s into {} ({dropped} dropped)",
+        args.out.display()
+    );
+    Ok(())
+}
