@@ -15,7 +15,9 @@ use rescue_station::mapper::{Mapper, MapperConfig};
 use rescue_station::ros2::convert::belief_from_occupancy;
 use rescue_station::ros2::keys::{KeyFormat, Naming};
 use rescue_station::ros2::source::lock;
-use rescue_station::ros2::{Role, Ros2Config, Ros2Robot, Ros2Source, SessionEndpoints, open_session};
+use rescue_station::ros2::{
+    Role, Ros2Config, Ros2Robot, Ros2Source, SessionEndpoints, open_session,
+};
 use rescue_station::scan::LaserScan;
 use serde_json::json;
 
@@ -164,13 +166,21 @@ fn trajectory(n: usize) -> Vec<Frame> {
     (0..n)
         .map(|k| {
             let s = k as f64 / n as f64 * std::f64::consts::TAU;
-            let odom = Pose2::new(3.0 * s.cos(), 2.2 * s.sin(), s + std::f64::consts::FRAC_PI_2);
+            let odom = Pose2::new(
+                3.0 * s.cos(),
+                2.2 * s.sin(),
+                s + std::f64::consts::FRAC_PI_2,
+            );
             let sensor = odom.compose(&Pose2::new(LASER_OFFSET.0, LASER_OFFSET.1, 0.0));
             let ranges = (0..181)
                 .map(|b| {
                     let a = sensor.theta + f64::from(angle_min) + f64::from(inc) * f64::from(b);
                     let r = cast(&walls, sensor.x, sensor.y, a);
-                    if r > f64::from(RANGE_MAX) { f32::INFINITY } else { r as f32 }
+                    if r > f64::from(RANGE_MAX) {
+                        f32::INFINITY
+                    } else {
+                        r as f32
+                    }
                 })
                 .collect();
             Frame {
@@ -209,21 +219,34 @@ fn native_map(frames: &[Frame], config: MapperConfig) -> Mapper {
         let ranges = f
             .ranges
             .iter()
-            .map(|&r| if r.is_finite() && r >= RANGE_MIN && r < RANGE_MAX { r } else { f32::NAN })
+            .map(|&r| {
+                if (RANGE_MIN..RANGE_MAX).contains(&r) {
+                    r
+                } else {
+                    f32::NAN
+                }
+            })
             .collect();
         m.insert_scan(&LaserScan {
             timestamp: f.t,
             angle_min: f64::from((-std::f64::consts::FRAC_PI_2) as f32),
             angle_increment: f64::from((std::f64::consts::PI / 180.0) as f32),
             ranges,
-            sensor_pose_in_map: f.odom.compose(&Pose2::new(LASER_OFFSET.0, LASER_OFFSET.1, 0.0)),
+            sensor_pose_in_map: f
+                .odom
+                .compose(&Pose2::new(LASER_OFFSET.0, LASER_OFFSET.1, 0.0)),
             odom_pose: None,
         });
     }
     m
 }
 
-fn station(port: u16, format: KeyFormat, namespace: &str, mapper: MapperConfig) -> (zenoh::Session, Ros2Source) {
+fn station(
+    port: u16,
+    format: KeyFormat,
+    namespace: &str,
+    mapper: MapperConfig,
+) -> (zenoh::Session, Ros2Source) {
     let session = open_session(&SessionEndpoints {
         connect: vec![format!("tcp/127.0.0.1:{port}")],
         ..SessionEndpoints::default()
@@ -270,7 +293,12 @@ fn truncated_and_bogus_scans(frames: &[Frame]) -> Vec<String> {
     let mut xcdr = good.clone();
     xcdr[1] = 0x07;
     let hex = |b: &[u8]| b.iter().map(|x| format!("{x:02x}")).collect::<String>();
-    vec![hex(&good[..good.len() / 2]), hex(&huge), hex(&xcdr), hex(&good[..3])]
+    vec![
+        hex(&good[..good.len() / 2]),
+        hex(&huge),
+        hex(&xcdr),
+        hex(&good[..3]),
+    ]
 }
 
 #[test]
@@ -299,20 +327,36 @@ fn scans_over_rmw_zenoh_map_like_the_native_mapper_and_bad_cdr_loses_nothing() {
         lock(&state).scan_counters().inserted == frames.len() as u64
     });
     let st = lock(&state);
-    assert!(all_in, "inserted {:?} of {}", st.scan_counters(), frames.len());
+    assert!(
+        all_in,
+        "inserted {:?} of {}",
+        st.scan_counters(),
+        frames.len()
+    );
     assert!(st.is_present(), "liveliness tokens make the robot present");
     let scan_h = &st.health()[&Role::Scan];
     assert_eq!(scan_h.topic, "/robot1/scan");
     assert_eq!(scan_h.messages, frames.len() as u64 + 8);
-    assert_eq!(scan_h.decode_errors, 8, "every malformed payload is counted: {:?}", scan_h.last_error);
+    assert_eq!(
+        scan_h.decode_errors, 8,
+        "every malformed payload is counted: {:?}",
+        scan_h.last_error
+    );
     assert_eq!(scan_h.publishers, 1);
     assert_eq!(scan_h.lost, 0);
     assert_eq!(st.health()[&Role::Odom].messages, frames.len() as u64);
     assert_eq!(st.health()[&Role::Odom].decode_errors, 0);
-    assert_eq!(st.health()[&Role::TfStatic].messages, 1, "latched base_link→laser arrives once");
+    assert_eq!(
+        st.health()[&Role::TfStatic].messages,
+        1,
+        "latched base_link→laser arrives once"
+    );
     let native = native_map(&frames, config);
     assert_eq!(st.mapper().grid().first_difference(native.grid()), None);
-    assert!(native.grid().census().occupied > 300, "the arena is really mapped");
+    assert!(
+        native.grid().census().occupied > 300,
+        "the arena is really mapped"
+    );
     assert_eq!(st.path().len(), frames.len());
 }
 
@@ -328,7 +372,8 @@ fn grid_json(w: u32, h: u32) -> (Vec<i8>, serde_json::Value) {
             _ => 0,
         })
         .collect();
-    let v = json!({"resolution": 0.05, "width": w, "height": h, "origin": [-2.0, -1.5], "data": data});
+    let v =
+        json!({"resolution": 0.05, "width": w, "height": h, "origin": [-2.0, -1.5], "data": data});
     (data, v)
 }
 
@@ -341,7 +386,11 @@ fn late_joiner_gets_the_latched_map_and_its_updates() {
         json!({"x": 117, "y": 79, "width": 3, "height": 1, "data": [-1, 77, 100]}),
     ];
     for u in &updates {
-        let (x, y, uw) = (u["x"].as_u64().unwrap(), u["y"].as_u64().unwrap(), u["width"].as_u64().unwrap());
+        let (x, y, uw) = (
+            u["x"].as_u64().unwrap(),
+            u["y"].as_u64().unwrap(),
+            u["width"].as_u64().unwrap(),
+        );
         for (k, v) in u["data"].as_array().unwrap().iter().enumerate() {
             let (dx, dy) = (k as u64 % uw, k as u64 / uw);
             expected[((y + dy) * u64::from(w) + x + dx) as usize] = v.as_i64().unwrap() as i8;
@@ -369,12 +418,19 @@ fn late_joiner_gets_the_latched_map_and_its_updates() {
     assert_eq!(layer.maps_received(), 1);
     let occ = layer.occupancy();
     assert_eq!((occ.width, occ.height, occ.resolution), (w, h, 0.05));
-    assert_eq!(occ.data, expected, "the station's layer equals the published grid");
+    assert_eq!(
+        occ.data, expected,
+        "the station's layer equals the published grid"
+    );
     for y in 0..h {
         for x in 0..w {
             let v = expected[(y * w + x) as usize];
             let b = layer.grid().get(layer.cell_of(x, y).unwrap());
-            assert_eq!(Some(b), belief_from_occupancy(v, 250), "cell ({x}, {y}) = {v}");
+            assert_eq!(
+                Some(b),
+                belief_from_occupancy(v, 250),
+                "cell ({x}, {y}) = {v}"
+            );
         }
     }
     assert_eq!(layer.cell_of(0, 0).map(|c| (c.i, c.j)), Some((-40, -30)));
@@ -414,7 +470,12 @@ fn dds_robot_behind_zenoh_bridge_ros2dds() {
         s.scan_counters().inserted == frames.len() as u64 && s.map().is_some()
     });
     let st = lock(&state);
-    assert!(ok, "{:?} map {:?}", st.scan_counters(), st.health()[&Role::Map]);
+    assert!(
+        ok,
+        "{:?} map {:?}",
+        st.scan_counters(),
+        st.health()[&Role::Map]
+    );
     assert!(st.is_present(), "bridge tokens make the robot present");
     assert_eq!(st.map().unwrap().occupancy().data, expected);
     let native = native_map(&frames, config);
@@ -439,7 +500,14 @@ fn ros_tools_see_the_victims_as_a_marker_array() {
     let mut notes = Annotations::new();
     let now = chrono::Utc::now();
     notes
-        .apply(Edit::AddVictim { x: 2.5, y: -1.0, robot_id: None }, now)
+        .apply(
+            Edit::AddVictim {
+                x: 2.5,
+                y: -1.0,
+                robot_id: None,
+            },
+            now,
+        )
         .unwrap();
     // Published before the ROS side exists: it must come from the latched cache.
     publisher.publish(notes.markers(), "odom").unwrap();
@@ -451,18 +519,30 @@ fn ros_tools_see_the_victims_as_a_marker_array() {
         "markers_only": true,
     }));
     let line = peer.expect("peer: markers", Duration::from_secs(20));
-    let arr: serde_json::Value = serde_json::from_str(line.trim_start_matches("peer: markers ")).unwrap();
+    let arr: serde_json::Value =
+        serde_json::from_str(line.trim_start_matches("peer: markers ")).unwrap();
     assert_eq!(arr[0][3], 3, "DELETEALL first");
     assert_eq!(arr[1][0], "victims");
-    assert_eq!((arr[1][1].as_i64(), arr[1][5].as_f64(), arr[1][6].as_f64()), (Some(1), Some(2.5), Some(-1.0)));
+    assert_eq!(
+        (arr[1][1].as_i64(), arr[1][5].as_f64(), arr[1][6].as_f64()),
+        (Some(1), Some(2.5), Some(-1.0))
+    );
     assert_eq!(arr[1][4], "odom");
     assert_eq!(arr[2][7], "Victim 1");
     notes
-        .apply(Edit::AddVictim { x: 0.0, y: 3.0, robot_id: None }, now)
+        .apply(
+            Edit::AddVictim {
+                x: 0.0,
+                y: 3.0,
+                robot_id: None,
+            },
+            now,
+        )
         .unwrap();
     publisher.publish(notes.markers(), "odom").unwrap();
     let line = peer.expect("peer: markers", Duration::from_secs(10));
-    let arr: serde_json::Value = serde_json::from_str(line.trim_start_matches("peer: markers ")).unwrap();
+    let arr: serde_json::Value =
+        serde_json::from_str(line.trim_start_matches("peer: markers ")).unwrap();
     assert_eq!(arr.as_array().map(Vec::len), Some(5));
     assert_eq!(arr[4][7], "Victim 2");
 }
@@ -493,10 +573,25 @@ fn headless_map_and_record_of_a_ros2_robot() {
         }));
         peer.expect("peer: ready", Duration::from_secs(20));
         let endpoint = format!("tcp/127.0.0.1:{port}");
-        let mut args = vec![cmd, "--connect", &endpoint, "--ros2", "--domain", "7", "--namespace", "/robot1", "--seconds", "4"];
+        let mut args = vec![
+            cmd,
+            "--connect",
+            &endpoint,
+            "--ros2",
+            "--domain",
+            "7",
+            "--namespace",
+            "/robot1",
+            "--seconds",
+            "4",
+        ];
         args.extend_from_slice(extra);
         let out = station_cli(&args);
-        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
         peer.expect("peer: done", Duration::from_secs(5));
     };
     let run = |extra: &[&str]| run_cmd("map", extra);
@@ -504,11 +599,27 @@ fn headless_map_and_record_of_a_ros2_robot() {
     // Fallback map of the scans, as nav2 YAML: equal to the native mapper's export.
     let yaml = dir.path().join("fallback.yaml");
     let stats = dir.path().join("stats.json");
-    run(&["--resolution", "0.1", "--map-yaml", yaml.to_str().unwrap(), "--stats-json", stats.to_str().unwrap()]);
+    run(&[
+        "--resolution",
+        "0.1",
+        "--map-yaml",
+        yaml.to_str().unwrap(),
+        "--stats-json",
+        stats.to_str().unwrap(),
+    ]);
     let got = read_map_yaml(&yaml).unwrap();
-    let native = native_map(&frames, MapperConfig { resolution: 0.1, ..MapperConfig::default() });
+    let native = native_map(
+        &frames,
+        MapperConfig {
+            resolution: 0.1,
+            ..MapperConfig::default()
+        },
+    );
     let want = OccupancyMap::from_grid(native.grid()).unwrap();
-    assert_eq!((got.width, got.height, &got.data), (want.width, want.height, &want.data));
+    assert_eq!(
+        (got.width, got.height, &got.data),
+        (want.width, want.height, &want.data)
+    );
     let st: serde_json::Value = serde_json::from_slice(&std::fs::read(&stats).unwrap()).unwrap();
     assert_eq!(st["scans"]["inserted"], frames.len());
     assert_eq!(st["present"], true);
@@ -517,7 +628,10 @@ fn headless_map_and_record_of_a_ros2_robot() {
     let robot_yaml = dir.path().join("robot.yaml");
     run(&["--robot-map", "--map-yaml", robot_yaml.to_str().unwrap()]);
     let got = read_map_yaml(&robot_yaml).unwrap();
-    assert_eq!((got.width, got.height, got.resolution, got.origin), (40, 30, 0.05, (-2.0, -1.5)));
+    assert_eq!(
+        (got.width, got.height, got.resolution, got.origin),
+        (40, 30, 0.05, (-2.0, -1.5))
+    );
 
     // MCAP recording, read back by the third-party mcap-ros2-support decoder.
     let mcap = dir.path().join("rec.mcap");
@@ -538,10 +652,23 @@ with open(sys.argv[1], "rb") as f:
             assert (msg.info.width, msg.info.height) == (40, 30)
 print(dict(n))
 "#;
-    let out = Command::new("python3").args(["-c", check, mcap.to_str().unwrap()]).output().unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = Command::new("python3")
+        .args(["-c", check, mcap.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let counts = String::from_utf8_lossy(&out.stdout);
-    assert!(counts.contains(&format!("'/robot1/scan': {}", frames.len())), "{counts}");
+    assert!(
+        counts.contains(&format!("'/robot1/scan': {}", frames.len())),
+        "{counts}"
+    );
     assert!(counts.contains("'/robot1/map': 1"), "{counts}");
-    assert!(counts.contains(&format!("'/robot1/odom': {}", frames.len())), "{counts}");
+    assert!(
+        counts.contains(&format!("'/robot1/odom': {}", frames.len())),
+        "{counts}"
+    );
 }

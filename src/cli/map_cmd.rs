@@ -120,10 +120,7 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
     }
     let malformed = reader.stats().skipped_malformed;
     if malformed > 0 {
-        tracing::warn!(
-            "skipped {malformed} malformed lines in {}",
-            log.display()
-        );
+        tracing::warn!("skipped {malformed} malformed lines in {}", log.display());
     }
     let grid = mapper.grid();
     let census = grid.census();

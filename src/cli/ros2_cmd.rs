@@ -159,7 +159,8 @@ fn run_source(
         .with_context(|| format!("cannot open a Zenoh session ({endpoints:?})"))?;
     let robot = Ros2Robot::new(ros2.config(mapper)).context("invalid ROS 2 settings")?;
     let id = ros2.config(mapper).robot_id();
-    let source = Ros2Source::start(&session, robot, sink).context("cannot subscribe to the robot")?;
+    let source =
+        Ros2Source::start(&session, robot, sink).context("cannot subscribe to the robot")?;
     tracing::info!("listening to {id} for {seconds} s");
     let start = Instant::now();
     let mut present = false;
@@ -172,7 +173,9 @@ fn run_source(
                     present = p;
                     tracing::info!("{id} {}", if p { "present" } else { "gone" });
                 }
-                crate::ros2::state::Ros2Event::MapReceived(n) => tracing::info!("map #{n} received"),
+                crate::ros2::state::Ros2Event::MapReceived(n) => {
+                    tracing::info!("map #{n} received")
+                }
                 crate::ros2::state::Ros2Event::Presence(_) => {}
             }
         }
@@ -226,7 +229,10 @@ pub fn map_live(
                 h.messages,
                 h.decode_errors,
                 h.lost,
-                h.last_error.as_deref().map(|e| format!(", last error: {e}")).unwrap_or_default()
+                h.last_error
+                    .as_deref()
+                    .map(|e| format!(", last error: {e}"))
+                    .unwrap_or_default()
             );
         }
     }
@@ -263,7 +269,10 @@ pub fn map_live(
             crate::fsutil::write_atomic(js, text.as_bytes())
                 .with_context(|| format!("cannot write {}", js.display()))?;
         }
-        anyhow::ensure!(outputs.png.is_none(), "--png is for the fallback map; drop --robot-map");
+        anyhow::ensure!(
+            outputs.png.is_none(),
+            "--png is for the fallback map; drop --robot-map"
+        );
         return Ok(());
     }
     anyhow::ensure!(
@@ -306,14 +315,21 @@ pub fn record(args: &RecordArgs) -> anyhow::Result<()> {
             let mut guard = lock(&recorder);
             if let Some(r) = guard.as_mut() {
                 let published = m.published_ns.unwrap_or(m.received_ns);
-                if let Err(e) = r.write(&m.topic, m.ros_type, &m.payload, m.received_ns, published) {
+                if let Err(e) = r.write(&m.topic, m.ros_type, &m.payload, m.received_ns, published)
+                {
                     *lock(&failure) = Some(e.to_string());
                     *guard = None;
                 }
             }
         })
     };
-    let (_state, dropped, secs) = run_source(&args.connect, &args.ros2, MapperConfig::default(), args.seconds, Some(sink))?;
+    let (_state, dropped, secs) = run_source(
+        &args.connect,
+        &args.ros2,
+        MapperConfig::default(),
+        args.seconds,
+        Some(sink),
+    )?;
     if let Some(e) = lock(&failure).take() {
         anyhow::bail!("recording into {} failed: {e}", args.out.display());
     }

@@ -26,11 +26,19 @@ use super::tf::{PlanarSensor, Transform3, planar};
 /// distance is the mapper's own cut and applies after this. Bounds that are not finite or not
 /// positive are ignored (some drivers leave them 0). An upside-down laser ([`PlanarSensor::flipped`])
 /// has its beam angles mirrored so the beams land where they really point.
-pub fn scan_from_ros(msg: &msgs::LaserScan, sensor: PlanarSensor, odom_pose: Option<Pose2>) -> scan::LaserScan {
+pub fn scan_from_ros(
+    msg: &msgs::LaserScan,
+    sensor: PlanarSensor,
+    odom_pose: Option<Pose2>,
+) -> scan::LaserScan {
     let lo = f64::from(msg.range_min);
     let hi = f64::from(msg.range_max);
     let lo = if lo.is_finite() && lo > 0.0 { lo } else { 0.0 };
-    let hi = if hi.is_finite() && hi > 0.0 { hi } else { f64::INFINITY };
+    let hi = if hi.is_finite() && hi > 0.0 {
+        hi
+    } else {
+        f64::INFINITY
+    };
     let ranges = msg
         .ranges
         .iter()
@@ -150,7 +158,8 @@ impl RosMapLayer {
         }
         let origin_t = Transform3::from_pose(&info.origin).ok_or(MapError::Origin)?;
         let origin = planar(&origin_t).pose;
-        let grid = BeliefGrid::new(resolution).map_err(|_| MapError::Resolution(info.resolution))?;
+        let grid =
+            BeliefGrid::new(resolution).map_err(|_| MapError::Resolution(info.resolution))?;
         let mut layer = Self {
             raw: OccupancyMap {
                 resolution,
@@ -376,14 +385,20 @@ mod tests {
             data: msgs::Int8Array(vec![0, 0]),
             ..msgs::OccupancyGridUpdate::default()
         };
-        assert!(matches!(layer.apply_update(&outside), Err(MapError::Window { .. })));
+        assert!(matches!(
+            layer.apply_update(&outside),
+            Err(MapError::Window { .. })
+        ));
         let short = msgs::OccupancyGridUpdate {
             width: 2,
             height: 1,
             data: msgs::Int8Array(vec![0]),
             ..msgs::OccupancyGridUpdate::default()
         };
-        assert!(matches!(layer.apply_update(&short), Err(MapError::Size { .. })));
+        assert!(matches!(
+            layer.apply_update(&short),
+            Err(MapError::Size { .. })
+        ));
         assert_eq!(layer.occupancy(), &before);
     }
 
@@ -420,7 +435,10 @@ mod tests {
             None,
         );
         let valid: Vec<bool> = s.ranges.iter().map(|r| r.is_finite()).collect();
-        assert_eq!(valid, [false, true, true, false, false, false, false, false]);
+        assert_eq!(
+            valid,
+            [false, true, true, false, false, false, false, false]
+        );
         assert_eq!(s.sensor_pose_in_map, Pose2::new(1.0, 2.0, 0.5));
         let f = scan_from_ros(
             &msg,
@@ -435,6 +453,17 @@ mod tests {
             ranges: vec![50.0],
             ..msgs::LaserScan::default()
         };
-        assert!(scan_from_ros(&unbounded, PlanarSensor { pose: Pose2::default(), flipped: false }, None).ranges[0].is_finite());
+        assert!(
+            scan_from_ros(
+                &unbounded,
+                PlanarSensor {
+                    pose: Pose2::default(),
+                    flipped: false
+                },
+                None
+            )
+            .ranges[0]
+                .is_finite()
+        );
     }
 }

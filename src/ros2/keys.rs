@@ -180,7 +180,10 @@ impl Naming {
     pub fn history_selector(&self, full_topic: &str) -> Option<String> {
         match self.format {
             KeyFormat::RmwZenoh => None,
-            KeyFormat::Bridge => Some(format!("@ros2_pub_cache/*/{}", full_topic.trim_matches('/'))),
+            KeyFormat::Bridge => Some(format!(
+                "@ros2_pub_cache/*/{}",
+                full_topic.trim_matches('/')
+            )),
         }
     }
 }
@@ -303,7 +306,18 @@ pub fn parse_token(key: &str) -> Result<GraphEntity, KeyError> {
     };
     let parts: Vec<&str> = key.split('/').collect();
     match parts.as_slice() {
-        ["@ros2_lv", domain, zid, nid, id, kind, _enclave, ns, node, rest @ ..] => {
+        [
+            "@ros2_lv",
+            domain,
+            zid,
+            nid,
+            id,
+            kind,
+            _enclave,
+            ns,
+            node,
+            rest @ ..,
+        ] => {
             let kind = EntityKind::parse(kind).ok_or_else(|| bad("unknown entity kind"))?;
             let domain = domain.parse().map_err(|_| bad("domain is not a number"))?;
             let topic = match (kind, rest) {
@@ -318,7 +332,11 @@ pub fn parse_token(key: &str) -> Result<GraphEntity, KeyError> {
                         qos: parse_rmw_qos(qos).ok_or_else(|| bad("bad QoS field"))?,
                     })
                 }
-                _ => return Err(bad("expected topic, type, hash and QoS after the node name")),
+                _ => {
+                    return Err(bad(
+                        "expected topic, type, hash and QoS after the node name",
+                    ));
+                }
             };
             Ok(GraphEntity {
                 format: KeyFormat::RmwZenoh,
@@ -517,7 +535,10 @@ mod tests {
         assert_eq!(resolve_topic("", "scan").unwrap(), "/scan");
         assert_eq!(resolve_topic("/", "scan").unwrap(), "/scan");
         assert_eq!(resolve_topic("/robot1", "scan").unwrap(), "/robot1/scan");
-        assert_eq!(resolve_topic("robot1/", "map_updates").unwrap(), "/robot1/map_updates");
+        assert_eq!(
+            resolve_topic("robot1/", "map_updates").unwrap(),
+            "/robot1/map_updates"
+        );
         assert_eq!(resolve_topic("/robot1", "/tf").unwrap(), "/tf");
         assert!(resolve_topic("/r", "a//b").is_err());
         assert!(resolve_topic("/r", "sc*n").is_err());
@@ -536,14 +557,20 @@ mod tests {
         );
         assert_eq!(
             z.data_key("/map", &OCCUPANCY_GRID, Some(OCCUPANCY_GRID.type_hash)),
-            format!("3/map/nav_msgs::msg::dds_::OccupancyGrid_/{}", OCCUPANCY_GRID.type_hash)
+            format!(
+                "3/map/nav_msgs::msg::dds_::OccupancyGrid_/{}",
+                OCCUPANCY_GRID.type_hash
+            )
         );
         let b = Naming {
             format: KeyFormat::Bridge,
             domain: 0,
         };
         assert_eq!(b.data_key("/robot1/scan", &LASER_SCAN, None), "robot1/scan");
-        assert_eq!(b.history_selector("/map").as_deref(), Some("@ros2_pub_cache/*/map"));
+        assert_eq!(
+            b.history_selector("/map").as_deref(),
+            Some("@ros2_pub_cache/*/map")
+        );
         assert_eq!(z.liveliness_selector(), "@ros2_lv/3/**");
     }
 
@@ -566,7 +593,10 @@ mod tests {
         assert!(t.qos.transient_local && t.qos.reliable);
         assert_eq!(t.qos.depth, Some(1));
         let node = parse_token("@ros2_lv/0/aac3/0/0/NN/%/%/talker").unwrap();
-        assert_eq!((node.kind, node.namespace.as_str(), node.topic), (EntityKind::Node, "/", None));
+        assert_eq!(
+            (node.kind, node.namespace.as_str(), node.topic),
+            (EntityKind::Node, "/", None)
+        );
         let be = parse_token(
             "@ros2_lv/0/z/0/12/MP/%/%/n/%scan/sensor_msgs::msg::dds_::LaserScan_/TypeHashNotSupported/2::,5:,:,:,,",
         )
@@ -579,7 +609,8 @@ mod tests {
 
     #[test]
     fn parses_bridge_tokens() {
-        let e = parse_token("@/1f2e3d/@ros2_lv/MP/robot1§map/nav_msgs§msg§OccupancyGrid/:1:1:0,1").unwrap();
+        let e = parse_token("@/1f2e3d/@ros2_lv/MP/robot1§map/nav_msgs§msg§OccupancyGrid/:1:1:0,1")
+            .unwrap();
         assert_eq!(e.format, KeyFormat::Bridge);
         let t = e.topic.unwrap();
         assert_eq!(t.name, "/robot1/map");
@@ -610,7 +641,10 @@ mod tests {
             namespace: "/".into(),
             name: "rescue_station".into(),
         };
-        assert_eq!(me.node_token(), "@ros2_lv/0/abc123/0/0/NN/%/%/rescue_station");
+        assert_eq!(
+            me.node_token(),
+            "@ros2_lv/0/abc123/0/0/NN/%/%/rescue_station"
+        );
         let qos = TokenQos {
             reliable: true,
             transient_local: true,

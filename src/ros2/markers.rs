@@ -15,7 +15,9 @@ use zenoh_ext::AdvancedPublisherBuilderExt;
 use crate::annotations::{Marker, MarkerKind};
 
 use super::Ros2Error;
-use super::keys::{Attachment, EntityKind, KeyFormat, MARKER_ARRAY, Naming, NodeIdentity, TokenQos};
+use super::keys::{
+    Attachment, EntityKind, KeyFormat, MARKER_ARRAY, Naming, NodeIdentity, TokenQos,
+};
 use super::msgs::{self, ColorRgba, Header, Pose, Quaternion, Time, Vector3};
 
 /// Label text: the title, then the first line of the note (at most 60 characters).
@@ -100,7 +102,15 @@ pub fn marker_array<'a>(
         };
         body.color = color;
         out.push(body);
-        let mut text = marker(&header, label_ns, id, msgs::MARKER_TEXT_VIEW_FACING, m.x, m.y, 0.8);
+        let mut text = marker(
+            &header,
+            label_ns,
+            id,
+            msgs::MARKER_TEXT_VIEW_FACING,
+            m.x,
+            m.y,
+            0.8,
+        );
         text.scale = Vector3 {
             x: 0.0,
             y: 0.0,
@@ -133,7 +143,11 @@ pub struct MarkerPublisher {
 
 impl MarkerPublisher {
     /// Declares the publisher on a full topic name (e.g. `/rescue_station/victims`).
-    pub fn new(session: &zenoh::Session, naming: &Naming, full_topic: &str) -> Result<Self, Ros2Error> {
+    pub fn new(
+        session: &zenoh::Session,
+        naming: &Naming,
+        full_topic: &str,
+    ) -> Result<Self, Ros2Error> {
         let key = naming.data_key(full_topic, &MARKER_ARRAY, Some(MARKER_ARRAY.type_hash));
         let publisher = session
             .declare_publisher(key.clone())
@@ -182,10 +196,10 @@ impl MarkerPublisher {
                     .declare_queryable(cache_key.clone())
                     .callback(move |query| {
                         let payload = crate::ros2::source::lock(&last).clone();
-                        if let Some(p) = payload {
-                            if let Err(e) = query.reply(data_key.clone(), p).wait() {
-                                tracing::debug!("cannot answer a history query: {e}");
-                            }
+                        if let Some(p) = payload
+                            && let Err(e) = query.reply(data_key.clone(), p).wait()
+                        {
+                            tracing::debug!("cannot answer a history query: {e}");
                         }
                     })
                     .wait()
@@ -293,7 +307,10 @@ mod tests {
         assert_eq!(arr.markers.len(), 5);
         assert_eq!(arr.markers[0].action, msgs::ACTION_DELETEALL);
         let body = &arr.markers[1];
-        assert_eq!((body.ns.as_str(), body.id, body.kind), ("victims", 1, msgs::MARKER_CYLINDER));
+        assert_eq!(
+            (body.ns.as_str(), body.id, body.kind),
+            ("victims", 1, msgs::MARKER_CYLINDER)
+        );
         assert_eq!((body.pose.position.x, body.pose.position.y), (1.5, -2.0));
         assert_eq!(body.header.frame_id, "odom");
         assert_eq!(arr.markers[2].text, "Victim 1: conscious, trapped leg");

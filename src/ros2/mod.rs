@@ -95,15 +95,22 @@ pub fn open_session(endpoints: &SessionEndpoints) -> Result<zenoh::Session, Ros2
     if !endpoints.connect.is_empty() {
         config
             .insert_json5("connect/endpoints", &list(&endpoints.connect))
-            .map_err(|e| Ros2Error::Config(format!("connect endpoints {:?}: {e}", endpoints.connect)))?;
+            .map_err(|e| {
+                Ros2Error::Config(format!("connect endpoints {:?}: {e}", endpoints.connect))
+            })?;
     }
     if !endpoints.listen.is_empty() {
         config
             .insert_json5("listen/endpoints", &list(&endpoints.listen))
-            .map_err(|e| Ros2Error::Config(format!("listen endpoints {:?}: {e}", endpoints.listen)))?;
+            .map_err(|e| {
+                Ros2Error::Config(format!("listen endpoints {:?}: {e}", endpoints.listen))
+            })?;
     }
     config
-        .insert_json5("timestamping/enabled", "{ router: true, peer: true, client: true }")
+        .insert_json5(
+            "timestamping/enabled",
+            "{ router: true, peer: true, client: true }",
+        )
         .map_err(|e| Ros2Error::Config(format!("timestamping: {e}")))?;
     zenoh::open(config)
         .wait()

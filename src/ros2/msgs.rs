@@ -366,10 +366,16 @@ impl<'de> Deserialize<'de> for Int8Array {
             fn visit_bytes<E: serde::de::Error>(self, v: &[u8]) -> Result<Int8Array, E> {
                 Ok(Int8Array(v.iter().map(|&b| b as i8).collect()))
             }
-            fn visit_borrowed_bytes<E: serde::de::Error>(self, v: &'de [u8]) -> Result<Int8Array, E> {
+            fn visit_borrowed_bytes<E: serde::de::Error>(
+                self,
+                v: &'de [u8],
+            ) -> Result<Int8Array, E> {
                 self.visit_bytes(v)
             }
-            fn visit_seq<A: serde::de::SeqAccess<'de>>(self, mut seq: A) -> Result<Int8Array, A::Error> {
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(
+                self,
+                mut seq: A,
+            ) -> Result<Int8Array, A::Error> {
                 let mut out = Vec::new();
                 while let Some(v) = seq.next_element::<i8>()? {
                     out.push(v);
@@ -606,7 +612,13 @@ mod tests {
     #[test]
     fn time_conversions() {
         let t = Time::from_secs_f64(12.25);
-        assert_eq!(t, Time { sec: 12, nanosec: 250_000_000 });
+        assert_eq!(
+            t,
+            Time {
+                sec: 12,
+                nanosec: 250_000_000
+            }
+        );
         assert!((t.as_secs_f64() - 12.25).abs() < 1e-12);
         assert_eq!(Time::from_secs_f64(f64::NAN), Time::default());
     }

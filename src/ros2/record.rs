@@ -17,22 +17,52 @@ const SEPARATOR: &str =
 const DEFINITIONS: &[(&str, &str)] = &[
     ("builtin_interfaces/Time", "int32 sec\nuint32 nanosec\n"),
     ("builtin_interfaces/Duration", "int32 sec\nuint32 nanosec\n"),
-    ("std_msgs/Header", "builtin_interfaces/Time stamp\nstring frame_id\n"),
-    ("std_msgs/ColorRGBA", "float32 r\nfloat32 g\nfloat32 b\nfloat32 a\n"),
+    (
+        "std_msgs/Header",
+        "builtin_interfaces/Time stamp\nstring frame_id\n",
+    ),
+    (
+        "std_msgs/ColorRGBA",
+        "float32 r\nfloat32 g\nfloat32 b\nfloat32 a\n",
+    ),
     ("geometry_msgs/Vector3", "float64 x\nfloat64 y\nfloat64 z\n"),
     ("geometry_msgs/Point", "float64 x\nfloat64 y\nfloat64 z\n"),
-    ("geometry_msgs/Quaternion", "float64 x 0\nfloat64 y 0\nfloat64 z 0\nfloat64 w 1\n"),
-    ("geometry_msgs/Pose", "geometry_msgs/Point position\ngeometry_msgs/Quaternion orientation\n"),
-    ("geometry_msgs/PoseStamped", "std_msgs/Header header\ngeometry_msgs/Pose pose\n"),
-    ("geometry_msgs/PoseWithCovariance", "geometry_msgs/Pose pose\nfloat64[36] covariance\n"),
-    ("geometry_msgs/Twist", "geometry_msgs/Vector3 linear\ngeometry_msgs/Vector3 angular\n"),
-    ("geometry_msgs/TwistWithCovariance", "geometry_msgs/Twist twist\nfloat64[36] covariance\n"),
-    ("geometry_msgs/Transform", "geometry_msgs/Vector3 translation\ngeometry_msgs/Quaternion rotation\n"),
+    (
+        "geometry_msgs/Quaternion",
+        "float64 x 0\nfloat64 y 0\nfloat64 z 0\nfloat64 w 1\n",
+    ),
+    (
+        "geometry_msgs/Pose",
+        "geometry_msgs/Point position\ngeometry_msgs/Quaternion orientation\n",
+    ),
+    (
+        "geometry_msgs/PoseStamped",
+        "std_msgs/Header header\ngeometry_msgs/Pose pose\n",
+    ),
+    (
+        "geometry_msgs/PoseWithCovariance",
+        "geometry_msgs/Pose pose\nfloat64[36] covariance\n",
+    ),
+    (
+        "geometry_msgs/Twist",
+        "geometry_msgs/Vector3 linear\ngeometry_msgs/Vector3 angular\n",
+    ),
+    (
+        "geometry_msgs/TwistWithCovariance",
+        "geometry_msgs/Twist twist\nfloat64[36] covariance\n",
+    ),
+    (
+        "geometry_msgs/Transform",
+        "geometry_msgs/Vector3 translation\ngeometry_msgs/Quaternion rotation\n",
+    ),
     (
         "geometry_msgs/TransformStamped",
         "std_msgs/Header header\nstring child_frame_id\ngeometry_msgs/Transform transform\n",
     ),
-    ("tf2_msgs/TFMessage", "geometry_msgs/TransformStamped[] transforms\n"),
+    (
+        "tf2_msgs/TFMessage",
+        "geometry_msgs/TransformStamped[] transforms\n",
+    ),
     (
         "sensor_msgs/LaserScan",
         "std_msgs/Header header\nfloat32 angle_min\nfloat32 angle_max\nfloat32 angle_increment\n\
@@ -49,15 +79,27 @@ const DEFINITIONS: &[(&str, &str)] = &[
         "builtin_interfaces/Time map_load_time\nfloat32 resolution\nuint32 width\nuint32 height\n\
          geometry_msgs/Pose origin\n",
     ),
-    ("nav_msgs/OccupancyGrid", "std_msgs/Header header\nnav_msgs/MapMetaData info\nint8[] data\n"),
+    (
+        "nav_msgs/OccupancyGrid",
+        "std_msgs/Header header\nnav_msgs/MapMetaData info\nint8[] data\n",
+    ),
     (
         "map_msgs/OccupancyGridUpdate",
         "std_msgs/Header header\nint32 x\nint32 y\nuint32 width\nuint32 height\nint8[] data\n",
     ),
-    ("nav_msgs/Path", "std_msgs/Header header\ngeometry_msgs/PoseStamped[] poses\n"),
-    ("sensor_msgs/CompressedImage", "std_msgs/Header header\nstring format\nuint8[] data\n"),
+    (
+        "nav_msgs/Path",
+        "std_msgs/Header header\ngeometry_msgs/PoseStamped[] poses\n",
+    ),
+    (
+        "sensor_msgs/CompressedImage",
+        "std_msgs/Header header\nstring format\nuint8[] data\n",
+    ),
     ("visualization_msgs/UVCoordinate", "float32 u\nfloat32 v\n"),
-    ("visualization_msgs/MeshFile", "string filename\nuint8[] data\n"),
+    (
+        "visualization_msgs/MeshFile",
+        "string filename\nuint8[] data\n",
+    ),
     (
         "visualization_msgs/Marker",
         "int32 ARROW=0\nint32 CUBE=1\nint32 SPHERE=2\nint32 CYLINDER=3\nint32 LINE_STRIP=4\n\
@@ -71,7 +113,10 @@ const DEFINITIONS: &[(&str, &str)] = &[
          visualization_msgs/UVCoordinate[] uv_coordinates\nstring text\nstring mesh_resource\n\
          visualization_msgs/MeshFile mesh_file\nbool mesh_use_embedded_materials\n",
     ),
-    ("visualization_msgs/MarkerArray", "visualization_msgs/Marker[] markers\n"),
+    (
+        "visualization_msgs/MarkerArray",
+        "visualization_msgs/Marker[] markers\n",
+    ),
 ];
 
 /// `pkg/msg/Type` → `pkg/Type`.
@@ -83,7 +128,10 @@ fn short_name(ros_name: &str) -> String {
 }
 
 fn definition(short: &str) -> Option<&'static str> {
-    DEFINITIONS.iter().find(|(n, _)| *n == short).map(|(_, d)| *d)
+    DEFINITIONS
+        .iter()
+        .find(|(n, _)| *n == short)
+        .map(|(_, d)| *d)
 }
 
 /// Types a definition refers to, in order of first use.
@@ -259,7 +307,9 @@ mod tests {
         }
         let scan = ros2msg_schema("sensor_msgs/msg/LaserScan").unwrap();
         assert!(scan.starts_with("std_msgs/Header header\nfloat32 angle_min"));
-        assert!(scan.contains(&format!("{SEPARATOR}\nMSG: builtin_interfaces/Time\nint32 sec")));
+        assert!(scan.contains(&format!(
+            "{SEPARATOR}\nMSG: builtin_interfaces/Time\nint32 sec"
+        )));
         assert_eq!(ros2msg_schema("foo_msgs/msg/Bar"), None);
     }
 
@@ -269,17 +319,25 @@ mod tests {
         let p = dir.path().join("t.mcap");
         let mut r = McapRecorder::create(&p).unwrap();
         let bytes = crate::ros2::msgs::encode(&crate::ros2::msgs::TfMessage::default()).unwrap();
-        r.write("/tf", "tf2_msgs/msg/TFMessage", &bytes, 10, 9).unwrap();
-        r.write("/tf", "tf2_msgs/msg/TFMessage", &bytes, 20, 19).unwrap();
+        r.write("/tf", "tf2_msgs/msg/TFMessage", &bytes, 10, 9)
+            .unwrap();
+        r.write("/tf", "tf2_msgs/msg/TFMessage", &bytes, 20, 19)
+            .unwrap();
         assert!(r.write("/x", "foo/msg/Bar", &bytes, 1, 1).is_err());
         assert_eq!(r.finish().unwrap(), 2);
         let data = std::fs::read(&p).unwrap();
-        let msgs: Vec<_> = mcap::MessageStream::new(&data).unwrap().map(|m| m.unwrap()).collect();
+        let msgs: Vec<_> = mcap::MessageStream::new(&data)
+            .unwrap()
+            .map(|m| m.unwrap())
+            .collect();
         assert_eq!(msgs.len(), 2);
         assert_eq!(msgs[0].channel.topic, "/tf");
         assert_eq!(msgs[0].channel.message_encoding, "cdr");
         let schema = msgs[0].channel.schema.as_ref().unwrap();
-        assert_eq!((schema.name.as_str(), schema.encoding.as_str()), ("tf2_msgs/msg/TFMessage", "ros2msg"));
+        assert_eq!(
+            (schema.name.as_str(), schema.encoding.as_str()),
+            ("tf2_msgs/msg/TFMessage", "ros2msg")
+        );
         assert_eq!(&msgs[1].data[..], &bytes[..]);
         assert_eq!(msgs[1].sequence, 1);
     }

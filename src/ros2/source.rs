@@ -90,7 +90,10 @@ impl Ros2Source {
     ) -> Result<Self, Ros2Error> {
         let config = robot.config().clone();
         let naming = config.naming.clone();
-        let topics: Vec<(Role, String)> = Role::ALL.iter().map(|r| (*r, robot.topic(*r).to_string())).collect();
+        let topics: Vec<(Role, String)> = Role::ALL
+            .iter()
+            .map(|r| (*r, robot.topic(*r).to_string()))
+            .collect();
         let state = Arc::new(Mutex::new(robot));
         let (tx, rx) = std::sync::mpsc::sync_channel::<Input>(QUEUE_CAPACITY);
         let dropped = Arc::new(AtomicU64::new(0));
@@ -132,7 +135,11 @@ impl Ros2Source {
             if role.is_latched() && naming.format == KeyFormat::RmwZenoh {
                 let sub = session
                     .declare_subscriber(key.clone())
-                    .history(HistoryConfig::default().detect_late_publishers().max_samples(1))
+                    .history(
+                        HistoryConfig::default()
+                            .detect_late_publishers()
+                            .max_samples(1),
+                    )
                     .subscriber_detection()
                     .callback(callback)
                     .wait()
@@ -203,7 +210,13 @@ impl Ros2Source {
                     depth: Some(if role.is_latched() { 1 } else { 10 }),
                 };
                 let id = u32::try_from(k + 1).unwrap_or(u32::MAX);
-                keys.push(me.topic_token(id, EntityKind::Subscription, topic, &role.known_type(), qos));
+                keys.push(me.topic_token(
+                    id,
+                    EntityKind::Subscription,
+                    topic,
+                    &role.known_type(),
+                    qos,
+                ));
             }
             for k in keys {
                 let t = session
@@ -255,10 +268,10 @@ impl Ros2Source {
 
     fn shutdown(&mut self) {
         self.stop.store(true, Ordering::Relaxed);
-        if let Some(w) = self.worker.take() {
-            if w.join().is_err() {
-                tracing::error!("the ROS 2 worker thread panicked");
-            }
+        if let Some(w) = self.worker.take()
+            && w.join().is_err()
+        {
+            tracing::error!("the ROS 2 worker thread panicked");
         }
     }
 }

@@ -367,7 +367,9 @@ impl Ros2Robot {
         };
         if entity.format != self.config.naming.format
             || entity.kind != EntityKind::Publisher
-            || entity.domain.is_some_and(|d| d != self.config.naming.domain)
+            || entity
+                .domain
+                .is_some_and(|d| d != self.config.naming.domain)
         {
             return;
         }
@@ -415,17 +417,23 @@ impl Ros2Robot {
     }
 
     /// One message on a role's topic: payload CDR bytes and rmw_zenoh attachment, if any.
-    pub fn on_sample(&mut self, role: Role, payload: &[u8], attachment: Option<&[u8]>, now: Instant) {
+    pub fn on_sample(
+        &mut self,
+        role: Role,
+        payload: &[u8],
+        attachment: Option<&[u8]>,
+        now: Instant,
+    ) {
         if let Some(h) = self.health.get_mut(&role) {
             h.messages += 1;
             h.bytes += payload.len() as u64;
             h.last_at = Some(now);
-            if let Some(a) = attachment.and_then(keys::Attachment::parse) {
-                if let Some(prev) = h.last_seq.insert(a.gid, a.sequence_number) {
-                    let gap = a.sequence_number.saturating_sub(prev);
-                    if gap > 1 {
-                        h.lost += (gap - 1) as u64;
-                    }
+            if let Some(a) = attachment.and_then(keys::Attachment::parse)
+                && let Some(prev) = h.last_seq.insert(a.gid, a.sequence_number)
+            {
+                let gap = a.sequence_number.saturating_sub(prev);
+                if gap > 1 {
+                    h.lost += (gap - 1) as u64;
                 }
             }
         }
@@ -446,7 +454,10 @@ impl Ros2Robot {
             Role::Tf | Role::TfStatic => msgs::decode::<msgs::TfMessage>(payload).map(|m| {
                 let rejected = self.tf.insert_message(&m, role == Role::TfStatic);
                 if rejected > 0 {
-                    self.error(role, format!("{rejected} unusable transforms in one message"));
+                    self.error(
+                        role,
+                        format!("{rejected} unusable transforms in one message"),
+                    );
                 }
             }),
             Role::Map => msgs::decode::<msgs::OccupancyGrid>(payload).map(|g| {
@@ -498,10 +509,14 @@ impl Ros2Robot {
             if ahead && !waited_out {
                 return;
             }
-            let lookup = self.tf.lookup(&self.config.fixed_frame, &scan.header.frame_id, stamp);
+            let lookup = self
+                .tf
+                .lookup(&self.config.fixed_frame, &scan.header.frame_id, stamp);
             match lookup {
                 Ok(t) => {
-                    let Some((_, scan)) = self.pending.pop_front() else { return };
+                    let Some((_, scan)) = self.pending.pop_front() else {
+                        return;
+                    };
                     let sensor = planar(&t);
                     let ls = scan_from_ros(&scan, sensor, None);
                     let st = self.mapper.insert_scan(&ls);
@@ -514,9 +529,9 @@ impl Ros2Robot {
                     self.pending.pop_front();
                     self.counters.no_transform += 1;
                     let what = match e {
-                        TfError::NotConnected { .. } | TfError::NoSampleAt { .. } | TfError::Loop(_) => {
-                            e.to_string()
-                        }
+                        TfError::NotConnected { .. }
+                        | TfError::NoSampleAt { .. }
+                        | TfError::Loop(_) => e.to_string(),
                     };
                     if let Some(h) = self.health.get_mut(&Role::Scan) {
                         h.last_error = Some(what);

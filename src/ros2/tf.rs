@@ -47,7 +47,10 @@ fn quat_mul(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
 }
 
 fn quat_rotate(q: [f64; 4], v: [f64; 3]) -> [f64; 3] {
-    let p = quat_mul(quat_mul(q, [v[0], v[1], v[2], 0.0]), [-q[0], -q[1], -q[2], q[3]]);
+    let p = quat_mul(
+        quat_mul(q, [v[0], v[1], v[2], 0.0]),
+        [-q[0], -q[1], -q[2], q[3]],
+    );
     [p[0], p[1], p[2]]
 }
 
@@ -138,14 +141,9 @@ impl Transform3 {
         if dot < 0.0 {
             qb = qb.map(|v| -v);
         }
-        let mut q = [0.0; 4];
-        let mut t = [0.0; 3];
-        for k in 0..4 {
-            q[k] = a.rotation[k] + u * (qb[k] - a.rotation[k]);
-        }
-        for k in 0..3 {
-            t[k] = a.translation[k] + u * (b.translation[k] - a.translation[k]);
-        }
+        let q: [f64; 4] = std::array::from_fn(|k| a.rotation[k] + u * (qb[k] - a.rotation[k]));
+        let t: [f64; 3] =
+            std::array::from_fn(|k| a.translation[k] + u * (b.translation[k] - a.translation[k]));
         Transform3 {
             translation: t,
             rotation: normalized(q).unwrap_or(a.rotation),
@@ -332,7 +330,10 @@ impl TfBuffer {
             return e.history.front().map(|(_, t)| *t).ok_or_else(no);
         }
         let pos = e.history.partition_point(|(s, _)| *s < stamp);
-        match (pos.checked_sub(1).and_then(|p| e.history.get(p)), e.history.get(pos)) {
+        match (
+            pos.checked_sub(1).and_then(|p| e.history.get(p)),
+            e.history.get(pos),
+        ) {
             (_, Some((s, t))) if *s == stamp => Ok(*t),
             (Some((s0, t0)), Some((s1, t1))) => {
                 let u = (stamp - s0) / (s1 - s0);
@@ -350,7 +351,11 @@ impl TfBuffer {
     }
 
     /// `root_from_frame` at `stamp` for every ancestor on the way up, as (ancestor, transform).
-    fn chain_to_root(&self, frame_id: &str, stamp: f64) -> Result<Vec<(String, Transform3)>, TfError> {
+    fn chain_to_root(
+        &self,
+        frame_id: &str,
+        stamp: f64,
+    ) -> Result<Vec<(String, Transform3)>, TfError> {
         let mut out = vec![(frame_id.to_string(), Transform3::IDENTITY)];
         let mut cur = frame_id.to_string();
         // child_from_frame accumulated: ancestor_from_frame.
@@ -405,10 +410,10 @@ impl TfBuffer {
             if cur == target || steps > self.edges.len() {
                 break;
             }
-            if !e.is_static {
-                if let Some((s, _)) = e.history.back() {
-                    newest = Some(newest.map_or(*s, |n: f64| n.min(*s)));
-                }
+            if !e.is_static
+                && let Some((s, _)) = e.history.back()
+            {
+                newest = Some(newest.map_or(*s, |n: f64| n.min(*s)));
             }
             cur = e.parent.clone();
         }
@@ -448,20 +453,53 @@ mod tests {
     fn looks_up_odom_base_laser_with_interpolation() {
         let mut tf = TfBuffer::new();
         let laser = Pose2::new(0.2, 0.0, 0.0);
-        tf.insert("base_link", "laser", 0.0, Transform3::from_pose2(&laser), true);
-        tf.insert("odom", "base_link", 1.0, Transform3::from_pose2(&Pose2::new(0.0, 0.0, 0.0)), false);
-        tf.insert("/odom", "base_link", 2.0, Transform3::from_pose2(&Pose2::new(2.0, 0.0, 1.0)), false);
+        tf.insert(
+            "base_link",
+            "laser",
+            0.0,
+            Transform3::from_pose2(&laser),
+            true,
+        );
+        tf.insert(
+            "odom",
+            "base_link",
+            1.0,
+            Transform3::from_pose2(&Pose2::new(0.0, 0.0, 0.0)),
+            false,
+        );
+        tf.insert(
+            "/odom",
+            "base_link",
+            2.0,
+            Transform3::from_pose2(&Pose2::new(2.0, 0.0, 1.0)),
+            false,
+        );
         let at = |t| planar(&tf.lookup("odom", "laser", t).unwrap()).pose;
         assert!(close(&at(2.0), &Pose2::new(2.0, 0.0, 1.0).compose(&laser)));
         let mid = at(1.5);
         assert!((mid.theta - 0.5).abs() < 1e-3, "{mid:?}");
-        assert!(close(&at(2.1), &at(2.0)), "short extrapolation holds the last sample");
-        assert!(matches!(tf.lookup("odom", "laser", 5.0), Err(TfError::NoSampleAt { .. })));
-        assert!(matches!(tf.lookup("map", "laser", 2.0), Err(TfError::NotConnected { .. })));
+        assert!(
+            close(&at(2.1), &at(2.0)),
+            "short extrapolation holds the last sample"
+        );
+        assert!(matches!(
+            tf.lookup("odom", "laser", 5.0),
+            Err(TfError::NoSampleAt { .. })
+        ));
+        assert!(matches!(
+            tf.lookup("map", "laser", 2.0),
+            Err(TfError::NotConnected { .. })
+        ));
         // The inverse direction, and siblings through a common parent.
         let base_from_odom = planar(&tf.lookup("base_link", "odom", 2.0).unwrap()).pose;
         assert!(close(&base_from_odom, &Pose2::new(2.0, 0.0, 1.0).inverse()));
-        tf.insert("base_link", "camera", 0.0, Transform3::from_pose2(&Pose2::new(0.0, 0.1, 0.0)), true);
+        tf.insert(
+            "base_link",
+            "camera",
+            0.0,
+            Transform3::from_pose2(&Pose2::new(0.0, 0.1, 0.0)),
+            true,
+        );
         let laser_from_camera = planar(&tf.lookup("laser", "camera", 2.0).unwrap()).pose;
         assert!(close(&laser_from_camera, &Pose2::new(-0.2, 0.1, 0.0)));
     }
@@ -482,8 +520,14 @@ mod tests {
     #[test]
     fn refuses_garbage_and_loops() {
         let mut tf = TfBuffer::new();
-        assert_eq!(tf.insert("a", "a", 0.0, Transform3::IDENTITY, false), Insert::Rejected);
-        assert_eq!(tf.insert("", "b", 0.0, Transform3::IDENTITY, false), Insert::Rejected);
+        assert_eq!(
+            tf.insert("a", "a", 0.0, Transform3::IDENTITY, false),
+            Insert::Rejected
+        );
+        assert_eq!(
+            tf.insert("", "b", 0.0, Transform3::IDENTITY, false),
+            Insert::Rejected
+        );
         let bad = msgs::Transform {
             rotation: msgs::Quaternion {
                 x: 0.0,
@@ -503,9 +547,19 @@ mod tests {
     fn history_is_bounded() {
         let mut tf = TfBuffer::new();
         for k in 0..10_000 {
-            tf.insert("odom", "base_link", f64::from(k) * 0.01, Transform3::IDENTITY, false);
+            tf.insert(
+                "odom",
+                "base_link",
+                f64::from(k) * 0.01,
+                Transform3::IDENTITY,
+                false,
+            );
         }
-        let n = tf.edges.get("base_link").map(|e| e.history.len()).unwrap_or(0);
+        let n = tf
+            .edges
+            .get("base_link")
+            .map(|e| e.history.len())
+            .unwrap_or(0);
         assert!(n <= (HISTORY_SECONDS / 0.01) as usize + 2, "{n}");
         assert_eq!(tf.newest_stamp("base_link"), Some(9999.0 * 0.01));
     }
