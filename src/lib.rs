@@ -17,3 +17,6 @@ pub mod ros2;
 pub mod scan;
 pub mod session;
 pub mod trajectory;
+pub mod link;
+pub mod sim;
+pub mod record;
