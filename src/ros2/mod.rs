@@ -21,8 +21,6 @@ pub mod source;
 pub mod state;
 pub mod tf;
 
-use std::path::PathBuf;
-
 use zenoh::Wait;
 
 pub use keys::KeyFormat;
@@ -63,54 +61,18 @@ impl Ros2Error {
     }
 }
 
-/// Where the session connects / listens.
-#[derive(Clone, Debug, Default)]
-pub struct SessionEndpoints {
-    /// `tcp/HOST:7447`...
-    pub connect: Vec<String>,
-    /// `tcp/0.0.0.0:7447`...
-    pub listen: Vec<String>,
-    /// A Zenoh JSON5 config file (endpoints above are added to it).
-    pub config_file: Option<PathBuf>,
-}
+/// Where the session connects / listens: the link's endpoints (`--connect`, `--listen`,
+/// `--zenoh-config`).
+pub type SessionEndpoints = crate::link::Endpoints;
 
-/// Opens a peer session with multicast scouting off (explicit endpoints only) and timestamping on
-/// (zenoh-ext's cache needs it for the latched marker topic, as rmw_zenoh enables it).
+/// Opens the session the link would open for these endpoints (explicit endpoints, multicast
+/// scouting off unless a config file turns it on), with timestamping on: zenoh-ext's cache needs it
+/// for the latched marker topic, as rmw_zenoh enables it.
 pub fn open_session(endpoints: &SessionEndpoints) -> Result<zenoh::Session, Ros2Error> {
-    let mut config = match &endpoints.config_file {
-        Some(p) => zenoh::Config::from_file(p)
-            .map_err(|e| Ros2Error::Config(format!("{}: {e}", p.display())))?,
-        None => {
-            let mut c = zenoh::Config::default();
-            let set = |c: &mut zenoh::Config, k: &str, v: &str| {
-                c.insert_json5(k, v)
-                    .map_err(|e| Ros2Error::Config(format!("{k} = {v}: {e}")))
-            };
-            set(&mut c, "mode", "\"peer\"")?;
-            set(&mut c, "scouting/multicast/enabled", "false")?;
-            c
-        }
-    };
-    let list = |v: &[String]| serde_json::to_string(v).unwrap_or_else(|_| "[]".into());
-    if !endpoints.connect.is_empty() {
-        config
-            .insert_json5("connect/endpoints", &list(&endpoints.connect))
-            .map_err(|e| {
-                Ros2Error::Config(format!("connect endpoints {:?}: {e}", endpoints.connect))
-            })?;
-    }
-    if !endpoints.listen.is_empty() {
-        config
-            .insert_json5("listen/endpoints", &list(&endpoints.listen))
-            .map_err(|e| {
-                Ros2Error::Config(format!("listen endpoints {:?}: {e}", endpoints.listen))
-            })?;
-    }
+    let mut config = crate::link::zenoh_cfg::zenoh_config(endpoints)
+        .map_err(|e| Ros2Error::Config(e.to_string()))?;
     config
-        .insert_json5(
-            "timestamping/enabled",
-            "{ router: true, peer: true, client: true }",
-        )
+        .insert_json5("timestamping/enabled", "{ router: true, peer: true, client: true }")
         .map_err(|e| Ros2Error::Config(format!("timestamping: {e}")))?;
     zenoh::open(config)
         .wait()
