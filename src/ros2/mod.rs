@@ -72,7 +72,10 @@ pub fn open_session(endpoints: &SessionEndpoints) -> Result<zenoh::Session, Ros2
     let mut config = crate::link::zenoh_cfg::zenoh_config(endpoints)
         .map_err(|e| Ros2Error::Config(e.to_string()))?;
     config
-        .insert_json5("timestamping/enabled", "{ router: true, peer: true, client: true }")
+        .insert_json5(
+            "timestamping/enabled",
+            "{ router: true, peer: true, client: true }",
+        )
         .map_err(|e| Ros2Error::Config(format!("timestamping: {e}")))?;
     zenoh::open(config)
         .wait()

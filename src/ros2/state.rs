@@ -562,3 +562,124 @@ impl Ros2Robot {
         self.pending.len()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ros2::msgs::{self, Header, Time};
+
+    fn robot() -> Ros2Robot {
+        Ros2Robot::new(Ros2Config {
+            namespace: "/r1".into(),
+            ..Ros2Config::default()
+        })
+        .unwrap()
+    }
+
+    fn odom(t: f64, x: f64) -> Vec<u8> {
+        let mut o = msgs::Odometry {
+            header: Header {
+                stamp: Time::from_secs_f64(t),
+                frame_id: "odom".into(),
+            },
+            child_frame_id: "base_link".into(),
+            ..msgs::Odometry::default()
+        };
+        o.pose.pose.position.x = x;
+        msgs::encode(&o).unwrap()
+    }
+
+    fn scan(t: f64) -> Vec<u8> {
+        msgs::encode(&msgs::LaserScan {
+            header: Header {
+                stamp: Time::from_secs_f64(t),
+                frame_id: "base_link".into(),
+            },
+            angle_increment: 0.1,
+            range_max: 10.0,
+            ranges: vec![1.0; 5],
+            ..msgs::LaserScan::default()
+        })
+        .unwrap()
+    }
+
+    #[test]
+    fn a_scan_waits_for_its_odometry() {
+        let mut r = robot();
+        let t0 = Instant::now();
+        r.on_sample(Role::Odom, &odom(10.0, 0.0), None, t0);
+        r.on_sample(Role::Scan, &scan(10.5), None, t0);
+        assert_eq!(r.pending_scans(), 1, "newer than the newest odometry: held");
+        r.on_sample(Role::Odom, &odom(11.0, 1.0), None, t0);
+        assert_eq!(r.scan_counters().inserted, 1);
+        let p = r.path().last().unwrap();
+        assert!(
+            (p.x - 0.5).abs() < 1e-9,
+            "interpolated at the scan's stamp: {p:?}"
+        );
+        // No odometry ever reaches this one: dropped after the wait, and counted.
+        r.on_sample(Role::Scan, &scan(50.0), None, t0);
+        r.tick(t0 + Duration::from_secs(1));
+        assert_eq!(r.scan_counters().no_transform, 1);
+        assert_eq!(r.pending_scans(), 0);
+    }
+
+    #[test]
+    fn presence_and_type_checks_come_from_tokens() {
+        let mut r = robot();
+        let pub_scan = "@ros2_lv/0/abc/0/11/MP/%/%r1/driver/%r1%scan/sensor_msgs::msg::dds_::LaserScan_/RIHS01_x/::,:,:,:,,";
+        let wrong = "@ros2_lv/0/abc/0/12/MP/%/%r1/driver/%r1%odom/sensor_msgs::msg::dds_::Imu_/RIHS01_y/::,:,:,:,,";
+        let other_domain = "@ros2_lv/3/abc/0/13/MP/%/%r1/driver/%r1%map/nav_msgs::msg::dds_::OccupancyGrid_/RIHS01_z/::,:,:,:,,";
+        r.on_token(other_domain, true);
+        assert!(!r.is_present());
+        r.on_token(pub_scan, true);
+        r.on_token(wrong, true);
+        r.on_token("@ros2_lv/garbage", true);
+        assert!(r.is_present());
+        assert_eq!(r.health()[&Role::Scan].publishers, 1);
+        assert!(r.health()[&Role::Odom].type_mismatch.is_some());
+        assert_eq!(r.bad_tokens(), 1);
+        r.on_token(pub_scan, false);
+        r.on_token(wrong, false);
+        assert!(!r.is_present());
+        assert_eq!(
+            r.drain_events(),
+            vec![Ros2Event::Presence(true), Ros2Event::Presence(false)]
+        );
+    }
+
+    #[test]
+    fn sequence_gaps_count_as_lost_and_bad_payloads_as_errors() {
+        let mut r = robot();
+        let now = Instant::now();
+        let att = |seq| {
+            keys::Attachment {
+                sequence_number: seq,
+                source_timestamp_ns: 0,
+                gid: [1; 16],
+            }
+            .to_bytes()
+        };
+        r.on_sample(Role::Odom, &odom(1.0, 0.0), Some(&att(1)), now);
+        r.on_sample(Role::Odom, &odom(2.0, 0.0), Some(&att(5)), now);
+        r.on_sample(Role::Odom, &[0, 1, 0, 0, 9], Some(&att(6)), now);
+        let h = &r.health()[&Role::Odom];
+        assert_eq!((h.messages, h.lost, h.decode_errors), (3, 3, 1));
+        assert!(
+            h.last_error
+                .as_deref()
+                .is_some_and(|e| e.contains("nav_msgs/msg/Odometry"))
+        );
+        r.on_sample(
+            Role::MapUpdates,
+            &msgs::encode(&msgs::OccupancyGridUpdate::default()).unwrap(),
+            None,
+            now,
+        );
+        assert_eq!(
+            r.health()[&Role::MapUpdates].decode_errors,
+            1,
+            "update before any map"
+        );
+    }
+}
