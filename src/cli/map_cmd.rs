@@ -1,7 +1,7 @@
 //! `rescue-station map LOG`: headless mapping with the fallback mapper.
 
 use std::io::IsTerminal;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
@@ -9,7 +9,7 @@ use clap::Args;
 use serde::Serialize;
 
 use super::{MapOutputs, MapperFlags};
-use crate::export::{nav2, raster};
+use crate::export::ExportModel;
 use crate::logs::{LogEvent, LogOptions, LogReader};
 use crate::mapper::Mapper;
 use crate::trajectory::Trajectory;
@@ -17,20 +17,27 @@ use crate::trajectory::Trajectory;
 /// Arguments of `map`.
 #[derive(Debug, Args)]
 pub struct MapArgs {
-    /// The log to map: Carmen `.clf`/`.log` (optionally gzipped) or DP-SLAM.
-    #[arg(value_name = "LOG", required_unless_present_any = ["connect", "listen", "zenoh_config"])]
+    /// The log to map: Carmen `.clf`/`.log` (optionally gzipped), DP-SLAM, or a link recording
+    /// (`.mcap`, re-mapped from its scans). Omit it to map from the live link (`--connect`).
+    #[arg(value_name = "LOG", required_unless_present_any = ["connect", "listen"])]
     pub log: Option<PathBuf>,
-    /// Map a live robot instead of a log: where it is.
+    /// Live link: where to connect / listen (instead of LOG).
     #[command(flatten)]
-    pub live: super::ros2_cmd::ConnectFlags,
-    /// Live ROS 2 robot settings.
+    pub link: super::live::LinkFlags,
+    /// Live link or recording: the robot to map (default: the first one heard).
+    #[arg(long, value_name = "ID")]
+    pub robot: Option<String>,
+    /// Live link: stop after this many seconds (default: at Ctrl+C).
+    #[arg(long, value_name = "N")]
+    pub seconds: Option<f64>,
+    /// Live link: write the station's fallback map of the robot's scans instead of its own map.
+    #[arg(long)]
+    pub fallback: bool,
+    /// Live ROS 2 robot (`--ros2`): which robot and how its topics are named.
     #[command(flatten)]
     pub ros2: super::ros2_cmd::Ros2Flags,
-    /// Live: how long to listen (s).
-    #[arg(long, default_value_t = 30.0, value_name = "N")]
-    pub seconds: f64,
     /// Live ROS 2: save the robot's own /map (nav2 YAML via --map-yaml) instead of the fallback map.
-    #[arg(long)]
+    #[arg(long, requires = "ros2")]
     pub robot_map: bool,
     /// Skip malformed lines (counted and reported) instead of stopping at the first one.
     #[arg(long)]
@@ -76,21 +83,27 @@ pub struct MapStats {
 
 /// Runs `map`.
 pub fn run(args: &MapArgs) -> anyhow::Result<()> {
-    let config = args.mapper.config();
-    let log = match (&args.log, args.live.is_set()) {
-        (Some(log), false) => log,
-        (None, true) => {
-            return super::ros2_cmd::map_live(
-                &args.live,
-                &args.ros2,
-                config,
-                args.seconds,
-                args.robot_map,
-                &args.outputs,
-            );
+    let log = match &args.log {
+        Some(log) if args.link.is_set() => {
+            anyhow::bail!(
+                "give either LOG ({}) or --connect/--listen, not both",
+                log.display()
+            )
         }
-        _ => anyhow::bail!("give either a LOG or --connect/--listen, not both"),
+        Some(log) if args.ros2.ros2 => {
+            anyhow::bail!(
+                "--ros2 maps a live robot; give --connect/--listen instead of LOG ({})",
+                log.display()
+            )
+        }
+        Some(log) => log,
+        None if args.ros2.ros2 => return super::ros2_cmd::map_live(args),
+        None => return super::live::map_live(args),
     };
+    if super::live::is_mcap(log) {
+        return super::live::map_recording(args, log);
+    }
+    let config = args.mapper.config();
     let mut mapper = Mapper::new(config).context("invalid mapper settings")?;
     let options = LogOptions {
         skip_malformed: args.skip_malformed,
@@ -148,7 +161,11 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
         stats.insert_seconds,
         stats.cells_updated as f64 / stats.insert_seconds.max(1e-9)
     );
-    write_outputs(&mapper, &path, &stats, &args.outputs)
+    let name = log.file_name().map_or_else(
+        || log.display().to_string(),
+        |n| n.to_string_lossy().into_owned(),
+    );
+    write_outputs(&mapper, &path, &stats, &args.outputs, &name)
 }
 
 /// Writes the requested outputs of a mapping run.
@@ -157,19 +174,40 @@ pub fn write_outputs(
     path: &Trajectory,
     stats: &impl Serialize,
     outputs: &MapOutputs,
+    name: &str,
 ) -> anyhow::Result<()> {
-    let grid = mapper.grid();
-    if let Some(png) = &outputs.png {
-        let ppc = outputs
-            .pixels_per_cell
-            .unwrap_or_else(|| ((20.0 * grid.resolution()).round() as u32).max(1));
-        let poses: Vec<_> = path.poses().iter().map(|p| p.pose).collect();
-        let (img, _) = raster::plain_map_image(grid, mapper.config().max_belief, &poses, ppc);
-        save_png(&img, png)?;
-    }
-    if let Some(yaml) = &outputs.map_yaml {
-        nav2::write_map_yaml(grid, yaml)
-            .with_context(|| format!("cannot write nav2 map {}", yaml.display()))?;
+    write_grid_outputs(
+        mapper.grid(),
+        mapper.config().max_belief,
+        path,
+        stats,
+        outputs,
+        name,
+        None,
+    )
+}
+
+/// Writes the requested outputs for a grid (a mapper's, or a robot's own map from the link);
+/// `layer` names the map in the exports when it is not the fallback mapper's.
+pub fn write_grid_outputs(
+    grid: &crate::grid::BeliefGrid,
+    max_belief: i16,
+    path: &Trajectory,
+    stats: &impl Serialize,
+    outputs: &MapOutputs,
+    name: &str,
+    layer: Option<&str>,
+) -> anyhow::Result<()> {
+    let targets = outputs.targets();
+    if !targets.is_empty() {
+        // The same exports as `export SESSION`, from a model of this run (one robot, no markers).
+        let mut model =
+            ExportModel::from_map_run(grid.clone(), max_belief, path, name, chrono::Utc::now());
+        model.north_in_map = outputs.export.north_deg.map(f64::to_radians);
+        if let Some(layer) = layer {
+            model.layer_names = vec![layer.to_string()];
+        }
+        super::export_cmd::run_exports(&model, &targets)?;
     }
     if let Some(js) = &outputs.stats_json {
         let text = serde_json::to_string_pretty(stats)?;
@@ -177,17 +215,6 @@ pub fn write_outputs(
             .with_context(|| format!("cannot write {}", js.display()))?;
     }
     Ok(())
-}
-
-fn save_png(img: &image::RgbImage, path: &Path) -> anyhow::Result<()> {
-    let mut bytes = Vec::new();
-    img.write_to(
-        &mut std::io::Cursor::new(&mut bytes),
-        image::ImageFormat::Png,
-    )
-    .context("cannot encode PNG")?;
-    crate::fsutil::write_atomic(path, &bytes)
-        .with_context(|| format!("cannot write {}", path.display()))
 }
 
 fn progress_bar(total: u64) -> Option<indicatif::ProgressBar> {

@@ -2,8 +2,13 @@
 //!
 //! Errors are reported here, once, with their context chain (`anyhow` at the edge).
 
+mod export_cmd;
+mod live;
 mod map_cmd;
+mod record_cmd;
 mod ros2_cmd;
+mod sim_cmd;
+mod station_cmd;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -19,15 +24,25 @@ pub struct Cli {
     /// Headless tool to run; without one, the station window opens.
     #[command(subcommand)]
     pub command: Option<Command>,
+    /// Station window flags (without a subcommand).
+    #[command(flatten)]
+    pub station: station_cmd::StationArgs,
 }
 
 /// The subcommands.
 #[derive(Debug, Subcommand)]
 pub enum Command {
-    /// Map a recorded log (Carmen .clf/.log[.gz], DP-SLAM) headlessly with the fallback mapper.
-    Map(map_cmd::MapArgs),
-    /// Record a ROS 2 robot's topics (--ros2) into MCAP (ros2msg schemas, CDR) for ROS 2 tools and Foxglove.
-    Record(ros2_cmd::RecordArgs),
+    /// Map a recorded log (Carmen .clf/.log[.gz], DP-SLAM, link recording .mcap) headlessly with
+    /// the fallback mapper, or the live link (`--connect`; a ROS 2 robot with `--ros2`).
+    Map(Box<map_cmd::MapArgs>),
+    /// Run the built-in simulated robot on the Zenoh link.
+    Sim(sim_cmd::SimArgs),
+    /// Record every link message into an MCAP file, or with `--ros2` a ROS 2 robot's topics
+    /// (ros2msg schemas, CDR) for ROS 2 tools and Foxglove.
+    Record(Box<record_cmd::RecordArgs>),
+    /// Export a saved session for the rescue team: PDF briefing, annotated PNG, RoboCup GeoTIFF,
+    /// nav2 map, victims CSV.
+    Export(export_cmd::ExportArgs),
 }
 
 /// The mapper's numbers as flags (defaults are the seed's).
@@ -70,10 +85,10 @@ impl MapperFlags {
 /// Output files shared by the commands that produce a map.
 #[derive(Debug, Clone, Args, Default)]
 pub struct MapOutputs {
-    /// Write the map as PNG (seed colours, 1 m grid, path in blue).
+    /// Write the annotated map page as PNG (seed colours, 1 m grid, path, entry, legend, scale bar).
     #[arg(long, value_name = "OUT.png")]
     pub png: Option<PathBuf>,
-    /// Pixels per cell in the PNG (default: about 20 pixels per metre).
+    /// Pixels per cell in the PNG and GeoTIFF (defaults: about 20 and 60 pixels per metre).
     #[arg(long, value_name = "N")]
     pub pixels_per_cell: Option<u32>,
     /// Write a nav2 map_server map: OUT.yaml + OUT.pgm.
@@ -82,6 +97,46 @@ pub struct MapOutputs {
     /// Write run statistics as JSON.
     #[arg(long, value_name = "OUT.json")]
     pub stats_json: Option<PathBuf>,
+    /// The rescue-team exports (PDF, GeoTIFF, victims CSV, paper, north).
+    #[command(flatten)]
+    pub export: ExportFlags,
+}
+
+/// Export outputs shared by `map` and `export` (besides `--png`, `--pixels-per-cell`, `--map-yaml`).
+#[derive(Debug, Clone, Args, Default)]
+pub struct ExportFlags {
+    /// Write the PDF briefing: map page at a stated scale, then victim and feature tables.
+    #[arg(long, value_name = "OUT.pdf")]
+    pub pdf: Option<PathBuf>,
+    /// Write the RoboCup Rescue GeoTIFF (+ .tfw world file and _victims.csv beside it); OUT may be
+    /// an existing directory, then the file is named <competition>_<team>_<mission>.tif.
+    #[arg(long, value_name = "OUT.tif")]
+    pub geotiff: Option<PathBuf>,
+    /// Write the victims CSV in the RoboCup Rescue league layout.
+    #[arg(long, value_name = "OUT.csv")]
+    pub victims_csv: Option<PathBuf>,
+    /// Paper size of the PDF: a4 or letter.
+    #[arg(long, value_name = "a4|letter", default_value = "a4")]
+    pub paper: crate::export::Paper,
+    /// Direction of north in the map frame, degrees counter-clockwise from the map's +x axis, when
+    /// a compass reference is known (the exports then draw a north arrow).
+    #[arg(long, value_name = "DEG", allow_negative_numbers = true)]
+    pub north_deg: Option<f64>,
+}
+
+impl MapOutputs {
+    /// The export targets these flags request.
+    pub fn targets(&self) -> crate::export::ExportTargets {
+        crate::export::ExportTargets {
+            pdf: self.export.pdf.clone(),
+            png: self.png.clone(),
+            geotiff: self.export.geotiff.clone(),
+            map_yaml: self.map_yaml.clone(),
+            victims_csv: self.export.victims_csv.clone(),
+            paper: self.export.paper,
+            pixels_per_cell: self.pixels_per_cell,
+        }
+    }
 }
 
 /// Entry point of the binary.
@@ -90,10 +145,10 @@ pub fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Some(Command::Map(args)) => map_cmd::run(&args),
-        Some(Command::Record(args)) => ros2_cmd::record(&args),
-        None => Err(anyhow::anyhow!(
-            "the station window is not built yet; try `rescue-station map LOG --png out.png`"
-        )),
+        Some(Command::Sim(args)) => sim_cmd::run(&args),
+        Some(Command::Record(args)) => record_cmd::run(&args),
+        Some(Command::Export(args)) => export_cmd::run(&args),
+        None => station_cmd::run_station(&cli.station),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,52 +1,23 @@
 //! The ROS 2 side of the command line: `map --connect … --ros2` (live mapping of a ROS 2 robot's
 //! scans, or saving its `/map` with `--robot-map`) and `record --ros2` (MCAP of its topics).
 
-use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use anyhow::Context;
 use clap::Args;
 use serde::Serialize;
 
-use super::MapOutputs;
+use super::live::{LinkFlags, wait_until};
+use super::map_cmd::MapArgs;
+use super::record_cmd::RecordArgs;
 use crate::export::nav2::{self, OccupancyMap};
 use crate::mapper::MapperConfig;
 use crate::ros2::keys::{KeyFormat, Naming};
 use crate::ros2::record::McapRecorder;
 use crate::ros2::source::{RawSink, lock};
 use crate::ros2::state::{Role, ScanCounters, TopicHealth};
-use crate::ros2::{Ros2Config, Ros2Robot, Ros2Source, SessionEndpoints, TopicNames, open_session};
-
-/// Where the Zenoh session goes.
-#[derive(Debug, Clone, Args, Default)]
-pub struct ConnectFlags {
-    /// Connect to a Zenoh endpoint (the robot's router, e.g. `tcp/ROBOT:7447`); repeatable.
-    #[arg(long, value_name = "ENDPOINT")]
-    pub connect: Vec<String>,
-    /// Listen on a Zenoh endpoint (e.g. `tcp/0.0.0.0:7447`); repeatable.
-    #[arg(long, value_name = "ENDPOINT")]
-    pub listen: Vec<String>,
-    /// A Zenoh JSON5 configuration file (the endpoints above are added to it).
-    #[arg(long, value_name = "FILE")]
-    pub zenoh_config: Option<PathBuf>,
-}
-
-impl ConnectFlags {
-    /// True when any endpoint or config is given.
-    pub fn is_set(&self) -> bool {
-        !self.connect.is_empty() || !self.listen.is_empty() || self.zenoh_config.is_some()
-    }
-
-    /// As the session wants them.
-    pub fn endpoints(&self) -> SessionEndpoints {
-        SessionEndpoints {
-            connect: self.connect.clone(),
-            listen: self.listen.clone(),
-            config_file: self.zenoh_config.clone(),
-        }
-    }
-}
+use crate::ros2::{Ros2Config, Ros2Robot, Ros2Source, TopicNames, open_session};
 
 /// Which robot, and how its topics are named.
 #[derive(Debug, Clone, Args)]
@@ -139,33 +110,36 @@ pub struct Ros2RunStats {
     pub cells_free: u64,
 }
 
+/// Runs the ROS 2 source until `seconds` pass or Ctrl+C; returns its state, the messages dropped
+/// because the station fell behind, and the seconds run.
 fn run_source(
-    connect: &ConnectFlags,
+    link: &LinkFlags,
     ros2: &Ros2Flags,
     mapper: MapperConfig,
-    seconds: f64,
+    seconds: Option<f64>,
     sink: Option<RawSink>,
 ) -> anyhow::Result<(Arc<Mutex<Ros2Robot>>, u64, f64)> {
-    anyhow::ensure!(
-        ros2.ros2,
-        "live mapping of native robots comes with the robot link; for a ROS 2 robot add --ros2"
-    );
-    anyhow::ensure!(
-        seconds.is_finite() && seconds > 0.0,
-        "--seconds must be a positive number, got {seconds}"
-    );
-    let endpoints = connect.endpoints();
+    if let Some(seconds) = seconds {
+        anyhow::ensure!(
+            seconds.is_finite() && seconds > 0.0,
+            "--seconds must be a positive number, got {seconds}"
+        );
+    }
+    let endpoints = link.endpoints();
     let session = open_session(&endpoints)
         .with_context(|| format!("cannot open a Zenoh session ({endpoints:?})"))?;
-    let robot = Ros2Robot::new(ros2.config(mapper)).context("invalid ROS 2 settings")?;
-    let id = ros2.config(mapper).robot_id();
+    let config = ros2.config(mapper);
+    let id = config.robot_id();
+    let robot = Ros2Robot::new(config).context("invalid ROS 2 settings")?;
     let source =
         Ros2Source::start(&session, robot, sink).context("cannot subscribe to the robot")?;
-    tracing::info!("listening to {id} for {seconds} s");
+    match seconds {
+        Some(s) => tracing::info!("listening to {id} for {s} s (Ctrl+C ends early)"),
+        None => tracing::info!("listening to {id} until Ctrl+C"),
+    }
     let start = Instant::now();
     let mut present = false;
-    while start.elapsed().as_secs_f64() < seconds {
-        std::thread::sleep(Duration::from_millis(50));
+    let interrupted = wait_until(seconds, || {
         let mut st = lock(source.state());
         for e in st.drain_events() {
             match e {
@@ -179,6 +153,10 @@ fn run_source(
                 crate::ros2::state::Ros2Event::Presence(_) => {}
             }
         }
+        false
+    });
+    if interrupted {
+        tracing::info!("interrupted after {:.1} s", start.elapsed().as_secs_f64());
     }
     let dropped = source.dropped();
     let state = source.stop();
@@ -200,15 +178,31 @@ impl<T: zenoh::Wait<To = zenoh::Result<()>>> WaitClose for T {
 }
 
 /// `map --connect … --ros2 [--robot-map]`.
-pub fn map_live(
-    connect: &ConnectFlags,
-    ros2: &Ros2Flags,
-    mapper: MapperConfig,
-    seconds: f64,
-    robot_map: bool,
-    outputs: &MapOutputs,
-) -> anyhow::Result<()> {
-    let (state, dropped, secs) = run_source(connect, ros2, mapper, seconds, None)?;
+pub fn map_live(args: &MapArgs) -> anyhow::Result<()> {
+    let outputs = &args.outputs;
+    anyhow::ensure!(
+        !args.fallback,
+        "--fallback is for link robots; a ROS 2 robot is mapped with the fallback mapper unless --robot-map"
+    );
+    anyhow::ensure!(
+        args.robot.is_none(),
+        "--robot picks a link robot; a ROS 2 robot is chosen with --namespace"
+    );
+    if args.robot_map {
+        // Only the nav2 map and the statistics come from the robot's own /map.
+        let export = &outputs.export;
+        anyhow::ensure!(
+            outputs.png.is_none()
+                && export.pdf.is_none()
+                && export.geotiff.is_none()
+                && export.victims_csv.is_none(),
+            "--robot-map writes --map-yaml and --stats-json; --png/--pdf/--geotiff/--victims-csv are \
+             for the fallback map (drop --robot-map)"
+        );
+    }
+    let mapper = args.mapper.config();
+    mapper.validate().context("invalid mapper settings")?;
+    let (state, dropped, secs) = run_source(&args.link, &args.ros2, mapper, args.seconds, None)?;
     let st = lock(&state);
     let census = st.mapper().grid().census();
     let stats = Ros2RunStats {
@@ -242,7 +236,7 @@ pub fn map_live(
         stats.scans.no_transform,
         st.config().fixed_frame
     );
-    if robot_map {
+    if args.robot_map {
         let layer = st
             .map()
             .with_context(|| format!("no map arrived on {} in {secs:.1} s", st.topic(Role::Map)))?;
@@ -269,10 +263,6 @@ pub fn map_live(
             crate::fsutil::write_atomic(js, text.as_bytes())
                 .with_context(|| format!("cannot write {}", js.display()))?;
         }
-        anyhow::ensure!(
-            outputs.png.is_none(),
-            "--png is for the fallback map; drop --robot-map"
-        );
         return Ok(());
     }
     anyhow::ensure!(
@@ -282,28 +272,15 @@ pub fn map_live(
         st.health().get(&Role::Scan).map_or(0, |h| h.messages),
         stats.scans.no_transform
     );
-    super::map_cmd::write_outputs(st.mapper(), st.path(), &stats, outputs)
-}
-
-/// Arguments of `record`.
-#[derive(Debug, Args)]
-pub struct RecordArgs {
-    /// Where the robot is.
-    #[command(flatten)]
-    pub connect: ConnectFlags,
-    /// Which robot.
-    #[command(flatten)]
-    pub ros2: Ros2Flags,
-    /// How long to record (s).
-    #[arg(long, default_value_t = 60.0)]
-    pub seconds: f64,
-    /// The MCAP file to write.
-    #[arg(long, value_name = "OUT.mcap")]
-    pub out: PathBuf,
+    super::map_cmd::write_outputs(st.mapper(), st.path(), &stats, outputs, &stats.robot)
 }
 
 /// `record --ros2 …`: the robot's topics into MCAP (ros2msg schemas, CDR as received).
 pub fn record(args: &RecordArgs) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        args.robot.is_none(),
+        "--robot picks a link robot; a ROS 2 robot is chosen with --namespace"
+    );
     let recorder = McapRecorder::create(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
     let recorder = Arc::new(Mutex::new(Some(recorder)));
@@ -324,7 +301,7 @@ pub fn record(args: &RecordArgs) -> anyhow::Result<()> {
         })
     };
     let (_state, dropped, secs) = run_source(
-        &args.connect,
+        &args.link,
         &args.ros2,
         MapperConfig::default(),
         args.seconds,
