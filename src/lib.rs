@@ -21,6 +21,7 @@ pub mod odometry;
 pub mod record;
 pub mod render;
 pub mod replay;
+pub mod ros2;
 pub mod scan;
 pub mod session;
 pub mod sim;

@@ -33,6 +33,12 @@ pub struct MapArgs {
     /// Live link: write the station's fallback map of the robot's scans instead of its own map.
     #[arg(long)]
     pub fallback: bool,
+    /// Live ROS 2 robot (`--ros2`): which robot and how its topics are named.
+    #[command(flatten)]
+    pub ros2: super::ros2_cmd::Ros2Flags,
+    /// Live ROS 2: save the robot's own /map (nav2 YAML via --map-yaml) instead of the fallback map.
+    #[arg(long, requires = "ros2")]
+    pub robot_map: bool,
     /// Skip malformed lines (counted and reported) instead of stopping at the first one.
     #[arg(long)]
     pub skip_malformed: bool,
@@ -84,7 +90,14 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
                 log.display()
             )
         }
+        Some(log) if args.ros2.ros2 => {
+            anyhow::bail!(
+                "--ros2 maps a live robot; give --connect/--listen instead of LOG ({})",
+                log.display()
+            )
+        }
         Some(log) => log,
+        None if args.ros2.ros2 => return super::ros2_cmd::map_live(args),
         None => return super::live::map_live(args),
     };
     if super::live::is_mcap(log) {

@@ -6,6 +6,7 @@ mod export_cmd;
 mod live;
 mod map_cmd;
 mod record_cmd;
+mod ros2_cmd;
 mod sim_cmd;
 mod station_cmd;
 
@@ -32,12 +33,13 @@ pub struct Cli {
 #[derive(Debug, Subcommand)]
 pub enum Command {
     /// Map a recorded log (Carmen .clf/.log[.gz], DP-SLAM, link recording .mcap) headlessly with
-    /// the fallback mapper, or the live link (`--connect`).
-    Map(map_cmd::MapArgs),
+    /// the fallback mapper, or the live link (`--connect`; a ROS 2 robot with `--ros2`).
+    Map(Box<map_cmd::MapArgs>),
     /// Run the built-in simulated robot on the Zenoh link.
     Sim(sim_cmd::SimArgs),
-    /// Record every link message into an MCAP file.
-    Record(record_cmd::RecordArgs),
+    /// Record every link message into an MCAP file, or with `--ros2` a ROS 2 robot's topics
+    /// (ros2msg schemas, CDR) for ROS 2 tools and Foxglove.
+    Record(Box<record_cmd::RecordArgs>),
     /// Export a saved session for the rescue team: PDF briefing, annotated PNG, RoboCup GeoTIFF,
     /// nav2 map, victims CSV.
     Export(export_cmd::ExportArgs),

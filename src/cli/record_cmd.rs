@@ -28,12 +28,19 @@ pub struct RecordArgs {
     /// Record only this robot.
     #[arg(long, value_name = "ID")]
     pub robot: Option<String>,
+    /// A ROS 2 robot (`--ros2`): record its topics (ros2msg schemas, CDR as received) instead of
+    /// link messages.
+    #[command(flatten)]
+    pub ros2: super::ros2_cmd::Ros2Flags,
 }
 
 /// Runs `record`.
 pub fn run(args: &RecordArgs) -> anyhow::Result<()> {
     if !args.link.is_set() {
         bail!("record needs --connect ENDPOINT or --listen ENDPOINT (or --zenoh-config FILE)");
+    }
+    if args.ros2.ros2 {
+        return super::ros2_cmd::record(args);
     }
     let mut recorder = McapRecorder::create(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
