@@ -5,6 +5,7 @@
 
 pub mod annotations;
 pub mod cli;
+pub mod eval;
 pub mod export;
 pub mod fsutil;
 pub mod geometry;

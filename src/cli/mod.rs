@@ -2,6 +2,7 @@
 //!
 //! Errors are reported here, once, with their context chain (`anyhow` at the edge).
 
+mod eval_cmd;
 mod map_cmd;
 
 use std::path::PathBuf;
@@ -25,6 +26,9 @@ pub struct Cli {
 pub enum Command {
     /// Map a recorded log (Carmen .clf/.log[.gz], DP-SLAM) headlessly with the fallback mapper.
     Map(map_cmd::MapArgs),
+    /// Score a trajectory against benchmark relations (Kümmerle et al. 2009): mean ± std of the
+    /// translational and rotational errors.
+    EvalRelations(eval_cmd::EvalArgs),
 }
 
 /// The mapper's numbers as flags (defaults are the seed's).
@@ -87,6 +91,7 @@ pub fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Some(Command::Map(args)) => map_cmd::run(&args),
+        Some(Command::EvalRelations(args)) => eval_cmd::run(&args),
         None => Err(anyhow::anyhow!(
             "the station window is not built yet; try `rescue-station map LOG --png out.png`"
         )),
