@@ -15,5 +15,6 @@ pub mod mapper;
 pub mod odometry;
 pub mod render;
 pub mod scan;
+pub mod scanmatch;
 pub mod session;
 pub mod trajectory;

@@ -12,6 +12,7 @@ use super::{MapOutputs, MapperFlags};
 use crate::export::{nav2, raster};
 use crate::logs::{LogEvent, LogOptions, LogReader};
 use crate::mapper::Mapper;
+use crate::scanmatch::{CorrectedMapper, PoseCorrection, ScanMatchConfig};
 use crate::trajectory::Trajectory;
 
 /// Arguments of `map`.
@@ -29,6 +30,19 @@ pub struct MapArgs {
     /// Output files.
     #[command(flatten)]
     pub outputs: MapOutputs,
+    /// Pose correction: `none` (odometry as logged, the seed's mapper) or `scan-match` (each scan
+    /// aligned to the map built so far before it is inserted).
+    #[arg(long, value_name = "MODE", default_value_t = PoseCorrection::None)]
+    pub pose_correction: PoseCorrection,
+    /// Scan matcher settings as JSON (fields of `ScanMatchConfig`; missing fields keep their defaults).
+    #[arg(long, value_name = "FILE.json")]
+    pub scan_match_config: Option<PathBuf>,
+    /// Write the trajectory the scans were inserted at: `timestamp x y theta` per scan.
+    #[arg(long, value_name = "FILE")]
+    pub poses_out: Option<PathBuf>,
+    /// Write the same trajectory in the TUM format (`t x y z qx qy qz qw`).
+    #[arg(long, value_name = "FILE")]
+    pub trajectory_tum: Option<PathBuf>,
 }
 
 /// What `--stats-json` writes.
@@ -60,12 +74,27 @@ pub struct MapStats {
     pub grid_bytes: usize,
     /// Cell size in metres.
     pub resolution: f64,
+    /// Pose correction used (`none` or `scan-match`).
+    pub pose_correction: PoseCorrection,
+    /// Scans aligned by the scan matcher.
+    pub scans_matched: u64,
+    /// Scans that fell back to the odometry prediction (too few returns or a rejected match).
+    pub scans_fell_back: u64,
+    /// Of those, scans with too few usable returns.
+    pub scans_fell_back_few_returns: u64,
+    /// Of those, scans whose match was rejected (moved too far from the prediction).
+    pub scans_fell_back_diverged: u64,
 }
 
 /// Runs `map`.
 pub fn run(args: &MapArgs) -> anyhow::Result<()> {
     let config = args.mapper.config();
-    let mut mapper = Mapper::new(config).context("invalid mapper settings")?;
+    let match_config = match &args.scan_match_config {
+        Some(path) => read_scan_match_config(path)?,
+        None => ScanMatchConfig::default(),
+    };
+    let mut mapper = CorrectedMapper::new(config, args.pose_correction, match_config)
+        .context("invalid mapper settings")?;
     let options = LogOptions {
         skip_malformed: args.skip_malformed,
         ..LogOptions::default()
@@ -80,9 +109,9 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
         let event = event.context("cannot read the log")?;
         if let LogEvent::Scan(scan) = event {
             let t = Instant::now();
-            mapper.insert_scan(&scan);
+            let outcome = mapper.insert_scan(&scan);
             insert_time += t.elapsed();
-            path.push(scan.timestamp, scan.sensor_pose_in_map);
+            path.push(scan.timestamp, outcome.pose);
             n += 1;
             if let Some(p) = progress.as_ref().filter(|_| n.is_multiple_of(64)) {
                 p.set_position(reader.bytes_read());
@@ -99,6 +128,8 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
             args.log.display()
         );
     }
+    let correction = *mapper.stats();
+    let mapper = mapper.into_mapper();
     let grid = mapper.grid();
     let census = grid.census();
     let st = mapper.stats();
@@ -116,7 +147,22 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
         tiles: grid.tile_count(),
         grid_bytes: grid.memory_bytes(),
         resolution: grid.resolution(),
+        pose_correction: args.pose_correction,
+        scans_matched: correction.matched,
+        scans_fell_back: correction.fell_back(),
+        scans_fell_back_few_returns: correction.fell_back_few_returns,
+        scans_fell_back_diverged: correction.fell_back_diverged,
     };
+    if args.pose_correction == PoseCorrection::ScanMatch {
+        tracing::info!(
+            "scan matching: {} matched, {} fell back to odometry ({} too few returns, {} rejected)",
+            stats.scans_matched,
+            stats.scans_fell_back,
+            stats.scans_fell_back_few_returns,
+            stats.scans_fell_back_diverged
+        );
+    }
+    write_trajectories(&path, args)?;
     tracing::info!(
         "{} scans, {} beams used, {} discarded, {:.3} s inserting ({:.2e} cells/s)",
         stats.scans,
@@ -126,6 +172,32 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
         stats.cells_updated as f64 / stats.insert_seconds.max(1e-9)
     );
     write_outputs(&mapper, &path, &stats, &args.outputs)
+}
+
+/// Reads a `--scan-match-config` file.
+fn read_scan_match_config(path: &Path) -> anyhow::Result<ScanMatchConfig> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read scan matcher settings {}", path.display()))?;
+    serde_json::from_str(&text)
+        .with_context(|| format!("invalid scan matcher settings in {}", path.display()))
+}
+
+/// Writes `--poses-out` and `--trajectory-tum`.
+fn write_trajectories(path: &Trajectory, args: &MapArgs) -> anyhow::Result<()> {
+    let outputs = [
+        (
+            &args.poses_out,
+            crate::eval::format_poses as fn(&[_]) -> String,
+        ),
+        (&args.trajectory_tum, crate::eval::format_tum),
+    ];
+    for (file, format) in outputs {
+        if let Some(file) = file {
+            crate::fsutil::write_atomic(file, format(path.poses()).as_bytes())
+                .with_context(|| format!("cannot write {}", file.display()))?;
+        }
+    }
+    Ok(())
 }
 
 /// Writes the requested outputs of a mapping run.

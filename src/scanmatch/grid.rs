@@ -1,0 +1,416 @@
+//! The matcher's own occupancy grid: one resolution level of log-odds cells with a probability per cell.
+//!
+//! Separate from the belief grid on purpose: the belief grid is the seed's Algorithm 1 (readings
+//! < 3 m, ±10 steps) and must stay exact, while matching wants long beams and a probability it can
+//! interpolate. Cells use the same `cell_in_grid` convention as [`crate::grid`] (cell `(i, j)` covers
+//! `[i·r, (i+1)·r) × [j·r, (j+1)·r)`) and the same 64×64 tiles, allocated on first touch.
+//!
+//! Reads and writes of one scan go through a [`Window`]: a dense table of the tiles around the
+//! sensor, looked up once per scan, so the per-cell cost is a shift and an index instead of a hash.
+
+use std::collections::HashMap;
+use std::hash::BuildHasherDefault;
+
+use crate::grid::{CellIndex, MAX_CELL_INDEX, TILE_CELLS, TILE_SHIFT, TileHasher, TileIndex};
+use crate::mapper::for_each_crossed_cell;
+
+/// Log-odds are stored as `i16` in units of 1/`LOG_ODDS_SCALE` nat.
+pub(crate) const LOG_ODDS_SCALE: f64 = 100.0;
+
+/// Slot value meaning "tile not allocated".
+const NO_TILE: u32 = u32::MAX;
+
+/// What matching reads for a cell never observed: low, like free space, so that end points are not
+/// drawn into unexplored space. (hector_mapping reads 0.5 there; on mit-csail.clf a low value halves
+/// the heading error of a match against a map made from a single scan, whose far walls are dotted.)
+pub(crate) const UNKNOWN_PROBABILITY: f32 = 0.1;
+
+/// How one scan updates the cells (fixed-point log-odds).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct UpdateModel {
+    /// Added to a cell where a beam ends.
+    pub hit: i16,
+    /// Added (negative) to a cell a beam crosses.
+    pub miss: i16,
+    /// Log-odds are clamped to `[-clamp_free, clamp_occupied]`.
+    pub clamp_free: i16,
+    /// See `clamp_free`.
+    pub clamp_occupied: i16,
+}
+
+struct ProbTile {
+    /// Occupancy probability of each cell, derived from `log_odds` (what matching reads).
+    probability: Box<[f32; TILE_CELLS]>,
+    log_odds: Box<[i16; TILE_CELLS]>,
+    /// Number of the last scan that updated the cell, so a scan updates each cell at most once.
+    stamp: Box<[u32; TILE_CELLS]>,
+    /// Number of the scan that first made the cell occupied (0 = never), when the level tracks it.
+    born: Option<Box<[u32; TILE_CELLS]>>,
+}
+
+impl ProbTile {
+    fn new(track_birth: bool) -> Self {
+        Self {
+            probability: Box::new([UNKNOWN_PROBABILITY; TILE_CELLS]),
+            log_odds: Box::new([0; TILE_CELLS]),
+            stamp: Box::new([0; TILE_CELLS]),
+            born: track_birth.then(|| Box::new([0; TILE_CELLS])),
+        }
+    }
+}
+
+/// The tiles around one scan, as a dense table of slots into [`ProbGrid`]'s tile list.
+#[derive(Clone, Debug)]
+pub(crate) struct Window {
+    tx0: i32,
+    ty0: i32,
+    w: i32,
+    h: i32,
+    slots: Vec<u32>,
+}
+
+impl Window {
+    /// Slot index of a tile in the table, `None` outside the window.
+    #[inline(always)]
+    fn slot_index(&self, tile: TileIndex) -> Option<usize> {
+        let dx = tile.tx.wrapping_sub(self.tx0);
+        let dy = tile.ty.wrapping_sub(self.ty0);
+        if dx < 0 || dy < 0 || dx >= self.w || dy >= self.h {
+            return None;
+        }
+        Some((dy * self.w + dx) as usize)
+    }
+}
+
+/// One level of the matcher's occupancy grid.
+pub(crate) struct ProbGrid {
+    resolution: f64,
+    tiles: Vec<ProbTile>,
+    lookup: HashMap<TileIndex, u32, BuildHasherDefault<TileHasher>>,
+    /// Probability of each clamped log-odds value, indexed by `log_odds + clamp_free`.
+    probability_of: Vec<f32>,
+    model: UpdateModel,
+    /// Number of the scan being inserted (1 for the first), also the clock of `born`.
+    scan_stamp: u32,
+    track_birth: bool,
+}
+
+impl ProbGrid {
+    /// An empty level. `resolution` must be finite and positive, the model's clamps positive.
+    /// With `track_birth`, each cell also remembers when it first became occupied (see
+    /// [`ProbGrid::probability_born_by`]).
+    pub fn new(resolution: f64, model: UpdateModel, track_birth: bool) -> Self {
+        let probability_of = (-i32::from(model.clamp_free)..=i32::from(model.clamp_occupied))
+            .map(|l| {
+                let l = f64::from(l) / LOG_ODDS_SCALE;
+                (1.0 / (1.0 + (-l).exp())) as f32
+            })
+            .collect();
+        Self {
+            resolution,
+            tiles: Vec::new(),
+            lookup: HashMap::default(),
+            probability_of,
+            model,
+            scan_stamp: 0,
+            track_birth,
+        }
+    }
+
+    /// Number of scans inserted so far (the clock of the birth stamps).
+    pub fn scans_inserted(&self) -> u32 {
+        self.scan_stamp
+    }
+
+    /// Cell size in metres.
+    pub fn resolution(&self) -> f64 {
+        self.resolution
+    }
+
+    /// Number of allocated tiles.
+    pub fn tile_count(&self) -> usize {
+        self.tiles.len()
+    }
+
+    /// The tiles covering the square of half-side `radius_m` around a map-frame point, `None` when
+    /// that square leaves the addressable grid (absurd pose).
+    pub fn window(&self, x_in_map: f64, y_in_map: f64, radius_m: f64) -> Option<Window> {
+        let inv = 1.0 / self.resolution;
+        let lo_i = ((x_in_map - radius_m) * inv).floor();
+        let lo_j = ((y_in_map - radius_m) * inv).floor();
+        let hi_i = ((x_in_map + radius_m) * inv).floor();
+        let hi_j = ((y_in_map + radius_m) * inv).floor();
+        let lim = f64::from(MAX_CELL_INDEX);
+        if !(lo_i > -lim && lo_j > -lim && hi_i < lim && hi_j < lim) {
+            return None;
+        }
+        let tx0 = (lo_i as i32) >> TILE_SHIFT;
+        let ty0 = (lo_j as i32) >> TILE_SHIFT;
+        let w = ((hi_i as i32) >> TILE_SHIFT) - tx0 + 1;
+        let h = ((hi_j as i32) >> TILE_SHIFT) - ty0 + 1;
+        let mut slots = Vec::with_capacity((w * h) as usize);
+        for ty in ty0..ty0 + h {
+            for tx in tx0..tx0 + w {
+                slots.push(
+                    self.lookup
+                        .get(&TileIndex { tx, ty })
+                        .copied()
+                        .unwrap_or(NO_TILE),
+                );
+            }
+        }
+        Some(Window {
+            tx0,
+            ty0,
+            w,
+            h,
+            slots,
+        })
+    }
+
+    /// Occupancy probability of a cell seen through a window; unknown outside it.
+    #[inline(always)]
+    pub fn probability(&self, window: &Window, cell: CellIndex) -> f32 {
+        let (tile, off) = cell.tile_and_offset();
+        window
+            .slot_index(tile)
+            .and_then(|k| window.slots.get(k))
+            .and_then(|&slot| self.tiles.get(slot as usize))
+            .and_then(|t| t.probability.get(off))
+            .copied()
+            .unwrap_or(UNKNOWN_PROBABILITY)
+    }
+
+    /// Bilinear interpolation of the probability at a map-frame point, with its gradient in the map
+    /// frame (per metre). Samples sit at cell centres, as in hector_mapping.
+    #[inline]
+    pub fn interpolate(&self, window: &Window, x_in_map: f64, y_in_map: f64) -> (f64, f64, f64) {
+        let inv = 1.0 / self.resolution;
+        let u = x_in_map * inv - 0.5;
+        let v = y_in_map * inv - 0.5;
+        let fu = u.floor();
+        let fv = v.floor();
+        let (a, b) = (u - fu, v - fv);
+        let (i, j) = (fu as i32, fv as i32);
+        let pb = |i: i32, j: i32| f64::from(self.probability(window, CellIndex::new(i, j)));
+        let m00 = pb(i, j);
+        let m10 = pb(i + 1, j);
+        let m01 = pb(i, j + 1);
+        let m11 = pb(i + 1, j + 1);
+        let value = (1.0 - b) * ((1.0 - a) * m00 + a * m10) + b * ((1.0 - a) * m01 + a * m11);
+        let d_u = (1.0 - b) * (m10 - m00) + b * (m11 - m01);
+        let d_v = (1.0 - a) * (m01 - m00) + a * (m11 - m10);
+        (value, d_u * inv, d_v * inv)
+    }
+
+    /// Inserts one scan: every end cell gains `hit` once, then every other cell the beams cross
+    /// loses `miss` once (a cell already updated by this scan is left alone, so grazing beams do not
+    /// erode walls). `sensor_in_map` and `ends_in_map` are map-frame points; `window` must come from
+    /// [`ProbGrid::window`] around the sensor with a radius covering every end point.
+    pub fn insert(
+        &mut self,
+        window: &mut Window,
+        sensor_in_map: (f64, f64),
+        ends_in_map: &[(f64, f64)],
+    ) {
+        self.scan_stamp = self.scan_stamp.wrapping_add(1);
+        if self.scan_stamp == 0 {
+            // Wrapped after 4 billion scans: forget the stamps rather than skip a cell by mistake.
+            for t in &mut self.tiles {
+                t.stamp.fill(0);
+                if let Some(b) = t.born.as_mut() {
+                    b.fill(0);
+                }
+            }
+            self.scan_stamp = 1;
+        }
+        let inv = 1.0 / self.resolution;
+        let (sx, sy) = (sensor_in_map.0 * inv, sensor_in_map.1 * inv);
+        let hit = self.model.hit;
+        for &(ex, ey) in ends_in_map {
+            let cell = CellIndex::new((ex * inv).floor() as i32, (ey * inv).floor() as i32);
+            self.update_cell(window, cell, hit);
+        }
+        let miss = self.model.miss;
+        for &(ex, ey) in ends_in_map {
+            for_each_crossed_cell(sx, sy, ex * inv, ey * inv, |cell| {
+                self.update_cell(window, cell, miss);
+            });
+        }
+    }
+
+    /// Adds `delta` to a cell's log-odds unless this scan already updated it.
+    #[inline]
+    fn update_cell(&mut self, window: &mut Window, cell: CellIndex, delta: i16) {
+        let (tile, off) = cell.tile_and_offset();
+        let Some(k) = window.slot_index(tile) else {
+            return;
+        };
+        let Some(slot) = window.slots.get_mut(k) else {
+            return;
+        };
+        if *slot == NO_TILE {
+            let Ok(new_slot) = u32::try_from(self.tiles.len()) else {
+                return;
+            };
+            self.tiles.push(ProbTile::new(self.track_birth));
+            self.lookup.insert(tile, new_slot);
+            *slot = new_slot;
+        }
+        let stamp = self.scan_stamp;
+        let (lo, hi) = (-self.model.clamp_free, self.model.clamp_occupied);
+        let Some(t) = self.tiles.get_mut(*slot as usize) else {
+            return;
+        };
+        let (Some(s), Some(l), Some(p)) = (
+            t.stamp.get_mut(off),
+            t.log_odds.get_mut(off),
+            t.probability.get_mut(off),
+        ) else {
+            return;
+        };
+        if *s == stamp {
+            return;
+        }
+        *s = stamp;
+        *l = l.saturating_add(delta).clamp(lo, hi);
+        let index = i32::from(*l) - i32::from(lo);
+        if let Some(&q) = self.probability_of.get(index as usize) {
+            *p = q;
+        }
+        if *l > 0
+            && let Some(b) = t.born.as_mut().and_then(|b| b.get_mut(off))
+            && *b == 0
+        {
+            *b = stamp;
+        }
+    }
+
+    /// Occupancy probability of a cell if it first became occupied at or before scan `scan`, else 0:
+    /// the map as it was known then, minus what was free. 0 everywhere on a level without birth
+    /// tracking.
+    #[inline(always)]
+    pub fn probability_born_by(&self, window: &Window, cell: CellIndex, scan: u32) -> f32 {
+        let (tile, off) = cell.tile_and_offset();
+        let Some(t) = window
+            .slot_index(tile)
+            .and_then(|k| window.slots.get(k))
+            .and_then(|&slot| self.tiles.get(slot as usize))
+        else {
+            return 0.0;
+        };
+        match t.born.as_ref().and_then(|b| b.get(off)) {
+            Some(&b) if b != 0 && b <= scan => t.probability.get(off).copied().unwrap_or(0.0),
+            _ => 0.0,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn model() -> UpdateModel {
+        UpdateModel {
+            hit: 85,
+            miss: -40,
+            clamp_free: 200,
+            clamp_occupied: 350,
+        }
+    }
+
+    #[test]
+    fn a_beam_marks_its_end_occupied_and_its_path_free() {
+        let mut g = ProbGrid::new(0.1, model(), false);
+        let mut w = g.window(0.0, 0.0, 2.0).unwrap();
+        g.insert(&mut w, (0.05, 0.05), &[(1.05, 0.05)]);
+        let w = g.window(0.0, 0.0, 2.0).unwrap();
+        let end = g.probability(&w, CellIndex::new(10, 0));
+        let path = g.probability(&w, CellIndex::new(5, 0));
+        let beyond = g.probability(&w, CellIndex::new(11, 0));
+        assert!((f64::from(end) - 1.0 / (1.0 + (-0.85f64).exp())).abs() < 1e-6);
+        assert!((f64::from(path) - 1.0 / (1.0 + 0.4f64.exp())).abs() < 1e-6);
+        assert_eq!(beyond, UNKNOWN_PROBABILITY);
+        // Negative coordinates live in other tiles and work the same.
+        let mut w = g.window(-3.0, -3.0, 2.0).unwrap();
+        g.insert(&mut w, (-3.05, -3.05), &[(-4.55, -3.05)]);
+        let w = g.window(-3.0, -3.0, 2.0).unwrap();
+        assert!(g.probability(&w, CellIndex::new(-46, -31)) > 0.6);
+        assert!(g.probability(&w, CellIndex::new(-35, -31)) < 0.45);
+    }
+
+    #[test]
+    fn each_cell_is_updated_once_per_scan_and_hits_win() {
+        let mut g = ProbGrid::new(0.1, model(), false);
+        let mut w = g.window(0.0, 0.0, 3.0).unwrap();
+        // Two beams through the same cells, one ending where the other passes.
+        g.insert(&mut w, (0.05, 0.05), &[(1.05, 0.05), (2.05, 0.05)]);
+        let w2 = g.window(0.0, 0.0, 3.0).unwrap();
+        let l = |g: &ProbGrid, i: i32| {
+            let (t, off) = CellIndex::new(i, 0).tile_and_offset();
+            g.tiles[g.lookup[&t] as usize].log_odds[off]
+        };
+        assert_eq!(l(&g, 10), 85, "hit, not hit then miss");
+        assert_eq!(l(&g, 3), -40, "one miss although two beams cross");
+        assert!(g.probability(&w2, CellIndex::new(20, 0)) > 0.6);
+        // Saturation at the clamps.
+        for _ in 0..20 {
+            g.insert(&mut w, (0.05, 0.05), &[(1.05, 0.05)]);
+        }
+        assert_eq!(l(&g, 10), 350);
+        assert_eq!(l(&g, 3), -200);
+    }
+
+    #[test]
+    fn birth_stamps_tell_old_walls_from_new_ones() {
+        let mut g = ProbGrid::new(0.1, model(), true);
+        let mut w = g.window(0.0, 0.0, 3.0).unwrap();
+        g.insert(&mut w, (0.05, 0.05), &[(1.05, 0.05)]);
+        g.insert(&mut w, (0.05, 0.05), &[(0.05, 2.05)]);
+        let w = g.window(0.0, 0.0, 3.0).unwrap();
+        let (old, new) = (CellIndex::new(10, 0), CellIndex::new(0, 20));
+        assert_eq!(g.scans_inserted(), 2);
+        assert!(g.probability_born_by(&w, old, 1) > 0.6);
+        assert_eq!(g.probability_born_by(&w, new, 1), 0.0, "born at scan 2");
+        assert!(g.probability_born_by(&w, new, 2) > 0.6);
+        assert_eq!(
+            g.probability_born_by(&w, CellIndex::new(5, 0), 2),
+            0.0,
+            "free, never occupied"
+        );
+        let plain = ProbGrid::new(0.1, model(), false);
+        let w = plain.window(0.0, 0.0, 1.0).unwrap();
+        assert_eq!(plain.probability_born_by(&w, old, 10), 0.0);
+    }
+
+    #[test]
+    fn interpolation_is_bilinear_between_cell_centres() {
+        let mut g = ProbGrid::new(1.0, model(), false);
+        let mut w = g.window(0.0, 0.0, 4.0).unwrap();
+        // Cell (2, 0) occupied from a sensor far enough that (1, 0) is free.
+        g.insert(&mut w, (0.5, 0.5), &[(2.5, 0.5)]);
+        let w = g.window(0.0, 0.0, 4.0).unwrap();
+        let p_free = f64::from(g.probability(&w, CellIndex::new(1, 0)));
+        let p_occ = f64::from(g.probability(&w, CellIndex::new(2, 0)));
+        let (v, dx, dy) = g.interpolate(&w, 2.0, 0.5);
+        assert!((v - 0.5 * (p_free + p_occ)).abs() < 1e-9);
+        assert!((dx - (p_occ - p_free)).abs() < 1e-9);
+        // Row j = 1 is unknown: the y slope is the mean step up to it.
+        let u = f64::from(UNKNOWN_PROBABILITY);
+        assert!((dy - 0.5 * ((u - p_free) + (u - p_occ))).abs() < 1e-9);
+        let (v, _, _) = g.interpolate(&w, 2.5, 0.5);
+        assert!((v - p_occ).abs() < 1e-9);
+    }
+
+    #[test]
+    fn absurd_windows_are_refused_and_outside_reads_are_unknown() {
+        let g = ProbGrid::new(0.05, model(), false);
+        assert!(g.window(1e12, 0.0, 10.0).is_none());
+        assert!(g.window(f64::NAN, 0.0, 10.0).is_none());
+        let w = g.window(0.0, 0.0, 1.0).unwrap();
+        assert_eq!(
+            g.probability(&w, CellIndex::new(100_000, 0)),
+            UNKNOWN_PROBABILITY
+        );
+    }
+}

@@ -1,0 +1,500 @@
+//! Scan-to-map matching: multi-resolution Gauss–Newton on bilinearly interpolated occupancy
+//! probability (Kohlbrecher et al. 2011, "A flexible and scalable SLAM system with full 3D motion
+//! estimation", the method of hector_mapping), regularised towards the odometry prediction as in
+//! Cartographer's Ceres scan matcher.
+//!
+//! Cost minimised over the sensor pose ξ = (x, y, θ) in the map frame, at each level from the
+//! coarsest to the finest:
+//!
+//! ```text
+//! E(ξ) = 1/N · Σᵢ (1 − M(T_ξ · sᵢ))²  +  w_t² · |t − t_pred|²  +  w_θ² · (θ − θ_pred)²
+//! ```
+//!
+//! where `sᵢ` are the scan end points in the sensor frame, `T_ξ` maps them to the map frame and `M`
+//! is the level's occupancy probability, interpolated bilinearly between cell centres. Each
+//! Gauss–Newton step solves the 3×3 normal equations of that cost; coarse levels widen the basin of
+//! convergence (a level of cell size `r` pulls from about `r` away), the finest gives the precision.
+
+use crate::geometry::{Pose2, normalize_angle};
+use crate::scan::LaserScan;
+
+use super::grid::{LOG_ODDS_SCALE, ProbGrid, UpdateModel};
+use super::{ScanMatchConfig, ScanMatchError};
+
+/// Result of matching one scan.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MatchResult {
+    /// Sensor pose in the map frame that best explains the scan.
+    pub pose: Pose2,
+    /// Mean interpolated occupancy probability of the end points at the finest level, in [0, 1]:
+    /// near 1 when every point lands on a wall the map already knows.
+    pub score: f64,
+    /// Gauss–Newton steps taken over all levels.
+    pub iterations: usize,
+}
+
+/// The matcher: its multi-resolution occupancy map and the Gauss–Newton search.
+pub struct ScanMatcher {
+    config: ScanMatchConfig,
+    /// `levels[0]` is the finest, each next one twice as coarse.
+    levels: Vec<ProbGrid>,
+    inserted_scans: u64,
+    last_insert_pose: Option<Pose2>,
+}
+
+impl ScanMatcher {
+    /// A matcher with an empty map.
+    pub fn new(config: ScanMatchConfig) -> Result<Self, ScanMatchError> {
+        config.validate()?;
+        let model = UpdateModel {
+            hit: fixed_point(config.hit_log_odds),
+            miss: -fixed_point(config.miss_log_odds),
+            clamp_free: fixed_point(config.min_log_odds),
+            clamp_occupied: fixed_point(config.max_log_odds),
+        };
+        let levels = (0..config.levels)
+            .map(|k| {
+                let track_birth = config.relocalize_every > 0 && k == config.search_level;
+                ProbGrid::new(config.resolution * f64::from(1u32 << k), model, track_birth)
+            })
+            .collect();
+        Ok(Self {
+            config,
+            levels,
+            inserted_scans: 0,
+            last_insert_pose: None,
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &ScanMatchConfig {
+        &self.config
+    }
+
+    /// Scans inserted into the matcher's map so far.
+    pub fn inserted_scans(&self) -> u64 {
+        self.inserted_scans
+    }
+
+    /// Tiles allocated over all levels (memory: about 10 bytes per cell, 4096 cells per tile).
+    pub fn tile_count(&self) -> usize {
+        self.levels.iter().map(ProbGrid::tile_count).sum()
+    }
+
+    /// The end points of the beams usable for matching, in the sensor frame: finite ranges in
+    /// `[min_range, max_range)`. The no-return value of a scanner (e.g. 81.91 m in Carmen logs) is
+    /// above any sensible `max_range`, so it is dropped here.
+    pub fn points_in_sensor(&self, scan: &LaserScan) -> Vec<(f64, f64)> {
+        let (lo, hi) = (self.config.min_range, self.config.max_range);
+        scan.ranges
+            .iter()
+            .enumerate()
+            .filter_map(|(k, &r)| {
+                let r = f64::from(r);
+                // NaN fails both comparisons.
+                if !(r >= lo && r < hi) {
+                    return None;
+                }
+                let (s, c) = scan.beam_angle(k).sin_cos();
+                let p = (r * c, r * s);
+                (p.0.is_finite() && p.1.is_finite()).then_some(p)
+            })
+            .collect()
+    }
+
+    /// Aligns sensor-frame points to the map. `candidates` are initial guesses (the odometry
+    /// prediction first, then alternatives such as a constant-velocity guess): the correlative
+    /// search runs around each and the best-scoring result is refined by Gauss–Newton, regularised
+    /// towards that search result. `None` when no candidate is usable (non-finite, or outside the
+    /// addressable grid).
+    pub fn match_points(&self, points: &[(f64, f64)], candidates: &[Pose2]) -> Option<MatchResult> {
+        let first = candidates.iter().find(|c| c.is_finite())?;
+        if points.is_empty() {
+            return None;
+        }
+        let radius = self.config.max_range + self.config.max_correction_m;
+        let mut pose = *first;
+        if self.config.search_angle > 0.0 {
+            let level = self
+                .levels
+                .get(self.config.search_level as usize)
+                .or(self.levels.last())?;
+            // The search only has to find the basin: an even subsample of the points will do.
+            let sparse = subsample(points, self.config.search_points);
+            let t_step = 2.0 * self.config.resolution;
+            let mut searched: Vec<Pose2> = Vec::with_capacity(candidates.len());
+            let mut best: Option<(f64, Pose2)> = None;
+            for c in candidates.iter().filter(|c| c.is_finite()) {
+                // A candidate within half a search step of one already searched adds nothing.
+                let near = |d: &Pose2| {
+                    (d.x - c.x).hypot(d.y - c.y) < 0.5 * t_step
+                        && normalize_angle(d.theta - c.theta).abs()
+                            < 0.5 * self.config.search_angle_step
+                };
+                if searched.iter().any(near) {
+                    continue;
+                }
+                searched.push(*c);
+                let Some(window) = level.window(c.x, c.y, radius + 2.0 * level.resolution()) else {
+                    continue;
+                };
+                let found = self.correlative_search(level, &window, &sparse, c);
+                if best.is_none_or(|b| found.0 > b.0) {
+                    best = Some(found);
+                }
+            }
+            pose = best?.1;
+        }
+        let (pose, iterations) = self.refine(points, &pose, self.levels.len())?;
+        let finest = self.levels.first()?;
+        let window = finest.window(
+            pose.x,
+            pose.y,
+            self.config.max_range + 2.0 * finest.resolution(),
+        )?;
+        let (s, c) = pose.theta.sin_cos();
+        let total: f64 = points
+            .iter()
+            .map(|&(px, py)| {
+                finest
+                    .interpolate(&window, pose.x + c * px - s * py, pose.y + s * px + c * py)
+                    .0
+            })
+            .sum();
+        Some(MatchResult {
+            pose,
+            score: total / points.len() as f64,
+            iterations,
+        })
+    }
+
+    /// Levenberg–Marquardt from `start`, regularised towards it, over the levels below `top`
+    /// (coarsest first). Returns the pose and the number of steps tried.
+    fn refine(&self, points: &[(f64, f64)], start: &Pose2, top: usize) -> Option<(Pose2, usize)> {
+        let radius = self.config.max_range + self.config.max_correction_m;
+        let prediction = start;
+        let mut pose = *start;
+        let mut iterations = 0;
+        for level in self.levels.iter().take(top).rev() {
+            let window = level.window(
+                prediction.x,
+                prediction.y,
+                radius + 2.0 * level.resolution(),
+            )?;
+            // Levenberg–Marquardt: plain Gauss–Newton on a bilinear surface overshoots and can
+            // oscillate by a cell from side to side; a step is kept only if it lowers the cost.
+            let mut lambda = 1e-2;
+            let mut current = self.normal_equations(level, &window, points, &pose, prediction);
+            for _ in 0..self.config.iterations {
+                iterations += 1;
+                let (h, g, cost) = &current;
+                let mut damped = *h;
+                for (a, row) in damped.iter_mut().enumerate() {
+                    row[a] += lambda * h[a][a].max(1e-9);
+                }
+                let Some(d) = solve3(&damped, g) else {
+                    break;
+                };
+                let candidate = Pose2::new(
+                    pose.x + d[0],
+                    pose.y + d[1],
+                    normalize_angle(pose.theta + d[2]),
+                );
+                let next = self.normal_equations(level, &window, points, &candidate, prediction);
+                if next.2 < *cost {
+                    pose = candidate;
+                    current = next;
+                    lambda = (lambda * 0.25).max(1e-6);
+                    if d[0].hypot(d[1]) < 1e-5 && d[2].abs() < 1e-6 {
+                        break;
+                    }
+                } else {
+                    lambda *= 8.0;
+                    if lambda > 1e4 {
+                        break;
+                    }
+                }
+            }
+        }
+        Some((pose, iterations))
+    }
+
+    /// Re-anchors a matched scan to the *old* map: the cells of the search level that became
+    /// occupied at least `relocalize_age` scans ago. Searches headings within ±`relocalize_angle`
+    /// and translations within ±`relocalize_window` (steps of the search level's cell) around `pose`;
+    /// if the best candidate scores at least `relocalize_gain` times what `pose` scores against that
+    /// old map, and at least `relocalize_min_score` per point, it is refined on the finer levels
+    /// and returned.
+    ///
+    /// Why: drift accumulated on a long loop brings the robot back to known ground with an error
+    /// (0.5–1 m on mit-csail.clf) beyond what the per-scan search covers; scoring only what was
+    /// mapped before the loop, the one alignment that explains it stands out, and the rest of the
+    /// run continues in the frame of the first visit instead of drawing a second copy of it.
+    pub fn relocalize(&self, points: &[(f64, f64)], pose: &Pose2) -> Option<Pose2> {
+        let cfg = &self.config;
+        let top = cfg.search_level as usize;
+        let level = self.levels.get(top)?;
+        let born_by = level.scans_inserted().checked_sub(cfg.relocalize_age)?;
+        if born_by == 0 || !pose.is_finite() || points.is_empty() {
+            return None;
+        }
+        let sparse = subsample(points, cfg.relocalize_points);
+        let res = level.resolution();
+        let window = level.window(
+            pose.x,
+            pose.y,
+            cfg.max_range + cfg.relocalize_window + 2.0 * res,
+        )?;
+        let inv = 1.0 / res;
+        let n_a = (cfg.relocalize_angle / cfg.search_angle_step).floor() as i32;
+        let n_t = (cfg.relocalize_window / res).floor() as i32;
+        let mut rotated: Vec<(f64, f64)> = Vec::with_capacity(sparse.len());
+        let mut current = 0.0;
+        let mut best = (f64::NEG_INFINITY, *pose);
+        for k in (0..=2 * n_a).map(|m| if m % 2 == 1 { (m + 1) / 2 } else { -(m / 2) }) {
+            let theta = pose.theta + f64::from(k) * cfg.search_angle_step;
+            let (s, c) = theta.sin_cos();
+            rotated.clear();
+            rotated.extend(
+                sparse
+                    .iter()
+                    .map(|&(px, py)| (c * px - s * py, s * px + c * py)),
+            );
+            for ti in -n_t..=n_t {
+                for tj in -n_t..=n_t {
+                    let x = pose.x + f64::from(ti) * res;
+                    let y = pose.y + f64::from(tj) * res;
+                    let score: f64 = rotated
+                        .iter()
+                        .map(|&(rx, ry)| {
+                            let cell = crate::grid::CellIndex::new(
+                                ((x + rx) * inv).floor() as i32,
+                                ((y + ry) * inv).floor() as i32,
+                            );
+                            f64::from(level.probability_born_by(&window, cell, born_by))
+                        })
+                        .sum();
+                    if k == 0 && ti == 0 && tj == 0 {
+                        current = score;
+                    }
+                    if score > best.0 {
+                        best = (score, Pose2::new(x, y, normalize_angle(theta)));
+                    }
+                }
+            }
+        }
+        let n = sparse.len() as f64;
+        if best.0 < cfg.relocalize_min_score * n || best.0 < cfg.relocalize_gain * current {
+            return None;
+        }
+        self.refine(points, &best.1, top).map(|(p, _)| p)
+    }
+
+    /// Exhaustive search around the prediction on the coarsest level: headings within
+    /// ±`search_angle` in steps of `search_angle_step`, translations within ±`search_translation` in
+    /// steps of the finest cell size × 2; the score of a candidate is the sum of the occupancy
+    /// probabilities of the cells its end points fall in (Olson 2009, "Real-time correlative scan
+    /// matching", without the multi-resolution bound: the window is small). Ties go to the candidate
+    /// nearest the prediction. Gauss–Newton then refines from the winner, so the search only has to
+    /// land in the right basin; it is what recovers the heading when the odometry's turn is several
+    /// degrees off.
+    fn correlative_search(
+        &self,
+        level: &ProbGrid,
+        window: &super::grid::Window,
+        points: &[(f64, f64)],
+        prediction: &Pose2,
+    ) -> (f64, Pose2) {
+        let cfg = &self.config;
+        let n_a = (cfg.search_angle / cfg.search_angle_step).floor() as i32;
+        let t_step = 2.0 * cfg.resolution;
+        let n_t = (cfg.search_translation / t_step).floor() as i32;
+        let inv = 1.0 / level.resolution();
+        let mut best = (f64::NEG_INFINITY, *prediction);
+        let mut rotated: Vec<(f64, f64)> = Vec::with_capacity(points.len());
+        // Angles in the order 0, +1, −1, +2, … so that strict improvement keeps the nearest on ties.
+        for k in (0..=2 * n_a).map(|m| if m % 2 == 1 { (m + 1) / 2 } else { -(m / 2) }) {
+            let theta = prediction.theta + f64::from(k) * cfg.search_angle_step;
+            let (s, c) = theta.sin_cos();
+            rotated.clear();
+            rotated.extend(
+                points
+                    .iter()
+                    .map(|&(px, py)| (c * px - s * py, s * px + c * py)),
+            );
+            for ti in -n_t..=n_t {
+                for tj in -n_t..=n_t {
+                    let x = prediction.x + f64::from(ti) * t_step;
+                    let y = prediction.y + f64::from(tj) * t_step;
+                    let score: f64 = rotated
+                        .iter()
+                        .map(|&(rx, ry)| {
+                            let cell = crate::grid::CellIndex::new(
+                                ((x + rx) * inv).floor() as i32,
+                                ((y + ry) * inv).floor() as i32,
+                            );
+                            f64::from(level.probability(window, cell))
+                        })
+                        .sum();
+                    if score > best.0 {
+                        best = (score, Pose2::new(x, y, normalize_angle(theta)));
+                    }
+                }
+            }
+        }
+        best
+    }
+
+    /// The Gauss–Newton normal equations `(H, g)` of the cost in the module docs at `pose`, and the
+    /// cost itself.
+    fn normal_equations(
+        &self,
+        level: &ProbGrid,
+        window: &super::grid::Window,
+        points: &[(f64, f64)],
+        pose: &Pose2,
+        prediction: &Pose2,
+    ) -> ([[f64; 3]; 3], [f64; 3], f64) {
+        let (s, c) = pose.theta.sin_cos();
+        let mut h = [[0.0f64; 3]; 3];
+        let mut g = [0.0f64; 3];
+        let mut cost = 0.0;
+        for &(px, py) in points {
+            let wx = pose.x + c * px - s * py;
+            let wy = pose.y + s * px + c * py;
+            let (m, dmx, dmy) = level.interpolate(window, wx, wy);
+            // ∂(map point)/∂θ = (−s·px − c·py, c·px − s·py).
+            let j = [dmx, dmy, dmx * (-s * px - c * py) + dmy * (c * px - s * py)];
+            let r = 1.0 - m;
+            cost += r * r;
+            for ((row, ga), ja) in h.iter_mut().zip(g.iter_mut()).zip(j) {
+                *ga += ja * r;
+                for (hab, jb) in row.iter_mut().zip(j) {
+                    *hab += ja * jb;
+                }
+            }
+        }
+        let inv_n = 1.0 / points.len().max(1) as f64;
+        let wt2 = self.config.translation_weight * self.config.translation_weight;
+        let wr2 = self.config.rotation_weight * self.config.rotation_weight;
+        for (row, ga) in h.iter_mut().zip(g.iter_mut()) {
+            *ga *= inv_n;
+            for hab in row.iter_mut() {
+                *hab *= inv_n;
+            }
+        }
+        let (ex, ey) = (pose.x - prediction.x, pose.y - prediction.y);
+        let et = normalize_angle(pose.theta - prediction.theta);
+        cost = cost * inv_n + wt2 * (ex * ex + ey * ey) + wr2 * et * et;
+        h[0][0] += wt2;
+        h[1][1] += wt2;
+        h[2][2] += wr2;
+        g[0] -= wt2 * ex;
+        g[1] -= wt2 * ey;
+        g[2] -= wr2 * et;
+        (h, g, cost)
+    }
+
+    /// Inserts sensor-frame points seen from `pose` into every level, unless the sensor has moved less
+    /// than `map_update_distance` and turned less than `map_update_angle` since the last insertion
+    /// (the first scan is always inserted). Returns whether it inserted.
+    pub fn insert_points(&mut self, points: &[(f64, f64)], pose: &Pose2) -> bool {
+        if !pose.is_finite() {
+            return false;
+        }
+        if let Some(last) = self.last_insert_pose {
+            let d = last.between(pose);
+            if d.x.hypot(d.y) < self.config.map_update_distance
+                && d.theta.abs() < self.config.map_update_angle
+            {
+                return false;
+            }
+        }
+        let (s, c) = pose.theta.sin_cos();
+        let ends: Vec<(f64, f64)> = points
+            .iter()
+            .map(|&(px, py)| (pose.x + c * px - s * py, pose.y + s * px + c * py))
+            .collect();
+        let mut inserted = false;
+        for level in &mut self.levels {
+            let radius = self.config.max_range + 2.0 * level.resolution();
+            if let Some(mut window) = level.window(pose.x, pose.y, radius) {
+                level.insert(&mut window, (pose.x, pose.y), &ends);
+                inserted = true;
+            }
+        }
+        if inserted {
+            self.inserted_scans += 1;
+            self.last_insert_pose = Some(*pose);
+        }
+        inserted
+    }
+}
+
+/// An even subsample of at most `n` points (at least one).
+fn subsample(points: &[(f64, f64)], n: u32) -> Vec<(f64, f64)> {
+    let n = n.max(1) as usize;
+    if points.len() > n {
+        (0..n)
+            .filter_map(|k| points.get(k * points.len() / n).copied())
+            .collect()
+    } else {
+        points.to_vec()
+    }
+}
+
+/// Log-odds in nats to the grid's fixed point (config validation keeps it in range).
+fn fixed_point(nats: f64) -> i16 {
+    (nats * LOG_ODDS_SCALE)
+        .round()
+        .clamp(1.0, f64::from(i16::MAX / 2)) as i16
+}
+
+/// Solves the symmetric 3×3 system `h·x = g` by Cramer's rule; `None` when (nearly) singular.
+fn solve3(h: &[[f64; 3]; 3], g: &[f64; 3]) -> Option<[f64; 3]> {
+    let det3 = |m: &[[f64; 3]; 3]| {
+        m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+            - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+            + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
+    };
+    let det = det3(h);
+    let scale = h[0][0].abs().max(h[1][1].abs()).max(h[2][2].abs());
+    if !(det.is_finite() && scale > 0.0 && det.abs() > 1e-12 * scale * scale * scale) {
+        return None;
+    }
+    let mut x = [0.0; 3];
+    for (k, xk) in x.iter_mut().enumerate() {
+        let mut m = *h;
+        for row in 0..3 {
+            m[row][k] = g[row];
+        }
+        *xk = det3(&m) / det;
+    }
+    x.iter().all(|v| v.is_finite()).then_some(x)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn solve3_solves_and_refuses_singular_systems() {
+        let h = [[4.0, 1.0, 0.5], [1.0, 3.0, 0.2], [0.5, 0.2, 2.0]];
+        let x_true = [0.3, -1.2, 2.0];
+        let g: Vec<f64> = (0..3)
+            .map(|r| (0..3).map(|c| h[r][c] * x_true[c]).sum())
+            .collect();
+        let x = solve3(&h, &[g[0], g[1], g[2]]).unwrap();
+        for k in 0..3 {
+            assert!((x[k] - x_true[k]).abs() < 1e-12);
+        }
+        assert!(
+            solve3(
+                &[[1.0, 2.0, 0.0], [2.0, 4.0, 0.0], [0.0, 0.0, 1.0]],
+                &[1.0, 1.0, 1.0]
+            )
+            .is_none()
+        );
+        assert!(solve3(&[[0.0; 3]; 3], &[0.0; 3]).is_none());
+    }
+}
