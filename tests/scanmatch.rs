@@ -1,0 +1,275 @@
+//! Pose correction on the real benchmark log: the regression bound on MIT CSAIL (Kümmerle et al.
+//! 2009 relations) and the `map` / `eval-relations` command lines end to end.
+//!
+//! Measured when this was written (see docs/scan-matching.md): scan-match 0.027 ± 0.022 m and
+//! 0.32 ± 0.28° over the 1172 relations, odometry only 1.68 ± 5.29 m and 5.1 ± 8.2°. The bounds
+//! below are generous so that harmless numerical changes do not flake them.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use rescue_station::eval::{DEFAULT_TOLERANCE_S, evaluate_relations, parse_poses, read_relations};
+use rescue_station::logs::{LogEvent, LogOptions, read_log};
+use rescue_station::mapper::MapperConfig;
+use rescue_station::scan::LaserScan;
+use rescue_station::scanmatch::{CorrectedMapper, PoseCorrection, ScanMatchConfig};
+use rescue_station::trajectory::TimedPose;
+
+fn csail() -> Option<PathBuf> {
+    let p = Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../shared/data/mit-csail"
+    ));
+    if p.join("mit-csail.clf").is_file() && p.join("mit-csail.relations").is_file() {
+        Some(p.to_path_buf())
+    } else {
+        eprintln!(
+            "SKIPPED: {} is absent (the recorded robot logs live in ../shared/data)",
+            p.display()
+        );
+        None
+    }
+}
+
+fn scans(log: &Path) -> Vec<LaserScan> {
+    read_log(log, LogOptions::default())
+        .unwrap()
+        .events
+        .into_iter()
+        .filter_map(|e| match e {
+            LogEvent::Scan(s) => Some(s),
+            _ => None,
+        })
+        .collect()
+}
+
+fn run(scans: &[LaserScan], mode: PoseCorrection) -> (Vec<TimedPose>, CorrectedMapper) {
+    let config = MapperConfig {
+        resolution: 0.05,
+        ..MapperConfig::default()
+    };
+    let mut m = CorrectedMapper::new(config, mode, ScanMatchConfig::default()).unwrap();
+    let poses = scans
+        .iter()
+        .map(|s| TimedPose {
+            timestamp: s.timestamp,
+            pose: m.insert_scan(s).pose,
+        })
+        .collect();
+    (poses, m)
+}
+
+#[test]
+fn csail_scan_matching_stays_within_its_regression_bound() {
+    let Some(dir) = csail() else { return };
+    let scans = scans(&dir.join("mit-csail.clf"));
+    assert_eq!(scans.len(), 1988);
+    let relations = read_relations(&dir.join("mit-csail.relations")).unwrap();
+
+    let (odo, _) = run(&scans, PoseCorrection::None);
+    let (matched, mapper) = run(&scans, PoseCorrection::ScanMatch);
+    let odo = evaluate_relations(&odo, &relations, DEFAULT_TOLERANCE_S);
+    let sm = evaluate_relations(&matched, &relations, DEFAULT_TOLERANCE_S);
+    eprintln!(
+        "odometry {:.4} ± {:.4} m {:.3} ± {:.3} deg | scan-match {:.4} ± {:.4} m {:.3} ± {:.3} deg | {:?}",
+        odo.translation_m.mean,
+        odo.translation_m.std,
+        odo.rotation_deg.mean,
+        odo.rotation_deg.std,
+        sm.translation_m.mean,
+        sm.translation_m.std,
+        sm.rotation_deg.mean,
+        sm.rotation_deg.std,
+        mapper.stats()
+    );
+    assert_eq!(
+        (odo.used, sm.used),
+        (1172, 1172),
+        "every relation pairs with a scan"
+    );
+    assert!(
+        odo.translation_m.mean > 1.0,
+        "odometry alone drifts: {}",
+        odo.translation_m.mean
+    );
+    assert!(
+        sm.translation_m.mean < 0.08,
+        "translational error {} m",
+        sm.translation_m.mean
+    );
+    assert!(
+        sm.rotation_deg.mean < 1.0,
+        "rotational error {} deg",
+        sm.rotation_deg.mean
+    );
+    assert!(sm.translation_m.mean * 10.0 < odo.translation_m.mean);
+    let st = mapper.stats();
+    assert_eq!(st.scans, 1988);
+    assert!(st.matched > 1900, "{st:?}");
+    assert_eq!(
+        st.matched + st.fell_back() + st.rejected + 1,
+        st.scans,
+        "every scan but the first is matched, fell back or rejected: {st:?}"
+    );
+}
+
+fn station() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_rescue-station"))
+}
+
+/// Runs `eval-relations` and returns (stdout, the JSON report).
+fn eval_cli(poses: &Path, relations: &Path, json: &Path) -> (String, serde_json::Value) {
+    let out = station()
+        .arg("eval-relations")
+        .args([poses, relations])
+        .arg("--json")
+        .arg(json)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let report = serde_json::from_str(&std::fs::read_to_string(json).unwrap()).unwrap();
+    (String::from_utf8_lossy(&out.stdout).into_owned(), report)
+}
+
+#[test]
+fn map_writes_corrected_trajectories_that_eval_relations_scores() {
+    let Some(dir) = csail() else { return };
+    let tmp = tempfile::tempdir().unwrap();
+    let (poses, tum, stats) = (
+        tmp.path().join("poses.txt"),
+        tmp.path().join("poses.tum"),
+        tmp.path().join("stats.json"),
+    );
+    let out = station()
+        .arg("map")
+        .arg(dir.join("mit-csail.clf"))
+        .args(["--resolution", "0.05", "--pose-correction", "scan-match"])
+        .arg("--poses-out")
+        .arg(&poses)
+        .arg("--trajectory-tum")
+        .arg(&tum)
+        .arg("--stats-json")
+        .arg(&stats)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&stats).unwrap()).unwrap();
+    assert_eq!(s["pose_correction"], "scan-match");
+    assert_eq!(s["scans"], 1988);
+    let matched = s["scans_matched"].as_u64().unwrap();
+    let fell_back = s["scans_fell_back"].as_u64().unwrap();
+    assert!(matched > 1900, "{s}");
+    assert_eq!(
+        fell_back,
+        s["scans_fell_back_few_returns"].as_u64().unwrap()
+            + s["scans_fell_back_diverged"].as_u64().unwrap()
+    );
+
+    // One line per scan, log timestamps kept.
+    let text = std::fs::read_to_string(&poses).unwrap();
+    let parsed = parse_poses(&text, "poses.txt").unwrap();
+    assert_eq!(parsed.len(), 1988);
+    assert!((parsed[0].timestamp - 1_134_864_629.895182).abs() < 1e-6);
+    assert_eq!(
+        parse_poses(&std::fs::read_to_string(&tum).unwrap(), "tum")
+            .unwrap()
+            .len(),
+        1988
+    );
+
+    let relations = dir.join("mit-csail.relations");
+    let (stdout, report) = eval_cli(&poses, &relations, &tmp.path().join("a.json"));
+    assert!(stdout.contains("1172 used of 1172"), "{stdout}");
+    let mean = report["translation_m"]["mean"].as_f64().unwrap();
+    assert!(mean < 0.08, "{stdout}");
+    // The TUM file scores the same.
+    let (_, report_tum) = eval_cli(&tum, &relations, &tmp.path().join("b.json"));
+    let mean_tum = report_tum["translation_m"]["mean"].as_f64().unwrap();
+    assert!((mean - mean_tum).abs() < 1e-5, "{mean} vs {mean_tum}");
+}
+
+#[test]
+fn map_without_correction_writes_the_logged_poses() {
+    let Some(dir) = csail() else { return };
+    let tmp = tempfile::tempdir().unwrap();
+    let poses = tmp.path().join("poses.txt");
+    let out = station()
+        .arg("map")
+        .arg(dir.join("mit-csail.clf"))
+        .arg("--poses-out")
+        .arg(&poses)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let written = parse_poses(&std::fs::read_to_string(&poses).unwrap(), "poses").unwrap();
+    let logged = scans(&dir.join("mit-csail.clf"));
+    assert_eq!(written.len(), logged.len());
+    for (w, l) in written.iter().zip(&logged) {
+        assert!((w.timestamp - l.timestamp).abs() < 1e-6);
+        let d = l.sensor_pose_in_map.between(&w.pose);
+        assert!(
+            d.x.hypot(d.y) < 1e-5 && d.theta.abs() < 1e-8,
+            "{w:?} vs {l:?}"
+        );
+    }
+}
+
+#[test]
+fn eval_relations_on_a_hand_made_case_and_bad_input() {
+    let tmp = tempfile::tempdir().unwrap();
+    let poses = tmp.path().join("poses.txt");
+    let relations = tmp.path().join("hand.relations");
+    // Straight ahead 1 m per second; the reference says 1.1 m and 2° for the second step.
+    std::fs::write(&poses, "# t x y theta\n0.0 0 0 0\n1.0 1 0 0\n2.0 2 0 0\n").unwrap();
+    std::fs::write(
+        &relations,
+        "0.0 1.0 1.0 0 0 0 0 0\n1.0 2.0 1.1 0 0 0 0 0.03490658503988659\n",
+    )
+    .unwrap();
+    let (stdout, report) = eval_cli(&poses, &relations, &tmp.path().join("r.json"));
+    assert!(stdout.contains("2 used of 2"), "{stdout}");
+    assert!((report["translation_m"]["mean"].as_f64().unwrap() - 0.05).abs() < 1e-9);
+    assert!((report["translation_m"]["std"].as_f64().unwrap() - 0.05).abs() < 1e-9);
+    assert!((report["rotation_deg"]["mean"].as_f64().unwrap() - 1.0).abs() < 1e-9);
+    assert_eq!(report["errors"].as_array().unwrap().len(), 2);
+
+    std::fs::write(
+        &relations,
+        "0.0 1.0 1.0 0 0 0 0 0\n0.0 1.0 oops 0 0 0 0 0\n",
+    )
+    .unwrap();
+    let out = station()
+        .arg("eval-relations")
+        .args([&poses, &relations])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("hand.relations:2: field 3 is not a finite number"),
+        "{err}"
+    );
+
+    // No relation matches any pose: an error, not a report of zeros.
+    std::fs::write(&relations, "50.0 51.0 1.0 0 0 0 0 0\n").unwrap();
+    let out = station()
+        .arg("eval-relations")
+        .args([&poses, &relations])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("none of the 1 relations"));
+}
