@@ -25,6 +25,20 @@ const NO_TILE: u32 = u32::MAX;
 /// the heading error of a match against a map made from a single scan, whose far walls are dotted.)
 pub(crate) const UNKNOWN_PROBABILITY: f32 = 0.1;
 
+/// `⌊v⌋` as an `i32` (saturating; NaN gives 0). `f64::floor` is a libm call on baseline x86-64, and
+/// the matcher floors two coordinates per end point per candidate pose.
+#[inline(always)]
+pub(crate) fn floor_i32(v: f64) -> i32 {
+    let t = v as i32;
+    if f64::from(t) > v { t - 1 } else { t }
+}
+
+/// The cell holding a point given in cell units (map coordinates divided by the resolution).
+#[inline(always)]
+pub(crate) fn cell_at(u: f64, v: f64) -> CellIndex {
+    CellIndex::new(floor_i32(u), floor_i32(v))
+}
+
 /// How one scan updates the cells (fixed-point log-odds).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub(crate) struct UpdateModel {
@@ -188,10 +202,8 @@ impl ProbGrid {
         let inv = 1.0 / self.resolution;
         let u = x_in_map * inv - 0.5;
         let v = y_in_map * inv - 0.5;
-        let fu = u.floor();
-        let fv = v.floor();
-        let (a, b) = (u - fu, v - fv);
-        let (i, j) = (fu as i32, fv as i32);
+        let (i, j) = (floor_i32(u), floor_i32(v));
+        let (a, b) = (u - f64::from(i), v - f64::from(j));
         let pb = |i: i32, j: i32| f64::from(self.probability(window, CellIndex::new(i, j)));
         let m00 = pb(i, j);
         let m10 = pb(i + 1, j);
@@ -228,7 +240,7 @@ impl ProbGrid {
         let (sx, sy) = (sensor_in_map.0 * inv, sensor_in_map.1 * inv);
         let hit = self.model.hit;
         for &(ex, ey) in ends_in_map {
-            let cell = CellIndex::new((ex * inv).floor() as i32, (ey * inv).floor() as i32);
+            let cell = cell_at(ex * inv, ey * inv);
             self.update_cell(window, cell, hit);
         }
         let miss = self.model.miss;
@@ -317,6 +329,16 @@ mod tests {
             clamp_free: 200,
             clamp_occupied: 350,
         }
+    }
+
+    #[test]
+    fn fast_floor_matches_floor() {
+        for v in [
+            -2.5, -2.0, -1e-12, -0.0, 0.0, 0.3, 1.0, 1.999_999, 7e8, -7e8,
+        ] {
+            assert_eq!(floor_i32(v), v.floor() as i32, "{v}");
+        }
+        assert_eq!(cell_at(-0.5, 3.2), CellIndex::new(-1, 3));
     }
 
     #[test]

@@ -18,7 +18,7 @@
 use crate::geometry::{Pose2, normalize_angle};
 use crate::scan::LaserScan;
 
-use super::grid::{LOG_ODDS_SCALE, ProbGrid, UpdateModel};
+use super::grid::{LOG_ODDS_SCALE, ProbGrid, UpdateModel, cell_at};
 use super::{ScanMatchConfig, ScanMatchError};
 
 /// Result of matching one scan.
@@ -267,10 +267,7 @@ impl ScanMatcher {
                     let score: f64 = rotated
                         .iter()
                         .map(|&(rx, ry)| {
-                            let cell = crate::grid::CellIndex::new(
-                                ((x + rx) * inv).floor() as i32,
-                                ((y + ry) * inv).floor() as i32,
-                            );
+                            let cell = cell_at((x + rx) * inv, (y + ry) * inv);
                             f64::from(level.probability_born_by(&window, cell, born_by))
                         })
                         .sum();
@@ -329,10 +326,7 @@ impl ScanMatcher {
                     let score: f64 = rotated
                         .iter()
                         .map(|&(rx, ry)| {
-                            let cell = crate::grid::CellIndex::new(
-                                ((x + rx) * inv).floor() as i32,
-                                ((y + ry) * inv).floor() as i32,
-                            );
+                            let cell = cell_at((x + rx) * inv, (y + ry) * inv);
                             f64::from(level.probability(window, cell))
                         })
                         .sum();

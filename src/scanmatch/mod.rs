@@ -156,7 +156,7 @@ pub struct ScanMatchConfig {
     /// See `map_update_distance`, radians. Default 0.
     pub map_update_angle: f64,
     /// Every this many scans, a matched scan is also checked against the old map for a loop
-    /// (see [`ScanMatcher::relocalize`]); 0 never. Default 5.
+    /// (see [`ScanMatcher::relocalize`]); 0 never. Default 10 (2 s at 5 Hz).
     pub relocalize_every: u32,
     /// Cells occupied for at least this many scans count as the old map. Default 300 (about a
     /// minute at 5 Hz): the robot cannot have drifted far from what it mapped more recently.
@@ -201,7 +201,7 @@ impl Default for ScanMatchConfig {
             max_correction_rad: 0.5,
             map_update_distance: 0.0,
             map_update_angle: 0.0,
-            relocalize_every: 5,
+            relocalize_every: 10,
             relocalize_age: 300,
             relocalize_window: 1.0,
             relocalize_angle: 0.05,
