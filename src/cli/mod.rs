@@ -2,6 +2,7 @@
 //!
 //! Errors are reported here, once, with their context chain (`anyhow` at the edge).
 
+mod eval_cmd;
 mod export_cmd;
 mod live;
 mod map_cmd;
@@ -43,6 +44,9 @@ pub enum Command {
     /// Export a saved session for the rescue team: PDF briefing, annotated PNG, RoboCup GeoTIFF,
     /// nav2 map, victims CSV.
     Export(export_cmd::ExportArgs),
+    /// Score a trajectory against benchmark relations (Kümmerle et al. 2009): mean ± std of the
+    /// translational and rotational errors.
+    EvalRelations(eval_cmd::EvalArgs),
 }
 
 /// The mapper's numbers as flags (defaults are the seed's).
@@ -148,6 +152,7 @@ pub fn main() -> ExitCode {
         Some(Command::Sim(args)) => sim_cmd::run(&args),
         Some(Command::Record(args)) => record_cmd::run(&args),
         Some(Command::Export(args)) => export_cmd::run(&args),
+        Some(Command::EvalRelations(args)) => eval_cmd::run(&args),
         None => station_cmd::run_station(&cli.station),
     };
     match result {
