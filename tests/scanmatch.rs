@@ -1,8 +1,8 @@
 //! Pose correction on the real benchmark log: the regression bound on MIT CSAIL (Kümmerle et al.
 //! 2009 relations) and the `map` / `eval-relations` command lines end to end.
 //!
-//! Measured when this was written (see docs/scan-matching.md): scan-match 0.027 ± 0.022 m and
-//! 0.32 ± 0.28° over the 1172 relations, odometry only 1.68 ± 5.29 m and 5.1 ± 8.2°. The bounds
+//! Measured when this was written (see docs/scan-matching.md): scan-match 0.028 ± 0.027 m and
+//! 0.33 ± 0.30° over the 1172 relations, odometry only 1.68 ± 5.29 m and 5.1 ± 8.2°. The bounds
 //! below are generous so that harmless numerical changes do not flake them.
 
 use std::path::{Path, PathBuf};

@@ -112,7 +112,8 @@ pub struct ScanMatchConfig {
     /// below 10 µm and 1 µrad). Default 10.
     pub iterations: u32,
     /// Weight `w_t` pulling the translation towards the search result (1/m; see [`matcher`]).
-    /// Default 0.5: weak, the map decides.
+    /// Default 5: along a corridor the map cannot tell how far the robot went and the odometry
+    /// can (with 0.5, Duke's loop5 shrinks to 68 % of its length).
     pub translation_weight: f64,
     /// Weight `w_θ` pulling the heading towards the search result (1/rad). Default 2.
     pub rotation_weight: f64,
@@ -184,7 +185,7 @@ impl Default for ScanMatchConfig {
             max_range: 40.0,
             min_points: 40,
             iterations: 10,
-            translation_weight: 0.5,
+            translation_weight: 5.0,
             rotation_weight: 2.0,
             search_angle: 0.35,
             search_angle_step: 0.0087,
@@ -665,7 +666,13 @@ mod tests {
 
     #[test]
     fn the_matcher_recovers_a_pose_from_a_poor_guess() {
-        let mut m = ScanMatcher::new(ScanMatchConfig::default()).unwrap();
+        // A weak translation prior lets the map decide (the default trusts the odometry's
+        // translation more, see below).
+        let weak = ScanMatchConfig {
+            translation_weight: 0.5,
+            ..ScanMatchConfig::default()
+        };
+        let mut m = ScanMatcher::new(weak).unwrap();
         for k in 0..6 {
             let p = Pose2::new(5.0 + 0.2 * f64::from(k), 3.3, 0.3 + 0.1 * f64::from(k));
             let s = scan_from(&p, p, k, 0.0);
@@ -688,6 +695,23 @@ mod tests {
                 "from {guess:?}: error {e:?}"
             );
             assert!(r.score > 0.5, "score {}", r.score);
+        }
+        // The default prior: a heading far off is still found; a translation error is mostly
+        // corrected (the prior keeps a fraction of it, by design).
+        let mut m = ScanMatcher::new(ScanMatchConfig::default()).unwrap();
+        for k in 0..6 {
+            let p = Pose2::new(5.0 + 0.2 * f64::from(k), 3.3, 0.3 + 0.1 * f64::from(k));
+            let s = scan_from(&p, p, k, 0.0);
+            m.insert_points(&m.points_in_sensor(&s), &p);
+        }
+        for (dx, dy, dth) in [(0.0, 0.0, 0.0), (0.03, -0.02, 0.0), (0.0, 0.0, 0.3)] {
+            let guess = Pose2::new(truth.x + dx, truth.y + dy, truth.theta + dth);
+            let r = m.match_points(&pts, &[guess]).unwrap();
+            let e = truth.between(&r.pose);
+            assert!(
+                e.x.hypot(e.y) < 0.015 && e.theta.abs() < 0.2f64.to_radians(),
+                "default, from {guess:?}: error {e:?}"
+            );
         }
     }
 
@@ -841,6 +865,7 @@ mod tests {
     fn a_match_too_far_from_the_prediction_is_rejected() {
         let config = ScanMatchConfig {
             max_correction_m: 0.01,
+            translation_weight: 0.5,
             velocity_hypothesis: false,
             ..ScanMatchConfig::default()
         };
