@@ -84,6 +84,8 @@ pub struct MapStats {
     pub scans_fell_back_few_returns: u64,
     /// Of those, scans whose match was rejected (moved too far from the prediction).
     pub scans_fell_back_diverged: u64,
+    /// Matched scans re-anchored to the old map (loops closed).
+    pub scans_relocalized: u64,
 }
 
 /// Runs `map`.
@@ -152,11 +154,13 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
         scans_fell_back: correction.fell_back(),
         scans_fell_back_few_returns: correction.fell_back_few_returns,
         scans_fell_back_diverged: correction.fell_back_diverged,
+        scans_relocalized: correction.relocalized,
     };
     if args.pose_correction == PoseCorrection::ScanMatch {
         tracing::info!(
-            "scan matching: {} matched, {} fell back to odometry ({} too few returns, {} rejected)",
+            "scan matching: {} matched ({} re-anchored to the old map), {} fell back to odometry ({} too few returns, {} rejected)",
             stats.scans_matched,
+            stats.scans_relocalized,
             stats.scans_fell_back,
             stats.scans_fell_back_few_returns,
             stats.scans_fell_back_diverged

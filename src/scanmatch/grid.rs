@@ -5,7 +5,7 @@
 //! interpolate. Cells use the same `cell_in_grid` convention as [`crate::grid`] (cell `(i, j)` covers
 //! `[i·r, (i+1)·r) × [j·r, (j+1)·r)`) and the same 64×64 tiles, allocated on first touch.
 //!
-//! Reads and writes of one scan go through a [`Window`]: a dense table of the tiles around the
+//! Reads and writes of one scan go through a `Window`: a dense table of the tiles around the
 //! sensor, looked up once per scan, so the per-cell cost is a shift and an index instead of a hash.
 
 use std::collections::HashMap;

@@ -1,19 +1,23 @@
-//! Scan-to-map matching: multi-resolution Gauss–Newton on bilinearly interpolated occupancy
-//! probability (Kohlbrecher et al. 2011, "A flexible and scalable SLAM system with full 3D motion
-//! estimation", the method of hector_mapping), regularised towards the odometry prediction as in
-//! Cartographer's Ceres scan matcher.
+//! Scan-to-map matching in two stages.
 //!
-//! Cost minimised over the sensor pose ξ = (x, y, θ) in the map frame, at each level from the
-//! coarsest to the finest:
+//! 1. A correlative search (Olson 2009, "Real-time correlative scan matching") around each initial
+//!    guess on one coarse level: headings within ±`search_angle`, optionally translations; the best
+//!    score wins. It finds the basin when the odometry's turn is several degrees off.
+//! 2. Multi-resolution Levenberg–Marquardt on bilinearly interpolated occupancy probability (the cost
+//!    of Kohlbrecher et al. 2011, "A flexible and scalable SLAM system with full 3D motion
+//!    estimation", hector_mapping), regularised towards the search result as in Cartographer's Ceres
+//!    scan matcher. Cost over the sensor pose ξ = (x, y, θ) in the map frame, at each level from the
+//!    coarsest to the finest:
 //!
 //! ```text
-//! E(ξ) = 1/N · Σᵢ (1 − M(T_ξ · sᵢ))²  +  w_t² · |t − t_pred|²  +  w_θ² · (θ − θ_pred)²
+//! E(ξ) = 1/N · Σᵢ (1 − M(T_ξ · sᵢ))²  +  w_t² · |t − t₀|²  +  w_θ² · (θ − θ₀)²
 //! ```
 //!
-//! where `sᵢ` are the scan end points in the sensor frame, `T_ξ` maps them to the map frame and `M`
-//! is the level's occupancy probability, interpolated bilinearly between cell centres. Each
-//! Gauss–Newton step solves the 3×3 normal equations of that cost; coarse levels widen the basin of
-//! convergence (a level of cell size `r` pulls from about `r` away), the finest gives the precision.
+//! where `sᵢ` are the scan end points in the sensor frame, `T_ξ` maps them to the map frame, `M` is
+//! the level's occupancy probability interpolated bilinearly between cell centres, and `(t₀, θ₀)` the
+//! search result. Each step solves the damped 3×3 normal equations and is kept only if it lowers
+//! `E`; coarse levels widen the basin (a level of cell size `r` pulls from about `r` away), the
+//! finest gives the precision.
 
 use crate::geometry::{Pose2, normalize_angle};
 use crate::scan::LaserScan;

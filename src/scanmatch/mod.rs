@@ -5,17 +5,21 @@
 //!   goes to [`Mapper::insert_scan`] at the pose it carries.
 //! - [`PoseCorrection::ScanMatch`] predicts the pose from the odometry (the motion between the poses
 //!   the previous and the current scan carry, applied to the previous *corrected* pose; a compass /
-//!   odometry fusion upstream is therefore kept as the prediction), aligns the scan to the matcher's
-//!   own map with [`ScanMatcher`] (multi-resolution Gauss–Newton, see [`matcher`]), and inserts the
-//!   scan into the belief grid at the corrected pose with [`Mapper::insert_scan_at`]. A scan that
-//!   cannot be matched falls back to the prediction and is counted in [`CorrectionStats`].
+//!   odometry fusion upstream is therefore kept as the prediction; frozen odometry is bridged, see
+//!   [`predict`]), aligns the scan to the matcher's own map with [`ScanMatcher`] (heading search,
+//!   then multi-resolution Levenberg–Marquardt, see [`matcher`]), re-anchors it to the old map when
+//!   a loop brings the robot back ([`ScanMatcher::relocalize`]), and inserts the scan into the
+//!   belief grid at the corrected pose with [`Mapper::insert_scan_at`]. A scan that cannot be
+//!   matched falls back to the prediction and is counted in [`CorrectionStats`].
 //!
 //! The matcher keeps its own occupancy grid ([`grid`]) rather than reading the belief grid: the
 //! belief grid only takes readings under the reliable distance (3 m) in ±10 steps, which is the
 //! seed's definition of the operator's map, while matching is far more precise with every return the
 //! scanner gives (walls 10–20 m away pin the heading) and with a probability it can interpolate.
-//! Returns at or beyond [`ScanMatchConfig::max_range`] (20 m by default; the scanner's no-return
+//! Returns at or beyond [`ScanMatchConfig::max_range`] (40 m by default; the scanner's no-return
 //! value, 81.91 m in the Carmen logs, is above it) are not used for matching.
+//!
+//! Method, parameters and the figures on the benchmark logs: `docs/scan-matching.md`.
 
 pub mod grid;
 pub mod matcher;
