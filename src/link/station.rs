@@ -769,11 +769,9 @@ impl StationState {
                 .map(|u| self.on_snapshot(robot, query, u, now)),
             Stream::Path => protocol::decode::<PathMsg>(stream, payload)
                 .map(|p| self.on_path(robot, query, p, now)),
-            Stream::Info => protocol::decode::<RobotInfo>(stream, payload).and_then(|i| {
-                // Info replies and publications carry the same thing; the query id only dedups.
-                let _ = query;
-                self.on_info(robot, i, now)
-            }),
+            // Info replies and publications carry the same thing.
+            Stream::Info => protocol::decode::<RobotInfo>(stream, payload)
+                .and_then(|i| self.on_info(robot, i, now)),
             _ => Err(ProtocolError::Invalid {
                 field: "key",
                 what: format!("{} is not a queryable", stream.suffix()),
@@ -789,7 +787,7 @@ impl StationState {
     }
 
     /// Registers an epoch; a new one becomes current (earlier layers stop being live).
-    fn note_epoch(&mut self, robot: &str, epoch: u64, now: Instant) -> (bool, Vec<Action>) {
+    fn note_epoch(&mut self, robot: &str, epoch: u64) -> (bool, Vec<Action>) {
         let Some(r) = self.robots.get_mut(robot) else {
             return (false, Vec::new());
         };
@@ -813,7 +811,6 @@ impl StationState {
         if previous.is_some() {
             actions = self.query_info_and_path(robot);
         }
-        let _ = now;
         (true, actions)
     }
 
@@ -883,12 +880,14 @@ impl StationState {
         }
     }
 
-    fn on_info(
+    /// A decoded `info` (for transports other than this crate's Zenoh keys, e.g. a ROS 2 bridge).
+    pub fn on_info(
         &mut self,
         robot: &str,
         info: RobotInfo,
         now: Instant,
     ) -> Result<Vec<Action>, ProtocolError> {
+        self.robot_mut(robot, now);
         if info.robot_id != robot {
             return Err(ProtocolError::Invalid {
                 field: "robot_id",
@@ -900,7 +899,7 @@ impl StationState {
         }
         let epoch = info.epoch;
         let onboard = info.onboard_mapper;
-        let (_, mut actions) = self.note_epoch(robot, epoch, now);
+        let (_, mut actions) = self.note_epoch(robot, epoch);
         if let Some(r) = self.robots.get_mut(robot) {
             r.info = Some(info);
         }
@@ -982,7 +981,9 @@ impl StationState {
         Ok(index)
     }
 
-    fn on_delta(&mut self, robot: &str, u: MapUpdate, now: Instant) -> Vec<Action> {
+    /// A decoded, validated `map/delta`.
+    pub fn on_delta(&mut self, robot: &str, u: MapUpdate, now: Instant) -> Vec<Action> {
+        self.robot_mut(robot, now);
         self.decide_onboard(robot, true, now);
         let Some(r) = self.robots.get_mut(robot) else {
             return Vec::new();
@@ -997,7 +998,7 @@ impl StationState {
             }
             return Vec::new();
         }
-        let (new_epoch, mut actions) = self.note_epoch(robot, u.epoch, now);
+        let (new_epoch, mut actions) = self.note_epoch(robot, u.epoch);
         let Some(r) = self.robots.get_mut(robot) else {
             return actions;
         };
@@ -1083,13 +1084,15 @@ impl StationState {
         self.decode_error(robot, Stream::MapDelta, &err, now);
     }
 
-    fn on_snapshot(
+    /// A decoded, validated `map/snapshot` reply to `query`.
+    pub fn on_snapshot(
         &mut self,
         robot: &str,
         query: QueryId,
         u: MapUpdate,
         now: Instant,
     ) -> Vec<Action> {
+        self.robot_mut(robot, now);
         let Some(r) = self.robots.get_mut(robot) else {
             return Vec::new();
         };
@@ -1114,7 +1117,7 @@ impl StationState {
             return Vec::new();
         }
         self.decide_onboard(robot, true, now);
-        let (_, mut actions) = self.note_epoch(robot, u.epoch, now);
+        let (_, mut actions) = self.note_epoch(robot, u.epoch);
         let Some(r) = self.robots.get_mut(robot) else {
             return actions;
         };
@@ -1186,14 +1189,16 @@ impl StationState {
         actions
     }
 
-    fn on_pose(&mut self, robot: &str, p: PoseMsg, now: Instant) -> Vec<Action> {
+    /// A decoded, validated `pose`.
+    pub fn on_pose(&mut self, robot: &str, p: PoseMsg, now: Instant) -> Vec<Action> {
+        self.robot_mut(robot, now);
         let Some(r) = self.robots.get(robot) else {
             return Vec::new();
         };
         if r.is_old_epoch(p.epoch) {
             return Vec::new();
         }
-        let (_, actions) = self.note_epoch(robot, p.epoch, now);
+        let (_, actions) = self.note_epoch(robot, p.epoch);
         let Some(r) = self.robots.get_mut(robot) else {
             return actions;
         };
@@ -1205,7 +1210,15 @@ impl StationState {
         actions
     }
 
-    fn on_path(&mut self, robot: &str, query: QueryId, p: PathMsg, now: Instant) -> Vec<Action> {
+    /// A decoded, validated `path` reply to `query`.
+    pub fn on_path(
+        &mut self,
+        robot: &str,
+        query: QueryId,
+        p: PathMsg,
+        now: Instant,
+    ) -> Vec<Action> {
+        self.robot_mut(robot, now);
         let Some(r) = self.robots.get_mut(robot) else {
             return Vec::new();
         };
@@ -1216,7 +1229,7 @@ impl StationState {
         if r.is_old_epoch(p.epoch) {
             return Vec::new();
         }
-        let (_, actions) = self.note_epoch(robot, p.epoch, now);
+        let (_, actions) = self.note_epoch(robot, p.epoch);
         let Some(r) = self.robots.get_mut(robot) else {
             return actions;
         };
@@ -1237,22 +1250,22 @@ impl StationState {
         actions
     }
 
-    fn on_odom(&mut self, robot: &str, o: OdomMsg, now: Instant) -> Vec<Action> {
-        if let Some(r) = self.robots.get_mut(robot) {
-            r.last_odom = Some(o);
-        }
-        let _ = now;
+    /// A decoded, validated `odom`.
+    pub fn on_odom(&mut self, robot: &str, o: OdomMsg, now: Instant) -> Vec<Action> {
+        self.robot_mut(robot, now).last_odom = Some(o);
         Vec::new()
     }
 
-    fn on_scan(&mut self, robot: &str, s: ScanMsg, now: Instant) -> Vec<Action> {
+    /// A decoded, validated `scan`.
+    pub fn on_scan(&mut self, robot: &str, s: ScanMsg, now: Instant) -> Vec<Action> {
+        self.robot_mut(robot, now);
         let Some(r) = self.robots.get(robot) else {
             return Vec::new();
         };
         if r.is_old_epoch(s.epoch) {
             return Vec::new();
         }
-        let (_, actions) = self.note_epoch(robot, s.epoch, now);
+        let (_, actions) = self.note_epoch(robot, s.epoch);
         let policy = self.config.fallback;
         let limit = self.config.pending_scan_limit;
         let Some(r) = self.robots.get_mut(robot) else {

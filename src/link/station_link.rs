@@ -232,6 +232,11 @@ impl StationLink {
         rx
     }
 
+    /// The Zenoh session, for layers that add their own declarations on the same link (ROS 2).
+    pub fn session(&self) -> &zenoh::Session {
+        &self.session
+    }
+
     /// The endpoints this session listens on.
     pub fn locators(&self) -> Vec<String> {
         self.session

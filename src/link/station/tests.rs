@@ -470,3 +470,27 @@ fn robots_are_kept_apart() {
         None
     );
 }
+
+#[test]
+fn decoded_messages_from_another_transport_feed_the_same_rules() {
+    // What a ROS 2 bridge would do: hand over decoded messages for a robot never seen before.
+    let now = Instant::now();
+    let mut st = StationState::new(StationConfig {
+        fallback: FallbackPolicy::Always,
+        ..StationConfig::default()
+    });
+    let s: ScanMsg = protocol::decode(Stream::Scan, &scan(8, 0, 0.5)).unwrap();
+    assert!(st.on_scan("ros_bot", s, now).is_empty());
+    let mut robot = FakeRobot::new(8);
+    let u: MapUpdate = protocol::decode(Stream::MapDelta, &robot.step()).unwrap();
+    st.on_delta("ros_bot", u, now);
+    let r = st.robot("ros_bot").unwrap();
+    assert!(r.current_layer(LayerKind::Fallback).is_some());
+    assert_eq!(
+        r.current_layer(LayerKind::Onboard)
+            .unwrap()
+            .grid()
+            .first_difference(&robot.grid),
+        None
+    );
+}
