@@ -2,11 +2,14 @@
 //!
 //! Errors are reported here, once, with their context chain (`anyhow` at the edge).
 
+mod eval_cmd;
 mod export_cmd;
 mod live;
 mod map_cmd;
 mod record_cmd;
+mod ros2_cmd;
 mod sim_cmd;
+mod station_cmd;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -22,21 +25,28 @@ pub struct Cli {
     /// Headless tool to run; without one, the station window opens.
     #[command(subcommand)]
     pub command: Option<Command>,
+    /// Station window flags (without a subcommand).
+    #[command(flatten)]
+    pub station: station_cmd::StationArgs,
 }
 
 /// The subcommands.
 #[derive(Debug, Subcommand)]
 pub enum Command {
     /// Map a recorded log (Carmen .clf/.log[.gz], DP-SLAM, link recording .mcap) headlessly with
-    /// the fallback mapper, or the live link (`--connect`).
-    Map(map_cmd::MapArgs),
+    /// the fallback mapper, or the live link (`--connect`; a ROS 2 robot with `--ros2`).
+    Map(Box<map_cmd::MapArgs>),
     /// Run the built-in simulated robot on the Zenoh link.
     Sim(sim_cmd::SimArgs),
-    /// Record every link message into an MCAP file.
-    Record(record_cmd::RecordArgs),
+    /// Record every link message into an MCAP file, or with `--ros2` a ROS 2 robot's topics
+    /// (ros2msg schemas, CDR) for ROS 2 tools and Foxglove.
+    Record(Box<record_cmd::RecordArgs>),
     /// Export a saved session for the rescue team: PDF briefing, annotated PNG, RoboCup GeoTIFF,
     /// nav2 map, victims CSV.
     Export(export_cmd::ExportArgs),
+    /// Score a trajectory against benchmark relations (Kümmerle et al. 2009): mean ± std of the
+    /// translational and rotational errors.
+    EvalRelations(eval_cmd::EvalArgs),
 }
 
 /// The mapper's numbers as flags (defaults are the seed's).
@@ -142,9 +152,8 @@ pub fn main() -> ExitCode {
         Some(Command::Sim(args)) => sim_cmd::run(&args),
         Some(Command::Record(args)) => record_cmd::run(&args),
         Some(Command::Export(args)) => export_cmd::run(&args),
-        None => Err(anyhow::anyhow!(
-            "the station window is not built yet; try `rescue-station map LOG --png out.png`"
-        )),
+        Some(Command::EvalRelations(args)) => eval_cmd::run(&args),
+        None => station_cmd::run_station(&cli.station),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
