@@ -1,7 +1,7 @@
 //! `rescue-station map LOG`: headless mapping with the fallback mapper.
 
 use std::io::IsTerminal;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
@@ -9,7 +9,7 @@ use clap::Args;
 use serde::Serialize;
 
 use super::{MapOutputs, MapperFlags};
-use crate::export::{nav2, raster};
+use crate::export::ExportModel;
 use crate::logs::{LogEvent, LogOptions, LogReader};
 use crate::mapper::Mapper;
 use crate::scanmatch::{CorrectedMapper, PoseCorrection, ScanMatchConfig};
@@ -18,9 +18,28 @@ use crate::trajectory::Trajectory;
 /// Arguments of `map`.
 #[derive(Debug, Args)]
 pub struct MapArgs {
-    /// The log to map: Carmen `.clf`/`.log` (optionally gzipped) or DP-SLAM.
-    #[arg(value_name = "LOG")]
-    pub log: PathBuf,
+    /// The log to map: Carmen `.clf`/`.log` (optionally gzipped), DP-SLAM, or a link recording
+    /// (`.mcap`, re-mapped from its scans). Omit it to map from the live link (`--connect`).
+    #[arg(value_name = "LOG", required_unless_present_any = ["connect", "listen"])]
+    pub log: Option<PathBuf>,
+    /// Live link: where to connect / listen (instead of LOG).
+    #[command(flatten)]
+    pub link: super::live::LinkFlags,
+    /// Live link or recording: the robot to map (default: the first one heard).
+    #[arg(long, value_name = "ID")]
+    pub robot: Option<String>,
+    /// Live link: stop after this many seconds (default: at Ctrl+C).
+    #[arg(long, value_name = "N")]
+    pub seconds: Option<f64>,
+    /// Live link: write the station's fallback map of the robot's scans instead of its own map.
+    #[arg(long)]
+    pub fallback: bool,
+    /// Live ROS 2 robot (`--ros2`): which robot and how its topics are named.
+    #[command(flatten)]
+    pub ros2: super::ros2_cmd::Ros2Flags,
+    /// Live ROS 2: save the robot's own /map (nav2 YAML via --map-yaml) instead of the fallback map.
+    #[arg(long, requires = "ros2")]
+    pub robot_map: bool,
     /// Skip malformed lines (counted and reported) instead of stopping at the first one.
     #[arg(long)]
     pub skip_malformed: bool,
@@ -90,6 +109,26 @@ pub struct MapStats {
 
 /// Runs `map`.
 pub fn run(args: &MapArgs) -> anyhow::Result<()> {
+    let log = match &args.log {
+        Some(log) if args.link.is_set() => {
+            anyhow::bail!(
+                "give either LOG ({}) or --connect/--listen, not both",
+                log.display()
+            )
+        }
+        Some(log) if args.ros2.ros2 => {
+            anyhow::bail!(
+                "--ros2 maps a live robot; give --connect/--listen instead of LOG ({})",
+                log.display()
+            )
+        }
+        Some(log) => log,
+        None if args.ros2.ros2 => return super::ros2_cmd::map_live(args),
+        None => return super::live::map_live(args),
+    };
+    if super::live::is_mcap(log) {
+        return super::live::map_recording(args, log);
+    }
     let config = args.mapper.config();
     let match_config = match &args.scan_match_config {
         Some(path) => read_scan_match_config(path)?,
@@ -101,8 +140,8 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
         skip_malformed: args.skip_malformed,
         ..LogOptions::default()
     };
-    let mut reader = LogReader::open(&args.log, options)
-        .with_context(|| format!("cannot open log {}", args.log.display()))?;
+    let mut reader = LogReader::open(log, options)
+        .with_context(|| format!("cannot open log {}", log.display()))?;
     let progress = progress_bar(reader.total_bytes().unwrap_or(0));
     let mut path = Trajectory::new();
     let mut insert_time = Duration::ZERO;
@@ -125,10 +164,7 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
     }
     let malformed = reader.stats().skipped_malformed;
     if malformed > 0 {
-        tracing::warn!(
-            "skipped {malformed} malformed lines in {}",
-            args.log.display()
-        );
+        tracing::warn!("skipped {malformed} malformed lines in {}", log.display());
     }
     let correction = *mapper.stats();
     let mapper = mapper.into_mapper();
@@ -175,11 +211,15 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
         stats.insert_seconds,
         stats.cells_updated as f64 / stats.insert_seconds.max(1e-9)
     );
-    write_outputs(&mapper, &path, &stats, &args.outputs)
+    let name = log.file_name().map_or_else(
+        || log.display().to_string(),
+        |n| n.to_string_lossy().into_owned(),
+    );
+    write_outputs(&mapper, &path, &stats, &args.outputs, &name)
 }
 
 /// Reads a `--scan-match-config` file.
-fn read_scan_match_config(path: &Path) -> anyhow::Result<ScanMatchConfig> {
+fn read_scan_match_config(path: &std::path::Path) -> anyhow::Result<ScanMatchConfig> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("cannot read scan matcher settings {}", path.display()))?;
     serde_json::from_str(&text)
@@ -210,19 +250,40 @@ pub fn write_outputs(
     path: &Trajectory,
     stats: &impl Serialize,
     outputs: &MapOutputs,
+    name: &str,
 ) -> anyhow::Result<()> {
-    let grid = mapper.grid();
-    if let Some(png) = &outputs.png {
-        let ppc = outputs
-            .pixels_per_cell
-            .unwrap_or_else(|| ((20.0 * grid.resolution()).round() as u32).max(1));
-        let poses: Vec<_> = path.poses().iter().map(|p| p.pose).collect();
-        let (img, _) = raster::plain_map_image(grid, mapper.config().max_belief, &poses, ppc);
-        save_png(&img, png)?;
-    }
-    if let Some(yaml) = &outputs.map_yaml {
-        nav2::write_map_yaml(grid, yaml)
-            .with_context(|| format!("cannot write nav2 map {}", yaml.display()))?;
+    write_grid_outputs(
+        mapper.grid(),
+        mapper.config().max_belief,
+        path,
+        stats,
+        outputs,
+        name,
+        None,
+    )
+}
+
+/// Writes the requested outputs for a grid (a mapper's, or a robot's own map from the link);
+/// `layer` names the map in the exports when it is not the fallback mapper's.
+pub fn write_grid_outputs(
+    grid: &crate::grid::BeliefGrid,
+    max_belief: i16,
+    path: &Trajectory,
+    stats: &impl Serialize,
+    outputs: &MapOutputs,
+    name: &str,
+    layer: Option<&str>,
+) -> anyhow::Result<()> {
+    let targets = outputs.targets();
+    if !targets.is_empty() {
+        // The same exports as `export SESSION`, from a model of this run (one robot, no markers).
+        let mut model =
+            ExportModel::from_map_run(grid.clone(), max_belief, path, name, chrono::Utc::now());
+        model.north_in_map = outputs.export.north_deg.map(f64::to_radians);
+        if let Some(layer) = layer {
+            model.layer_names = vec![layer.to_string()];
+        }
+        super::export_cmd::run_exports(&model, &targets)?;
     }
     if let Some(js) = &outputs.stats_json {
         let text = serde_json::to_string_pretty(stats)?;
@@ -230,17 +291,6 @@ pub fn write_outputs(
             .with_context(|| format!("cannot write {}", js.display()))?;
     }
     Ok(())
-}
-
-fn save_png(img: &image::RgbImage, path: &Path) -> anyhow::Result<()> {
-    let mut bytes = Vec::new();
-    img.write_to(
-        &mut std::io::Cursor::new(&mut bytes),
-        image::ImageFormat::Png,
-    )
-    .context("cannot encode PNG")?;
-    crate::fsutil::write_atomic(path, &bytes)
-        .with_context(|| format!("cannot write {}", path.display()))
 }
 
 fn progress_bar(total: u64) -> Option<indicatif::ProgressBar> {
