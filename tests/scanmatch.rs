@@ -273,3 +273,25 @@ fn eval_relations_on_a_hand_made_case_and_bad_input() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("none of the 1 relations"));
 }
+
+#[test]
+fn pose_correction_on_a_recording_is_refused_with_a_reason() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = station()
+        .arg("map")
+        .arg(tmp.path().join("run.mcap"))
+        .args(["--pose-correction", "scan-match"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("log files only"), "{err}");
+    // A misspelt mode names the accepted ones.
+    let out = station()
+        .args(["map", "x.clf", "--pose-correction", "scanmatch"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("scan-match"), "{err}");
+}

@@ -109,6 +109,17 @@ pub struct MapStats {
 
 /// Runs `map`.
 pub fn run(args: &MapArgs) -> anyhow::Result<()> {
+    let from_log_file = args
+        .log
+        .as_ref()
+        .is_some_and(|l| !super::live::is_mcap(l) && !args.link.is_set() && !args.ros2.ros2);
+    let trajectory_flags = args.poses_out.is_some() || args.trajectory_tum.is_some();
+    if !from_log_file && (args.pose_correction != PoseCorrection::None || trajectory_flags) {
+        anyhow::bail!(
+            "--pose-correction, --poses-out and --trajectory-tum work on Carmen / DP-SLAM log files only \
+             (not yet on recordings or live links)"
+        );
+    }
     let log = match &args.log {
         Some(log) if args.link.is_set() => {
             anyhow::bail!(
