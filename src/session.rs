@@ -225,34 +225,32 @@ impl Session {
             .map(|w| format!("annotations: {w}"))
             .collect();
         for (ri, robot) in session.robots.iter_mut().enumerate() {
-            let mut kept = Vec::new();
-            for (li, layer) in std::mem::take(&mut robot.layers).into_iter().enumerate() {
-                match layer.grid.decode() {
-                    Ok(_) => kept.push(layer),
-                    Err(e) => warnings.push(format!(
-                        "robots[{ri}] ({}).layers[{li}] ({}): {e}; layer dropped",
-                        robot.id, layer.name
-                    )),
-                }
-            }
-            robot.layers = kept;
+            let place = format!("robots[{ri}] ({}).layers", robot.id);
+            keep_decodable_layers(&mut robot.layers, &place, &mut warnings);
         }
-        let mut kept = Vec::new();
-        for (li, layer) in std::mem::take(&mut session.base_layers)
-            .into_iter()
-            .enumerate()
-        {
-            match layer.grid.decode() {
-                Ok(_) => kept.push(layer),
-                Err(e) => warnings.push(format!(
-                    "base_layers[{li}] ({}): {e}; layer dropped",
-                    layer.name
-                )),
-            }
-        }
-        session.base_layers = kept;
+        keep_decodable_layers(&mut session.base_layers, "base_layers", &mut warnings);
         Ok(Loaded { session, warnings })
     }
+}
+
+/// Drops the layers whose grid does not decode, with a warning naming `place` and the layer, so a
+/// corrupt map never costs the operator the rest of the session.
+fn keep_decodable_layers(layers: &mut Vec<MapLayer>, place: &str, warnings: &mut Vec<String>) {
+    let mut li = 0;
+    layers.retain(|layer| {
+        let ok = match layer.grid.decode() {
+            Ok(_) => true,
+            Err(e) => {
+                warnings.push(format!(
+                    "{place}[{li}] ({}): {e}; layer dropped",
+                    layer.name
+                ));
+                false
+            }
+        };
+        li += 1;
+        ok
+    });
 }
 
 /// A belief grid as stored in a session: tiles with run-length-encoded cells.
