@@ -32,7 +32,9 @@ fn free_display() -> Option<u32> {
     })
 }
 
-fn station(display: &str, data: &Path, runtime: &Path) -> Reaped {
+/// Starts the station; its stderr goes to `log` so a failure can show what it said.
+fn station(display: &str, data: &Path, runtime: &Path, log: &Path) -> Reaped {
+    let stderr = std::fs::File::create(log).unwrap();
     Reaped(
         Command::new(env!("CARGO_BIN_EXE_rescue-station"))
             .env("DISPLAY", display)
@@ -42,11 +44,56 @@ fn station(display: &str, data: &Path, runtime: &Path) -> Reaped {
                 "WGPU_BACKEND",
                 std::env::var("WGPU_BACKEND").unwrap_or_else(|_| "vulkan".into()),
             )
+            .env("RUST_LOG", "info")
             .stdout(Stdio::null())
-            .stderr(Stdio::null())
+            .stderr(stderr)
             .spawn()
             .unwrap(),
     )
+}
+
+/// What a failure message needs: whether the station and Xvfb still run, and the station's log.
+fn diagnose(station: &mut Reaped, xvfb: &mut Reaped, log: &Path) -> String {
+    let station_state = match station.0.try_wait() {
+        Ok(Some(status)) => format!("the station exited ({status})"),
+        Ok(None) => "the station is still running".to_string(),
+        Err(e) => format!("cannot poll the station: {e}"),
+    };
+    let xvfb_state = match xvfb.0.try_wait() {
+        Ok(Some(status)) => format!("Xvfb exited ({status})"),
+        Ok(None) => "Xvfb is still running".to_string(),
+        Err(e) => format!("cannot poll Xvfb: {e}"),
+    };
+    let text = std::fs::read_to_string(log).unwrap_or_default();
+    let tail: Vec<&str> = text.lines().rev().take(40).collect();
+    let tail: Vec<&str> = tail.into_iter().rev().collect();
+    format!(
+        "{station_state}; {xvfb_state}; last lines of its log:\n{}",
+        tail.join("\n")
+    )
+}
+
+/// Waits for `done`, up to `limit`; on timeout panics with `what` and the diagnosis.
+fn wait_for(
+    what: &str,
+    limit: Duration,
+    station: &mut Reaped,
+    xvfb: &mut Reaped,
+    log: &Path,
+    mut done: impl FnMut() -> bool,
+) {
+    let t0 = Instant::now();
+    while !done() {
+        let exited = matches!(station.0.try_wait(), Ok(Some(_)));
+        if exited || t0.elapsed() > limit {
+            panic!(
+                "{what} (after {:.1} s): {}",
+                t0.elapsed().as_secs_f64(),
+                diagnose(station, xvfb, log)
+            );
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
 }
 
 fn try_xdotool(display: &str, args: &[&str]) -> bool {
@@ -62,24 +109,15 @@ fn xdotool(display: &str, args: &[&str]) {
     assert!(try_xdotool(display, args), "xdotool {args:?} failed");
 }
 
-/// The station window's X id, waiting for it to appear.
-fn find_window(display: &str) -> String {
-    let t0 = Instant::now();
-    loop {
-        let out = Command::new("xdotool")
-            .env("DISPLAY", display)
-            .args(["search", "--onlyvisible", "--name", "Rescue Station"])
-            .output()
-            .unwrap();
-        if let Some(w) = String::from_utf8_lossy(&out.stdout).lines().next() {
-            return w.to_string();
-        }
-        assert!(
-            t0.elapsed() < Duration::from_secs(60),
-            "the station window did not appear"
-        );
-        std::thread::sleep(Duration::from_millis(200));
-    }
+/// The station window's X id, if it is up.
+fn window_id(display: &str) -> Option<String> {
+    let out = Command::new("xdotool")
+        .env("DISPLAY", display)
+        .args(["search", "--onlyvisible", "--name", "Rescue Station"])
+        .output()
+        .ok()?;
+    let text = String::from_utf8_lossy(&out.stdout);
+    text.lines().next().map(str::to_string)
 }
 
 fn victims_in(path: &Path) -> Vec<serde_json::Value> {
@@ -118,7 +156,9 @@ fn a_victim_survives_sigkill_and_the_next_start_keeps_it_for_restore() {
         use std::os::unix::fs::PermissionsExt;
         std::fs::set_permissions(&runtime, std::fs::Permissions::from_mode(0o700)).unwrap();
     }
-    let _xvfb = Reaped(
+    // -noreset: without it Xvfb resets itself whenever its last client leaves (here, when the
+    // first station is killed), and the second start races that reset.
+    let mut xvfb = Reaped(
         Command::new("Xvfb")
             .args([
                 display.as_str(),
@@ -127,6 +167,7 @@ fn a_victim_survives_sigkill_and_the_next_start_keeps_it_for_restore() {
                 "1400x900x24",
                 "-nolisten",
                 "tcp",
+                "-noreset",
             ])
             .stdout(Stdio::null())
             .stderr(Stdio::null())
@@ -139,49 +180,65 @@ fn a_victim_survives_sigkill_and_the_next_start_keeps_it_for_restore() {
         assert!(t0.elapsed() < Duration::from_secs(10), "Xvfb did not start");
         std::thread::sleep(Duration::from_millis(100));
     }
+    // A fresh machine compiles the renderer's shaders on the first start: be patient.
+    let patience = Duration::from_secs(120);
 
     let autosave = data.join("autosave.json");
-    let mut first = station(&display, &data, &runtime);
+    let first_log = dir.path().join("first.log");
+    let mut first = station(&display, &data, &runtime, &first_log);
     // The first frame writes the autosave: then the window is up and drawing.
-    let t1 = Instant::now();
-    while !autosave.exists() {
-        assert!(
-            t1.elapsed() < Duration::from_secs(60),
-            "the station did not start"
-        );
-        std::thread::sleep(Duration::from_millis(100));
-    }
-    let window = find_window(&display);
+    wait_for(
+        "the station did not start",
+        patience,
+        &mut first,
+        &mut xvfb,
+        &first_log,
+        || autosave.exists(),
+    );
+    let mut window = None;
+    wait_for(
+        "the station window did not appear",
+        patience,
+        &mut first,
+        &mut xvfb,
+        &first_log,
+        || {
+            window = window_id(&display);
+            window.is_some()
+        },
+    );
+    let window = window.unwrap_or_default();
     // Wait for the simulated robot's map (the maps autosave is written when the first map data
     // arrives), so the victim is placed on its map.
     let maps = data.join("autosave-maps.json");
-    while !maps.exists() {
-        assert!(
-            t1.elapsed() < Duration::from_secs(60),
-            "no map from the simulated robot"
-        );
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    wait_for(
+        "no map from the simulated robot",
+        patience,
+        &mut first,
+        &mut xvfb,
+        &first_log,
+        || maps.exists(),
+    );
     // Without a window manager nobody gives the window the keyboard focus: take it.
-    let t2 = Instant::now();
-    while !try_xdotool(&display, &["windowfocus", &window]) {
-        assert!(
-            t2.elapsed() < Duration::from_secs(20),
-            "cannot focus the station window"
-        );
-        std::thread::sleep(Duration::from_millis(200));
-    }
+    wait_for(
+        "cannot focus the station window",
+        Duration::from_secs(20),
+        &mut first,
+        &mut xvfb,
+        &first_log,
+        || try_xdotool(&display, &["windowfocus", &window]),
+    );
     xdotool(&display, &["mousemove", "700", "450"]);
     xdotool(&display, &["key", "v"]);
     xdotool(&display, &["click", "1"]);
-    let t1 = Instant::now();
-    while victims_in(&autosave).is_empty() {
-        assert!(
-            t1.elapsed() < Duration::from_secs(10),
-            "no victim reached the autosave"
-        );
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    wait_for(
+        "no victim reached the autosave",
+        Duration::from_secs(20),
+        &mut first,
+        &mut xvfb,
+        &first_log,
+        || !victims_in(&autosave).is_empty(),
+    );
     // SIGKILL: no shutdown code runs.
     first.0.kill().unwrap();
     first.0.wait().unwrap();
@@ -192,8 +249,16 @@ fn a_victim_survives_sigkill_and_the_next_start_keeps_it_for_restore() {
 
     // The next start finds the crashed autosave and waits for the operator: it must not overwrite
     // it (or move it aside) while the restore prompt is up.
-    let second = station(&display, &data, &runtime);
-    find_window(&display);
+    let second_log = dir.path().join("second.log");
+    let mut second = station(&display, &data, &runtime, &second_log);
+    wait_for(
+        "the restarted station window did not appear",
+        patience,
+        &mut second,
+        &mut xvfb,
+        &second_log,
+        || window_id(&display).is_some(),
+    );
     std::thread::sleep(Duration::from_secs(3));
     assert_eq!(
         victims_in(&autosave).len(),
