@@ -25,10 +25,43 @@ impl Drop for Reaped {
     }
 }
 
+/// Xvfb, stopped with SIGTERM so that it removes its lock file and socket (SIGKILL leaves them,
+/// and the display numbers run out).
+struct Xvfb(Reaped);
+
+impl Drop for Xvfb {
+    fn drop(&mut self) {
+        let pid = self.0.0.id().to_string();
+        let _ = Command::new("kill").args(["-TERM", &pid]).status();
+        let t0 = Instant::now();
+        while t0.elapsed() < Duration::from_secs(5) {
+            if matches!(self.0.0.try_wait(), Ok(Some(_))) {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        // Still there: Reaped's drop kills it.
+    }
+}
+
+/// A display number nobody uses: no lock file, or a lock file whose owner is gone.
 fn free_display() -> Option<u32> {
     (120..160).find(|n| {
-        !Path::new(&format!("/tmp/.X{n}-lock")).exists()
-            && !Path::new(&format!("/tmp/.X11-unix/X{n}")).exists()
+        let lock = format!("/tmp/.X{n}-lock");
+        let socket = format!("/tmp/.X11-unix/X{n}");
+        match std::fs::read_to_string(&lock) {
+            Err(_) => !Path::new(&socket).exists(),
+            Ok(text) => {
+                let owner_alive = text
+                    .trim()
+                    .parse::<u32>()
+                    .is_ok_and(|pid| Path::new(&format!("/proc/{pid}")).exists());
+                // A stale lock from a killed Xvfb: take the number over.
+                !owner_alive
+                    && std::fs::remove_file(&lock).is_ok()
+                    && (std::fs::remove_file(&socket).is_ok() || !Path::new(&socket).exists())
+            }
+        }
     })
 }
 
@@ -53,13 +86,13 @@ fn station(display: &str, data: &Path, runtime: &Path, log: &Path) -> Reaped {
 }
 
 /// What a failure message needs: whether the station and Xvfb still run, and the station's log.
-fn diagnose(station: &mut Reaped, xvfb: &mut Reaped, log: &Path) -> String {
+fn diagnose(station: &mut Reaped, xvfb: &mut Xvfb, log: &Path) -> String {
     let station_state = match station.0.try_wait() {
         Ok(Some(status)) => format!("the station exited ({status})"),
         Ok(None) => "the station is still running".to_string(),
         Err(e) => format!("cannot poll the station: {e}"),
     };
-    let xvfb_state = match xvfb.0.try_wait() {
+    let xvfb_state = match xvfb.0.0.try_wait() {
         Ok(Some(status)) => format!("Xvfb exited ({status})"),
         Ok(None) => "Xvfb is still running".to_string(),
         Err(e) => format!("cannot poll Xvfb: {e}"),
@@ -78,7 +111,7 @@ fn wait_for(
     what: &str,
     limit: Duration,
     station: &mut Reaped,
-    xvfb: &mut Reaped,
+    xvfb: &mut Xvfb,
     log: &Path,
     mut done: impl FnMut() -> bool,
 ) {
@@ -158,7 +191,7 @@ fn a_victim_survives_sigkill_and_the_next_start_keeps_it_for_restore() {
     }
     // -noreset: without it Xvfb resets itself whenever its last client leaves (here, when the
     // first station is killed), and the second start races that reset.
-    let mut xvfb = Reaped(
+    let mut xvfb = Xvfb(Reaped(
         Command::new("Xvfb")
             .args([
                 display.as_str(),
@@ -173,7 +206,7 @@ fn a_victim_survives_sigkill_and_the_next_start_keeps_it_for_restore() {
             .stderr(Stdio::null())
             .spawn()
             .unwrap(),
-    );
+    ));
     let socket = format!("/tmp/.X11-unix/X{n}");
     let t0 = Instant::now();
     while !Path::new(&socket).exists() {
