@@ -11,7 +11,6 @@ use egui::{Key, KeyboardShortcut, Modifiers, Ui};
 use crate::app_state::{AppState, NoticeLevel, Tool};
 use crate::autosave::{self, AutosavePaths, Autosaver, RecentFiles, RestoreOffer};
 use crate::link::StationConfig;
-use crate::link::zenoh_cfg::Endpoints;
 use crate::live::LiveSource;
 use crate::mapper::MapperConfig;
 use crate::session::{Session, SessionError};
@@ -21,18 +20,7 @@ use crate::ui::map_view::{MapViewUi, map_view_ui};
 use crate::ui::markers::MarkersUi;
 use crate::ui::session_ui::SessionAction;
 
-/// Which robots the station talks to at start.
-#[derive(Clone, Debug, Default)]
-pub enum LiveChoice {
-    /// No live link.
-    #[default]
-    None,
-    /// Start the built-in simulated robot in-process and reach it through the real Zenoh link on
-    /// loopback (what `rescue-station` with no arguments does).
-    Simulated,
-    /// Connect to / listen for real robots.
-    Link(Endpoints),
-}
+pub use crate::connect::LiveChoice;
 
 /// How the station starts.
 #[derive(Clone, Debug, Default)]
@@ -77,6 +65,8 @@ pub struct StationApp {
     mapper_config: MapperConfig,
     export_dialog: Option<crate::export_job::ExportRequest>,
     export_job: Option<crate::export_job::ExportJob>,
+    connect_dialog: Option<(crate::connect::ConnectRequest, Option<String>)>,
+    station_config: StationConfig,
 }
 
 impl StationApp {
@@ -105,23 +95,12 @@ impl StationApp {
             mapper_config: config.mapper,
             export_dialog: None,
             export_job: None,
+            connect_dialog: None,
+            station_config: config.station.clone(),
         };
-        let live = match config.live {
-            LiveChoice::None => None,
-            LiveChoice::Simulated => Some(LiveSource::simulated(
-                SimConfig::default(),
-                config.station.clone(),
-            )),
-            LiveChoice::Link(endpoints) => {
-                Some(LiveSource::connect(endpoints, config.station.clone()))
-            }
-        };
-        match live {
-            Some(Ok(l)) => app.sources.push(Source::Live(Box::new(l))),
-            Some(Err(e)) => app
-                .state
-                .notify(NoticeLevel::Error, format!("no live link: {e}")),
-            None => {}
+        if let Err(e) = app.connect(config.live) {
+            app.state
+                .notify(NoticeLevel::Error, format!("no live link: {e}"));
         }
         if let Some(p) = config.open
             && let Err(e) = app.open_path(&p)
@@ -141,6 +120,39 @@ impl StationApp {
         self.autosaver.as_ref()
     }
 
+    /// Starts talking to the robots `choice` names, beside the sources already running (a
+    /// ROS 2 robot beside the simulated one, say). Returns what went wrong, for the operator.
+    pub fn connect(&mut self, choice: LiveChoice) -> Result<(), String> {
+        let source = match choice {
+            LiveChoice::None => return Ok(()),
+            LiveChoice::Simulated => {
+                LiveSource::simulated(SimConfig::default(), self.station_config.clone())
+                    .map(|l| Source::Live(Box::new(l)))
+                    .map_err(|e| e.to_string())?
+            }
+            LiveChoice::Link(endpoints) => {
+                LiveSource::connect(endpoints, self.station_config.clone())
+                    .map(|l| Source::Live(Box::new(l)))
+                    .map_err(|e| e.to_string())?
+            }
+            LiveChoice::Ros2(c) => {
+                let id = c.robot.robot_id();
+                let taken = self
+                    .sources
+                    .iter()
+                    .any(|s| matches!(s, Source::Ros2(r) if r.robot_id() == id));
+                if taken {
+                    return Err(format!("{id} is already connected"));
+                }
+                crate::ros2::live::Ros2Live::start(*c)
+                    .map(|r| Source::Ros2(Box::new(r)))
+                    .map_err(|e| format!("ROS 2: {e}"))?
+            }
+        };
+        self.sources.push(source);
+        Ok(())
+    }
+
     /// Opens a session (replacing the current one), or a log / recording (replayed as a new robot
     /// of the current session, so annotations can be added during and after the replay).
     pub fn open_path(&mut self, path: &Path) -> Result<(), String> {
@@ -150,7 +162,8 @@ impl StationApp {
             FileKind::Session => {
                 let loaded = Session::load(path).map_err(|e| e.to_string())?;
                 // A live link keeps running: its robots come back as they talk.
-                self.sources.retain(|s| matches!(s, Source::Live(_)));
+                self.sources
+                    .retain(|s| matches!(s, Source::Live(_) | Source::Ros2(_)));
                 self.state.open_session(loaded, Some(path.to_path_buf()));
                 self.state.fit_to_map(None);
                 self.remember_recent(path);
@@ -338,6 +351,9 @@ impl StationApp {
                 ctx.send_viewport_cmd(egui::ViewportCommand::Close);
             }
             SessionAction::CancelQuit => self.quit_prompt = false,
+            SessionAction::ConnectDialog => {
+                self.connect_dialog = Some((crate::connect::ConnectRequest::default(), None));
+            }
             SessionAction::ExportDialog => {
                 let dir = self
                     .state
@@ -608,6 +624,7 @@ impl StationApp {
                 self.export_dialog = None;
             }
         }
+        self.connect_dialog_ui(&ctx);
         self.confirm_delete_ui(&ctx, now);
         crate::ui::session_ui::mission_ui(&ctx, &mut self.state, &mut self.mission_open);
         if let Some(offer) = &self.restore_offer
@@ -645,6 +662,35 @@ impl StationApp {
         } else {
             0.9 * self.frame_ms + 0.1 * ms
         };
+    }
+
+    fn connect_dialog_ui(&mut self, ctx: &egui::Context) {
+        use crate::ui::connect_ui::{ConnectAction, connect_dialog_ui};
+        let Some((request, error)) = &mut self.connect_dialog else {
+            return;
+        };
+        match connect_dialog_ui(ctx, request, error.as_deref()) {
+            None => {}
+            Some(ConnectAction::Cancel) => self.connect_dialog = None,
+            Some(ConnectAction::Connect(r)) => {
+                let result = r.choice().and_then(|choice| self.connect(choice));
+                match result {
+                    Ok(()) => {
+                        self.state.notify(
+                            NoticeLevel::Info,
+                            format!("connecting: {} at {}", r.kind.label(), r.endpoint.trim()),
+                        );
+                        self.connect_dialog = None;
+                    }
+                    // Keep the dialog and what was typed: the operator fixes the one field.
+                    Err(e) => {
+                        if let Some((_, error)) = &mut self.connect_dialog {
+                            *error = Some(e);
+                        }
+                    }
+                }
+            }
+        }
     }
 
     fn confirm_delete_ui(&mut self, ctx: &egui::Context, now: chrono::DateTime<Utc>) {

@@ -8,6 +8,7 @@ pub mod app;
 pub mod app_state;
 pub mod autosave;
 pub mod cli;
+pub mod connect;
 pub mod eval;
 pub mod export;
 pub mod export_job;

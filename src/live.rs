@@ -134,9 +134,10 @@ impl LiveSource {
     }
 }
 
-fn describe(e: &Endpoints) -> String {
-    let mut parts: Vec<String> = e.connect.iter().map(|c| format!("→ {c}")).collect();
-    parts.extend(e.listen.iter().map(|l| format!("listening {l}")));
+/// "tcp/…, listening on tcp/…": where a session connects and listens, for the status bar.
+pub fn describe(e: &Endpoints) -> String {
+    let mut parts: Vec<String> = e.connect.clone();
+    parts.extend(e.listen.iter().map(|l| format!("listening on {l}")));
     if let Some(f) = &e.config_file {
         parts.push(format!("config {}", f.display()));
     }

@@ -243,6 +243,8 @@ pub enum Source {
     Replay(Box<ReplaySource>),
     /// The live robot link (and maybe the built-in simulated robot).
     Live(Box<crate::live::LiveSource>),
+    /// A ROS 2 robot over rmw_zenoh (or zenoh-bridge-ros2dds).
+    Ros2(Box<crate::ros2::live::Ros2Live>),
 }
 
 impl Source {
@@ -253,6 +255,7 @@ impl Source {
             Source::Idle => false,
             Source::Replay(r) => r.pump(state, wall_dt_s, budget),
             Source::Live(l) => l.pump(state),
+            Source::Ros2(r) => r.pump(state),
         }
     }
 
@@ -279,6 +282,15 @@ impl Source {
                     known,
                 }
             }
+            Source::Ros2(r) => {
+                let (present, known) = r.presence();
+                SourceStatus::Live {
+                    endpoint: r.endpoint().to_string(),
+                    simulated: false,
+                    present,
+                    known,
+                }
+            }
         }
     }
 
@@ -286,7 +298,7 @@ impl Source {
     pub fn replay_mut(&mut self) -> Option<&mut Replay> {
         match self {
             Source::Replay(r) => r.replay_mut(),
-            Source::Idle | Source::Live(_) => None,
+            Source::Idle | Source::Live(_) | Source::Ros2(_) => None,
         }
     }
 }

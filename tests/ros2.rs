@@ -672,3 +672,129 @@ print(dict(n))
         "{counts}"
     );
 }
+
+/// The station window as an operator uses it: File > Connect to robot…, ROS 2, the robot's
+/// endpoint and domain, Connect. Its scans build the fallback layer (equal to the native mapper's
+/// map), its latched `/map` becomes a layer, and a victim dropped on the map reaches ROS tools as a
+/// `MarkerArray` in the frame of the map the operator looks at.
+#[test]
+fn the_station_window_connects_to_a_ros2_robot_and_publishes_its_victims() {
+    use egui_kittest::Harness;
+    use egui_kittest::kittest::Queryable;
+    use rescue_station::app::{AppConfig, StationApp};
+    use rescue_station::session::LayerSource;
+
+    let frames = trajectory(80);
+    let (_, map) = grid_json(40, 30);
+    let port = free_port();
+    let peer = Peer::spawn(json!({
+        "endpoint": format!("tcp/127.0.0.1:{port}"),
+        "domain": 7,
+        "namespace": "/robot1",
+        "laser_offset": [LASER_OFFSET.0, LASER_OFFSET.1, 0.2],
+        "frames": frames_json(&frames),
+        "map": map,
+        "markers_topic": "/rescue_station/victims",
+        "rate_hz": 200.0,
+    }));
+    peer.expect("peer: ready", Duration::from_secs(20));
+
+    let app = StationApp::new(AppConfig::default());
+    let mut h = Harness::builder()
+        .with_size([1280.0, 800.0])
+        .with_max_steps(30)
+        .with_context_setup(rescue_station::ui::apply_theme)
+        .build_ui_state(|ui, app: &mut StationApp| app.show(ui), app);
+    h.get_by_label("File").click();
+    h.run();
+    h.get_by_label("Connect to robot…").click();
+    h.run();
+    h.get_by_label("ROS 2 (rmw_zenoh)").click();
+    h.run();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    for (field, text) in [
+        ("Endpoint", endpoint.as_str()),
+        ("Domain", "7"),
+        ("Namespace", "/robot1"),
+    ] {
+        h.get_by_label(field).click();
+        h.run();
+        h.key_press_modifiers(egui::Modifiers::COMMAND, egui::Key::A);
+        h.run();
+        h.get_by_label(field).type_text(text);
+        h.run();
+    }
+    h.get_by_label("Connect").click();
+    h.run_steps(3);
+    assert!(
+        h.query_by_label("Connect to a robot").is_none(),
+        "the dialog closes on success: {:?}",
+        h.state().state.notices
+    );
+    peer.expect("peer: done", Duration::from_secs(30));
+
+    let native = native_map(&frames, MapperConfig::default());
+    let deadline = Instant::now() + Duration::from_secs(15);
+    loop {
+        h.step();
+        let done = h.state().state.robot().is_some_and(|r| {
+            r.id == "ros2:/robot1"
+                && r.path.len() == frames.len()
+                && r.layers.iter().any(|l| l.source == LayerSource::Ros)
+                && r.layers.iter().any(|l| {
+                    l.source == LayerSource::Fallback
+                        && l.grid.first_difference(native.grid()).is_none()
+                })
+        });
+        if done {
+            break;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "the ROS 2 robot's maps did not reach the window: {:?}",
+            h.state()
+                .state
+                .robots
+                .iter()
+                .map(|r| (&r.id, r.layers.len(), r.path.len()))
+                .collect::<Vec<_>>()
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let r = h.state().state.robot().unwrap();
+    assert_eq!(r.health.present, Some(true));
+    assert!(
+        r.health.streams.iter().any(|s| s.name == "/robot1/scan"),
+        "{:?}",
+        r.health.streams
+    );
+    assert_eq!(
+        r.shown().map(|l| l.source.clone()),
+        Some(LayerSource::Ros),
+        "the robot's own map is shown"
+    );
+
+    // Drop a victim on the map: ROS tools get it, in the frame of the shown map.
+    h.get_by_label("Victim (V)").click();
+    h.run_steps(3);
+    h.get_by_label("Map").click();
+    h.run_steps(3);
+    let victim = h.state().state.annotations().markers()[0].clone();
+    assert_eq!(victim.robot_id.as_deref(), Some("ros2:/robot1"));
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let arr = loop {
+        h.step();
+        if let Ok(line) = peer.lines.recv_timeout(Duration::from_millis(50))
+            && line.contains("Victim 1")
+        {
+            let arr: serde_json::Value =
+                serde_json::from_str(line.trim_start_matches("peer: markers ")).unwrap();
+            break arr;
+        }
+        assert!(Instant::now() < deadline, "no MarkerArray with the victim");
+    };
+    assert_eq!(arr[1][0], "victims");
+    assert_eq!(arr[1][4], "map", "in the frame of the map shown");
+    let (x, y) = (arr[1][5].as_f64().unwrap(), arr[1][6].as_f64().unwrap());
+    assert!((x - victim.x).abs() < 1e-9 && (y - victim.y).abs() < 1e-9);
+}

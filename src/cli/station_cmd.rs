@@ -2,6 +2,9 @@
 //!
 //! - no flags: the built-in simulated robot, in-process, through the real Zenoh link on loopback;
 //! - `--connect` / `--listen` / `--zenoh-config`: real robots over Zenoh;
+//! - `--ros2` (with `--connect`, `--domain`, `--namespace`, topic flags): a ROS 2 robot over
+//!   rmw_zenoh (or `--bridge`: zenoh-bridge-ros2dds), the operator's markers published back on
+//!   `--markers-topic`;
 //! - `--open FILE`: a saved session, a Carmen / DP-SLAM log or an MCAP recording (no simulated
 //!   robot unless a link flag is given too).
 
@@ -10,12 +13,13 @@ use std::path::PathBuf;
 use anyhow::Context;
 use clap::Args;
 
+use super::ros2_cmd::Ros2Flags;
 use crate::app::{AppConfig, LiveChoice, run};
 use crate::link::zenoh_cfg::Endpoints;
 use crate::mapper::MapperConfig;
 
 /// Flags of the station window (used when no subcommand is given).
-#[derive(Debug, Args, Default)]
+#[derive(Debug, Args)]
 pub struct StationArgs {
     /// Connect to robots (or a Zenoh router) at this endpoint, e.g. tcp/192.168.1.20:7447.
     /// Repeatable.
@@ -36,22 +40,63 @@ pub struct StationArgs {
     /// that send no map.
     #[arg(long)]
     pub fallback: bool,
+    /// The robot runs ROS 2 (see the ROS 2 flags: `--domain`, `--namespace`, topic names).
+    #[command(flatten)]
+    pub ros2: Ros2Flags,
+    /// With `--ros2`: publish the operator's victims and features as a latched
+    /// `visualization_msgs/MarkerArray` on this topic.
+    #[arg(long, value_name = "TOPIC", default_value = crate::ros2::live::DEFAULT_MARKERS_TOPIC)]
+    pub markers_topic: String,
+    /// With `--ros2`: do not publish the markers.
+    #[arg(long)]
+    pub no_markers: bool,
 }
 
 impl StationArgs {
     /// Which live link these flags ask for.
-    pub fn live(&self) -> LiveChoice {
-        if !self.connect.is_empty() || !self.listen.is_empty() || self.zenoh_config.is_some() {
-            LiveChoice::Link(Endpoints {
-                connect: self.connect.clone(),
-                listen: self.listen.clone(),
-                config_file: self.zenoh_config.clone(),
-            })
+    pub fn live(&self) -> anyhow::Result<LiveChoice> {
+        let link_given =
+            !self.connect.is_empty() || !self.listen.is_empty() || self.zenoh_config.is_some();
+        let endpoints = Endpoints {
+            connect: self.connect.clone(),
+            listen: self.listen.clone(),
+            config_file: self.zenoh_config.clone(),
+        };
+        if self.ros2.ros2 {
+            let endpoints = if link_given {
+                endpoints
+            } else {
+                // rmw_zenoh's own default: the router on this machine.
+                Endpoints {
+                    connect: vec![crate::ros2::live::DEFAULT_ROUTER.to_string()],
+                    ..endpoints
+                }
+            };
+            let markers_topic = if self.no_markers {
+                None
+            } else {
+                Some(
+                    crate::ros2::live::check_markers_topic(&self.markers_topic)
+                        .map_err(|e| anyhow::anyhow!("--markers-topic: {e}"))?,
+                )
+            };
+            let robot = self.ros2.config(MapperConfig::default());
+            crate::ros2::Ros2Robot::new(robot.clone()).context("invalid ROS 2 settings")?;
+            return Ok(LiveChoice::Ros2(Box::new(
+                crate::ros2::live::Ros2LiveConfig {
+                    endpoints,
+                    robot,
+                    markers_topic,
+                },
+            )));
+        }
+        Ok(if link_given {
+            LiveChoice::Link(endpoints)
         } else if self.open.is_some() {
             LiveChoice::None
         } else {
             LiveChoice::Simulated
-        }
+        })
     }
 }
 
@@ -73,7 +118,7 @@ pub fn run_station(args: &StationArgs) -> anyhow::Result<()> {
         ..crate::link::StationConfig::default()
     };
     let config = AppConfig {
-        live: args.live(),
+        live: args.live()?,
         station,
         data_dir,
         open: args.open.clone(),
@@ -86,27 +131,69 @@ pub fn run_station(args: &StationArgs) -> anyhow::Result<()> {
 
 #[cfg(test)]
 mod tests {
+    use clap::Parser;
+
     use super::*;
+
+    fn args(line: &[&str]) -> StationArgs {
+        let mut all = vec!["rescue-station"];
+        all.extend_from_slice(line);
+        crate::cli::Cli::try_parse_from(all).unwrap().station
+    }
 
     #[test]
     fn no_flags_means_the_simulated_robot() {
+        assert!(matches!(args(&[]).live().unwrap(), LiveChoice::Simulated));
         assert!(matches!(
-            StationArgs::default().live(),
-            LiveChoice::Simulated
+            args(&["--open", "s.json"]).live().unwrap(),
+            LiveChoice::None
         ));
-        let open = StationArgs {
-            open: Some("s.json".into()),
-            ..StationArgs::default()
-        };
-        assert!(matches!(open.live(), LiveChoice::None));
-        let connect = StationArgs {
-            connect: vec!["tcp/10.0.0.2:7447".into()],
-            open: Some("s.json".into()),
-            ..StationArgs::default()
-        };
-        let LiveChoice::Link(e) = connect.live() else {
+        let LiveChoice::Link(e) = args(&["--connect", "tcp/10.0.0.2:7447", "--open", "s.json"])
+            .live()
+            .unwrap()
+        else {
             panic!("expected a link")
         };
         assert_eq!(e.connect, ["tcp/10.0.0.2:7447"]);
+    }
+
+    #[test]
+    fn ros2_flags_describe_a_ros2_robot_with_markers() {
+        let LiveChoice::Ros2(c) = args(&[
+            "--connect",
+            "tcp/10.0.0.9:7447",
+            "--ros2",
+            "--domain",
+            "7",
+            "--namespace",
+            "/robot1",
+        ])
+        .live()
+        .unwrap() else {
+            panic!("expected ROS 2")
+        };
+        assert_eq!(c.endpoints.connect, ["tcp/10.0.0.9:7447"]);
+        assert_eq!(c.robot.naming.domain, 7);
+        assert_eq!(c.robot.robot_id(), "ros2:/robot1");
+        assert_eq!(c.markers_topic.as_deref(), Some("/rescue_station/victims"));
+
+        let LiveChoice::Ros2(c) = args(&["--ros2", "--no-markers"]).live().unwrap() else {
+            panic!("expected ROS 2")
+        };
+        assert_eq!(
+            c.endpoints.connect,
+            ["tcp/127.0.0.1:7447"],
+            "rmw_zenoh's router"
+        );
+        assert_eq!(c.markers_topic, None);
+
+        let e = args(&["--ros2", "--markers-topic", "victims"])
+            .live()
+            .unwrap_err();
+        assert!(e.to_string().contains("--markers-topic"), "{e}");
+        let e = args(&["--ros2", "--namespace", "bad name!"])
+            .live()
+            .unwrap_err();
+        assert!(format!("{e:#}").contains("ROS 2"), "{e:#}");
     }
 }

@@ -8,12 +8,14 @@
 //! - [`state`]: one robot as plain state (presence, per-topic health, fallback map, robot map);
 //! - [`source`]: the Zenoh subscriptions feeding that state;
 //! - [`markers`]: the operator's victims as a `MarkerArray` for RViz / Foxglove;
-//! - [`record`]: MCAP recording with `ros2msg` schemas.
+//! - [`record`]: MCAP recording with `ros2msg` schemas;
+//! - [`live`]: one robot in the station window (layers, path, health into `AppState`; markers out).
 //!
 //! Formats and the occupancy → belief mapping: docs/ROS2.md.
 
 pub mod convert;
 pub mod keys;
+pub mod live;
 pub mod markers;
 pub mod msgs;
 pub mod record;

@@ -12,6 +12,7 @@ use std::time::{Duration, Instant};
 use serde::Serialize;
 
 use crate::mapper::{ConfigError, Mapper, MapperConfig};
+use crate::scan::LaserScan;
 use crate::trajectory::Trajectory;
 
 use super::convert::{RosMapLayer, scan_from_ros, trajectory_from_path};
@@ -236,6 +237,7 @@ pub struct Ros2Robot {
     path: Trajectory,
     robot_path: Option<Trajectory>,
     map: Option<RosMapLayer>,
+    last_scan: Option<LaserScan>,
     counters: ScanCounters,
     bad_tokens: u64,
     events: Vec<Ros2Event>,
@@ -280,6 +282,7 @@ impl Ros2Robot {
             path: Trajectory::new(),
             robot_path: None,
             map: None,
+            last_scan: None,
             counters: ScanCounters::default(),
             bad_tokens: 0,
             events: Vec::new(),
@@ -340,6 +343,12 @@ impl Ros2Robot {
     /// The robot's own map.
     pub fn map(&self) -> Option<&RosMapLayer> {
         self.map.as_ref()
+    }
+
+    /// The last scan placed in the fallback map (sensor pose in the fixed frame), for the view's
+    /// laser overlay.
+    pub fn last_scan(&self) -> Option<&LaserScan> {
+        self.last_scan.as_ref()
     }
 
     /// Takes the events since the last call.
@@ -524,6 +533,7 @@ impl Ros2Robot {
                         self.path.push(ls.timestamp, ls.sensor_pose_in_map);
                     }
                     self.counters.inserted += 1;
+                    self.last_scan = Some(ls);
                 }
                 Err(e) if waited_out => {
                     self.pending.pop_front();

@@ -34,12 +34,16 @@ pub enum SessionAction {
     CancelQuit,
     /// Open the export dialog.
     ExportDialog,
+    /// Open the Connect dialog.
+    ConnectDialog,
     /// Pick the export folder with a file dialog.
     ChooseExportFolder,
     /// Run this export.
     Export(crate::export_job::ExportRequest),
 }
 
+/// Label of the File menu's Connect entry.
+pub const CONNECT_MENU_LABEL: &str = "Connect to robot…";
 /// Label of the restore button in the restore prompt.
 pub const RESTORE_LABEL: &str = "Restore";
 /// Label of the start-fresh button.
@@ -78,6 +82,11 @@ pub fn menu_bar_ui(
             }
             if ui.button("Save As…  (Ctrl+Shift+S)").clicked() {
                 action = Some(SessionAction::SaveAsDialog);
+                ui.close();
+            }
+            ui.separator();
+            if ui.button(CONNECT_MENU_LABEL).clicked() {
+                action = Some(SessionAction::ConnectDialog);
                 ui.close();
             }
             ui.separator();

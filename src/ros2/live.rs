@@ -1,0 +1,342 @@
+//! A ROS 2 robot in the station window: the [`Ros2Source`] of one robot on the station's own Zenoh
+//! session, copied into [`AppState`] each frame like the native link ([`crate::live`]), and the
+//! operator's markers published back as a latched `MarkerArray`.
+//!
+//! The robot appears as `ros2:/<namespace>` with up to two map layers: the station's fallback map
+//! of its `/scan` (in the fixed frame, `odom` by default) and the robot's own `/map` (in that map's
+//! frame). The path follows the layer shown: the robot's `nav_msgs/Path` with its `/map`, the
+//! station's scan poses with the fallback map.
+
+use std::collections::BTreeMap;
+use std::time::{Duration, Instant};
+
+use crate::annotations::Marker;
+use crate::app_state::{AppState, LiveLayer, NoticeLevel, RobotHealth, StreamHealth};
+use crate::link::zenoh_cfg::Endpoints;
+use crate::session::LayerSource;
+
+use super::markers::MarkerPublisher;
+use super::source::lock;
+use super::state::{Role, Ros2Event};
+use super::{Ros2Config, Ros2Error, Ros2Robot, Ros2Source, open_session};
+
+/// Name of the station's fallback-mapper layer of a ROS 2 robot.
+pub const FALLBACK_LAYER: &str = "fallback (/scan)";
+/// Where rmw_zenoh's router listens by default: the station connects there when `--ros2` is given
+/// without an endpoint.
+pub const DEFAULT_ROUTER: &str = "tcp/127.0.0.1:7447";
+/// Default topic of the operator's markers.
+pub const DEFAULT_MARKERS_TOPIC: &str = "/rescue_station/victims";
+
+/// Checks a markers topic: a full ROS name (`/rescue_station/victims`). Returns it trimmed.
+pub fn check_markers_topic(topic: &str) -> Result<String, String> {
+    let t = topic.trim();
+    if t.starts_with('/') && t.len() > 1 && !t.contains(char::is_whitespace) {
+        Ok(t.to_string())
+    } else {
+        Err(format!(
+            "{t:?} is not a full ROS topic name like {DEFAULT_MARKERS_TOPIC}"
+        ))
+    }
+}
+
+/// How often health numbers are refreshed (they move continuously; people read them slowly).
+const HEALTH_PERIOD: Duration = Duration::from_millis(500);
+/// Markers are republished at most this often while the operator edits.
+const MARKERS_MIN_PERIOD: Duration = Duration::from_millis(200);
+
+/// What the station needs to reach one ROS 2 robot.
+#[derive(Clone, Debug)]
+pub struct Ros2LiveConfig {
+    /// The Zenoh session's endpoints (the rmw_zenoh router, or the robot's bridge).
+    pub endpoints: Endpoints,
+    /// The robot: key format, domain, namespace, topics, fixed frame, mapper.
+    pub robot: Ros2Config,
+    /// Full topic name for the operator's markers (`MarkerArray`); `None` publishes nothing.
+    pub markers_topic: Option<String>,
+}
+
+/// One ROS 2 robot feeding the station.
+pub struct Ros2Live {
+    source: Ros2Source,
+    markers: Option<MarkerPublisher>,
+    robot_id: String,
+    endpoint: String,
+    fallback_layer: Option<usize>,
+    map_layer: Option<usize>,
+    revision: Option<u64>,
+    health_at: Option<Instant>,
+    rates: BTreeMap<Role, (Instant, u64, f64)>,
+    scans_seen: u64,
+    markers_sent: Option<(u64, Instant)>,
+    // Last: the subscribers and the publisher above must be undeclared before it closes.
+    _session: zenoh::Session,
+}
+
+impl Ros2Live {
+    /// Opens a Zenoh session and subscribes to the robot's topics (and declares the markers
+    /// publisher).
+    pub fn start(config: Ros2LiveConfig) -> Result<Self, Ros2Error> {
+        let session = open_session(&config.endpoints)?;
+        let robot_id = config.robot.robot_id();
+        let naming = config.robot.naming.clone();
+        let robot = Ros2Robot::new(config.robot)?;
+        let source = Ros2Source::start(&session, robot, None)?;
+        let markers = match &config.markers_topic {
+            Some(topic) => Some(MarkerPublisher::new(&session, &naming, topic)?),
+            None => None,
+        };
+        let mut endpoint = crate::live::describe(&config.endpoints);
+        endpoint.insert_str(0, "ROS 2 ");
+        Ok(Self {
+            source,
+            markers,
+            robot_id,
+            endpoint,
+            fallback_layer: None,
+            map_layer: None,
+            revision: None,
+            health_at: None,
+            rates: BTreeMap::new(),
+            scans_seen: 0,
+            markers_sent: None,
+            _session: session,
+        })
+    }
+
+    /// The station-side robot id (`ros2:/robot1`).
+    pub fn robot_id(&self) -> &str {
+        &self.robot_id
+    }
+
+    /// Where the session connects, for the status bar.
+    pub fn endpoint(&self) -> &str {
+        &self.endpoint
+    }
+
+    /// The topic the markers go to, if any.
+    pub fn markers_topic(&self) -> Option<&str> {
+        self.markers.as_ref().map(MarkerPublisher::topic)
+    }
+
+    /// Robots present / known (one robot per source).
+    pub fn presence(&self) -> (usize, usize) {
+        (usize::from(lock(self.source.state()).is_present()), 1)
+    }
+
+    /// Copies what changed into `state` and publishes the markers when they changed. Returns true
+    /// (more may arrive at any time).
+    pub fn pump(&mut self, state: &mut AppState) -> bool {
+        let now = Instant::now();
+        let health_due = self.health_at.is_none_or(|t| now - t >= HEALTH_PERIOD);
+        {
+            let shared = self.source.state().clone();
+            let mut robot = lock(&shared);
+            for e in robot.drain_events() {
+                let (level, text) = match e {
+                    Ros2Event::Presence(true) => (
+                        NoticeLevel::Info,
+                        format!("ROS 2 robot {} is on the link", self.robot_id),
+                    ),
+                    Ros2Event::Presence(false) => (
+                        NoticeLevel::Warning,
+                        format!(
+                            "ROS 2 robot {} LOST: its publishers are gone",
+                            self.robot_id
+                        ),
+                    ),
+                    Ros2Event::MapReceived(1) => (
+                        NoticeLevel::Info,
+                        format!("ROS 2 robot {}: /map received", self.robot_id),
+                    ),
+                    Ros2Event::MapReceived(_) => continue,
+                };
+                state.notify(level, text);
+            }
+            if health_due || self.revision != Some(robot.revision()) {
+                self.revision = Some(robot.revision());
+                let first_robot = state.robots.is_empty();
+                self.sync(&robot, state);
+                if health_due {
+                    self.health_at = Some(now);
+                    let dropped = self.source.dropped();
+                    let health = self.health(&robot, now, dropped);
+                    let view = state.robot_entry(&self.robot_id, &self.robot_id);
+                    view.health = health;
+                }
+                if first_robot && !state.robots.is_empty() {
+                    state.select_robot(0);
+                    state.follow = true;
+                }
+            }
+        }
+        self.publish_markers(state, now);
+        true
+    }
+
+    fn sync(&mut self, robot: &Ros2Robot, state: &mut AppState) {
+        let view = state.robot_entry(&self.robot_id, &self.robot_id);
+        let max_belief = robot.config().mapper.max_belief;
+        // Layers are found by name and kind every time: opening a session rebuilds the robot list.
+        self.fallback_layer = None;
+        if robot.scan_counters().inserted > 0 {
+            let k = upsert_layer(
+                &mut view.layers,
+                FALLBACK_LAYER,
+                LayerSource::Fallback,
+                max_belief,
+                robot.mapper().grid(),
+            );
+            self.fallback_layer = Some(k);
+        }
+        self.map_layer = None;
+        if let Some(map) = robot.map() {
+            let name = format!("{} (robot)", robot.topic(Role::Map));
+            let k = upsert_layer(
+                &mut view.layers,
+                &name,
+                LayerSource::Ros,
+                max_belief,
+                map.grid(),
+            );
+            self.map_layer = Some(k);
+        }
+        // Until the operator picks a layer, show the robot's own map once it has one.
+        if !view.layer_chosen
+            && let Some(k) = self.map_layer.or(self.fallback_layer)
+        {
+            view.shown_layer = k;
+        }
+        let on_robot_map = self.map_layer.is_some() && Some(view.shown_layer) == self.map_layer;
+        let path = match robot.robot_path() {
+            Some(p) if on_robot_map => p,
+            _ => robot.path(),
+        };
+        let poses = path.poses();
+        let same_run = view.path.poses().first().map(|p| p.pose) == poses.first().map(|p| p.pose);
+        if !same_run || view.path.len() > poses.len() {
+            view.path = path.clone();
+        } else {
+            for p in poses.iter().skip(view.path.len()) {
+                view.path.push(p.timestamp, p.pose);
+            }
+        }
+        if view.start.is_none() {
+            view.start = path.start();
+        }
+        let inserted = robot.scan_counters().inserted;
+        if inserted != self.scans_seen
+            && let Some(s) = robot.last_scan()
+        {
+            self.scans_seen = inserted;
+            view.latest_scan = Some(s.clone());
+        }
+    }
+
+    fn health(&mut self, robot: &Ros2Robot, now: Instant, dropped: u64) -> RobotHealth {
+        let mut streams = Vec::new();
+        let mut decode_errors = robot.bad_tokens() + dropped;
+        for (role, h) in robot.health() {
+            decode_errors += h.decode_errors;
+            // Rate over the last health period, smoothed a little.
+            let rate = match self.rates.get(role) {
+                Some(&(t, n, r)) => {
+                    let dt = now.saturating_duration_since(t).as_secs_f64();
+                    if dt > 0.0 {
+                        let fresh = h.messages.saturating_sub(n) as f64 / dt;
+                        0.5 * r + 0.5 * fresh
+                    } else {
+                        r
+                    }
+                }
+                None => 0.0,
+            };
+            self.rates.insert(*role, (now, h.messages, rate));
+            // Topics nobody publishes and that never spoke are noise in the panel.
+            if h.messages == 0 && h.publishers == 0 {
+                continue;
+            }
+            streams.push(StreamHealth {
+                name: h.topic.clone(),
+                last_message_age_s: h.age(now).map(|d| d.as_secs_f64()),
+                rate_hz: rate,
+            });
+        }
+        RobotHealth {
+            present: Some(robot.is_present()),
+            streams,
+            resyncs: 0,
+            decode_errors,
+        }
+    }
+
+    /// The frame the operator's markers are in: that of the layer they see for this robot.
+    fn markers_frame(&self, state: &AppState) -> String {
+        let robot = lock(self.source.state());
+        let shown = state
+            .robots
+            .iter()
+            .find(|r| r.id == self.robot_id)
+            .map(|r| r.shown_layer);
+        match robot.map() {
+            Some(map) if shown.is_some() && shown == self.map_layer => map.frame_id().to_string(),
+            _ => robot.config().fixed_frame.clone(),
+        }
+    }
+
+    fn publish_markers(&mut self, state: &AppState, now: Instant) {
+        if self.markers.is_none() {
+            return;
+        }
+        let changes = state.changes();
+        let due = match self.markers_sent {
+            None => true,
+            Some((c, at)) => c != changes && now - at >= MARKERS_MIN_PERIOD,
+        };
+        if !due {
+            return;
+        }
+        let frame = self.markers_frame(state);
+        let mine: Vec<&Marker> = state
+            .annotations()
+            .markers()
+            .iter()
+            .filter(|m| m.robot_id.as_deref().is_none_or(|r| r == self.robot_id))
+            .collect();
+        let Some(publisher) = self.markers.as_mut() else {
+            return;
+        };
+        match publisher.publish(mine, &frame) {
+            Ok(()) => self.markers_sent = Some((changes, now)),
+            Err(e) => {
+                tracing::warn!("cannot publish markers on {}: {e}", publisher.topic());
+                // Try again later rather than every frame.
+                self.markers_sent = Some((changes.wrapping_sub(1), now));
+            }
+        }
+    }
+}
+
+/// Index of the layer called `name` from `source`, created if missing, with `grid`'s news copied.
+fn upsert_layer(
+    layers: &mut Vec<LiveLayer>,
+    name: &str,
+    source: LayerSource,
+    max_belief: i16,
+    grid: &crate::grid::BeliefGrid,
+) -> usize {
+    let k = match layers
+        .iter()
+        .position(|l| l.name == name && l.source == source)
+    {
+        Some(k) => k,
+        None => {
+            layers.push(LiveLayer::new(name, source, max_belief, grid.clone()));
+            layers.len() - 1
+        }
+    };
+    if let Some(l) = layers.get_mut(k) {
+        l.sync_from(grid);
+    }
+    k
+}
