@@ -664,3 +664,31 @@ fn export_from_the_file_menu_writes_the_briefing() {
     let text = std::fs::read_to_string(csv.path()).unwrap();
     assert!(text.lines().count() >= 2, "{text}");
 }
+
+#[test]
+fn the_connect_dialog_names_a_bad_field_and_keeps_what_was_typed() {
+    let mut h = harness(app(None));
+    h.get_by_label("File").click();
+    h.run();
+    h.get_by_label("Connect to robot…").click();
+    h.run();
+    h.get_by_label("ROS 2 (rmw_zenoh)").click();
+    h.run();
+    h.get_by_label("Domain").click();
+    h.run();
+    h.key_press_modifiers(Modifiers::COMMAND, Key::A);
+    h.get_by_label("Domain").type_text("seven");
+    h.run();
+    h.get_by_label("Connect").click();
+    h.run();
+    // Still open, with the reason, and the typed value kept for fixing.
+    h.get_by_label("Connect to a robot");
+    assert!(
+        h.query_by_label_contains("Domain \"seven\"").is_some(),
+        "the error names the field"
+    );
+    assert_eq!(h.state().sources.len(), 0, "nothing was started");
+    h.get_by_label("Cancel").click();
+    h.run();
+    assert!(h.query_by_label("Connect to a robot").is_none());
+}
