@@ -15,8 +15,9 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use crate::logs::{LogEvent, LogOptions, LogReader};
-use crate::mapper::{ConfigError, Mapper, MapperConfig};
+use crate::mapper::{ConfigError, MapperConfig};
 use crate::scan::LaserScan;
+use crate::scanmatch::{CorrectedMapper, PoseCorrection, ScanMatchConfig, ScanMatchError};
 use crate::trajectory::Trajectory;
 
 /// Why a log cannot be replayed.
@@ -31,6 +32,9 @@ pub enum ReplayError {
     /// Mapper settings refused.
     #[error("mapper settings: {0}")]
     Mapper(#[from] ConfigError),
+    /// Pose-correction settings refused.
+    #[error("pose correction: {0}")]
+    PoseCorrection(#[from] ScanMatchError),
     /// Loading was cancelled.
     #[error("loading {0} was cancelled")]
     Cancelled(PathBuf),
@@ -195,11 +199,12 @@ pub struct AdvanceReport {
 }
 
 /// A replay in progress: the log, the mapper it feeds and the play state.
-#[derive(Clone, Debug)]
 pub struct Replay {
     log: Arc<ReplayLog>,
     config: MapperConfig,
-    mapper: Mapper,
+    correction: PoseCorrection,
+    match_config: ScanMatchConfig,
+    mapper: CorrectedMapper,
     path: Trajectory,
     next: usize,
     position_s: f64,
@@ -211,10 +216,14 @@ pub struct Replay {
 impl Replay {
     /// A paused replay at the start.
     pub fn new(log: Arc<ReplayLog>, config: MapperConfig) -> Result<Self, ReplayError> {
+        let correction = PoseCorrection::None;
+        let match_config = ScanMatchConfig::default();
         Ok(Self {
-            mapper: Mapper::new(config)?,
+            mapper: CorrectedMapper::new(config, correction, match_config)?,
             log,
             config,
+            correction,
+            match_config,
             path: Trajectory::new(),
             next: 0,
             position_s: 0.0,
@@ -232,6 +241,40 @@ impl Replay {
     /// The mapper's settings.
     pub fn config(&self) -> &MapperConfig {
         &self.config
+    }
+
+    /// How scan poses are corrected before insertion.
+    pub fn pose_correction(&self) -> PoseCorrection {
+        self.correction
+    }
+
+    /// Scans the matcher could not align (inserted at the odometry's pose instead).
+    pub fn scans_fell_back(&self) -> u64 {
+        self.mapper.stats().fell_back()
+    }
+
+    /// Switches pose correction: the map is rebuilt from the first scan up to the current position
+    /// (within [`Replay::advance`]'s budget, like a backwards seek).
+    pub fn set_pose_correction(&mut self, mode: PoseCorrection) {
+        if mode == self.correction {
+            return;
+        }
+        match CorrectedMapper::new(self.config, mode, self.match_config) {
+            Ok(m) => {
+                self.correction = mode;
+                self.restart_with(m);
+            }
+            // The settings were validated when the replay was made (and the matcher's are the
+            // defaults): keep the current map rather than fail if it ever happened.
+            Err(e) => tracing::warn!("pose correction {mode} refused: {e}"),
+        }
+    }
+
+    fn restart_with(&mut self, mapper: CorrectedMapper) {
+        self.mapper = mapper;
+        self.path = Trajectory::new();
+        self.next = 0;
+        self.run += 1;
     }
 
     /// The grid mapped so far.
@@ -337,11 +380,8 @@ impl Replay {
         if self.log.scans_until(target) < self.next {
             // `config` was validated when this replay was made, so this cannot fail; keep the
             // current map rather than panic if it ever did.
-            if let Ok(m) = Mapper::new(self.config) {
-                self.mapper = m;
-                self.path = Trajectory::new();
-                self.next = 0;
-                self.run += 1;
+            if let Ok(m) = CorrectedMapper::new(self.config, self.correction, self.match_config) {
+                self.restart_with(m);
             }
         }
         self.position_s = target;
@@ -365,8 +405,8 @@ impl Replay {
             let Some(scan) = self.log.scans.get(self.next) else {
                 break;
             };
-            self.mapper.insert_scan(scan);
-            self.path.push(scan.timestamp, scan.sensor_pose_in_map);
+            let outcome = self.mapper.insert_scan(scan);
+            self.path.push(scan.timestamp, outcome.pose);
             self.next += 1;
             report.inserted += 1;
             if started.elapsed() >= budget {
@@ -472,6 +512,7 @@ impl Drop for ReplayLoader {
 mod tests {
     use super::*;
     use crate::geometry::Pose2;
+    use crate::mapper::Mapper;
 
     fn scans(n: usize) -> Vec<LaserScan> {
         (0..n)

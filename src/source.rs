@@ -84,7 +84,7 @@ pub struct ReplaySource {
 
 enum ReplayState {
     Loading(ReplayLoader),
-    Ready(Replay),
+    Ready(Box<Replay>),
     Failed,
 }
 
@@ -130,7 +130,7 @@ impl ReplaySource {
         let robot_id = format!("log:{}", log.name);
         Ok(Self {
             robot_id,
-            state: ReplayState::Ready(Replay::new(Arc::new(log), config)?),
+            state: ReplayState::Ready(Box::new(Replay::new(Arc::new(log), config)?)),
             config,
             synced_run: None,
         })
@@ -179,7 +179,7 @@ impl ReplaySource {
             }) {
                 Ok(mut r) => {
                     r.play();
-                    self.state = ReplayState::Ready(r);
+                    self.state = ReplayState::Ready(Box::new(r));
                 }
                 Err(e) => {
                     state.notify(NoticeLevel::Error, format!("cannot replay: {e}"));

@@ -615,6 +615,21 @@ fn victims_can_be_dropped_during_a_log_replay() {
     let m = h.state().state.annotations().markers()[0].clone();
     assert_eq!(m.robot_id.as_deref(), Some("log:run.log"));
     assert!(h.query_all_by_label("REPLAY").count() >= 1);
+
+    // Switch the replay to scan matching from its panel: the map is rebuilt from the first scan,
+    // and the victim stays.
+    let run = h.state_mut().replay_mut().unwrap().run();
+    h.get_by_label("Pose correction").click();
+    h.run_steps(2);
+    h.get_by_label("Scan matching").click();
+    h.run_steps(2);
+    let r = h.state_mut().replay_mut().unwrap();
+    assert_eq!(
+        r.pose_correction(),
+        rescue_station::scanmatch::PoseCorrection::ScanMatch
+    );
+    assert!(r.run() > run, "the map restarted");
+    assert_eq!(h.state().state.annotations().markers().len(), 1);
 }
 
 #[test]

@@ -295,3 +295,63 @@ fn pose_correction_on_a_recording_is_refused_with_a_reason() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("scan-match"), "{err}");
 }
+
+/// The replay's pose-correction switch (the station's replay panel) rebuilds the map with the same
+/// matcher the `map` command uses, scan for scan, under the GUI's per-frame budget.
+#[test]
+fn the_replay_switch_runs_the_same_scan_matcher_under_the_frame_budget() {
+    use rescue_station::replay::{Replay, ReplayLog};
+    use std::sync::Arc;
+    use std::time::Duration;
+    let Some(dir) = csail() else { return };
+    let scans: Vec<LaserScan> = scans(&dir.join("mit-csail.clf"))
+        .into_iter()
+        .take(400)
+        .collect();
+    let (expected, matched) = run(&scans, PoseCorrection::ScanMatch);
+    let config = MapperConfig {
+        resolution: 0.05,
+        ..MapperConfig::default()
+    };
+    let log = ReplayLog::from_scans("csail", "mit-csail.clf", scans.clone());
+    let mut r = Replay::new(Arc::new(log), config).unwrap();
+    assert_eq!(r.pose_correction(), PoseCorrection::None);
+    r.seek(r.duration_s());
+    r.advance(0.0, Duration::from_secs(600));
+    assert!(r.at_end());
+    let logged: Vec<_> = r.path().poses().iter().map(|p| p.pose).collect();
+    assert_eq!(
+        logged,
+        scans
+            .iter()
+            .map(|s| s.sensor_pose_in_map)
+            .collect::<Vec<_>>()
+    );
+
+    let run_before = r.run();
+    r.set_pose_correction(PoseCorrection::ScanMatch);
+    assert_eq!(r.run(), run_before + 1, "consumers must start over");
+    assert_eq!(r.scans_inserted(), 0);
+    let mut frames = 0;
+    while !r.at_end() {
+        r.advance(0.0, Duration::from_millis(8));
+        frames += 1;
+        assert!(frames < 100_000, "the replay does not progress");
+    }
+    let corrected: Vec<_> = r.path().poses().iter().map(|p| p.pose).collect();
+    assert_eq!(
+        corrected,
+        expected.iter().map(|p| p.pose).collect::<Vec<_>>()
+    );
+    assert_eq!(r.grid().first_difference(matched.grid()), None);
+    let moved = corrected
+        .iter()
+        .zip(&logged)
+        .map(|(a, b)| (a.x - b.x).hypot(a.y - b.y))
+        .fold(0.0, f64::max);
+    assert!(
+        moved > 0.05,
+        "the matcher corrected the odometry ({moved} m)"
+    );
+    assert_eq!(r.scans_fell_back(), matched.stats().fell_back());
+}

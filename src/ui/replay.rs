@@ -3,7 +3,10 @@
 use egui::{ProgressBar, RichText, Slider, Ui};
 
 use crate::replay::{Replay, SPEEDS};
+use crate::scanmatch::PoseCorrection;
 
+/// Label of the pose-correction choice.
+pub const POSE_CORRECTION_LABEL: &str = "Pose correction";
 /// Label of the play/pause button while paused.
 pub const PLAY_LABEL: &str = "Play";
 /// Label of the play/pause button while playing.
@@ -40,6 +43,29 @@ pub fn replay_ui(ui: &mut Ui, replay: &mut Replay) {
             });
         replay.set_speed(speed);
     });
+    ui.horizontal(|ui| {
+        let mut mode = replay.pose_correction();
+        egui::ComboBox::from_label(POSE_CORRECTION_LABEL)
+            .selected_text(mode.label())
+            .show_ui(ui, |ui| {
+                for m in PoseCorrection::ALL {
+                    ui.selectable_value(&mut mode, m, m.label());
+                }
+            });
+        // Rebuilds the map from the first scan, under the frame budget.
+        replay.set_pose_correction(mode);
+    })
+    .response
+    .on_hover_text(
+        "Odometry only: the seed's mapper, exactly. Scan matching: each scan is aligned to the \
+         map so far before it is inserted (docs/scan-matching.md). Switching re-maps the log.",
+    );
+    if replay.pose_correction() == PoseCorrection::ScanMatch && replay.scans_fell_back() > 0 {
+        ui.label(format!(
+            "{} scans could not be matched (odometry used)",
+            replay.scans_fell_back()
+        ));
+    }
     let duration = replay.duration_s().max(0.0);
     let mut position = replay.position_s();
     ui.spacing_mut().slider_width = (ui.available_width() - 90.0).max(80.0);
