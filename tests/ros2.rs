@@ -798,3 +798,66 @@ fn the_station_window_connects_to_a_ros2_robot_and_publishes_its_victims() {
     let (x, y) = (arr[1][5].as_f64().unwrap(), arr[1][6].as_f64().unwrap());
     assert!((x - victim.x).abs() < 1e-9 && (y - victim.y).abs() < 1e-9);
 }
+
+/// Teleoperation set-points reach a ROS 2 robot as `geometry_msgs/Twist` on rmw_zenoh, and as
+/// `TwistStamped` through zenoh-bridge-ros2dds keys, decoded by the third-party side.
+#[test]
+fn teleop_set_points_reach_the_robot_as_twist_and_twist_stamped() {
+    use rescue_station::ros2::cmd_vel::TwistPublisher;
+    for (format, stamped, ty) in [
+        (KeyFormat::RmwZenoh, false, "geometry_msgs/msg/Twist"),
+        (KeyFormat::Bridge, true, "geometry_msgs/msg/TwistStamped"),
+    ] {
+        let port = free_port();
+        let peer = Peer::spawn(json!({
+            "endpoint": format!("tcp/127.0.0.1:{port}"),
+            "format": if format == KeyFormat::Bridge { "bridge" } else { "rmw" },
+            "domain": 7,
+            "namespace": "/robot1",
+            "cmd_vel_topic": "cmd_vel",
+            "cmd_vel_type": ty,
+            "cmd_vel_only": true,
+        }));
+        peer.expect("peer: ready", Duration::from_secs(20));
+        let session = open_session(&SessionEndpoints {
+            connect: vec![format!("tcp/127.0.0.1:{port}")],
+            ..SessionEndpoints::default()
+        })
+        .unwrap();
+        let naming = Naming { format, domain: 7 };
+        let mut p = TwistPublisher::new(&session, &naming, "/robot1/cmd_vel", stamped, "base_link")
+            .unwrap();
+        // Let the subscription route reach us before the first command.
+        std::thread::sleep(Duration::from_millis(500));
+        for k in 0..10 {
+            p.publish(0.05 * f64::from(k), -0.1).unwrap();
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        p.publish(0.0, 0.0).unwrap();
+        let mut got = Vec::new();
+        while got.len() < 11 {
+            let line = peer.expect("peer: cmd_vel", Duration::from_secs(5));
+            let v: serde_json::Value =
+                serde_json::from_str(line.trim_start_matches("peer: cmd_vel ")).unwrap();
+            got.push(v);
+        }
+        for (k, v) in got.iter().take(10).enumerate() {
+            assert!(
+                (v[1].as_f64().unwrap() - 0.05 * k as f64).abs() < 1e-12,
+                "{v}"
+            );
+            assert_eq!(v[2].as_f64(), Some(-0.1));
+        }
+        assert_eq!(
+            (got[10][1].as_f64(), got[10][2].as_f64()),
+            (Some(0.0), Some(0.0))
+        );
+        if stamped {
+            assert_eq!(got[0][3], "base_link");
+        } else {
+            // rmw_zenoh's attachment: sequence numbers count up from 1.
+            let seqs: Vec<i64> = got.iter().map(|v| v[4].as_i64().unwrap()).collect();
+            assert_eq!(seqs, (1..=11).collect::<Vec<_>>());
+        }
+    }
+}

@@ -75,7 +75,18 @@ pub const MARKER_ARRAY: KnownType = KnownType {
     type_hash: "RIHS01_86cb8800b6fb05b5eff1abd7a56f62a5641d3ae9a1c29e78e67e704f1d067dcf",
 };
 
-/// Every type above.
+/// `geometry_msgs/msg/Twist` (out: teleoperation set-points; not subscribed or recorded).
+pub const TWIST: KnownType = KnownType {
+    ros_name: "geometry_msgs/msg/Twist",
+    type_hash: "RIHS01_9c45bf16fe0983d80e3cfe750d6835843d265a9a6c46bd2e609fcddde6fb8d2a",
+};
+/// `geometry_msgs/msg/TwistStamped` (out, for robots whose controllers want stamped commands).
+pub const TWIST_STAMPED: KnownType = KnownType {
+    ros_name: "geometry_msgs/msg/TwistStamped",
+    type_hash: "RIHS01_5f0fcd4f81d5d06ad9b4c4c63e3ea51b82d6ae4d0558f1d475229b1121db6f64",
+};
+
+/// Every subscribed or recorded type above (the command types are only published).
 pub const KNOWN_TYPES: [KnownType; 7] = [
     LASER_SCAN,
     ODOMETRY,

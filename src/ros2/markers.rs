@@ -7,18 +7,12 @@
 //! feature an orange sphere with its label (`features` / `feature_labels`, id = marker id). The
 //! topic is published latched (transient local), so a late RViz still gets it.
 
-use std::sync::{Arc, Mutex};
-
-use zenoh::Wait;
-use zenoh_ext::AdvancedPublisherBuilderExt;
-
 use crate::annotations::{Marker, MarkerKind};
 
 use super::Ros2Error;
-use super::keys::{
-    Attachment, EntityKind, KeyFormat, MARKER_ARRAY, Naming, NodeIdentity, TokenQos,
-};
+use super::keys::{MARKER_ARRAY, Naming};
 use super::msgs::{self, ColorRgba, Header, Pose, Quaternion, Time, Vector3};
+use super::publisher::{PublisherQos, RosPublisher};
 
 /// Label text: the title, then the first line of the note (at most 60 characters).
 fn label(m: &Marker) -> String {
@@ -129,16 +123,9 @@ pub fn marker_array<'a>(
 }
 
 /// Publishes the operator's markers as a latched `MarkerArray` on one topic, announced in the ROS
-/// graph (rmw_zenoh: `NN` + `MP` tokens; bridge: a bridge-style `MP` token, so the robot's bridge
-/// creates the DDS writer) and with rmw_zenoh's attachment on every message.
+/// graph (see [`RosPublisher`]), so a late RViz still gets the current set.
 pub struct MarkerPublisher {
-    publisher: zenoh_ext::AdvancedPublisher<'static>,
-    topic: String,
-    gid: [u8; 16],
-    sequence: i64,
-    last: Arc<Mutex<Option<Vec<u8>>>>,
-    _cache_queryable: Option<zenoh::query::Queryable<()>>,
-    _tokens: Vec<zenoh::liveliness::LivelinessToken>,
+    publisher: RosPublisher,
 }
 
 impl MarkerPublisher {
@@ -148,96 +135,24 @@ impl MarkerPublisher {
         naming: &Naming,
         full_topic: &str,
     ) -> Result<Self, Ros2Error> {
-        let key = naming.data_key(full_topic, &MARKER_ARRAY, Some(MARKER_ARRAY.type_hash));
-        let publisher = session
-            .declare_publisher(key.clone())
-            .reliability(zenoh::qos::Reliability::Reliable)
-            .cache(zenoh_ext::CacheConfig::default().max_samples(1))
-            .publisher_detection()
-            .wait()
-            .map_err(|e| Ros2Error::zenoh(format!("declare publisher {key}"), e))?;
-        let zid = session.zid().to_string();
-        let mut keys_to_declare = Vec::new();
-        let last: Arc<Mutex<Option<Vec<u8>>>> = Arc::new(Mutex::new(None));
-        let mut cache_queryable = None;
-        match naming.format {
-            KeyFormat::RmwZenoh => {
-                let me = NodeIdentity {
-                    domain: naming.domain,
-                    zid: zid.clone(),
-                    namespace: "/".into(),
-                    name: "rescue_station_markers".into(),
-                };
-                keys_to_declare.push(me.node_token());
-                keys_to_declare.push(me.topic_token(
-                    1,
-                    EntityKind::Publisher,
-                    full_topic,
-                    &MARKER_ARRAY,
-                    TokenQos {
-                        reliable: true,
-                        transient_local: true,
-                        depth: Some(1),
-                    },
-                ));
-            }
-            KeyFormat::Bridge => {
-                let ke = full_topic.trim_matches('/');
-                keys_to_declare.push(format!(
-                    "@/{zid}/@ros2_lv/MP/{}/{}/:1:1:0,1",
-                    ke.replace('/', "§"),
-                    MARKER_ARRAY.ros_name.replace('/', "§")
-                ));
-                // A late-joining bridge asks the publication caches for history.
-                let cache_key = format!("@ros2_pub_cache/{zid}/{ke}");
-                let data_key = key.clone();
-                let last = last.clone();
-                let q = session
-                    .declare_queryable(cache_key.clone())
-                    .callback(move |query| {
-                        let payload = crate::ros2::source::lock(&last).clone();
-                        if let Some(p) = payload
-                            && let Err(e) = query.reply(data_key.clone(), p).wait()
-                        {
-                            tracing::debug!("cannot answer a history query: {e}");
-                        }
-                    })
-                    .wait()
-                    .map_err(|e| Ros2Error::zenoh(format!("declare queryable {cache_key}"), e))?;
-                cache_queryable = Some(q);
-            }
-        }
-        let mut tokens = Vec::new();
-        for k in keys_to_declare {
-            tokens.push(
-                session
-                    .liveliness()
-                    .declare_token(k.clone())
-                    .wait()
-                    .map_err(|e| Ros2Error::zenoh(format!("declare token {k}"), e))?,
-            );
-        }
-        // rmw_zenoh derives GIDs from a hash of the token; any stable 16 bytes do for a station.
-        let mut gid = [0u8; 16];
-        for (k, b) in format!("{zid}{full_topic}").bytes().enumerate() {
-            if let Some(g) = gid.get_mut(k % 16) {
-                *g = g.wrapping_mul(31).wrapping_add(b);
-            }
-        }
-        Ok(Self {
-            publisher,
-            topic: full_topic.to_string(),
-            gid,
-            sequence: 0,
-            last,
-            _cache_queryable: cache_queryable,
-            _tokens: tokens,
-        })
+        let publisher = RosPublisher::new(
+            session,
+            naming,
+            "rescue_station_markers",
+            full_topic,
+            &MARKER_ARRAY,
+            PublisherQos {
+                latched: true,
+                depth: 1,
+                drop_when_congested: false,
+            },
+        )?;
+        Ok(Self { publisher })
     }
 
     /// The full topic name.
     pub fn topic(&self) -> &str {
-        &self.topic
+        self.publisher.topic()
     }
 
     /// Publishes the current markers (the whole set, see module docs).
@@ -246,23 +161,11 @@ impl MarkerPublisher {
         markers: impl IntoIterator<Item = &'a Marker>,
         frame_id: &str,
     ) -> Result<(), Ros2Error> {
-        let now_ns = std::time::SystemTime::now()
+        let now_s = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
-            .map_or(0, |d| i64::try_from(d.as_nanos()).unwrap_or(i64::MAX));
-        let arr = marker_array(markers, frame_id, now_ns as f64 * 1e-9);
-        let bytes = msgs::encode(&arr)?;
-        self.sequence += 1;
-        let att = Attachment {
-            sequence_number: self.sequence,
-            source_timestamp_ns: now_ns,
-            gid: self.gid,
-        };
-        *crate::ros2::source::lock(&self.last) = Some(bytes.clone());
-        self.publisher
-            .put(bytes)
-            .attachment(att.to_bytes())
-            .wait()
-            .map_err(|e| Ros2Error::zenoh(format!("publish on {}", self.topic), e))
+            .map_or(0.0, |d| d.as_secs_f64());
+        let arr = marker_array(markers, frame_id, now_s);
+        self.publisher.put(msgs::encode(&arr)?)
     }
 }
 

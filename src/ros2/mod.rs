@@ -7,17 +7,21 @@
 //! - [`convert`]: LaserScan → mapper scan, OccupancyGrid(+Update) → map layer, Path → trajectory;
 //! - [`state`]: one robot as plain state (presence, per-topic health, fallback map, robot map);
 //! - [`source`]: the Zenoh subscriptions feeding that state;
+//! - [`publisher`]: a publisher as ROS tools expect one (keys, graph tokens, attachment, latching);
 //! - [`markers`]: the operator's victims as a `MarkerArray` for RViz / Foxglove;
+//! - [`cmd_vel`]: teleoperation set-points as `geometry_msgs/Twist` (or `TwistStamped`);
 //! - [`record`]: MCAP recording with `ros2msg` schemas;
 //! - [`live`]: one robot in the station window (layers, path, health into `AppState`; markers out).
 //!
 //! Formats and the occupancy → belief mapping: docs/ROS2.md.
 
+pub mod cmd_vel;
 pub mod convert;
 pub mod keys;
 pub mod live;
 pub mod markers;
 pub mod msgs;
+pub mod publisher;
 pub mod record;
 pub mod source;
 pub mod state;

@@ -162,6 +162,19 @@ pub struct Vector3 {
     pub z: f64,
 }
 
+/// `geometry_msgs/msg/TwistStamped`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct TwistStamped {
+    /// Stamp and frame.
+    pub header: Header,
+    /// The velocity.
+    pub twist: Twist,
+}
+
+impl RosMessage for TwistStamped {
+    const ROS_NAME: &'static str = "geometry_msgs/msg/TwistStamped";
+}
+
 /// `geometry_msgs/msg/Point`.
 pub type Point = Vector3;
 
@@ -276,6 +289,10 @@ pub struct TransformStamped {
 pub struct TfMessage {
     /// The transforms.
     pub transforms: Vec<TransformStamped>,
+}
+
+impl RosMessage for Twist {
+    const ROS_NAME: &'static str = "geometry_msgs/msg/Twist";
 }
 
 impl RosMessage for TfMessage {

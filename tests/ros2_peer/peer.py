@@ -243,8 +243,26 @@ def main():
         marker_sub = zenoh.ext.declare_advanced_subscriber(
             r.session, key, on_markers,
             history=zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=1))
+    cmd_sub = None
+    if sc.get("cmd_vel_topic"):
+        full = r.topic(sc["cmd_vel_topic"])
+        ct = sc.get("cmd_vel_type", "geometry_msgs/msg/Twist")
+        key = full.strip("/") if r.bridge else f"{r.domain}/{full.strip('/')}/{dds_name(ct)}/*"
+
+        def on_cmd(sample):
+            try:
+                m = TS.deserialize_cdr(bytes(sample.payload.to_bytes()), ct)
+                tw = m.twist if ct.endswith("Stamped") else m
+                frame = m.header.frame_id if ct.endswith("Stamped") else ""
+                att = sample.attachment
+                seq = struct.unpack("<q", bytes(att.to_bytes())[:8])[0] if att is not None else -1
+                print("peer: cmd_vel " + json.dumps([time.time(), tw.linear.x, tw.angular.z, frame, seq]),
+                      flush=True)
+            except Exception as e:  # report, the test fails on it
+                print(f"peer: cmd_vel undecodable: {e}", flush=True)
+        cmd_sub = r.session.declare_subscriber(key, on_cmd)
     print("peer: ready", flush=True)
-    if sc.get("markers_only"):
+    if sc.get("markers_only") or sc.get("cmd_vel_only"):
         while sys.stdin.readline() != "":
             pass
         r.session.close()
