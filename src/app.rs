@@ -66,6 +66,7 @@ pub struct StationApp {
     export_dialog: Option<crate::export_job::ExportRequest>,
     export_job: Option<crate::export_job::ExportJob>,
     connect_dialog: Option<(crate::connect::ConnectRequest, Option<String>)>,
+    camera: crate::ui::camera::CameraUi,
     station_config: StationConfig,
 }
 
@@ -96,6 +97,7 @@ impl StationApp {
             export_dialog: None,
             export_job: None,
             connect_dialog: None,
+            camera: crate::ui::camera::CameraUi::default(),
             station_config: config.station.clone(),
         };
         if let Err(e) = app.connect(config.live) {
@@ -108,6 +110,11 @@ impl StationApp {
             app.state.notify(NoticeLevel::Error, e);
         }
         app
+    }
+
+    /// The camera panel (which frame it shows).
+    pub fn camera_ui_state(&self) -> &crate::ui::camera::CameraUi {
+        &self.camera
     }
 
     /// The restore prompt waiting for an answer, if any.
@@ -604,6 +611,12 @@ impl StationApp {
                             _ => {}
                         }
                         crate::ui::robots::robots_ui(ui, &mut self.state);
+                        if let Some(r) = self.state.robot()
+                            && let Some(frame) = &r.camera
+                        {
+                            ui.separator();
+                            crate::ui::camera::camera_ui(ui, &mut self.camera, &r.id, frame);
+                        }
                     });
             });
         egui::Panel::right("markers")
@@ -755,6 +768,7 @@ fn session_snapshot(state: &AppState, full: bool) -> impl FnOnce() -> Session + 
         .iter()
         .map(|r| crate::app_state::RobotView {
             latest_scan: None,
+            camera: None,
             ..r.clone()
         })
         .collect();

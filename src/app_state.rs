@@ -151,6 +151,8 @@ pub struct RobotView {
     pub start: Option<Pose2>,
     /// The latest laser scan, for the rays overlay.
     pub latest_scan: Option<LaserScan>,
+    /// The newest camera frame, for robots that stream one (shared: frames are large).
+    pub camera: Option<std::sync::Arc<crate::camera::CameraFrame>>,
     /// Link health; empty for logs and sessions.
     pub health: RobotHealth,
 }
@@ -168,6 +170,7 @@ impl RobotView {
             path: Trajectory::new(),
             start: None,
             latest_scan: None,
+            camera: None,
             health: RobotHealth::default(),
         }
     }

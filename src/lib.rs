@@ -7,6 +7,7 @@ pub mod annotations;
 pub mod app;
 pub mod app_state;
 pub mod autosave;
+pub mod camera;
 pub mod cli;
 pub mod connect;
 pub mod eval;

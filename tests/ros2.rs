@@ -687,6 +687,17 @@ fn the_station_window_connects_to_a_ros2_robot_and_publishes_its_victims() {
     let frames = trajectory(80);
     let (_, map) = grid_json(40, 30);
     let port = free_port();
+    // A camera picture: a gradient with a bright square, as JPEG.
+    let picture = image::RgbImage::from_fn(160, 120, |x, y| {
+        if (60..100).contains(&x) && (40..80).contains(&y) {
+            image::Rgb([250, 250, 250])
+        } else {
+            image::Rgb([(x + 40) as u8, (y * 2) as u8, 60])
+        }
+    });
+    let dir = tempfile::tempdir().unwrap();
+    let jpeg = dir.path().join("camera.jpg");
+    picture.save(&jpeg).unwrap();
     let peer = Peer::spawn(json!({
         "endpoint": format!("tcp/127.0.0.1:{port}"),
         "domain": 7,
@@ -695,6 +706,7 @@ fn the_station_window_connects_to_a_ros2_robot_and_publishes_its_victims() {
         "frames": frames_json(&frames),
         "map": map,
         "markers_topic": "/rescue_station/victims",
+        "camera": {"file": jpeg.to_str().unwrap(), "format": "rgb8; jpeg compressed bgr8", "every": 10},
         "rate_hz": 200.0,
     }));
     peer.expect("peer: ready", Duration::from_secs(20));
@@ -772,6 +784,26 @@ fn the_station_window_connects_to_a_ros2_robot_and_publishes_its_victims() {
         r.shown().map(|l| l.source.clone()),
         Some(LayerSource::Ros),
         "the robot's own map is shown"
+    );
+    // The camera stream is decoded and shown in its panel.
+    let frame = r.camera.clone().expect("a camera frame");
+    assert_eq!((frame.width, frame.height), (160, 120));
+    assert_eq!(frame.topic, "/robot1/camera/image_raw/compressed");
+    let px = |x: u32, y: u32| {
+        let k = ((y * 160 + x) * 4) as usize;
+        [frame.rgba[k], frame.rgba[k + 1], frame.rgba[k + 2]]
+    };
+    assert!(px(80, 60).iter().all(|&c| c > 230), "{:?}", px(80, 60));
+    assert!(
+        px(10, 100)[1] > 170 && px(10, 100)[2] < 100,
+        "{:?}",
+        px(10, 100)
+    );
+    h.run_steps(2);
+    h.get_by_label("Camera");
+    assert_eq!(
+        h.state().camera_ui_state().shown(),
+        Some(("ros2:/robot1", frame.seq))
     );
 
     // Drop a victim on the map: ROS tools get it, in the frame of the shown map.

@@ -55,6 +55,9 @@ pub struct Ros2Flags {
     /// nav_msgs/Path topic.
     #[arg(long, default_value = "path")]
     pub path_topic: String,
+    /// sensor_msgs/CompressedImage topic of the operator's camera (JPEG or PNG).
+    #[arg(long, default_value = crate::ros2::state::DEFAULT_CAMERA_TOPIC)]
+    pub camera_topic: String,
     /// Frame the fallback map is built in.
     #[arg(long, default_value = "odom")]
     pub fixed_frame: String,
@@ -81,6 +84,7 @@ impl Ros2Flags {
                 map: self.map_topic.clone(),
                 map_updates: self.map_updates_topic.clone(),
                 path: self.path_topic.clone(),
+                camera: self.camera_topic.clone(),
             },
             fixed_frame: self.fixed_frame.clone(),
             mapper,

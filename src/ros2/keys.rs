@@ -75,6 +75,12 @@ pub const MARKER_ARRAY: KnownType = KnownType {
     type_hash: "RIHS01_86cb8800b6fb05b5eff1abd7a56f62a5641d3ae9a1c29e78e67e704f1d067dcf",
 };
 
+/// `sensor_msgs/msg/CompressedImage` (a camera stream).
+pub const COMPRESSED_IMAGE: KnownType = KnownType {
+    ros_name: "sensor_msgs/msg/CompressedImage",
+    type_hash: "RIHS01_15640771531571185e2efc8a100baf923961a4d15d5569652e6cb6691e8e371a",
+};
+
 /// `geometry_msgs/msg/Twist` (out: teleoperation set-points; not subscribed or recorded).
 pub const TWIST: KnownType = KnownType {
     ros_name: "geometry_msgs/msg/Twist",
@@ -87,7 +93,7 @@ pub const TWIST_STAMPED: KnownType = KnownType {
 };
 
 /// Every subscribed or recorded type above (the command types are only published).
-pub const KNOWN_TYPES: [KnownType; 7] = [
+pub const KNOWN_TYPES: [KnownType; 8] = [
     LASER_SCAN,
     ODOMETRY,
     TF_MESSAGE,
@@ -95,6 +101,7 @@ pub const KNOWN_TYPES: [KnownType; 7] = [
     OCCUPANCY_GRID_UPDATE,
     PATH,
     MARKER_ARRAY,
+    COMPRESSED_IMAGE,
 ];
 
 /// `pkg/msg/Name` → `pkg::msg::dds_::Name_`.

@@ -224,6 +224,11 @@ impl Ros2Live {
         if view.start.is_none() {
             view.start = path.start();
         }
+        if let Some(frame) = robot.camera()
+            && view.camera.as_ref().is_none_or(|f| f.seq != frame.seq)
+        {
+            view.camera = Some(frame.clone());
+        }
         let inserted = robot.scan_counters().inserted;
         if inserted != self.scans_seen
             && let Some(s) = robot.last_scan()

@@ -374,30 +374,44 @@ impl Serialize for Int8Array {
 
 impl<'de> Deserialize<'de> for Int8Array {
     fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let bytes = ByteArray::deserialize(d)?;
+        Ok(Int8Array(bytes.0.into_iter().map(|b| b as i8).collect()))
+    }
+}
+
+/// A `uint8[]` read and written as one byte block (images: serde's per-element path is slow).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct ByteArray(pub Vec<u8>);
+
+impl Serialize for ByteArray {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_bytes(&self.0)
+    }
+}
+
+impl<'de> Deserialize<'de> for ByteArray {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
         struct V;
         impl<'de> serde::de::Visitor<'de> for V {
-            type Value = Int8Array;
+            type Value = ByteArray;
             fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
-                f.write_str("an int8 sequence")
+                f.write_str("a byte sequence")
             }
-            fn visit_bytes<E: serde::de::Error>(self, v: &[u8]) -> Result<Int8Array, E> {
-                Ok(Int8Array(v.iter().map(|&b| b as i8).collect()))
+            fn visit_bytes<E: serde::de::Error>(self, v: &[u8]) -> Result<ByteArray, E> {
+                Ok(ByteArray(v.to_vec()))
             }
-            fn visit_borrowed_bytes<E: serde::de::Error>(
-                self,
-                v: &'de [u8],
-            ) -> Result<Int8Array, E> {
-                self.visit_bytes(v)
+            fn visit_byte_buf<E: serde::de::Error>(self, v: Vec<u8>) -> Result<ByteArray, E> {
+                Ok(ByteArray(v))
             }
             fn visit_seq<A: serde::de::SeqAccess<'de>>(
                 self,
                 mut seq: A,
-            ) -> Result<Int8Array, A::Error> {
+            ) -> Result<ByteArray, A::Error> {
                 let mut out = Vec::new();
-                while let Some(v) = seq.next_element::<i8>()? {
+                while let Some(v) = seq.next_element::<u8>()? {
                     out.push(v);
                 }
-                Ok(Int8Array(out))
+                Ok(ByteArray(out))
             }
         }
         d.deserialize_bytes(V)
@@ -453,15 +467,20 @@ impl RosMessage for Path {
     const ROS_NAME: &'static str = "nav_msgs/msg/Path";
 }
 
-/// `sensor_msgs/msg/CompressedImage` (only as a Marker field; we leave it empty).
+/// `sensor_msgs/msg/CompressedImage`: a camera frame (and a Marker's texture, which we leave
+/// empty).
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct CompressedImage {
     /// Header.
     pub header: Header,
-    /// "jpeg" / "png".
+    /// "jpeg" / "png" (image_transport: `rgb8; jpeg compressed bgr8`).
     pub format: String,
     /// Image bytes.
-    pub data: Vec<u8>,
+    pub data: ByteArray,
+}
+
+impl RosMessage for CompressedImage {
+    const ROS_NAME: &'static str = "sensor_msgs/msg/CompressedImage";
 }
 
 /// `visualization_msgs/msg/UVCoordinate`.

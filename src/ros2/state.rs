@@ -11,6 +11,7 @@ use std::time::{Duration, Instant};
 
 use serde::Serialize;
 
+use crate::camera::CameraFrame;
 use crate::mapper::{ConfigError, Mapper, MapperConfig};
 use crate::scan::LaserScan;
 use crate::trajectory::Trajectory;
@@ -38,11 +39,13 @@ pub enum Role {
     MapUpdates,
     /// `nav_msgs/Path`.
     Path,
+    /// `sensor_msgs/CompressedImage`: the operator's camera.
+    Camera,
 }
 
 impl Role {
     /// Every role.
-    pub const ALL: [Role; 7] = [
+    pub const ALL: [Role; 8] = [
         Role::Scan,
         Role::Odom,
         Role::Tf,
@@ -50,6 +53,7 @@ impl Role {
         Role::Map,
         Role::MapUpdates,
         Role::Path,
+        Role::Camera,
     ];
 
     /// The message type.
@@ -61,6 +65,7 @@ impl Role {
             Role::Map => keys::OCCUPANCY_GRID,
             Role::MapUpdates => keys::OCCUPANCY_GRID_UPDATE,
             Role::Path => keys::PATH,
+            Role::Camera => keys::COMPRESSED_IMAGE,
         }
     }
 
@@ -69,6 +74,12 @@ impl Role {
         matches!(self, Role::Map | Role::TfStatic)
     }
 }
+
+/// Default camera topic: image_transport's compressed stream of the usual camera name.
+pub const DEFAULT_CAMERA_TOPIC: &str = "camera/image_raw/compressed";
+/// Camera frames are decoded at most this often; the others are counted and skipped (a person
+/// cannot use more, and decoding must not starve the scans).
+pub const CAMERA_MIN_PERIOD: Duration = Duration::from_millis(66);
 
 /// Topic names, relative ones resolved under the namespace (`scan` → `/robot1/scan`).
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -87,6 +98,8 @@ pub struct TopicNames {
     pub map_updates: String,
     /// The robot's path.
     pub path: String,
+    /// The camera (`sensor_msgs/CompressedImage`).
+    pub camera: String,
 }
 
 impl Default for TopicNames {
@@ -99,6 +112,7 @@ impl Default for TopicNames {
             map: "map".into(),
             map_updates: "map_updates".into(),
             path: "path".into(),
+            camera: DEFAULT_CAMERA_TOPIC.into(),
         }
     }
 }
@@ -114,6 +128,7 @@ impl TopicNames {
             Role::Map => &self.map,
             Role::MapUpdates => &self.map_updates,
             Role::Path => &self.path,
+            Role::Camera => &self.camera,
         }
     }
 }
@@ -238,6 +253,9 @@ pub struct Ros2Robot {
     robot_path: Option<Trajectory>,
     map: Option<RosMapLayer>,
     last_scan: Option<LaserScan>,
+    camera: Option<std::sync::Arc<CameraFrame>>,
+    camera_frames: u64,
+    camera_skipped: u64,
     counters: ScanCounters,
     bad_tokens: u64,
     events: Vec<Ros2Event>,
@@ -283,6 +301,9 @@ impl Ros2Robot {
             robot_path: None,
             map: None,
             last_scan: None,
+            camera: None,
+            camera_frames: 0,
+            camera_skipped: 0,
             counters: ScanCounters::default(),
             bad_tokens: 0,
             events: Vec::new(),
@@ -349,6 +370,16 @@ impl Ros2Robot {
     /// laser overlay.
     pub fn last_scan(&self) -> Option<&LaserScan> {
         self.last_scan.as_ref()
+    }
+
+    /// The newest decoded camera frame.
+    pub fn camera(&self) -> Option<&std::sync::Arc<CameraFrame>> {
+        self.camera.as_ref()
+    }
+
+    /// Camera frames decoded / skipped by the rate limit.
+    pub fn camera_counts(&self) -> (u64, u64) {
+        (self.camera_frames, self.camera_skipped)
     }
 
     /// Takes the events since the last call.
@@ -495,6 +526,31 @@ impl Ros2Robot {
             }),
             Role::Path => msgs::decode::<msgs::Path>(payload).map(|p| {
                 self.robot_path = Some(trajectory_from_path(&p));
+            }),
+            Role::Camera => msgs::decode::<msgs::CompressedImage>(payload).map(|img| {
+                let due = self
+                    .camera
+                    .as_ref()
+                    .is_none_or(|f| now.saturating_duration_since(f.received) >= CAMERA_MIN_PERIOD);
+                if !due {
+                    self.camera_skipped += 1;
+                    return;
+                }
+                match crate::camera::decode(&img.format, &img.data.0) {
+                    Ok((width, height, rgba)) => {
+                        self.camera_frames += 1;
+                        self.camera = Some(std::sync::Arc::new(CameraFrame {
+                            topic: self.topic(Role::Camera).to_string(),
+                            seq: self.camera_frames,
+                            stamp_s: img.header.stamp.as_secs_f64(),
+                            received: now,
+                            width,
+                            height,
+                            rgba,
+                        }));
+                    }
+                    Err(e) => self.error(role, e.to_string()),
+                }
             }),
         };
         if let Err(e) = result {

@@ -1,6 +1,7 @@
 //! The egui layer: thin functions that draw [`crate::app_state::AppState`] and turn the operator's
 //! input into calls on it. Nothing outside this module (and `app`) knows about egui.
 
+pub mod camera;
 pub mod connect_ui;
 pub mod map_view;
 pub mod markers;

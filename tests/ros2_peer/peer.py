@@ -223,6 +223,13 @@ def main():
     if "map" in sc:
         map_t = r.publisher(names.get("map", "map"), "nav_msgs/msg/OccupancyGrid", latched=True)
         r.put(map_t, occupancy_grid(t0, sc["map"]))
+    cam_t = None
+    cam = sc.get("camera")
+    if cam:
+        cam_t = r.publisher(names.get("camera", "camera/image_raw/compressed"),
+                            "sensor_msgs/msg/CompressedImage")
+        with open(cam["file"], "rb") as f:
+            cam_bytes = np.frombuffer(f.read(), dtype=np.uint8)
     upd_t = None
     if sc.get("map_updates"):
         upd_t = r.publisher(names.get("map_updates", "map_updates"), "map_msgs/msg/OccupancyGridUpdate")
@@ -278,6 +285,9 @@ def main():
         r.put(scan_t, laser_scan(t, "laser", fr["scan"]))
         for bad in sc.get("malformed", {}).get(str(k), []):
             r.put_raw(scan_t, bytes.fromhex(bad))
+        if cam_t is not None and k % cam.get("every", 1) == 0:
+            r.put(cam_t, T["sensor_msgs/msg/CompressedImage"](
+                header=header(t, "camera"), format=cam.get("format", "jpeg"), data=cam_bytes))
         time.sleep(period)
     for u in sc.get("map_updates", []):
         r.put(upd_t, grid_update(t0, u))
