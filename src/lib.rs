@@ -28,6 +28,7 @@ pub mod scanmatch;
 pub mod session;
 pub mod sim;
 pub mod source;
+pub mod teleop;
 pub mod trajectory;
 pub mod ui;
 pub mod view;

@@ -66,6 +66,7 @@ pub fn schema_text(stream: Stream) -> &'static str {
             "OdomMsg { epoch: u64, reading: OdometryReading { timestamp: f64, pose: Pose2, linear_velocity: Option<f64>, angular_velocity: Option<f64>, compass_heading: Option<f64> } }"
         }
         Stream::Alive => "Presence: one byte, 1 = liveliness token appeared, 0 = vanished",
+        Stream::CmdVel => "CmdVelMsg { seq: u64, timestamp: f64, linear: f64, angular: f64 }",
     }
 }
 

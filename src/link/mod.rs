@@ -6,6 +6,7 @@
 //! channel. One station worker thread decodes, applies and issues queries, holding the
 //! `Mutex<StationState>` only while applying; a GUI locks the same mutex to read.
 
+pub mod command;
 pub mod health;
 pub mod protocol;
 mod robot;
@@ -13,6 +14,7 @@ pub mod station;
 mod station_link;
 pub mod zenoh_cfg;
 
+pub use command::{CommandInbox, CommandStats, NativeCommandSink, ReceivedCommand};
 pub use health::{HealthSummary, LinkHealth, StreamHealth};
 pub use protocol::{MapUpdate, RobotInfo, SensorInfo, Stream};
 pub use robot::{RobotLink, RobotLinkStats};

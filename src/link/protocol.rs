@@ -31,6 +31,12 @@ pub const MAX_BEAMS: usize = 8_192;
 pub const MAX_PATH_POSES: usize = 1_000_000;
 /// Longest free-text field (names, models).
 pub const MAX_TEXT_LEN: usize = 256;
+/// A `cmd_vel` linear speed beyond this (m/s, either sign) is refused as absurd, not clamped: no
+/// rescue robot drives that fast, so such a value is a bug or an attack. Below it, the robot clamps
+/// to its own limits.
+pub const MAX_CMD_LINEAR: f64 = 10.0;
+/// A `cmd_vel` turn rate beyond this (rad/s, either sign) is refused as absurd.
+pub const MAX_CMD_ANGULAR: f64 = 20.0;
 
 /// The streams (key suffixes) of one robot.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
@@ -51,11 +57,13 @@ pub enum Stream {
     Odom,
     /// `alive`: the liveliness token (presence); carries no payload.
     Alive,
+    /// `cmd_vel`: velocity set-points from a station to the robot (teleoperation).
+    CmdVel,
 }
 
 impl Stream {
     /// Every stream, in key order.
-    pub const ALL: [Stream; 8] = [
+    pub const ALL: [Stream; 9] = [
         Stream::Info,
         Stream::MapDelta,
         Stream::MapSnapshot,
@@ -64,6 +72,7 @@ impl Stream {
         Stream::Scan,
         Stream::Odom,
         Stream::Alive,
+        Stream::CmdVel,
     ];
 
     /// The key suffix after `rescue/<robot_id>/`.
@@ -77,6 +86,7 @@ impl Stream {
             Stream::Scan => "scan",
             Stream::Odom => "odom",
             Stream::Alive => "alive",
+            Stream::CmdVel => "cmd_vel",
         }
     }
 
@@ -97,6 +107,8 @@ impl Stream {
             Stream::Path => 64 + MAX_PATH_POSES * 40,
             Stream::Scan => 256 + MAX_BEAMS * 5,
             Stream::Alive => 0,
+            // seq + timestamp + two f64: 29 bytes at most; room for a future field or two.
+            Stream::CmdVel => 64,
         }
     }
 
@@ -570,6 +582,29 @@ pub struct OdomMsg {
     pub reading: OdometryReading,
 }
 
+/// `rescue/<id>/cmd_vel`: one velocity set-point from a station (teleoperation). Stations publish
+/// it at a fixed rate while the operator drives, one zero on release, a zero at once on STOP; the
+/// robot stops by itself when set-points stop arriving (dead-man timeout, 0.5 s by default).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CmdVelMsg {
+    /// Counter of the sending station (gaps show lost commands; each station counts on its own).
+    pub seq: u64,
+    /// Station time when sent, seconds since the Unix epoch (for logs; robots time the dead-man
+    /// rule by arrival, never by this clock).
+    pub timestamp: f64,
+    /// Forward speed, m/s (negative = backwards), in the robot frame.
+    pub linear: f64,
+    /// Turn rate, rad/s, counter-clockwise positive.
+    pub angular: f64,
+}
+
+impl CmdVelMsg {
+    /// True for a stop command.
+    pub fn is_zero(&self) -> bool {
+        self.linear == 0.0 && self.angular == 0.0
+    }
+}
+
 /// A message type of the link: its stream and its validation.
 pub trait WireMessage: Serialize + DeserializeOwned {
     /// The stream it travels on (a snapshot reply uses [`Stream::MapSnapshot`] with [`MapUpdate`]).
@@ -814,6 +849,28 @@ impl WireMessage for OdomMsg {
     }
 }
 
+impl WireMessage for CmdVelMsg {
+    const STREAM: Stream = Stream::CmdVel;
+    fn validate(&self) -> Result<(), ProtocolError> {
+        check_finite("timestamp", self.timestamp)?;
+        check_finite("linear", self.linear)?;
+        check_finite("angular", self.angular)?;
+        if self.linear.abs() > MAX_CMD_LINEAR {
+            return Err(invalid(
+                "linear",
+                format!("{} m/s is beyond ±{MAX_CMD_LINEAR}", self.linear),
+            ));
+        }
+        if self.angular.abs() > MAX_CMD_ANGULAR {
+            return Err(invalid(
+                "angular",
+                format!("{} rad/s is beyond ±{MAX_CMD_ANGULAR}", self.angular),
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// Encodes a message: version byte + postcard.
 pub fn encode<T: WireMessage>(msg: &T) -> Result<Vec<u8>, ProtocolError> {
     postcard::to_extend(msg, vec![PROTOCOL_VERSION])
@@ -982,6 +1039,43 @@ mod tests {
     }
 
     #[test]
+    fn cmd_vel_round_trips_and_refuses_nonsense() {
+        let c = CmdVelMsg {
+            seq: 7,
+            timestamp: 1.7e9,
+            linear: 0.4,
+            angular: -0.8,
+        };
+        let bytes = encode(&c).unwrap();
+        assert!(bytes.len() <= Stream::CmdVel.max_frame_bytes());
+        assert_eq!(decode::<CmdVelMsg>(Stream::CmdVel, &bytes), Ok(c));
+        for (linear, angular, field) in [
+            (f64::NAN, 0.0, "linear"),
+            (0.0, f64::INFINITY, "angular"),
+            (11.0, 0.0, "linear"),
+            (0.0, -25.0, "angular"),
+        ] {
+            let bad = CmdVelMsg {
+                linear,
+                angular,
+                ..c
+            };
+            assert!(
+                matches!(
+                    decode::<CmdVelMsg>(Stream::CmdVel, &encode(&bad).unwrap()),
+                    Err(ProtocolError::Invalid { field: f, .. }) if f == field
+                ),
+                "{bad:?}"
+            );
+        }
+        let mut trailing = bytes.clone();
+        trailing.push(0);
+        assert!(decode::<CmdVelMsg>(Stream::CmdVel, &trailing).is_err());
+        assert!(decode::<CmdVelMsg>(Stream::CmdVel, &bytes[..bytes.len() - 1]).is_err());
+        assert!(decode::<CmdVelMsg>(Stream::CmdVel, &[PROTOCOL_VERSION; 65]).is_err());
+    }
+
+    #[test]
     fn patches_carry_only_changed_cells_and_apply_exactly() {
         let mut robot = BeliefGrid::new(0.05).unwrap();
         for k in 0..300 {
@@ -1029,6 +1123,7 @@ mod tests {
                 let _ = decode::<OdomMsg>(s, &bytes);
                 let _ = decode::<RobotInfo>(s, &bytes);
                 let _ = decode::<PathMsg>(s, &bytes);
+                let _ = decode::<CmdVelMsg>(s, &bytes);
             }
         }
 

@@ -1,5 +1,6 @@
 //! The robot side of the link: publishes info, map deltas, pose, scans and odometry, answers the
-//! `map/snapshot`, `path` and `info` queries, and holds the robot's liveliness token.
+//! `map/snapshot`, `path` and `info` queries, holds the robot's liveliness token, and receives
+//! teleoperation set-points on `cmd_vel` ([`super::command::CommandInbox`]).
 //!
 //! The publisher keeps a mirror of what it has published (the grid as of the last delta and the
 //! path). Snapshots are served from that mirror, so a snapshot's version always belongs to the
@@ -62,7 +63,9 @@ pub struct RobotLink {
     stats: RobotLinkStats,
     snapshot_replies: Arc<AtomicU64>,
     last_snapshot_bytes: Arc<AtomicU64>,
+    commands: super::command::CommandInbox,
     _queryables: Vec<zenoh::query::Queryable<()>>,
+    _cmd_sub: zenoh::pubsub::Subscriber<()>,
     _token: zenoh::liveliness::LivelinessToken,
 }
 
@@ -221,6 +224,18 @@ impl RobotLink {
                 .map_err(|e| LinkError::zenoh(format!("declare queryable {k}"), e))?;
             queryables.push(q);
         }
+        // Teleoperation: the callback only decodes and stores the latest command with its arrival
+        // time; whoever drives the robot applies limits and the dead-man rule.
+        let commands = super::command::CommandInbox::default();
+        let cmd_key = key(&id, Stream::CmdVel);
+        let inbox = commands.clone();
+        let cmd_sub = session
+            .declare_subscriber(cmd_key.clone())
+            .callback(move |sample| {
+                inbox.on_payload(&sample.payload().to_bytes(), std::time::Instant::now());
+            })
+            .wait()
+            .map_err(|e| LinkError::zenoh(format!("subscribe to {cmd_key}"), e))?;
         let token = session
             .liveliness()
             .declare_token(key(&id, Stream::Alive))
@@ -242,7 +257,9 @@ impl RobotLink {
             stats: RobotLinkStats::default(),
             snapshot_replies,
             last_snapshot_bytes,
+            commands,
             _queryables: queryables,
+            _cmd_sub: cmd_sub,
             _token: token,
         })
     }
@@ -250,6 +267,11 @@ impl RobotLink {
     /// The robot id.
     pub fn robot_id(&self) -> &str {
         &self.robot_id
+    }
+
+    /// The `cmd_vel` commands received (latest, arrival time, counters).
+    pub fn commands(&self) -> &super::command::CommandInbox {
+        &self.commands
     }
 
     /// The epoch.

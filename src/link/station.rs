@@ -719,6 +719,11 @@ impl StationState {
         payload: &[u8],
         now: Instant,
     ) -> Vec<Action> {
+        if stream == Stream::CmdVel {
+            // Commands go from stations to robots; another station's driving is none of this
+            // station's state (and must not make a robot appear).
+            return Vec::new();
+        }
         self.robot_mut(robot, now)
             .health
             .stream_mut(stream)
@@ -736,10 +741,12 @@ impl StationState {
                     .map(|o| self.on_odom(robot, o, now)),
                 Stream::Info => protocol::decode::<RobotInfo>(stream, payload)
                     .and_then(|i| self.on_info(robot, i, now)),
-                Stream::MapSnapshot | Stream::Path | Stream::Alive => Err(ProtocolError::Invalid {
-                    field: "key",
-                    what: format!("{} is not published, only queried", stream.suffix()),
-                }),
+                Stream::MapSnapshot | Stream::Path | Stream::Alive | Stream::CmdVel => {
+                    Err(ProtocolError::Invalid {
+                        field: "key",
+                        what: format!("{} is not published, only queried", stream.suffix()),
+                    })
+                }
             };
         match result {
             Ok(actions) => actions,

@@ -15,7 +15,9 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 pub use arena::Arena;
-pub use robot::{OdometryModel, PilotKind, SensorModel, SimWorld, WorldParams};
+pub use robot::{
+    ManualLimits, OdometryModel, PilotKind, PilotMode, SensorModel, SimWorld, Twist, WorldParams,
+};
 
 use crate::geometry::Pose2;
 use crate::link::{Endpoints, LinkError, RobotInfo, RobotLink, RobotLinkStats};
@@ -55,6 +57,8 @@ pub struct SimConfig {
     /// Before driving, wait up to this long for a subscriber (station, recorder), so that it sees
     /// the run from its first scan.
     pub wait_for_station: Option<Duration>,
+    /// Teleoperation (`cmd_vel`): the robot's own limits and dead-man timeout.
+    pub manual: ManualLimits,
 }
 
 impl Default for SimConfig {
@@ -75,6 +79,7 @@ impl Default for SimConfig {
             sensor: SensorModel::hokuyo_pb9_11(),
             odometry: OdometryModel::default(),
             wait_for_station: None,
+            manual: ManualLimits::default(),
         }
     }
 }
@@ -127,6 +132,16 @@ pub struct SimStatus {
     pub finished: bool,
     /// The last publishing error.
     pub last_error: Option<String>,
+    /// AUTO (route / wander) or MANUAL (teleoperated).
+    pub mode: PilotMode,
+    /// What the pilot asked for in the last step (after limits and the dead-man rule).
+    pub commanded: Twist,
+    /// The motion of the last step (zero translation when blocked).
+    pub velocity: Twist,
+    /// The `cmd_vel` counters (received, malformed).
+    pub commands: crate::link::CommandStats,
+    /// Physics steps so far in this run.
+    pub steps: u64,
 }
 
 const PUBLISH_LOG: usize = 4096;
@@ -163,6 +178,7 @@ fn world_params(config: &SimConfig) -> WorldParams {
         sensor: config.sensor.clone(),
         odometry: config.odometry.clone(),
         clock_origin_unix: crate::link::unix_now(),
+        manual: config.manual,
     }
 }
 
@@ -223,6 +239,15 @@ fn validate(config: &SimConfig) -> Result<(), SimError> {
         return Err(SimError::Config(format!(
             "time scale must be in (0, 1000], got {}",
             config.time_scale
+        )));
+    }
+    let m = &config.manual;
+    if !(m.max_linear.is_finite() && m.max_linear >= 0.0)
+        || !(m.max_angular.is_finite() && m.max_angular >= 0.0)
+        || m.deadman.is_zero()
+    {
+        return Err(SimError::Config(format!(
+            "teleop limits must be non-negative with a dead-man timeout, got {m:?}"
         )));
     }
     if config.seconds.is_some_and(|s| !(s.is_finite() && s >= 0.0)) {
@@ -426,6 +451,9 @@ impl Runner {
             if self.config.seconds.is_some_and(|s| world.time() - t0 >= s) {
                 break;
             }
+            if let Some(c) = self.link.commands().latest() {
+                world.set_command(c.twist(), c.received);
+            }
             let frame = world.step();
             steps += 1;
             let mut record = None;
@@ -475,6 +503,11 @@ impl Runner {
                 s.estimate = world.estimate();
                 s.scans = world.scans();
                 s.map_version = world.mapper().map_or(0, |m| m.grid().version());
+                s.mode = world.pilot_mode();
+                s.commanded = world.commanded();
+                s.velocity = world.velocity();
+                s.steps = steps;
+                s.commands = self.link.commands().stats();
                 if let Some(r) = record {
                     s.link = self.link.stats();
                     s.published.push_back(r);

@@ -5,6 +5,8 @@
 //! apart: the onboard mapper only ever sees the estimate, as on a real robot, so its map drifts.
 //! Both frames coincide at the start pose.
 
+use std::time::{Duration, Instant};
+
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
@@ -185,13 +187,140 @@ pub struct PilotView<'a> {
     pub blocked: bool,
     /// Cruise speed.
     pub speed: f64,
+    /// The latest teleoperation set-point and how long ago it arrived (wall clock), if any ever did.
+    pub command: Option<ManualCommand>,
 }
 
-/// Decides velocity commands. Route and wander pilots are built in; teleoperation (cmd_vel with a
-/// dead-man timeout) will be another implementation.
+/// A teleoperation set-point as a pilot sees it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ManualCommand {
+    /// The set-point as received (not yet limited).
+    pub twist: Twist,
+    /// Time since it arrived, wall clock (commands arrive in wall time whatever the sim's time
+    /// scale, so the dead-man rule is timed on the wall clock too).
+    pub age: Duration,
+}
+
+/// Who drives.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub enum PilotMode {
+    /// The route or wander pilot.
+    #[default]
+    Auto,
+    /// Teleoperation set-points (cmd_vel).
+    Manual,
+}
+
+impl PilotMode {
+    /// "AUTO" / "MANUAL" for the UI.
+    pub fn label(self) -> &'static str {
+        match self {
+            PilotMode::Auto => "AUTO",
+            PilotMode::Manual => "MANUAL",
+        }
+    }
+}
+
+/// Decides velocity commands: route and wander pilots, and [`TeleopPilot`] around them.
 pub trait Pilot: Send {
     /// The command for the next physics step.
     fn command(&mut self, view: &PilotView<'_>, rng: &mut StdRng) -> Twist;
+
+    /// Who drives right now.
+    fn mode(&self) -> PilotMode {
+        PilotMode::Auto
+    }
+}
+
+/// The robot's own teleoperation limits (it does not trust the station's).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ManualLimits {
+    /// Largest forward/backward speed, m/s; faster set-points are clamped.
+    pub max_linear: f64,
+    /// Largest turn rate, rad/s; clamped likewise.
+    pub max_angular: f64,
+    /// Dead-man timeout: with no set-point newer than this, the robot stands still.
+    pub deadman: Duration,
+    /// Hand back to the autonomous pilot after this long without a set-point; `None` (default):
+    /// once driven by hand, the robot stays manual until restarted, so an operator who let go is
+    /// never surprised by the robot driving off on its own.
+    pub back_to_auto_after: Option<Duration>,
+}
+
+impl Default for ManualLimits {
+    fn default() -> Self {
+        Self {
+            max_linear: 0.5,
+            max_angular: 1.0,
+            deadman: Duration::from_millis(500),
+            back_to_auto_after: None,
+        }
+    }
+}
+
+impl ManualLimits {
+    /// The set-point within the limits (non-finite components become zero).
+    pub fn clamp(&self, t: Twist) -> Twist {
+        let c = |v: f64, m: f64| if v.is_finite() { v.clamp(-m, m) } else { 0.0 };
+        Twist {
+            linear: c(t.linear, self.max_linear),
+            angular: c(t.angular, self.max_angular),
+        }
+    }
+}
+
+/// Teleoperation around an autonomous pilot: the autonomous pilot drives until the first
+/// set-point arrives; from then on the robot follows set-points, clamped to [`ManualLimits`], and
+/// stands still when the latest is older than the dead-man timeout (no commands, or the link is
+/// gone). See [`ManualLimits::back_to_auto_after`].
+pub struct TeleopPilot {
+    auto: Box<dyn Pilot>,
+    limits: ManualLimits,
+    manual: bool,
+}
+
+impl TeleopPilot {
+    /// Wraps `auto`.
+    pub fn new(auto: Box<dyn Pilot>, limits: ManualLimits) -> Self {
+        Self {
+            auto,
+            limits,
+            manual: false,
+        }
+    }
+}
+
+impl Pilot for TeleopPilot {
+    fn command(&mut self, view: &PilotView<'_>, rng: &mut StdRng) -> Twist {
+        if let Some(c) = view.command {
+            if !self.manual {
+                if self.limits.back_to_auto_after.is_some_and(|d| c.age > d) {
+                    // An old command, already handed back: stay autonomous.
+                } else {
+                    tracing::info!("sim: teleoperation set-point received, MANUAL");
+                    self.manual = true;
+                }
+            } else if self.limits.back_to_auto_after.is_some_and(|d| c.age > d) {
+                tracing::info!("sim: no set-point for {:?}, back to AUTO", c.age);
+                self.manual = false;
+            }
+        }
+        if !self.manual {
+            return self.auto.command(view, rng);
+        }
+        match view.command {
+            Some(c) if c.age <= self.limits.deadman => self.limits.clamp(c.twist),
+            _ => Twist::default(),
+        }
+    }
+
+    fn mode(&self) -> PilotMode {
+        if self.manual {
+            PilotMode::Manual
+        } else {
+            PilotMode::Auto
+        }
+    }
 }
 
 /// Largest turn rate, rad/s.
@@ -350,6 +479,8 @@ pub struct WorldParams {
     pub odometry: OdometryModel,
     /// Unix time of simulation time 0 (the robot's clock).
     pub clock_origin_unix: f64,
+    /// Teleoperation limits and dead-man timeout.
+    pub manual: ManualLimits,
 }
 
 /// The simulated robot and its world: everything needed to pause and resume it.
@@ -365,6 +496,8 @@ pub struct SimWorld {
     estimate: Pose2,
     odom_pose: Pose2,
     last_twist: Twist,
+    commanded: Twist,
+    command: Option<(Twist, Instant)>,
     last_compass: f64,
     fusion: OdometryFusion,
     blocked: bool,
@@ -394,6 +527,7 @@ impl SimWorld {
             }
             _ => Box::new(WanderPilot::default()),
         };
+        let pilot: Box<dyn Pilot> = Box::new(TeleopPilot::new(pilot, params.manual));
         let start = arena.start;
         let mut fusion = OdometryFusion::new(params.odometry.fusion.clone());
         // A non-finite start was refused when the arena was validated.
@@ -412,6 +546,8 @@ impl SimWorld {
             estimate: start,
             odom_pose: start,
             last_twist: Twist::default(),
+            commanded: Twist::default(),
+            command: None,
             last_compass: start.theta,
             fusion,
             blocked: false,
@@ -420,6 +556,27 @@ impl SimWorld {
             mapper,
             path: Trajectory::new(),
         })
+    }
+
+    /// The latest teleoperation set-point and its arrival time (the sim thread copies it from the
+    /// link before every step).
+    pub fn set_command(&mut self, twist: Twist, received: Instant) {
+        self.command = Some((twist, received));
+    }
+
+    /// AUTO until the first set-point, then MANUAL (see [`TeleopPilot`]).
+    pub fn pilot_mode(&self) -> PilotMode {
+        self.pilot.mode()
+    }
+
+    /// What the pilot asked for in the last step (after the robot's limits and dead-man rule).
+    pub fn commanded(&self) -> Twist {
+        self.commanded
+    }
+
+    /// The motion of the last step (zero translation when an obstacle stopped it).
+    pub fn velocity(&self) -> Twist {
+        self.last_twist
     }
 
     /// Simulation time, seconds.
@@ -497,8 +654,13 @@ impl SimWorld {
             t: self.t,
             blocked: self.blocked,
             speed: self.params.speed,
+            command: self.command.map(|(twist, at)| ManualCommand {
+                twist,
+                age: at.elapsed(),
+            }),
         };
         let cmd = self.pilot.command(&view, &mut self.rng);
+        self.commanded = cmd;
         let dtheta = cmd.angular * dt;
         let mut ds = cmd.linear * dt;
         let mid = self.truth.theta + dtheta / 2.0;
@@ -597,9 +759,89 @@ mod tests {
                 sensor: SensorModel::hokuyo_pb9_11(),
                 odometry: OdometryModel::default(),
                 clock_origin_unix: 0.0,
+                manual: ManualLimits::default(),
             },
         )
         .unwrap()
+    }
+
+    fn drive(w: &mut SimWorld, linear: f64, angular: f64, seconds: f64) {
+        let until = w.time() + seconds;
+        while w.time() < until {
+            w.set_command(Twist { linear, angular }, Instant::now());
+            w.step();
+        }
+    }
+
+    #[test]
+    fn teleop_takes_over_clamps_and_stops_on_the_dead_man_rule() {
+        let mut w = world(PilotKind::Route, 3);
+        for _ in 0..20 {
+            w.step();
+        }
+        assert_eq!(w.pilot_mode(), PilotMode::Auto);
+        // Far beyond the limits: clamped to 0.5 m/s and 1 rad/s.
+        drive(&mut w, 3.0, -4.0, 0.5);
+        assert_eq!(w.pilot_mode(), PilotMode::Manual);
+        assert_eq!(
+            w.commanded(),
+            Twist {
+                linear: 0.5,
+                angular: -1.0
+            }
+        );
+        // A set-point older than the dead-man timeout: the robot stands still, and stays manual.
+        let old = Instant::now()
+            .checked_sub(Duration::from_millis(600))
+            .unwrap();
+        w.set_command(
+            Twist {
+                linear: 0.4,
+                angular: 0.0,
+            },
+            old,
+        );
+        let before = w.truth();
+        for _ in 0..40 {
+            w.step();
+        }
+        assert_eq!(w.commanded(), Twist::default());
+        assert_eq!(w.truth(), before);
+        assert_eq!(w.pilot_mode(), PilotMode::Manual);
+    }
+
+    #[test]
+    fn a_teleoperated_robot_cannot_drive_into_a_wall() {
+        let arena = Arena::from_json(
+            r#"{"format":"rescue-station-arena","version":1,"walls":[[1,-5,1,5]],
+                "start":{"x":0,"y":0,"theta":0}}"#,
+            "t",
+        )
+        .unwrap();
+        let mut w = SimWorld::new(
+            arena,
+            WorldParams {
+                speed: 0.3,
+                seed: 1,
+                pilot: PilotKind::Wander,
+                mapper: None,
+                sensor: SensorModel::hokuyo_pb9_11(),
+                odometry: OdometryModel::default(),
+                clock_origin_unix: 0.0,
+                manual: ManualLimits::default(),
+            },
+        )
+        .unwrap();
+        // Full speed at the wall 1 m ahead for 10 s: it stops short of it.
+        drive(&mut w, 0.5, 0.0, 10.0);
+        let t = w.truth();
+        assert!(w.blocked_steps() > 100, "{} blocked", w.blocked_steps());
+        assert!(t.x < 1.0 - ROBOT_RADIUS_M + 0.05, "at {t:?}");
+        assert!(w.arena().clearance(t.x, t.y, w.time()) > ROBOT_RADIUS_M * 0.9);
+        assert_eq!(w.velocity().linear, 0.0);
+        // Backing away works.
+        drive(&mut w, -0.5, 0.0, 1.0);
+        assert!(w.truth().x < t.x - 0.3);
     }
 
     #[test]
