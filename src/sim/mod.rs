@@ -156,6 +156,7 @@ pub struct SimHandle {
     paused_ack: Arc<AtomicBool>,
     status: Arc<Mutex<SimStatus>>,
     world: Arc<Mutex<Option<SimWorld>>>,
+    commands: crate::link::CommandInbox,
     thread: Option<JoinHandle<()>>,
 }
 
@@ -288,6 +289,7 @@ fn start(config: SimConfig, world: SimWorld, epoch: u64) -> Result<SimHandle, Si
         world.path(),
     )?;
     let locators = link.locators();
+    let commands = link.commands().clone();
     let stop = Arc::new(AtomicBool::new(false));
     let paused = Arc::new(AtomicBool::new(false));
     let paused_ack = Arc::new(AtomicBool::new(false));
@@ -316,6 +318,7 @@ fn start(config: SimConfig, world: SimWorld, epoch: u64) -> Result<SimHandle, Si
         paused_ack,
         status,
         world,
+        commands,
         thread: Some(thread),
     })
 }
@@ -338,6 +341,11 @@ impl SimHandle {
     /// Where its session listens (real ports when listening on port 0).
     pub fn locators(&self) -> &[String] {
         &self.locators
+    }
+
+    /// The `cmd_vel` commands its link received (latest, arrival times, counters).
+    pub fn commands(&self) -> &crate::link::CommandInbox {
+        &self.commands
     }
 
     /// A copy of the live numbers.
