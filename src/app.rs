@@ -17,6 +17,7 @@ use crate::mapper::MapperConfig;
 use crate::session::{Session, SessionError};
 use crate::sim::SimConfig;
 use crate::source::{FileKind, ReplaySource, Source, SourceStatus, detect_file_kind};
+use crate::teleop::{CommandSink, DriveInput, DriveTarget, Teleop, TeleopConfig};
 use crate::ui::map_view::{MapViewUi, map_view_ui};
 use crate::ui::markers::MarkersUi;
 use crate::ui::session_ui::SessionAction;
@@ -47,6 +48,8 @@ pub struct AppConfig {
     pub open: Option<PathBuf>,
     /// Fallback mapper settings (replays).
     pub mapper: MapperConfig,
+    /// Teleoperation limits and rate.
+    pub teleop: TeleopConfig,
 }
 
 /// Mapping work allowed per frame for replays: the rest of a 60 Hz frame stays free for drawing.
@@ -77,6 +80,10 @@ pub struct StationApp {
     mapper_config: MapperConfig,
     export_dialog: Option<crate::export_job::ExportRequest>,
     export_job: Option<crate::export_job::ExportJob>,
+    teleop: Teleop,
+    command_sink: Option<Box<dyn CommandSink>>,
+    teleop_pad: DriveInput,
+    teleop_slow: bool,
 }
 
 impl StationApp {
@@ -86,6 +93,12 @@ impl StationApp {
         let paths = config.data_dir.clone().map(AutosavePaths::in_dir);
         let restore_offer = paths.as_ref().and_then(autosave::find_restorable);
         let recent = paths.as_ref().map(RecentFiles::load).unwrap_or_default();
+        let teleop_error = config.teleop.validate().err();
+        let teleop_config = if teleop_error.is_some() {
+            TeleopConfig::default()
+        } else {
+            config.teleop.clone()
+        };
         let mut app = Self {
             state: AppState::new(),
             sources: Vec::new(),
@@ -105,7 +118,15 @@ impl StationApp {
             mapper_config: config.mapper,
             export_dialog: None,
             export_job: None,
+            teleop: Teleop::new(teleop_config),
+            command_sink: None,
+            teleop_pad: DriveInput::default(),
+            teleop_slow: false,
         };
+        if let Some(e) = teleop_error {
+            app.state
+                .notify(NoticeLevel::Error, format!("{e}; using the defaults"));
+        }
         let live = match config.live {
             LiveChoice::None => None,
             LiveChoice::Simulated => Some(LiveSource::simulated(
@@ -117,7 +138,10 @@ impl StationApp {
             }
         };
         match live {
-            Some(Ok(l)) => app.sources.push(Source::Live(Box::new(l))),
+            Some(Ok(l)) => {
+                app.command_sink = Some(Box::new(l.command_sink()));
+                app.sources.push(Source::Live(Box::new(l)));
+            }
             Some(Err(e)) => app
                 .state
                 .notify(NoticeLevel::Error, format!("no live link: {e}")),
@@ -129,6 +153,17 @@ impl StationApp {
             app.state.notify(NoticeLevel::Error, e);
         }
         app
+    }
+
+    /// Where teleoperation set-points go (the live link's sink is installed at start; a ROS 2
+    /// Twist sink or a test recorder can replace it).
+    pub fn set_command_sink(&mut self, sink: Box<dyn CommandSink>) {
+        self.command_sink = Some(sink);
+    }
+
+    /// The teleoperation state (set-point, STOP latch, why driving is off).
+    pub fn teleop(&self) -> &Teleop {
+        &self.teleop
     }
 
     /// The restore prompt waiting for an answer, if any.
@@ -510,6 +545,84 @@ impl StationApp {
         action
     }
 
+    /// Driving keys: arrows (and W A S D without Ctrl/Alt, so Ctrl+S still saves), Shift for slow;
+    /// Space is STOP. Nothing while a text field has the keyboard or a prompt is open.
+    fn teleop_keys(&mut self, ctx: &egui::Context) -> DriveInput {
+        if ctx.egui_wants_keyboard_input() || self.restore_offer.is_some() {
+            return DriveInput::default();
+        }
+        let mut keys = DriveInput::default();
+        let mut stop = false;
+        ctx.input_mut(|i| {
+            let m = i.modifiers;
+            // Consumed, so that a focused button is not pressed by the same Space.
+            if i.consume_key(m, Key::Space) {
+                stop = true;
+            }
+            let letters = !(m.command || m.ctrl || m.alt);
+            let held = |arrow: Key, letter: Key| i.key_down(arrow) || (letters && i.key_down(letter));
+            keys = DriveInput {
+                forward: held(Key::ArrowUp, Key::W),
+                back: held(Key::ArrowDown, Key::S),
+                left: held(Key::ArrowLeft, Key::A),
+                right: held(Key::ArrowRight, Key::D),
+                slow: m.shift,
+            };
+        });
+        if stop {
+            self.teleop.stop();
+        }
+        keys
+    }
+
+    /// Hands what is due to the command sink; keeps frames coming while driving.
+    fn drive(&mut self, ctx: &egui::Context, keys: DriveInput) {
+        let target = match self.state.robot() {
+            None => DriveTarget::NoRobot,
+            Some(r) => match r.health.present {
+                None => DriveTarget::Replay,
+                Some(_) if self.command_sink.is_none() => DriveTarget::NoCommandLink,
+                Some(up) => DriveTarget::Robot {
+                    id: r.id.clone(),
+                    link_up: up,
+                },
+            },
+        };
+        self.teleop.set_target(target);
+        self.teleop.set_input(keys.or(self.teleop_pad));
+        let now = Instant::now();
+        if let Some(sink) = self.command_sink.as_deref_mut() {
+            self.teleop.drive(now, sink);
+        }
+        if self.teleop.wants_ticks() {
+            ctx.request_repaint_after(
+                self.teleop
+                    .next_due_in(Instant::now())
+                    .max(Duration::from_millis(1)),
+            );
+        }
+    }
+
+    fn teleop_panel(&mut self, ui: &mut Ui) {
+        let selected = self.state.robot().map(|r| r.id.clone());
+        let mode = self.sources.iter().find_map(|s| match s {
+            Source::Live(l) => l
+                .sim_mode()
+                .filter(|(id, _)| Some(*id) == selected.as_deref())
+                .map(|(_, m)| m),
+            _ => None,
+        });
+        let status = self.teleop.status();
+        let out = crate::ui::teleop::teleop_ui(
+            ui,
+            &status,
+            self.teleop.config(),
+            mode,
+            &mut self.teleop_slow,
+        );
+        self.teleop_pad = out.pad;
+    }
+
     /// Draws the whole station into `ui` (the eframe root, or a test harness).
     pub fn show(&mut self, ui: &mut Ui) {
         let started = Instant::now();
@@ -527,6 +640,7 @@ impl StationApp {
         let busy = self.tick(dt);
 
         let mut actions: Vec<SessionAction> = self.shortcuts(&ctx).into_iter().collect();
+        let drive_keys = self.teleop_keys(&ctx);
         let source_status: Vec<SourceStatus> = self.sources.iter().map(Source::status).collect();
 
         egui::Panel::top("menu").show(ui, |ui| {
@@ -541,7 +655,19 @@ impl StationApp {
             }
         });
         egui::Panel::top("toolbar").show(ui, |ui| {
-            let t = crate::ui::status::toolbar_ui(ui, &mut self.state, &source_status);
+            let (stop, t) = ui
+                .horizontal(|ui| {
+                    let stop = crate::ui::teleop::stop_ui(ui, self.teleop.is_stopped());
+                    ui.separator();
+                    let t = crate::ui::status::toolbar_ui(ui, &mut self.state, &source_status);
+                    (stop, t)
+                })
+                .inner;
+            if stop.stop {
+                self.teleop.stop();
+            } else if stop.release {
+                self.teleop.release_stop();
+            }
             if t.undo {
                 self.state.undo();
             }
@@ -588,6 +714,8 @@ impl StationApp {
                             _ => {}
                         }
                         crate::ui::robots::robots_ui(ui, &mut self.state);
+                        ui.separator();
+                        self.teleop_panel(ui);
                     });
             });
         egui::Panel::right("markers")
@@ -598,6 +726,8 @@ impl StationApp {
         egui::CentralPanel::no_frame().show(ui, |ui| {
             map_view_ui(ui, &mut self.state, &mut self.map, now);
         });
+
+        self.drive(&ctx, drive_keys);
 
         self.poll_export();
         if let Some(req) = &mut self.export_dialog {

@@ -88,6 +88,16 @@ impl LiveSource {
         &self.endpoint
     }
 
+    /// A sink publishing teleoperation set-points (`cmd_vel`) on this link's session.
+    pub fn command_sink(&self) -> crate::link::NativeCommandSink {
+        crate::link::NativeCommandSink::new(self.link.session().clone())
+    }
+
+    /// The built-in simulated robot's id and who drives it (AUTO / MANUAL), when there is one.
+    pub fn sim_mode(&self) -> Option<(&str, crate::sim::PilotMode)> {
+        self.sim.as_ref().map(|s| (s.robot_id(), s.pilot_mode()))
+    }
+
     /// True when the station runs its own simulated robot.
     pub fn is_simulated(&self) -> bool {
         self.sim.is_some()

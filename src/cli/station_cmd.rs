@@ -78,6 +78,7 @@ pub fn run_station(args: &StationArgs) -> anyhow::Result<()> {
         data_dir,
         open: args.open.clone(),
         mapper: MapperConfig::default(),
+        teleop: crate::teleop::TeleopConfig::default(),
     };
     run(config)
         .map_err(|e| anyhow::anyhow!("{e}"))

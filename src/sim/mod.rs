@@ -348,6 +348,11 @@ impl SimHandle {
         &self.commands
     }
 
+    /// AUTO until a teleoperation set-point arrived, then MANUAL (cheaper than [`Self::status`]).
+    pub fn pilot_mode(&self) -> PilotMode {
+        lock(&self.status).mode
+    }
+
     /// A copy of the live numbers.
     pub fn status(&self) -> SimStatus {
         lock(&self.status).clone()

@@ -7,6 +7,7 @@ pub mod replay;
 pub mod robots;
 pub mod session_ui;
 pub mod status;
+pub mod teleop;
 pub mod tile_cache;
 
 use egui::{Color32, FontFamily, FontId, RichText, TextStyle, Ui};

@@ -1,0 +1,200 @@
+//! Teleoperation through the station window (egui_kittest, AccessKit labels): keys and the pad
+//! produce set-points on a recording sink; STOP (button or Space) latches; "Release STOP" releases.
+
+use std::time::{Duration, Instant};
+
+use egui::Key;
+use egui_kittest::Harness;
+use egui_kittest::kittest::Queryable;
+use rescue_station::app::{AppConfig, StationApp};
+use rescue_station::teleop::{Blocked, Outgoing, RecordingSink, Twist};
+
+fn app(present: Option<bool>) -> (StationApp, RecordingSink) {
+    let mut app = StationApp::new(AppConfig::default());
+    let r = app.state.robot_entry("sim1", "Test robot");
+    r.health.present = present;
+    let sink = RecordingSink::default();
+    app.set_command_sink(Box::new(sink.clone()));
+    (app, sink)
+}
+
+fn harness(app: StationApp) -> Harness<'static, StationApp> {
+    Harness::builder()
+        .with_size([1280.0, 800.0])
+        .with_max_steps(30)
+        .with_context_setup(rescue_station::ui::apply_theme)
+        .build_ui_state(|ui, app: &mut StationApp| app.show(ui), app)
+}
+
+/// Frames for `d` of wall time, as a window repainting at the teleop's request would run.
+fn frames_for(h: &mut Harness<'_, StationApp>, d: Duration) {
+    let until = Instant::now() + d;
+    while Instant::now() < until {
+        h.step();
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+fn since(sink: &RecordingSink, t: Instant) -> Vec<Outgoing> {
+    sink.sent()
+        .into_iter()
+        .filter(|(at, _)| *at >= t)
+        .map(|(_, o)| o)
+        .collect()
+}
+
+const FULL_AHEAD: Twist = Twist {
+    linear: 0.5,
+    angular: 0.0,
+};
+
+#[test]
+fn holding_an_arrow_key_drives_at_the_rate_and_release_sends_one_zero() {
+    let (app, sink) = app(Some(true));
+    let mut h = harness(app);
+    h.run();
+    assert!(h.state().teleop().status().enabled);
+    let t0 = Instant::now();
+    h.key_down(Key::ArrowUp);
+    frames_for(&mut h, Duration::from_millis(1000));
+    let held = since(&sink, t0);
+    assert!(
+        (9..=12).contains(&held.len()),
+        "{} commands in 1 s: {held:?}",
+        held.len()
+    );
+    assert!(
+        held.iter()
+            .all(|o| o.robot_id == "sim1" && o.twist == FULL_AHEAD)
+    );
+    let t1 = Instant::now();
+    h.key_up(Key::ArrowUp);
+    frames_for(&mut h, Duration::from_millis(400));
+    let after = since(&sink, t1);
+    assert_eq!(after.len(), 1, "{after:?}");
+    assert_eq!(after[0].twist, Twist::default());
+
+    // Shift + Left: slow turn.
+    let t2 = Instant::now();
+    h.key_down_modifiers(egui::Modifiers::SHIFT, Key::ArrowLeft);
+    frames_for(&mut h, Duration::from_millis(150));
+    let slow = since(&sink, t2);
+    assert!(!slow.is_empty());
+    assert!((slow[0].twist.angular - 0.3).abs() < 1e-9, "{slow:?}");
+    h.key_up_modifiers(egui::Modifiers::SHIFT, Key::ArrowLeft);
+    frames_for(&mut h, Duration::from_millis(50));
+}
+
+#[test]
+fn keys_do_not_drive_while_a_text_field_has_the_keyboard() {
+    let (app, sink) = app(Some(true));
+    let mut h = harness(app);
+    // A victim, and its note field focused.
+    h.get_by_label("Victim (V)").click();
+    h.run();
+    h.get_by_label("Map").click();
+    h.run();
+    h.get_by_label("Note").click();
+    h.run();
+    assert!(h.ctx.egui_wants_keyboard_input());
+    h.key_down(Key::W);
+    h.key_down(Key::ArrowUp);
+    frames_for(&mut h, Duration::from_millis(300));
+    assert!(sink.sent().is_empty(), "{:?}", sink.sent());
+    h.key_up(Key::W);
+    h.key_up(Key::ArrowUp);
+    h.run();
+}
+
+#[test]
+fn stop_latches_the_pad_is_ignored_and_release_stop_releases() {
+    let (app, sink) = app(Some(true));
+    let mut h = harness(app);
+    h.run();
+    // The pad: hold "Forward".
+    let fwd = h.get_by_label("Forward").rect().center();
+    let t0 = Instant::now();
+    h.hover_at(fwd);
+    h.drag_at(fwd);
+    frames_for(&mut h, Duration::from_millis(350));
+    let pad = since(&sink, t0);
+    assert!(pad.len() >= 3, "{pad:?}");
+    assert!(pad.iter().all(|o| o.twist == FULL_AHEAD));
+    h.drop_at(fwd);
+    frames_for(&mut h, Duration::from_millis(50));
+
+    // Drive with the key, then STOP by its label.
+    h.key_down(Key::ArrowUp);
+    frames_for(&mut h, Duration::from_millis(200));
+    let t1 = Instant::now();
+    h.get_by_label("STOP").click();
+    h.run();
+    // The click lands within a frame or two; at most the set-point due meanwhile precedes the
+    // zero.
+    let stop = since(&sink, t1);
+    let zero_at = stop
+        .iter()
+        .position(|o| o.twist == Twist::default())
+        .expect("no zero after STOP");
+    assert!(zero_at <= 1, "{stop:?}");
+    let status = h.state().teleop().status();
+    assert!(status.stop_latched);
+    assert_eq!(status.blocked, Some(Blocked::StopLatched));
+    // Latched: the held key and the pad send only zeros.
+    frames_for(&mut h, Duration::from_millis(300));
+    let fwd = h.get_by_label("Forward").rect().center();
+    h.hover_at(fwd);
+    h.drag_at(fwd);
+    frames_for(&mut h, Duration::from_millis(300));
+    h.drop_at(fwd);
+    h.key_up(Key::ArrowUp);
+    frames_for(&mut h, Duration::from_millis(50));
+    let latched: Vec<Outgoing> = since(&sink, t1).into_iter().skip(zero_at).collect();
+    assert!(latched.len() > 1);
+    assert!(
+        latched.iter().all(|o| o.twist == Twist::default()),
+        "{latched:?}"
+    );
+
+    // Release, press again: it drives.
+    h.get_by_label("Release STOP").click();
+    h.run();
+    assert!(!h.state().teleop().is_stopped());
+    assert!(h.state().teleop().status().enabled);
+    let t2 = Instant::now();
+    h.key_down(Key::ArrowUp);
+    frames_for(&mut h, Duration::from_millis(150));
+    let again = since(&sink, t2);
+    assert_eq!(again.first().map(|o| o.twist), Some(FULL_AHEAD));
+
+    // Space is STOP too.
+    let t3 = Instant::now();
+    h.key_press(Key::Space);
+    h.step();
+    assert!(h.state().teleop().is_stopped());
+    assert_eq!(
+        since(&sink, t3).first().map(|o| o.twist),
+        Some(Twist::default()),
+        "Space: zero in the same frame"
+    );
+    h.key_up(Key::ArrowUp);
+    h.run();
+}
+
+#[test]
+fn driving_is_off_with_a_reason_when_the_link_is_down_or_the_robot_is_replayed() {
+    for (present, why) in [
+        (Some(false), "driving off: link down"),
+        (None, "driving off: replay: nothing to drive"),
+    ] {
+        let (app, sink) = app(present);
+        let mut h = harness(app);
+        h.run();
+        h.get_by_label(why);
+        h.key_down(Key::ArrowUp);
+        frames_for(&mut h, Duration::from_millis(200));
+        assert!(sink.sent().is_empty(), "{present:?}: {:?}", sink.sent());
+        h.key_up(Key::ArrowUp);
+        h.run();
+    }
+}
