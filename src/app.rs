@@ -560,7 +560,8 @@ impl StationApp {
                 stop = true;
             }
             let letters = !(m.command || m.ctrl || m.alt);
-            let held = |arrow: Key, letter: Key| i.key_down(arrow) || (letters && i.key_down(letter));
+            let held =
+                |arrow: Key, letter: Key| i.key_down(arrow) || (letters && i.key_down(letter));
             keys = DriveInput {
                 forward: held(Key::ArrowUp, Key::W),
                 back: held(Key::ArrowDown, Key::S),

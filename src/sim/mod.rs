@@ -243,10 +243,10 @@ fn validate(config: &SimConfig) -> Result<(), SimError> {
         )));
     }
     let m = &config.manual;
-    if !(m.max_linear.is_finite() && m.max_linear >= 0.0)
-        || !(m.max_angular.is_finite() && m.max_angular >= 0.0)
-        || m.deadman.is_zero()
-    {
+    let limits_ok = [m.max_linear, m.max_angular]
+        .iter()
+        .all(|v| v.is_finite() && *v >= 0.0);
+    if !limits_ok || m.deadman.is_zero() {
         return Err(SimError::Config(format!(
             "teleop limits must be non-negative with a dead-man timeout, got {m:?}"
         )));
