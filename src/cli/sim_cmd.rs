@@ -51,6 +51,15 @@ pub struct SimArgs {
     /// Onboard mapper numbers.
     #[command(flatten)]
     pub mapper: MapperFlags,
+    /// Teleoperation: fastest forward/backward speed obeyed (cmd_vel is clamped to it), m/s.
+    #[arg(long, default_value_t = 0.5, value_name = "M/S")]
+    pub teleop_max_speed: f64,
+    /// Teleoperation: fastest turn rate obeyed, rad/s.
+    #[arg(long, default_value_t = 1.0, value_name = "RAD/S")]
+    pub teleop_max_turn: f64,
+    /// Teleoperation dead-man timeout: stand still when the last cmd_vel is older, seconds.
+    #[arg(long, default_value_t = 0.5, value_name = "S")]
+    pub deadman: f64,
 }
 
 /// Runs `sim`.
@@ -66,8 +75,18 @@ pub fn run(args: &SimArgs) -> anyhow::Result<()> {
     {
         endpoints.listen.push("tcp/127.0.0.1:7447".into());
     }
+    if !(args.deadman.is_finite() && args.deadman > 0.0 && args.deadman <= 60.0) {
+        anyhow::bail!("--deadman must be in (0, 60] seconds, got {}", args.deadman);
+    }
+    let manual = sim::ManualLimits {
+        max_linear: args.teleop_max_speed,
+        max_angular: args.teleop_max_turn,
+        deadman: std::time::Duration::from_secs_f64(args.deadman),
+        ..sim::ManualLimits::default()
+    };
     let config = SimConfig {
         robot_id: args.robot_id.clone(),
+        manual,
         name: args
             .name
             .clone()
@@ -112,14 +131,17 @@ pub fn run(args: &SimArgs) -> anyhow::Result<()> {
     let status = handle.status();
     drop(handle);
     tracing::info!(
-        "{} after {:.1} simulated s: {} scans, map version {}, {} deltas ({} bytes), {} snapshot replies{}",
+        "{} after {:.1} simulated s ({}): {} scans, map version {}, {} deltas ({} bytes), {} snapshot replies, {} cmd_vel received, {} refused{}",
         if interrupted { "stopped" } else { "finished" },
         status.sim_time,
+        status.mode.label(),
         status.scans,
         status.map_version,
         status.link.deltas,
         status.link.delta_bytes,
         status.link.snapshot_replies,
+        status.commands.received,
+        status.commands.malformed,
         status
             .last_error
             .map(|e| format!("; last link error: {e}"))
