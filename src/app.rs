@@ -16,6 +16,7 @@ use crate::mapper::MapperConfig;
 use crate::session::{Session, SessionError};
 use crate::sim::SimConfig;
 use crate::source::{FileKind, ReplaySource, Source, SourceStatus, detect_file_kind};
+use crate::teleop::{CommandSink, DriveInput, DriveTarget, Teleop, TeleopConfig};
 use crate::ui::map_view::{MapViewUi, map_view_ui};
 use crate::ui::markers::MarkersUi;
 use crate::ui::session_ui::SessionAction;
@@ -35,6 +36,8 @@ pub struct AppConfig {
     pub open: Option<PathBuf>,
     /// Fallback mapper settings (replays).
     pub mapper: MapperConfig,
+    /// Teleoperation limits and rate.
+    pub teleop: TeleopConfig,
 }
 
 /// Mapping work allowed per frame for replays: the rest of a 60 Hz frame stays free for drawing.
@@ -68,6 +71,10 @@ pub struct StationApp {
     connect_dialog: Option<(crate::connect::ConnectRequest, Option<String>)>,
     camera: crate::ui::camera::CameraUi,
     station_config: StationConfig,
+    teleop: Teleop,
+    command_sink: Option<Box<dyn CommandSink>>,
+    teleop_pad: DriveInput,
+    teleop_slow: bool,
 }
 
 impl StationApp {
@@ -77,6 +84,12 @@ impl StationApp {
         let paths = config.data_dir.clone().map(AutosavePaths::in_dir);
         let restore_offer = paths.as_ref().and_then(autosave::find_restorable);
         let recent = paths.as_ref().map(RecentFiles::load).unwrap_or_default();
+        let teleop_error = config.teleop.validate().err();
+        let teleop_config = if teleop_error.is_some() {
+            TeleopConfig::default()
+        } else {
+            config.teleop.clone()
+        };
         let mut app = Self {
             state: AppState::new(),
             sources: Vec::new(),
@@ -99,7 +112,15 @@ impl StationApp {
             connect_dialog: None,
             camera: crate::ui::camera::CameraUi::default(),
             station_config: config.station.clone(),
+            teleop: Teleop::new(teleop_config),
+            command_sink: None,
+            teleop_pad: DriveInput::default(),
+            teleop_slow: false,
         };
+        if let Some(e) = teleop_error {
+            app.state
+                .notify(NoticeLevel::Error, format!("{e}; using the defaults"));
+        }
         if let Err(e) = app.connect(config.live) {
             app.state
                 .notify(NoticeLevel::Error, format!("no live link: {e}"));
@@ -115,6 +136,17 @@ impl StationApp {
     /// The camera panel (which frame it shows).
     pub fn camera_ui_state(&self) -> &crate::ui::camera::CameraUi {
         &self.camera
+    }
+
+    /// Sends teleoperation set-points here instead of to the sources (each source reaches its own
+    /// robots: the native link's `cmd_vel`, a ROS 2 robot's Twist); for tests and recorders.
+    pub fn set_command_sink(&mut self, sink: Box<dyn CommandSink>) {
+        self.command_sink = Some(sink);
+    }
+
+    /// The teleoperation state (set-point, STOP latch, why driving is off).
+    pub fn teleop(&self) -> &Teleop {
+        &self.teleop
     }
 
     /// The restore prompt waiting for an answer, if any.
@@ -533,6 +565,97 @@ impl StationApp {
         action
     }
 
+    /// Driving keys: arrows (and W A S D without Ctrl/Alt, so Ctrl+S still saves), Shift for slow;
+    /// Space is STOP. Nothing while a text field has the keyboard or a prompt is open.
+    fn teleop_keys(&mut self, ctx: &egui::Context) -> DriveInput {
+        if ctx.egui_wants_keyboard_input() || self.restore_offer.is_some() {
+            return DriveInput::default();
+        }
+        let mut keys = DriveInput::default();
+        let mut stop = false;
+        ctx.input_mut(|i| {
+            let m = i.modifiers;
+            // Consumed, so that a focused button is not pressed by the same Space.
+            if i.consume_key(m, Key::Space) {
+                stop = true;
+            }
+            let letters = !(m.command || m.ctrl || m.alt);
+            let held =
+                |arrow: Key, letter: Key| i.key_down(arrow) || (letters && i.key_down(letter));
+            keys = DriveInput {
+                forward: held(Key::ArrowUp, Key::W),
+                back: held(Key::ArrowDown, Key::S),
+                left: held(Key::ArrowLeft, Key::A),
+                right: held(Key::ArrowRight, Key::D),
+                slow: m.shift,
+            };
+        });
+        if stop {
+            self.teleop.stop();
+        }
+        keys
+    }
+
+    /// Hands what is due to the command sink; keeps frames coming while driving.
+    fn drive(&mut self, ctx: &egui::Context, keys: DriveInput) {
+        let target = match self.state.robot() {
+            None => DriveTarget::NoRobot,
+            Some(r) => match r.health.present {
+                None => DriveTarget::Replay,
+                Some(_)
+                    if self.command_sink.is_none()
+                        && !self.sources.iter().any(|s| s.drives(&r.id)) =>
+                {
+                    DriveTarget::NoCommandLink
+                }
+                Some(up) => DriveTarget::Robot {
+                    id: r.id.clone(),
+                    link_up: up,
+                },
+            },
+        };
+        self.teleop.set_target(target);
+        self.teleop.set_input(keys.or(self.teleop_pad));
+        let now = Instant::now();
+        match self.command_sink.as_deref_mut() {
+            Some(sink) => {
+                self.teleop.drive(now, sink);
+            }
+            // Each set-point goes to the source that reaches its robot (native link, ROS 2).
+            None => {
+                self.teleop
+                    .drive(now, &mut crate::source::SourcesSink(&mut self.sources));
+            }
+        }
+        if self.teleop.wants_ticks() {
+            ctx.request_repaint_after(
+                self.teleop
+                    .next_due_in(Instant::now())
+                    .max(Duration::from_millis(1)),
+            );
+        }
+    }
+
+    fn teleop_panel(&mut self, ui: &mut Ui) {
+        let selected = self.state.robot().map(|r| r.id.clone());
+        let mode = self.sources.iter().find_map(|s| match s {
+            Source::Live(l) => l
+                .sim_mode()
+                .filter(|(id, _)| Some(*id) == selected.as_deref())
+                .map(|(_, m)| m),
+            _ => None,
+        });
+        let status = self.teleop.status();
+        let out = crate::ui::teleop::teleop_ui(
+            ui,
+            &status,
+            self.teleop.config(),
+            mode,
+            &mut self.teleop_slow,
+        );
+        self.teleop_pad = out.pad;
+    }
+
     /// Draws the whole station into `ui` (the eframe root, or a test harness).
     pub fn show(&mut self, ui: &mut Ui) {
         let started = Instant::now();
@@ -550,6 +673,7 @@ impl StationApp {
         let busy = self.tick(dt);
 
         let mut actions: Vec<SessionAction> = self.shortcuts(&ctx).into_iter().collect();
+        let drive_keys = self.teleop_keys(&ctx);
         let source_status: Vec<SourceStatus> = self.sources.iter().map(Source::status).collect();
 
         egui::Panel::top("menu").show(ui, |ui| {
@@ -564,7 +688,19 @@ impl StationApp {
             }
         });
         egui::Panel::top("toolbar").show(ui, |ui| {
-            let t = crate::ui::status::toolbar_ui(ui, &mut self.state, &source_status);
+            let (stop, t) = ui
+                .horizontal(|ui| {
+                    let stop = crate::ui::teleop::stop_ui(ui, self.teleop.is_stopped());
+                    ui.separator();
+                    let t = crate::ui::status::toolbar_ui(ui, &mut self.state, &source_status);
+                    (stop, t)
+                })
+                .inner;
+            if stop.stop {
+                self.teleop.stop();
+            } else if stop.release {
+                self.teleop.release_stop();
+            }
             if t.undo {
                 self.state.undo();
             }
@@ -611,6 +747,8 @@ impl StationApp {
                             _ => {}
                         }
                         crate::ui::robots::robots_ui(ui, &mut self.state);
+                        ui.separator();
+                        self.teleop_panel(ui);
                         if let Some(r) = self.state.robot()
                             && let Some(frame) = &r.camera
                         {
@@ -627,6 +765,8 @@ impl StationApp {
         egui::CentralPanel::no_frame().show(ui, |ui| {
             map_view_ui(ui, &mut self.state, &mut self.map, now);
         });
+
+        self.drive(&ctx, drive_keys);
 
         self.poll_export();
         if let Some(req) = &mut self.export_dialog {

@@ -77,6 +77,8 @@ pub struct ConnectRequest {
     pub publish_markers: bool,
     /// Topic of the markers.
     pub markers_topic: String,
+    /// Teleoperation set-points as `TwistStamped` rather than `Twist`.
+    pub cmd_vel_stamped: bool,
 }
 
 impl Default for ConnectRequest {
@@ -89,6 +91,7 @@ impl Default for ConnectRequest {
             namespace: String::new(),
             publish_markers: true,
             markers_topic: DEFAULT_MARKERS_TOPIC.into(),
+            cmd_vel_stamped: false,
         }
     }
 }
@@ -144,6 +147,8 @@ impl ConnectRequest {
             endpoints,
             robot,
             markers_topic,
+            cmd_vel_topic: crate::ros2::cmd_vel::DEFAULT_CMD_VEL_TOPIC.into(),
+            cmd_vel_stamped: self.cmd_vel_stamped,
         })))
     }
 }

@@ -43,6 +43,7 @@ pub struct LiveSource {
     revision: Option<u64>,
     health_at: Option<Instant>,
     scan_seen: HashMap<String, (u64, u64)>,
+    commands: Option<crate::link::NativeCommandSink>,
 }
 
 impl LiveSource {
@@ -80,12 +81,41 @@ impl LiveSource {
             revision: None,
             health_at: None,
             scan_seen: HashMap::new(),
+            commands: None,
         }
     }
 
     /// Where the link connects or listens, for the status bar.
     pub fn endpoint(&self) -> &str {
         &self.endpoint
+    }
+
+    /// True when robot `robot_id` is (or was) on this link.
+    pub fn knows_robot(&self, robot_id: &str) -> bool {
+        self.link.lock_state().robot(robot_id).is_some()
+    }
+
+    /// Publishes one teleoperation set-point to `robot_id` (`rescue/<id>/cmd_vel`).
+    pub fn send_command(
+        &mut self,
+        robot_id: &str,
+        twist: crate::teleop::Twist,
+    ) -> Result<(), crate::teleop::SinkError> {
+        use crate::teleop::CommandSink;
+        let session = self.link.session().clone();
+        self.commands
+            .get_or_insert_with(|| crate::link::NativeCommandSink::new(session))
+            .send(robot_id, twist)
+    }
+
+    /// A sink publishing teleoperation set-points (`cmd_vel`) on this link's session.
+    pub fn command_sink(&self) -> crate::link::NativeCommandSink {
+        crate::link::NativeCommandSink::new(self.link.session().clone())
+    }
+
+    /// The built-in simulated robot's id and who drives it (AUTO / MANUAL), when there is one.
+    pub fn sim_mode(&self) -> Option<(&str, crate::sim::PilotMode)> {
+        self.sim.as_ref().map(|s| (s.robot_id(), s.pilot_mode()))
     }
 
     /// True when the station runs its own simulated robot.

@@ -294,12 +294,58 @@ impl Source {
         }
     }
 
+    /// True when this source can send commands to robot `robot_id`.
+    pub fn drives(&self, robot_id: &str) -> bool {
+        match self {
+            Source::Idle | Source::Replay(_) => false,
+            Source::Live(l) => l.knows_robot(robot_id),
+            Source::Ros2(r) => r.robot_id() == robot_id,
+        }
+    }
+
+    /// Sends a teleoperation set-point, if this source reaches `robot_id`.
+    pub fn send_command(
+        &mut self,
+        robot_id: &str,
+        twist: crate::teleop::Twist,
+    ) -> Option<Result<(), crate::teleop::SinkError>> {
+        if !self.drives(robot_id) {
+            return None;
+        }
+        match self {
+            Source::Idle | Source::Replay(_) => None,
+            Source::Live(l) => Some(l.send_command(robot_id, twist)),
+            Source::Ros2(r) => Some(r.send_command(twist)),
+        }
+    }
+
     /// The replay controls' target, when replaying.
     pub fn replay_mut(&mut self) -> Option<&mut Replay> {
         match self {
             Source::Replay(r) => r.replay_mut(),
             Source::Idle | Source::Live(_) | Source::Ros2(_) => None,
         }
+    }
+}
+
+/// The sources as one [`crate::teleop::CommandSink`]: each set-point goes to the source that
+/// reaches its robot.
+pub struct SourcesSink<'a>(pub &'a mut Vec<Source>);
+
+impl crate::teleop::CommandSink for SourcesSink<'_> {
+    fn send(
+        &mut self,
+        robot_id: &str,
+        twist: crate::teleop::Twist,
+    ) -> Result<(), crate::teleop::SinkError> {
+        self.0
+            .iter_mut()
+            .find_map(|s| s.send_command(robot_id, twist))
+            .unwrap_or_else(|| {
+                Err(crate::teleop::SinkError::new(format!(
+                    "no link reaches {robot_id}"
+                )))
+            })
     }
 }
 

@@ -50,6 +50,13 @@ pub struct StationArgs {
     /// With `--ros2`: do not publish the markers.
     #[arg(long)]
     pub no_markers: bool,
+    /// With `--ros2`: teleoperation set-points go to this topic (relative to `--namespace`).
+    #[arg(long, value_name = "TOPIC", default_value = crate::ros2::cmd_vel::DEFAULT_CMD_VEL_TOPIC)]
+    pub cmd_vel_topic: String,
+    /// With `--ros2`: send `geometry_msgs/TwistStamped` (as Jazzy's diff_drive_controller expects)
+    /// instead of `Twist`.
+    #[arg(long)]
+    pub cmd_vel_stamped: bool,
 }
 
 impl StationArgs {
@@ -87,6 +94,8 @@ impl StationArgs {
                     endpoints,
                     robot,
                     markers_topic,
+                    cmd_vel_topic: self.cmd_vel_topic.clone(),
+                    cmd_vel_stamped: self.cmd_vel_stamped,
                 },
             )));
         }
@@ -123,6 +132,7 @@ pub fn run_station(args: &StationArgs) -> anyhow::Result<()> {
         data_dir,
         open: args.open.clone(),
         mapper: MapperConfig::default(),
+        teleop: crate::teleop::TeleopConfig::default(),
     };
     run(config)
         .map_err(|e| anyhow::anyhow!("{e}"))

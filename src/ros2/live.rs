@@ -54,6 +54,11 @@ pub struct Ros2LiveConfig {
     pub robot: Ros2Config,
     /// Full topic name for the operator's markers (`MarkerArray`); `None` publishes nothing.
     pub markers_topic: Option<String>,
+    /// Teleoperation: set-points as `geometry_msgs/Twist` on this topic (relative names resolve
+    /// under the namespace).
+    pub cmd_vel_topic: String,
+    /// Send `TwistStamped` (frame `base_link`) instead of `Twist`.
+    pub cmd_vel_stamped: bool,
 }
 
 /// One ROS 2 robot feeding the station.
@@ -69,6 +74,10 @@ pub struct Ros2Live {
     rates: BTreeMap<Role, (Instant, u64, f64)>,
     scans_seen: u64,
     markers_sent: Option<(u64, Instant)>,
+    cmd_vel_topic: String,
+    cmd_vel_stamped: bool,
+    naming: super::keys::Naming,
+    cmd_vel: Option<super::cmd_vel::TwistPublisher>,
     // Last: the subscribers and the publisher above must be undeclared before it closes.
     _session: zenoh::Session,
 }
@@ -80,6 +89,9 @@ impl Ros2Live {
         let session = open_session(&config.endpoints)?;
         let robot_id = config.robot.robot_id();
         let naming = config.robot.naming.clone();
+        let cmd_vel_topic =
+            super::keys::resolve_topic(&config.robot.namespace, &config.cmd_vel_topic)
+                .map_err(|e| Ros2Error::Config(format!("cmd_vel topic: {e}")))?;
         let robot = Ros2Robot::new(config.robot)?;
         let source = Ros2Source::start(&session, robot, None)?;
         let markers = match &config.markers_topic {
@@ -100,6 +112,10 @@ impl Ros2Live {
             rates: BTreeMap::new(),
             scans_seen: 0,
             markers_sent: None,
+            cmd_vel_topic,
+            cmd_vel_stamped: config.cmd_vel_stamped,
+            naming,
+            cmd_vel: None,
             _session: session,
         })
     }
@@ -117,6 +133,31 @@ impl Ros2Live {
     /// The topic the markers go to, if any.
     pub fn markers_topic(&self) -> Option<&str> {
         self.markers.as_ref().map(MarkerPublisher::topic)
+    }
+
+    /// Publishes one teleoperation set-point on the robot's `cmd_vel` (the publisher is declared on
+    /// the first one, so robots nobody drives see no extra publisher).
+    pub fn send_command(
+        &mut self,
+        twist: crate::teleop::Twist,
+    ) -> Result<(), crate::teleop::SinkError> {
+        let publisher = match &mut self.cmd_vel {
+            Some(p) => p,
+            None => {
+                let p = super::cmd_vel::TwistPublisher::new(
+                    &self._session,
+                    &self.naming,
+                    &self.cmd_vel_topic,
+                    self.cmd_vel_stamped,
+                    "base_link",
+                )
+                .map_err(|e| crate::teleop::SinkError::new(e.to_string()))?;
+                self.cmd_vel.insert(p)
+            }
+        };
+        publisher
+            .publish(twist.linear, twist.angular)
+            .map_err(|e| crate::teleop::SinkError::new(e.to_string()))
     }
 
     /// Robots present / known (one robot per source).

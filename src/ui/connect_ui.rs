@@ -69,6 +69,12 @@ pub fn connect_dialog_ui(
                         "Publish victims and features to ROS tools (MarkerArray)",
                     );
                     ui.end_row();
+                    ui.label("");
+                    ui.checkbox(
+                        &mut request.cmd_vel_stamped,
+                        "Drive with TwistStamped on cmd_vel (else Twist)",
+                    );
+                    ui.end_row();
                     if request.publish_markers {
                         let l = ui.label("Markers topic");
                         ui.add(
