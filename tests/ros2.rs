@@ -893,3 +893,120 @@ fn teleop_set_points_reach_the_robot_as_twist_and_twist_stamped() {
         }
     }
 }
+
+/// Driving a ROS 2 robot from the window: the held arrow key becomes `geometry_msgs/Twist` on the
+/// robot's `cmd_vel` at the teleop rate, STOP sends a zero and keeps sending only zeros.
+#[test]
+fn the_window_drives_a_ros2_robot_with_twist_and_stop_sends_zero() {
+    use egui::Key;
+    use egui_kittest::Harness;
+    use egui_kittest::kittest::Queryable;
+    use rescue_station::app::{AppConfig, LiveChoice, StationApp};
+    use rescue_station::ros2::live::Ros2LiveConfig;
+
+    let port = free_port();
+    let peer = Peer::spawn(json!({
+        "endpoint": format!("tcp/127.0.0.1:{port}"),
+        "domain": 7,
+        "namespace": "/robot1",
+        "cmd_vel_topic": "cmd_vel",
+        "cmd_vel_only": true,
+    }));
+    peer.expect("peer: ready", Duration::from_secs(20));
+    let robot = Ros2Config {
+        naming: Naming {
+            format: KeyFormat::RmwZenoh,
+            domain: 7,
+        },
+        namespace: "/robot1".into(),
+        ..Ros2Config::default()
+    };
+    let app = StationApp::new(AppConfig {
+        live: LiveChoice::Ros2(Box::new(Ros2LiveConfig {
+            endpoints: SessionEndpoints {
+                connect: vec![format!("tcp/127.0.0.1:{port}")],
+                ..SessionEndpoints::default()
+            },
+            robot,
+            markers_topic: None,
+            cmd_vel_topic: "cmd_vel".into(),
+            cmd_vel_stamped: false,
+        })),
+        ..AppConfig::default()
+    });
+    let mut h = Harness::builder()
+        .with_size([1280.0, 800.0])
+        .with_max_steps(30)
+        .with_context_setup(rescue_station::ui::apply_theme)
+        .build_ui_state(|ui, app: &mut StationApp| app.show(ui), app);
+    let frames_for = |h: &mut Harness<'_, StationApp>, d: Duration| {
+        let until = Instant::now() + d;
+        while Instant::now() < until {
+            h.step();
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    };
+    // The robot's liveliness tokens make it present: driving is enabled.
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while !h.state().teleop().status().enabled {
+        assert!(
+            Instant::now() < deadline,
+            "driving never enabled: {:?}",
+            h.state().teleop().status()
+        );
+        frames_for(&mut h, Duration::from_millis(50));
+    }
+    assert_eq!(
+        h.state().teleop().status().robot.as_deref(),
+        Some("ros2:/robot1")
+    );
+    h.key_down(Key::ArrowUp);
+    frames_for(&mut h, Duration::from_millis(1500));
+    let stop_clicked_at = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_secs_f64();
+    h.get_by_label("STOP").click();
+    h.run_steps(2);
+    frames_for(&mut h, Duration::from_millis(500));
+    h.key_up(Key::ArrowUp);
+    frames_for(&mut h, Duration::from_millis(100));
+
+    let mut got: Vec<serde_json::Value> = Vec::new();
+    while let Ok(line) = peer.lines.recv_timeout(Duration::from_millis(500)) {
+        if let Some(v) = line.strip_prefix("peer: cmd_vel ") {
+            got.push(serde_json::from_str(v).unwrap());
+        }
+    }
+    let max_linear = rescue_station::teleop::TeleopConfig::default().max_linear;
+    let ahead: Vec<&serde_json::Value> = got
+        .iter()
+        .filter(|v| v[1].as_f64() == Some(max_linear))
+        .collect();
+    // 1.5 s held at 10 Hz.
+    assert!(
+        (12..=18).contains(&ahead.len()),
+        "{} full-ahead set-points: {got:?}",
+        ahead.len()
+    );
+    let t = |v: &serde_json::Value| v[0].as_f64().unwrap();
+    let span = t(ahead[ahead.len() - 1]) - t(ahead[0]);
+    let rate = (ahead.len() - 1) as f64 / span;
+    assert!((8.0..=12.0).contains(&rate), "{rate:.1} Hz");
+    eprintln!(
+        "ROS 2 robot received {} full-ahead Twists at {rate:.2} Hz",
+        ahead.len()
+    );
+    // After STOP only zeros reach the robot, although the key is still held (the set-point due
+    // in the click's frame may precede the first zero).
+    let zero = |v: &&serde_json::Value| v[1].as_f64() == Some(0.0) && v[2].as_f64() == Some(0.0);
+    let after: Vec<&serde_json::Value> = got.iter().filter(|v| t(v) > stop_clicked_at).collect();
+    let first_zero = after.iter().position(zero).expect("STOP sent no zero");
+    assert!(first_zero <= 1, "{after:?}");
+    assert!(
+        after.len() - first_zero > 3,
+        "zeros keep coming while latched: {after:?}"
+    );
+    assert!(after.iter().skip(first_zero).all(zero), "{after:?}");
+    assert!(h.state().teleop().status().stop_latched);
+}
