@@ -198,3 +198,39 @@ fn driving_is_off_with_a_reason_when_the_link_is_down_or_the_robot_is_replayed()
         h.run();
     }
 }
+
+#[test]
+fn the_window_drives_the_built_in_simulated_robot_over_the_link() {
+    use rescue_station::app::LiveChoice;
+    use rescue_station::sim::PilotMode;
+    use rescue_station::source::Source;
+    let app = StationApp::new(AppConfig {
+        live: LiveChoice::Simulated,
+        ..AppConfig::default()
+    });
+    let mut h = harness(app);
+    let mode = |h: &Harness<'_, StationApp>| {
+        h.state().sources.iter().find_map(|s| match s {
+            Source::Live(l) => l.sim_mode().map(|(_, m)| m),
+            _ => None,
+        })
+    };
+    let until = Instant::now() + Duration::from_secs(20);
+    while !h.state().teleop().status().enabled {
+        assert!(Instant::now() < until, "{:?}", h.state().teleop().status());
+        frames_for(&mut h, Duration::from_millis(50));
+    }
+    assert_eq!(mode(&h), Some(PilotMode::Auto));
+    h.get_by_label("AUTO");
+    h.key_down(Key::ArrowLeft);
+    let until = Instant::now() + Duration::from_secs(10);
+    while mode(&h) != Some(PilotMode::Manual) {
+        assert!(Instant::now() < until, "the sim never went manual");
+        frames_for(&mut h, Duration::from_millis(50));
+    }
+    h.key_up(Key::ArrowLeft);
+    frames_for(&mut h, Duration::from_millis(100));
+    h.get_by_label("MANUAL");
+    assert!(h.state().teleop().status().sent >= 2);
+    assert_eq!(h.state().teleop().status().last_error, None);
+}

@@ -47,13 +47,15 @@ pub struct TeleopUiOutput {
     pub pad: DriveInput,
 }
 
-fn pad_button(ui: &mut Ui, label: &str, enabled: bool) -> bool {
+/// A momentary pad button; drawn selected while its direction is being driven (by it or a key).
+fn pad_button(ui: &mut Ui, label: &str, enabled: bool, active: bool) -> bool {
     let r = ui.add_enabled(
         enabled,
         // Drag sense too: a click-only widget stops counting as pressed once the press outlasts
         // the click duration (0.8 s), and a held button must keep driving.
         egui::Button::new(label)
             .sense(egui::Sense::click_and_drag())
+            .selected(active)
             .min_size(egui::vec2(96.0, 32.0)),
     );
     enabled && r.is_pointer_button_down_on()
@@ -89,26 +91,26 @@ pub fn teleop_ui(
         );
     }
     let on = status.enabled;
+    let sp = status.setpoint;
     let mut pad = DriveInput::default();
     egui::Grid::new("teleop-pad")
         .spacing(egui::vec2(4.0, 4.0))
         .show(ui, |ui| {
             ui.label("");
-            pad.forward = pad_button(ui, "Forward", on);
+            pad.forward = pad_button(ui, "Forward", on, sp.linear > 0.0);
             ui.label("");
             ui.end_row();
-            pad.left = pad_button(ui, "Turn left", on);
+            pad.left = pad_button(ui, "Turn left", on, sp.angular > 0.0);
             ui.label("");
-            pad.right = pad_button(ui, "Turn right", on);
+            pad.right = pad_button(ui, "Turn right", on, sp.angular < 0.0);
             ui.end_row();
             ui.label("");
-            pad.back = pad_button(ui, "Back", on);
+            pad.back = pad_button(ui, "Back", on, sp.linear < 0.0);
             ui.label("");
             ui.end_row();
         });
     ui.checkbox(slow, "Slow mode (Shift)");
     pad.slow = *slow;
-    let sp = status.setpoint;
     ui.label(format!(
         "set-point {:+.2} m/s, {:+.2} rad/s",
         sp.linear, sp.angular
