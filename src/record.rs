@@ -87,6 +87,9 @@ fn robot_time(stream: Stream, payload: &[u8]) -> Option<f64> {
         Stream::Odom => protocol::decode::<OdomMsg>(stream, payload)
             .ok()
             .map(|m| m.reading.timestamp),
+        Stream::CmdVel => protocol::decode::<protocol::CmdVelMsg>(stream, payload)
+            .ok()
+            .map(|m| m.timestamp),
         _ => None,
     }
 }

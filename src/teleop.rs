@@ -280,6 +280,62 @@ impl CommandSink for RecordingSink {
     }
 }
 
+/// Several sinks behind one: robots routed by id (e.g. ROS 2 robots to a Twist sink), the rest to
+/// a default (the native link). Without a route nor a default, `send` fails with a reason.
+#[derive(Default)]
+pub struct SinkRouter {
+    routes: std::collections::HashMap<String, usize>,
+    sinks: Vec<Box<dyn CommandSink>>,
+    default: Option<usize>,
+}
+
+impl std::fmt::Debug for SinkRouter {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SinkRouter")
+            .field("routes", &self.routes)
+            .field("sinks", &self.sinks.len())
+            .field("default", &self.default)
+            .finish()
+    }
+}
+
+impl SinkRouter {
+    /// A router sending everything to `sink` unless a robot has its own route.
+    pub fn with_default(sink: Box<dyn CommandSink>) -> Self {
+        Self {
+            routes: Default::default(),
+            sinks: vec![sink],
+            default: Some(0),
+        }
+    }
+
+    /// Sends `robot_ids`' commands to `sink` (replacing earlier routes of those robots).
+    pub fn route(&mut self, robot_ids: &[&str], sink: Box<dyn CommandSink>) {
+        self.sinks.push(sink);
+        let k = self.sinks.len() - 1;
+        for id in robot_ids {
+            self.routes.insert((*id).to_string(), k);
+        }
+    }
+}
+
+impl CommandSink for SinkRouter {
+    fn send(&mut self, robot_id: &str, twist: Twist) -> Result<(), SinkError> {
+        let k = self
+            .routes
+            .get(robot_id)
+            .copied()
+            .or(self.default)
+            .ok_or_else(|| SinkError::new(format!("no command route to robot {robot_id}")))?;
+        match self.sinks.get_mut(k) {
+            Some(sink) => sink.send(robot_id, twist),
+            None => Err(SinkError::new(format!(
+                "no command sink for robot {robot_id}"
+            ))),
+        }
+    }
+}
+
 /// The teleoperation state machine.
 #[derive(Clone, Debug)]
 pub struct Teleop {
@@ -732,6 +788,23 @@ mod tests {
         );
         assert_eq!(s[1].robot_id, "r2");
         assert_eq!(s[1].twist.linear, 0.5);
+    }
+
+    #[test]
+    fn the_router_sends_each_robot_to_its_sink() {
+        let (native, ros) = (RecordingSink::default(), RecordingSink::default());
+        let mut r = SinkRouter::with_default(Box::new(native.clone()));
+        r.route(&["tb3"], Box::new(ros.clone()));
+        let tw = Twist {
+            linear: 0.1,
+            angular: 0.0,
+        };
+        r.send("sim", tw).unwrap();
+        r.send("tb3", tw).unwrap();
+        assert_eq!(native.sent().len(), 1);
+        assert_eq!(ros.sent()[0].1.robot_id, "tb3");
+        let mut none = SinkRouter::default();
+        assert!(none.send("sim", tw).is_err());
     }
 
     #[test]
