@@ -714,9 +714,11 @@ impl StationApp {
                             }
                             _ => {}
                         }
-                        crate::ui::robots::robots_ui(ui, &mut self.state);
-                        ui.separator();
+                        // Drive first: the robots' health tables are long, the pad must stay in
+                        // sight.
                         self.teleop_panel(ui);
+                        ui.separator();
+                        crate::ui::robots::robots_ui(ui, &mut self.state);
                     });
             });
         egui::Panel::right("markers")

@@ -20,7 +20,8 @@ pub struct StopActions {
     pub release: bool,
 }
 
-/// The always-visible STOP button (red, "STOP", Space) and, while latched, "Release STOP".
+/// The always-visible STOP button (red, "STOP", Space) and, while latched, "Release STOP" (its
+/// presence is the latch indicator; the Drive panel says "STOP latched" too).
 pub fn stop_ui(ui: &mut Ui, latched: bool) -> StopActions {
     let mut a = StopActions::default();
     let stop = egui::Button::new(RichText::new("STOP").strong().color(Color32::WHITE))
@@ -35,7 +36,6 @@ pub fn stop_ui(ui: &mut Ui, latched: bool) -> StopActions {
             .button("Release STOP")
             .on_hover_text("Allow driving again")
             .clicked();
-        super::tag(ui, "STOP LATCHED", STOP_RED);
     }
     a
 }
