@@ -746,8 +746,8 @@ impl StationApp {
                             }
                             _ => {}
                         }
-                        crate::ui::robots::robots_ui(ui, &mut self.state);
-                        ui.separator();
+                        // Drive first: the robots' health tables are long, the pad must stay in
+                        // sight.
                         self.teleop_panel(ui);
                         if let Some(r) = self.state.robot()
                             && let Some(frame) = &r.camera
@@ -755,6 +755,8 @@ impl StationApp {
                             ui.separator();
                             crate::ui::camera::camera_ui(ui, &mut self.camera, &r.id, frame);
                         }
+                        ui.separator();
+                        crate::ui::robots::robots_ui(ui, &mut self.state);
                     });
             });
         egui::Panel::right("markers")

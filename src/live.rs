@@ -108,11 +108,6 @@ impl LiveSource {
             .send(robot_id, twist)
     }
 
-    /// A sink publishing teleoperation set-points (`cmd_vel`) on this link's session.
-    pub fn command_sink(&self) -> crate::link::NativeCommandSink {
-        crate::link::NativeCommandSink::new(self.link.session().clone())
-    }
-
     /// The built-in simulated robot's id and who drives it (AUTO / MANUAL), when there is one.
     pub fn sim_mode(&self) -> Option<(&str, crate::sim::PilotMode)> {
         self.sim.as_ref().map(|s| (s.robot_id(), s.pilot_mode()))
