@@ -53,6 +53,38 @@ pub struct StationArgs {
     /// With `--ros2`: teleoperation set-points go to this topic (relative to `--namespace`).
     #[arg(long, value_name = "TOPIC", default_value = crate::ros2::cmd_vel::DEFAULT_CMD_VEL_TOPIC)]
     pub cmd_vel_topic: String,
+    /// Teleoperation: full speed forward / back, m/s.
+    #[arg(
+        long,
+        value_name = "M/S",
+        default_value_t = 0.5,
+        allow_negative_numbers = true
+    )]
+    pub drive_max_speed: f64,
+    /// Teleoperation: full turn rate, rad/s.
+    #[arg(
+        long,
+        value_name = "RAD/S",
+        default_value_t = 1.0,
+        allow_negative_numbers = true
+    )]
+    pub drive_max_turn: f64,
+    /// Teleoperation: fraction of the limits in slow mode (Shift).
+    #[arg(
+        long,
+        value_name = "FRACTION",
+        default_value_t = 0.3,
+        allow_negative_numbers = true
+    )]
+    pub drive_slow: f64,
+    /// Teleoperation: set-points per second while driving.
+    #[arg(
+        long,
+        value_name = "HZ",
+        default_value_t = 10.0,
+        allow_negative_numbers = true
+    )]
+    pub drive_rate: f64,
     /// With `--ros2`: send `geometry_msgs/TwistStamped` (as Jazzy's diff_drive_controller expects)
     /// instead of `Twist`.
     #[arg(long)]
@@ -60,6 +92,19 @@ pub struct StationArgs {
 }
 
 impl StationArgs {
+    /// The teleoperation limits these flags give, checked.
+    pub fn teleop(&self) -> anyhow::Result<crate::teleop::TeleopConfig> {
+        let config = crate::teleop::TeleopConfig {
+            max_linear: self.drive_max_speed,
+            max_angular: self.drive_max_turn,
+            slow_factor: self.drive_slow,
+            rate_hz: self.drive_rate,
+            ..crate::teleop::TeleopConfig::default()
+        };
+        config.validate().context("invalid --drive-* settings")?;
+        Ok(config)
+    }
+
     /// Which live link these flags ask for.
     pub fn live(&self) -> anyhow::Result<LiveChoice> {
         let link_given =
@@ -132,7 +177,7 @@ pub fn run_station(args: &StationArgs) -> anyhow::Result<()> {
         data_dir,
         open: args.open.clone(),
         mapper: MapperConfig::default(),
-        teleop: crate::teleop::TeleopConfig::default(),
+        teleop: args.teleop()?,
     };
     run(config)
         .map_err(|e| anyhow::anyhow!("{e}"))
@@ -201,6 +246,14 @@ mod tests {
             .live()
             .unwrap_err();
         assert!(e.to_string().contains("--markers-topic"), "{e}");
+        let t = args(&["--drive-max-speed", "0.8", "--drive-rate", "20"])
+            .teleop()
+            .unwrap();
+        assert_eq!((t.max_linear, t.rate_hz), (0.8, 20.0));
+        let e = args(&["--drive-max-speed", "-1"]).teleop().unwrap_err();
+        assert!(format!("{e:#}").contains("max_linear"), "{e:#}");
+        let e = args(&["--drive-rate", "1"]).teleop().unwrap_err();
+        assert!(format!("{e:#}").contains("deadman"), "{e:#}");
         let e = args(&["--ros2", "--namespace", "bad name!"])
             .live()
             .unwrap_err();
