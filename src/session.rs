@@ -63,6 +63,9 @@ pub struct Mission {
     pub competition: String,
     /// Team name.
     pub team: String,
+    /// Where north is in the map frame, degrees counter-clockwise from the map's +x axis, when the
+    /// compass reference is known (exports then draw a north arrow instead of the map axes).
+    pub north_deg: Option<f64>,
 }
 
 /// Where a map layer came from.

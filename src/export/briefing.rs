@@ -230,7 +230,11 @@ impl ExportModel {
             robots,
             victims,
             features,
-            north_in_map: None,
+            north_in_map: session
+                .mission
+                .north_deg
+                .filter(|d| d.is_finite())
+                .map(f64::to_radians),
             exported,
         })
     }
@@ -487,6 +491,14 @@ mod tests {
         assert_eq!(m.from_reference(4.0, 6.0), (3.0, 4.0));
         assert_eq!(m.victims.len(), 1);
         assert_eq!(m.features[0].label, "F1");
+        assert_eq!(
+            m.north_in_map, None,
+            "north unknown unless the mission says"
+        );
+        s.mission.north_deg = Some(30.0);
+        let with_north = ExportModel::from_session(&s, &LayerChoice::Newest, now).unwrap();
+        assert_eq!(with_north.north_in_map, Some(30f64.to_radians()));
+        s.mission.north_deg = None;
         // Choosing the empty old layer drops the live map but keeps the prior.
         let m2 = ExportModel::from_session(&s, &LayerChoice::Shown(vec![("r1".into(), 0)]), now)
             .unwrap();

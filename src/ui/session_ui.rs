@@ -175,6 +175,25 @@ pub fn mission_ui(ctx: &egui::Context, state: &mut AppState, open: &mut bool) {
                     }
                 });
                 ui.end_row();
+                ui.label("North");
+                ui.horizontal(|ui| {
+                    let mut known = state.mission.north_deg.is_some();
+                    if ui.checkbox(&mut known, "known").changed() {
+                        state.mission.north_deg = known.then_some(90.0);
+                        changed = true;
+                    }
+                    if let Some(deg) = &mut state.mission.north_deg {
+                        changed |= ui
+                            .add(
+                                egui::DragValue::new(deg)
+                                    .range(0.0..=359.9)
+                                    .speed(1.0)
+                                    .suffix("° from map +x, CCW"),
+                            )
+                            .changed();
+                    }
+                });
+                ui.end_row();
             });
         if changed {
             state.touch();
