@@ -175,6 +175,23 @@ impl RobotView {
         }
     }
 
+    /// Brings `path` in: appends the new poses of the same run, or replaces ours when the source's
+    /// is another run (its first pose differs) or shorter (restarted); sets the start if unset.
+    pub fn sync_path(&mut self, path: &Trajectory) {
+        let poses = path.poses();
+        let same_run = self.path.poses().first().map(|p| p.pose) == poses.first().map(|p| p.pose);
+        if !same_run || self.path.len() > poses.len() {
+            self.path = path.clone();
+        } else {
+            for p in poses.iter().skip(self.path.len()) {
+                self.path.push(p.timestamp, p.pose);
+            }
+        }
+        if self.start.is_none() {
+            self.start = path.start();
+        }
+    }
+
     /// The layer shown, if any.
     pub fn shown(&self) -> Option<&LiveLayer> {
         self.layers

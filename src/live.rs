@@ -242,18 +242,7 @@ fn sync_robot(
         }
     }
     if let Some(path) = robot.current_path() {
-        let poses = path.poses();
-        let same_run = view.path.poses().first().map(|p| p.pose) == poses.first().map(|p| p.pose);
-        if !same_run || view.path.len() > poses.len() {
-            view.path = path.clone();
-        } else {
-            for p in poses.iter().skip(view.path.len()) {
-                view.path.push(p.timestamp, p.pose);
-            }
-        }
-        if view.start.is_none() {
-            view.start = path.start();
-        }
+        view.sync_path(path);
     }
     if let Some(s) = robot.last_scan() {
         let seen = scan_seen.get(robot.id()).copied();

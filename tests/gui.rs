@@ -2,6 +2,8 @@
 //! tests of the map view. No display needed: snapshots render on the CPU (pin
 //! `WGPU_BACKEND=vulkan` with lavapipe, as CI does).
 
+mod common;
+
 use std::path::{Path, PathBuf};
 
 use egui::{Key, Modifiers};
@@ -60,13 +62,7 @@ fn app(data_dir: Option<PathBuf>) -> StationApp {
     app
 }
 
-fn harness(app: StationApp) -> Harness<'static, StationApp> {
-    Harness::builder()
-        .with_size([1280.0, 800.0])
-        .with_max_steps(30)
-        .with_context_setup(rescue_station::ui::apply_theme)
-        .build_ui_state(|ui, app: &mut StationApp| app.show(ui), app)
-}
+use common::station_harness as harness;
 
 fn victims(h: &Harness<'_, StationApp>) -> Vec<(u32, String)> {
     h.state()

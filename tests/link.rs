@@ -1,6 +1,8 @@
 //! Link tests with real Zenoh sessions on loopback (explicit tcp/127.0.0.1 endpoints), the real
 //! simulated robot and the real binary. One test binary for all of them, to limit link time.
 
+mod common;
+
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -40,15 +42,8 @@ fn station(endpoints: Endpoints) -> StationLink {
     .unwrap()
 }
 
-fn wait_for(timeout: Duration, mut cond: impl FnMut() -> bool) -> bool {
-    let until = Instant::now() + timeout;
-    while Instant::now() < until {
-        if cond() {
-            return true;
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    cond()
+fn wait_for(timeout: Duration, cond: impl FnMut() -> bool) -> bool {
+    common::wait_for(timeout, cond)
 }
 
 /// The robot's onboard grid and path while it is paused.

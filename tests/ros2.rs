@@ -3,6 +3,8 @@
 //! zenoh-bridge-ros2dds') through the `eclipse-zenoh` Python binding. Real Zenoh sessions on
 //! loopback with explicit tcp/127.0.0.1 endpoints. `.ci/run` installs the Python packages.
 
+mod common;
+
 use std::io::{BufRead, BufReader, Write};
 use std::net::TcpListener;
 use std::path::{Path, PathBuf};
@@ -263,15 +265,8 @@ fn station(
     (session, source)
 }
 
-fn wait_until(timeout: Duration, mut f: impl FnMut() -> bool) -> bool {
-    let deadline = Instant::now() + timeout;
-    while Instant::now() < deadline {
-        if f() {
-            return true;
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    f()
+fn wait_until(timeout: Duration, f: impl FnMut() -> bool) -> bool {
+    common::wait_for(timeout, f)
 }
 
 fn truncated_and_bogus_scans(frames: &[Frame]) -> Vec<String> {
@@ -679,7 +674,6 @@ print(dict(n))
 /// `MarkerArray` in the frame of the map the operator looks at.
 #[test]
 fn the_station_window_connects_to_a_ros2_robot_and_publishes_its_victims() {
-    use egui_kittest::Harness;
     use egui_kittest::kittest::Queryable;
     use rescue_station::app::{AppConfig, StationApp};
     use rescue_station::session::LayerSource;
@@ -712,11 +706,7 @@ fn the_station_window_connects_to_a_ros2_robot_and_publishes_its_victims() {
     peer.expect("peer: ready", Duration::from_secs(20));
 
     let app = StationApp::new(AppConfig::default());
-    let mut h = Harness::builder()
-        .with_size([1280.0, 800.0])
-        .with_max_steps(30)
-        .with_context_setup(rescue_station::ui::apply_theme)
-        .build_ui_state(|ui, app: &mut StationApp| app.show(ui), app);
+    let mut h = common::station_harness(app);
     h.get_by_label("File").click();
     h.run();
     h.get_by_label("Connect to robot…").click();
@@ -899,7 +889,6 @@ fn teleop_set_points_reach_the_robot_as_twist_and_twist_stamped() {
 #[test]
 fn the_window_drives_a_ros2_robot_with_twist_and_stop_sends_zero() {
     use egui::Key;
-    use egui_kittest::Harness;
     use egui_kittest::kittest::Queryable;
     use rescue_station::app::{AppConfig, LiveChoice, StationApp};
     use rescue_station::ros2::live::Ros2LiveConfig;
@@ -934,18 +923,8 @@ fn the_window_drives_a_ros2_robot_with_twist_and_stop_sends_zero() {
         })),
         ..AppConfig::default()
     });
-    let mut h = Harness::builder()
-        .with_size([1280.0, 800.0])
-        .with_max_steps(30)
-        .with_context_setup(rescue_station::ui::apply_theme)
-        .build_ui_state(|ui, app: &mut StationApp| app.show(ui), app);
-    let frames_for = |h: &mut Harness<'_, StationApp>, d: Duration| {
-        let until = Instant::now() + d;
-        while Instant::now() < until {
-            h.step();
-            std::thread::sleep(Duration::from_millis(5));
-        }
-    };
+    let mut h = common::station_harness(app);
+    use common::frames_for;
     // The robot's liveliness tokens make it present: driving is enabled.
     let deadline = Instant::now() + Duration::from_secs(10);
     while !h.state().teleop().status().enabled {

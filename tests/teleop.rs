@@ -2,6 +2,8 @@
 //! `NativeCommandSink` on its Zenoh session, the real simulated robot (`sim::spawn_loopback`, real
 //! time) obeying `cmd_vel`. Loopback TCP only.
 
+mod common;
+
 use std::time::{Duration, Instant};
 
 use rescue_station::link::protocol::{self, CmdVelMsg, PROTOCOL_VERSION, Stream};
@@ -27,15 +29,8 @@ fn start(id: &str, seed: u64) -> (SimHandle, StationLink) {
     (sim, st)
 }
 
-fn wait_for(timeout: Duration, mut cond: impl FnMut() -> bool) -> bool {
-    let until = Instant::now() + timeout;
-    while Instant::now() < until {
-        if cond() {
-            return true;
-        }
-        std::thread::sleep(Duration::from_millis(2));
-    }
-    cond()
+fn wait_for(timeout: Duration, cond: impl FnMut() -> bool) -> bool {
+    common::wait_for_every(timeout, Duration::from_millis(2), cond)
 }
 
 fn teleop(id: &str) -> Teleop {

@@ -1,6 +1,8 @@
 //! Teleoperation through the station window (egui_kittest, AccessKit labels): keys and the pad
 //! produce set-points on a recording sink; STOP (button or Space) latches; "Release STOP" releases.
 
+mod common;
+
 use std::time::{Duration, Instant};
 
 use egui::Key;
@@ -18,22 +20,9 @@ fn app(present: Option<bool>) -> (StationApp, RecordingSink) {
     (app, sink)
 }
 
-fn harness(app: StationApp) -> Harness<'static, StationApp> {
-    Harness::builder()
-        .with_size([1280.0, 800.0])
-        .with_max_steps(30)
-        .with_context_setup(rescue_station::ui::apply_theme)
-        .build_ui_state(|ui, app: &mut StationApp| app.show(ui), app)
-}
+use common::station_harness as harness;
 
-/// Frames for `d` of wall time, as a window repainting at the teleop's request would run.
-fn frames_for(h: &mut Harness<'_, StationApp>, d: Duration) {
-    let until = Instant::now() + d;
-    while Instant::now() < until {
-        h.step();
-        std::thread::sleep(Duration::from_millis(5));
-    }
-}
+use common::frames_for;
 
 fn since(sink: &RecordingSink, t: Instant) -> Vec<Outgoing> {
     sink.sent()

@@ -253,18 +253,7 @@ impl Ros2Live {
             Some(p) if on_robot_map => p,
             _ => robot.path(),
         };
-        let poses = path.poses();
-        let same_run = view.path.poses().first().map(|p| p.pose) == poses.first().map(|p| p.pose);
-        if !same_run || view.path.len() > poses.len() {
-            view.path = path.clone();
-        } else {
-            for p in poses.iter().skip(view.path.len()) {
-                view.path.push(p.timestamp, p.pose);
-            }
-        }
-        if view.start.is_none() {
-            view.start = path.start();
-        }
+        view.sync_path(path);
         if let Some(frame) = robot.camera()
             && view.camera.as_ref().is_none_or(|f| f.seq != frame.seq)
         {

@@ -1,0 +1,42 @@
+//! Helpers shared by the integration tests (each test binary uses a part of them).
+#![allow(dead_code)]
+
+use std::time::{Duration, Instant};
+
+use egui_kittest::Harness;
+use rescue_station::app::StationApp;
+
+/// Polls `cond` every `step` until it holds or `timeout` passes; returns its last value.
+pub fn wait_for_every(timeout: Duration, step: Duration, mut cond: impl FnMut() -> bool) -> bool {
+    let until = Instant::now() + timeout;
+    while Instant::now() < until {
+        if cond() {
+            return true;
+        }
+        std::thread::sleep(step);
+    }
+    cond()
+}
+
+/// [`wait_for_every`] at 20 ms.
+pub fn wait_for(timeout: Duration, cond: impl FnMut() -> bool) -> bool {
+    wait_for_every(timeout, Duration::from_millis(20), cond)
+}
+
+/// The whole station window in a kittest harness, as a person sees it (1280×800, the theme).
+pub fn station_harness(app: StationApp) -> Harness<'static, StationApp> {
+    Harness::builder()
+        .with_size([1280.0, 800.0])
+        .with_max_steps(30)
+        .with_context_setup(rescue_station::ui::apply_theme)
+        .build_ui_state(|ui, app: &mut StationApp| app.show(ui), app)
+}
+
+/// Frames for `d` of wall time, as a window repainting on request would run.
+pub fn frames_for(h: &mut Harness<'_, StationApp>, d: Duration) {
+    let until = Instant::now() + d;
+    while Instant::now() < until {
+        h.step();
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
