@@ -192,6 +192,30 @@ impl StationApp {
         Ok(())
     }
 
+    /// Closes the live source at `index`: its robots stay with their maps and paths, shown as
+    /// lost (so nothing drives them).
+    pub fn disconnect(&mut self, index: usize) {
+        if index >= self.sources.len() {
+            return;
+        }
+        let source = self.sources.remove(index);
+        let SourceStatus::Live { endpoint, .. } = source.status() else {
+            // Not a link: put it back where it was.
+            self.sources.insert(index, source);
+            return;
+        };
+        for r in &mut self.state.robots {
+            if source.drives(&r.id) {
+                r.health.present = Some(false);
+            }
+        }
+        drop(source);
+        self.state.notify(
+            NoticeLevel::Info,
+            format!("disconnected from {endpoint}; its robots' maps are kept"),
+        );
+    }
+
     /// Opens a session (replacing the current one), or a log / recording (replayed as a new robot
     /// of the current session, so annotations can be added during and after the replay).
     pub fn open_path(&mut self, path: &Path) -> Result<(), String> {
@@ -390,6 +414,7 @@ impl StationApp {
                 ctx.send_viewport_cmd(egui::ViewportCommand::Close);
             }
             SessionAction::CancelQuit => self.quit_prompt = false,
+            SessionAction::Disconnect(k) => self.disconnect(k),
             SessionAction::ConnectDialog => {
                 self.connect_dialog = Some((crate::connect::ConnectRequest::default(), None));
             }
@@ -678,10 +703,19 @@ impl StationApp {
 
         egui::Panel::top("menu").show(ui, |ui| {
             let recent = self.recent.files.clone();
+            let links: Vec<(usize, String)> = source_status
+                .iter()
+                .enumerate()
+                .filter_map(|(k, s)| match s {
+                    SourceStatus::Live { endpoint, .. } => Some((k, endpoint.clone())),
+                    _ => None,
+                })
+                .collect();
             if let Some(a) = crate::ui::session_ui::menu_bar_ui(
                 ui,
                 &mut self.state,
                 &recent,
+                &links,
                 &mut self.mission_open,
             ) {
                 actions.push(a);

@@ -703,3 +703,45 @@ fn the_connect_dialog_names_a_bad_field_and_keeps_what_was_typed() {
     h.run();
     assert!(h.query_by_label("Connect to a robot").is_none());
 }
+
+#[test]
+fn disconnecting_a_link_keeps_its_robots_maps_and_stops_driving() {
+    use rescue_station::source::SourceStatus;
+    use rescue_station::teleop::Blocked;
+    let a = StationApp::new(AppConfig {
+        live: rescue_station::app::LiveChoice::Simulated,
+        ..AppConfig::default()
+    });
+    let mut h = harness(a);
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
+    loop {
+        h.step();
+        let ready = h.state().state.robot().is_some_and(|r| {
+            r.health.present == Some(true) && r.shown().is_some_and(|l| l.grid.tile_count() > 0)
+        });
+        if ready && h.state().teleop().status().enabled {
+            break;
+        }
+        assert!(std::time::Instant::now() < deadline, "no simulated robot");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let SourceStatus::Live { endpoint, .. } = h.state().sources[0].status() else {
+        panic!("expected the live link")
+    };
+    h.get_by_label("File").click();
+    h.run_steps(2);
+    h.get_by_label("Disconnect").click();
+    h.run_steps(2);
+    h.get_by_label(&endpoint).click();
+    h.run_steps(3);
+    assert!(h.state().sources.is_empty());
+    let r = h.state().state.robot().unwrap();
+    assert_eq!(r.health.present, Some(false));
+    assert!(
+        r.shown().is_some_and(|l| l.grid.tile_count() > 0),
+        "the map stays"
+    );
+    let status = h.state().teleop().status();
+    assert!(!status.enabled);
+    assert_eq!(status.blocked, Some(Blocked::NoCommandLink));
+}

@@ -36,6 +36,8 @@ pub enum SessionAction {
     ExportDialog,
     /// Open the Connect dialog.
     ConnectDialog,
+    /// Close the live source at this index (its robots' maps stay).
+    Disconnect(usize),
     /// Pick the export folder with a file dialog.
     ChooseExportFolder,
     /// Run this export.
@@ -54,6 +56,7 @@ pub fn menu_bar_ui(
     ui: &mut Ui,
     state: &mut AppState,
     recent: &[PathBuf],
+    links: &[(usize, String)],
     mission_open: &mut bool,
 ) -> Option<SessionAction> {
     let mut action = None;
@@ -89,6 +92,16 @@ pub fn menu_bar_ui(
                 action = Some(SessionAction::ConnectDialog);
                 ui.close();
             }
+            ui.add_enabled_ui(!links.is_empty(), |ui| {
+                ui.menu_button("Disconnect", |ui| {
+                    for (k, name) in links {
+                        if ui.button(name).clicked() {
+                            action = Some(SessionAction::Disconnect(*k));
+                            ui.close();
+                        }
+                    }
+                });
+            });
             ui.separator();
             if ui.button("Export…  (PDF, PNG, GeoTIFF)").clicked() {
                 action = Some(SessionAction::ExportDialog);
