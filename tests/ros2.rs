@@ -706,7 +706,7 @@ fn the_station_window_connects_to_a_ros2_robot_and_publishes_its_victims() {
     peer.expect("peer: ready", Duration::from_secs(20));
 
     let app = StationApp::new(AppConfig::default());
-    let mut h = common::station_harness(app);
+    let mut h = common::station_harness_rendering(app);
     h.get_by_label("File").click();
     h.run();
     h.get_by_label("Connect to robot…").click();
@@ -795,6 +795,16 @@ fn the_station_window_connects_to_a_ros2_robot_and_publishes_its_victims() {
         h.state().camera_ui_state().shown(),
         Some(("ros2:/robot1", frame.seq))
     );
+    // Keep a picture of the window for people to look at.
+    match h.render() {
+        Ok(img) => {
+            let keep = Path::new(env!("CARGO_TARGET_TMPDIR")).join("ros2-window.png");
+            if img.save(&keep).is_ok() {
+                eprintln!("window picture kept at {}", keep.display());
+            }
+        }
+        Err(e) => eprintln!("no window picture (renderer): {e}"),
+    }
 
     // Drop a victim on the map: ROS tools get it, in the frame of the shown map.
     h.get_by_label("Victim (V)").click();

@@ -32,6 +32,17 @@ pub fn station_harness(app: StationApp) -> Harness<'static, StationApp> {
         .build_ui_state(|ui, app: &mut StationApp| app.show(ui), app)
 }
 
+/// [`station_harness`] that also renders (wgpu on the CPU with lavapipe), for pictures of the
+/// whole window.
+pub fn station_harness_rendering(app: StationApp) -> Harness<'static, StationApp> {
+    Harness::builder()
+        .with_size([1280.0, 800.0])
+        .with_max_steps(30)
+        .with_context_setup(rescue_station::ui::apply_theme)
+        .wgpu()
+        .build_ui_state(|ui, app: &mut StationApp| app.show(ui), app)
+}
+
 /// Frames for `d` of wall time, as a window repainting on request would run.
 pub fn frames_for(h: &mut Harness<'_, StationApp>, d: Duration) {
     let until = Instant::now() + d;
