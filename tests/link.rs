@@ -704,3 +704,41 @@ fn a_station_requiring_a_password_hears_only_robots_that_know_it() {
         "a robot without credentials was heard"
     );
 }
+
+#[test]
+fn the_station_can_scan_match_a_scans_only_robot() {
+    use rescue_station::scanmatch::PoseCorrection;
+    let sim = sim::spawn(SimConfig {
+        scans_only: true,
+        ..sim_config("blind", Endpoints::listen(ANY_PORT), 5)
+    })
+    .unwrap();
+    let st = StationLink::start(LinkConfig {
+        endpoints: Endpoints::connect(sim.locators()[0].clone()),
+        station: StationConfig {
+            pose_correction: PoseCorrection::ScanMatch,
+            ..StationConfig::default()
+        },
+        ..LinkConfig::default()
+    })
+    .unwrap();
+    run_for(&sim, Duration::from_secs(3));
+    let scans = sim.status().scans;
+    assert!(wait_for(Duration::from_secs(5), || {
+        st.lock_state()
+            .robot("blind")
+            .and_then(|r| r.current_layer(LayerKind::Fallback))
+            .and_then(|l| l.fallback_mapper())
+            .is_some_and(|m| m.scans() * 10 >= scans * 8)
+    }));
+    let state = st.lock_state();
+    let l = state
+        .robot("blind")
+        .and_then(|r| r.current_layer(LayerKind::Fallback))
+        .unwrap();
+    let stats = l.fallback_correction().unwrap();
+    assert_eq!(stats.scans, l.fallback_mapper().unwrap().scans());
+    // The first scan has nothing to match against; the sim's walls give the rest plenty.
+    assert!(stats.matched * 10 >= (stats.scans - 1) * 8, "{stats:?}");
+    assert!(l.grid().census().occupied > 20);
+}

@@ -40,6 +40,11 @@ pub struct StationArgs {
     /// that send no map.
     #[arg(long)]
     pub fallback: bool,
+    /// How the station's fallback mapper places live robots' scans: `none` (at the robot's pose,
+    /// the seed's mapper) or `scan-match` (aligned to the map so far first; docs/scan-matching.md).
+    /// Replays choose in their panel.
+    #[arg(long, value_name = "MODE", default_value_t = crate::scanmatch::PoseCorrection::None)]
+    pub pose_correction: crate::scanmatch::PoseCorrection,
     /// The robot runs ROS 2 (see the ROS 2 flags: `--domain`, `--namespace`, topic names).
     #[command(flatten)]
     pub ros2: Ros2Flags,
@@ -169,6 +174,7 @@ pub fn run_station(args: &StationArgs) -> anyhow::Result<()> {
         } else {
             crate::link::FallbackPolicy::Auto
         },
+        pose_correction: args.pose_correction,
         ..crate::link::StationConfig::default()
     };
     let config = AppConfig {

@@ -32,6 +32,7 @@ use super::protocol::{
 use crate::grid::BeliefGrid;
 use crate::mapper::{Mapper, MapperConfig};
 use crate::scan::LaserScan;
+use crate::scanmatch::{CorrectedMapper, PoseCorrection, ScanMatchConfig};
 use crate::session::{EncodedGrid, LayerSource, MapLayer, RobotRecord};
 use crate::trajectory::Trajectory;
 
@@ -54,6 +55,9 @@ pub struct StationConfig {
     pub fallback: FallbackPolicy,
     /// The fallback mapper's numbers.
     pub fallback_mapper: MapperConfig,
+    /// How the fallback mapper places scans: at the robot's pose (the seed's mapper), or corrected
+    /// by scan matching (default matcher settings, docs/scan-matching.md).
+    pub pose_correction: PoseCorrection,
     /// A snapshot query without an answer is repeated after this long.
     pub snapshot_retry: Duration,
     /// Scans kept while it is not known yet whether a robot maps onboard (Auto policy); once full,
@@ -70,6 +74,7 @@ impl Default for StationConfig {
         Self {
             fallback: FallbackPolicy::Auto,
             fallback_mapper: MapperConfig::default(),
+            pose_correction: PoseCorrection::None,
             snapshot_retry: Duration::from_secs(2),
             pending_scan_limit: 64,
             resync_buffer_limit: 256,
@@ -191,7 +196,7 @@ pub enum LayerKind {
 #[derive(Clone, Debug)]
 enum LayerGrid {
     Mirror { grid: BeliefGrid, max_belief: i16 },
-    Fallback(Mapper),
+    Fallback(Box<CorrectedMapper>),
 }
 
 /// One map layer of one robot.
@@ -248,14 +253,23 @@ impl Layer {
     pub fn max_belief(&self) -> i16 {
         match &self.grid {
             LayerGrid::Mirror { max_belief, .. } => *max_belief,
-            LayerGrid::Fallback(m) => m.config().max_belief,
+            LayerGrid::Fallback(m) => m.mapper().config().max_belief,
+        }
+    }
+
+    /// The fallback mapper's pose-correction counts (scans matched, fallen back), for fallback
+    /// layers.
+    pub fn fallback_correction(&self) -> Option<&crate::scanmatch::CorrectionStats> {
+        match &self.grid {
+            LayerGrid::Fallback(m) => Some(m.stats()),
+            LayerGrid::Mirror { .. } => None,
         }
     }
 
     /// The fallback mapper, for fallback layers.
     pub fn fallback_mapper(&self) -> Option<&Mapper> {
         match &self.grid {
-            LayerGrid::Fallback(m) => Some(m),
+            LayerGrid::Fallback(m) => Some(m.mapper()),
             LayerGrid::Mirror { .. } => None,
         }
     }
@@ -1313,7 +1327,7 @@ impl StationState {
     }
 
     fn feed_fallback(&mut self, robot: &str, s: &ScanMsg, now: Instant) {
-        let config = self.config.fallback_mapper;
+        let (config, correction) = (self.config.fallback_mapper, self.config.pose_correction);
         let index = self.robots.get(robot).and_then(|r| {
             r.layers
                 .iter()
@@ -1322,18 +1336,19 @@ impl StationState {
         let index = match index {
             Some(k) => k,
             None => {
-                let mapper = match Mapper::new(config) {
-                    Ok(m) => m,
-                    Err(e) => {
-                        tracing::error!("fallback mapper settings are invalid: {e}");
-                        return;
-                    }
-                };
+                let mapper =
+                    match CorrectedMapper::new(config, correction, ScanMatchConfig::default()) {
+                        Ok(m) => m,
+                        Err(e) => {
+                            tracing::error!("fallback mapper settings are invalid: {e}");
+                            return;
+                        }
+                    };
                 self.new_layer(
                     robot,
                     LayerKind::Fallback,
                     s.epoch,
-                    LayerGrid::Fallback(mapper),
+                    LayerGrid::Fallback(Box::new(mapper)),
                     "",
                     now,
                 );

@@ -52,6 +52,7 @@ pub(crate) struct UpdateModel {
     pub clamp_occupied: i16,
 }
 
+#[derive(Clone)]
 struct ProbTile {
     /// Occupancy probability of each cell, derived from `log_odds` (what matching reads).
     probability: Box<[f32; TILE_CELLS]>,
@@ -97,6 +98,7 @@ impl Window {
 }
 
 /// One level of the matcher's occupancy grid.
+#[derive(Clone)]
 pub(crate) struct ProbGrid {
     resolution: f64,
     tiles: Vec<ProbTile>,
@@ -107,6 +109,17 @@ pub(crate) struct ProbGrid {
     /// Number of the scan being inserted (1 for the first), also the clock of `born`.
     scan_stamp: u32,
     track_birth: bool,
+}
+
+// A summary: the cells would flood any log that prints a station state.
+impl std::fmt::Debug for ProbGrid {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ProbGrid")
+            .field("resolution", &self.resolution)
+            .field("tiles", &self.tiles.len())
+            .field("scan_stamp", &self.scan_stamp)
+            .finish_non_exhaustive()
+    }
 }
 
 impl ProbGrid {

@@ -38,6 +38,7 @@ pub struct MatchResult {
 }
 
 /// The matcher: its multi-resolution occupancy map and the Gauss–Newton search.
+#[derive(Clone, Debug)]
 pub struct ScanMatcher {
     config: ScanMatchConfig,
     /// `levels[0]` is the finest, each next one twice as coarse.

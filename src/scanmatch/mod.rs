@@ -425,6 +425,7 @@ impl CorrectionStats {
 
 /// The fallback mapper with optional pose correction: owns the belief [`Mapper`], the prediction and
 /// (in [`PoseCorrection::ScanMatch`] mode) the [`ScanMatcher`].
+#[derive(Clone, Debug)]
 pub struct CorrectedMapper {
     mapper: Mapper,
     mode: PoseCorrection,
