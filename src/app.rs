@@ -174,7 +174,11 @@ impl StationApp {
                     .map(|l| Source::Live(Box::new(l)))
                     .map_err(|e| e.to_string())?
             }
-            LiveChoice::Ros2(c) => {
+            LiveChoice::Ros2(mut c) => {
+                // The station-wide choice (--pose-correction) holds for robots added later too.
+                if c.robot.pose_correction == crate::scanmatch::PoseCorrection::None {
+                    c.robot.pose_correction = self.station_config.pose_correction;
+                }
                 let id = c.robot.robot_id();
                 let taken = self
                     .sources

@@ -999,3 +999,98 @@ fn the_window_drives_a_ros2_robot_with_twist_and_stop_sends_zero() {
     assert!(after.iter().skip(first_zero).all(zero), "{after:?}");
     assert!(h.state().teleop().status().stop_latched);
 }
+
+/// With `--pose-correction scan-match`, a ROS 2 robot's scans go through the same matcher as the
+/// native `map --pose-correction scan-match`: the same map, cell for cell, and the same poses.
+#[test]
+fn scan_matching_a_ros2_robot_matches_the_native_corrected_mapper() {
+    use rescue_station::scanmatch::{CorrectedMapper, PoseCorrection, ScanMatchConfig};
+    let frames = trajectory(120);
+    let config = MapperConfig {
+        resolution: 0.1,
+        ..MapperConfig::default()
+    };
+    let port = free_port();
+    let peer = Peer::spawn(json!({
+        "endpoint": format!("tcp/127.0.0.1:{port}"),
+        "domain": 7,
+        "namespace": "/robot1",
+        "laser_offset": [LASER_OFFSET.0, LASER_OFFSET.1, 0.2],
+        "frames": frames_json(&frames),
+        "rate_hz": 200.0,
+    }));
+    peer.expect("peer: ready", Duration::from_secs(20));
+    let session = open_session(&SessionEndpoints {
+        connect: vec![format!("tcp/127.0.0.1:{port}")],
+        ..SessionEndpoints::default()
+    })
+    .unwrap();
+    let robot = Ros2Robot::new(Ros2Config {
+        naming: Naming {
+            format: KeyFormat::RmwZenoh,
+            domain: 7,
+        },
+        namespace: "/robot1".into(),
+        mapper: config,
+        pose_correction: PoseCorrection::ScanMatch,
+        ..Ros2Config::default()
+    })
+    .unwrap();
+    let source = Ros2Source::start(&session, robot, None).unwrap();
+    peer.expect("peer: done", Duration::from_secs(30));
+    let state = source.state().clone();
+    assert!(wait_until(Duration::from_secs(10), || {
+        lock(&state).scan_counters().inserted == frames.len() as u64
+    }));
+    // The native side: the same scans (as native_map builds them) through CorrectedMapper.
+    let plain = native_map(&frames, config);
+    let mut native = CorrectedMapper::new(
+        config,
+        PoseCorrection::ScanMatch,
+        ScanMatchConfig::default(),
+    )
+    .unwrap();
+    let mut poses = Vec::new();
+    for f in &frames {
+        let ranges = f
+            .ranges
+            .iter()
+            .map(|&r| {
+                if (RANGE_MIN..RANGE_MAX).contains(&r) {
+                    r
+                } else {
+                    f32::NAN
+                }
+            })
+            .collect();
+        let scan = LaserScan {
+            timestamp: f.t,
+            angle_min: f64::from((-std::f64::consts::FRAC_PI_2) as f32),
+            angle_increment: f64::from((std::f64::consts::PI / 180.0) as f32),
+            ranges,
+            sensor_pose_in_map: f
+                .odom
+                .compose(&Pose2::new(LASER_OFFSET.0, LASER_OFFSET.1, 0.0)),
+            odom_pose: None,
+        };
+        poses.push(native.insert_scan(&scan).pose);
+    }
+    let st = lock(&state);
+    assert_eq!(st.correction().scans, frames.len() as u64);
+    assert!(st.correction().matched > 100, "{:?}", st.correction());
+    assert_eq!(st.mapper().grid().first_difference(native.grid()), None);
+    // Equal up to the float noise of the tf quaternion round trip.
+    let station_poses: Vec<Pose2> = st.path().poses().iter().map(|p| p.pose).collect();
+    assert_eq!(station_poses.len(), poses.len());
+    for (a, b) in station_poses.iter().zip(&poses) {
+        let d = a.between(b);
+        assert!(
+            d.x.hypot(d.y) < 1e-9 && d.theta.abs() < 1e-9,
+            "{a:?} vs {b:?}"
+        );
+    }
+    assert!(
+        plain.grid().first_difference(native.grid()).is_some(),
+        "matching changed something (else this test shows nothing)"
+    );
+}

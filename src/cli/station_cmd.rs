@@ -137,7 +137,10 @@ impl StationArgs {
                         .map_err(|e| anyhow::anyhow!("--markers-topic: {e}"))?,
                 )
             };
-            let robot = self.ros2.config(MapperConfig::default());
+            let robot = crate::ros2::Ros2Config {
+                pose_correction: self.pose_correction,
+                ..self.ros2.config(MapperConfig::default())
+            };
             crate::ros2::Ros2Robot::new(robot.clone()).context("invalid ROS 2 settings")?;
             return Ok(LiveChoice::Ros2(Box::new(
                 crate::ros2::live::Ros2LiveConfig {

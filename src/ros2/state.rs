@@ -14,6 +14,9 @@ use serde::Serialize;
 use crate::camera::CameraFrame;
 use crate::mapper::{ConfigError, Mapper, MapperConfig};
 use crate::scan::LaserScan;
+use crate::scanmatch::{
+    CorrectedMapper, CorrectionStats, PoseCorrection, ScanMatchConfig, ScanMatchError,
+};
 use crate::trajectory::Trajectory;
 
 use super::convert::{RosMapLayer, scan_from_ros, trajectory_from_path};
@@ -146,6 +149,8 @@ pub struct Ros2Config {
     pub fixed_frame: String,
     /// Fallback mapper settings.
     pub mapper: MapperConfig,
+    /// How the fallback mapper places scans: at the tf pose, or corrected by scan matching.
+    pub pose_correction: PoseCorrection,
     /// How long a scan may wait for its transform.
     pub scan_wait: Duration,
     /// Scans held at most while waiting (older ones are placed or dropped first).
@@ -163,6 +168,7 @@ impl Default for Ros2Config {
             topics: TopicNames::default(),
             fixed_frame: "odom".into(),
             mapper: MapperConfig::default(),
+            pose_correction: PoseCorrection::None,
             scan_wait: Duration::from_millis(500),
             pending_limit: 64,
         }
@@ -248,7 +254,7 @@ pub struct Ros2Robot {
     publishers: BTreeSet<String>,
     tf: TfBuffer,
     pending: VecDeque<(Instant, msgs::LaserScan)>,
-    mapper: Mapper,
+    mapper: CorrectedMapper,
     path: Trajectory,
     robot_path: Option<Trajectory>,
     map: Option<RosMapLayer>,
@@ -271,6 +277,9 @@ pub enum StateError {
     /// Mapper settings.
     #[error(transparent)]
     Mapper(#[from] ConfigError),
+    /// Pose-correction settings.
+    #[error(transparent)]
+    PoseCorrection(#[from] ScanMatchError),
 }
 
 impl Ros2Robot {
@@ -290,7 +299,11 @@ impl Ros2Robot {
             topics.insert(role, t);
         }
         Ok(Self {
-            mapper: Mapper::new(config.mapper)?,
+            mapper: CorrectedMapper::new(
+                config.mapper,
+                config.pose_correction,
+                ScanMatchConfig::default(),
+            )?,
             config,
             topics,
             health,
@@ -348,7 +361,12 @@ impl Ros2Robot {
 
     /// The fallback mapper (fed from `/scan`).
     pub fn mapper(&self) -> &Mapper {
-        &self.mapper
+        self.mapper.mapper()
+    }
+
+    /// The fallback mapper's pose-correction counts (scans matched, fallen back).
+    pub fn correction(&self) -> &CorrectionStats {
+        self.mapper.stats()
     }
 
     /// Sensor poses of the inserted scans, in the fixed frame.
@@ -584,11 +602,14 @@ impl Ros2Robot {
                     };
                     let sensor = planar(&t);
                     let ls = scan_from_ros(&scan, sensor, None);
-                    let st = self.mapper.insert_scan(&ls);
-                    if st.scans_rejected == 0 {
-                        self.path.push(ls.timestamp, ls.sensor_pose_in_map);
+                    let out = self.mapper.insert_scan(&ls);
+                    if out.insert.scans_rejected == 0 {
+                        self.path.push(ls.timestamp, out.pose);
                     }
                     self.counters.inserted += 1;
+                    // The overlay draws the scan where the map put it.
+                    let mut ls = ls;
+                    ls.sensor_pose_in_map = out.pose;
                     self.last_scan = Some(ls);
                 }
                 Err(e) if waited_out => {
