@@ -214,31 +214,37 @@ fn frames_json(frames: &[Frame]) -> serde_json::Value {
         .collect()
 }
 
+/// A frame's scan as the native mapper sees it: beams outside [range_min, range_max) are
+/// no-readings, the sensor at the laser's offset from the odometry pose.
+fn native_scan(f: &Frame) -> LaserScan {
+    let ranges = f
+        .ranges
+        .iter()
+        .map(|&r| {
+            if (RANGE_MIN..RANGE_MAX).contains(&r) {
+                r
+            } else {
+                f32::NAN
+            }
+        })
+        .collect();
+    LaserScan {
+        timestamp: f.t,
+        angle_min: f64::from((-std::f64::consts::FRAC_PI_2) as f32),
+        angle_increment: f64::from((std::f64::consts::PI / 180.0) as f32),
+        ranges,
+        sensor_pose_in_map: f
+            .odom
+            .compose(&Pose2::new(LASER_OFFSET.0, LASER_OFFSET.1, 0.0)),
+        odom_pose: None,
+    }
+}
+
 /// The map the native fallback mapper builds from the same scans at the same poses.
 fn native_map(frames: &[Frame], config: MapperConfig) -> Mapper {
     let mut m = Mapper::new(config).unwrap();
     for f in frames {
-        let ranges = f
-            .ranges
-            .iter()
-            .map(|&r| {
-                if (RANGE_MIN..RANGE_MAX).contains(&r) {
-                    r
-                } else {
-                    f32::NAN
-                }
-            })
-            .collect();
-        m.insert_scan(&LaserScan {
-            timestamp: f.t,
-            angle_min: f64::from((-std::f64::consts::FRAC_PI_2) as f32),
-            angle_increment: f64::from((std::f64::consts::PI / 180.0) as f32),
-            ranges,
-            sensor_pose_in_map: f
-                .odom
-                .compose(&Pose2::new(LASER_OFFSET.0, LASER_OFFSET.1, 0.0)),
-            odom_pose: None,
-        });
+        m.insert_scan(&native_scan(f));
     }
     m
 }
@@ -1050,31 +1056,10 @@ fn scan_matching_a_ros2_robot_matches_the_native_corrected_mapper() {
         ScanMatchConfig::default(),
     )
     .unwrap();
-    let mut poses = Vec::new();
-    for f in &frames {
-        let ranges = f
-            .ranges
-            .iter()
-            .map(|&r| {
-                if (RANGE_MIN..RANGE_MAX).contains(&r) {
-                    r
-                } else {
-                    f32::NAN
-                }
-            })
-            .collect();
-        let scan = LaserScan {
-            timestamp: f.t,
-            angle_min: f64::from((-std::f64::consts::FRAC_PI_2) as f32),
-            angle_increment: f64::from((std::f64::consts::PI / 180.0) as f32),
-            ranges,
-            sensor_pose_in_map: f
-                .odom
-                .compose(&Pose2::new(LASER_OFFSET.0, LASER_OFFSET.1, 0.0)),
-            odom_pose: None,
-        };
-        poses.push(native.insert_scan(&scan).pose);
-    }
+    let poses: Vec<Pose2> = frames
+        .iter()
+        .map(|f| native.insert_scan(&native_scan(f)).pose)
+        .collect();
     let st = lock(&state);
     assert_eq!(st.correction().scans, frames.len() as u64);
     assert!(st.correction().matched > 100, "{:?}", st.correction());
