@@ -329,7 +329,15 @@ fn apply(
                     published_ns,
                 });
             }
-            lock(state).on_sample(role, &payload, attachment.as_deref(), Instant::now());
+            let now = Instant::now();
+            if role == Role::Camera {
+                // Decode the picture without the lock: the GUI thread reads this state every frame.
+                let due = lock(state).camera_due(now);
+                let pixels = due.then(|| super::state::decode_camera(&payload));
+                lock(state).on_camera_sample(&payload, attachment.as_deref(), now, pixels);
+            } else {
+                lock(state).on_sample(role, &payload, attachment.as_deref(), now);
+            }
         }
         Input::Token { key, alive } => lock(state).on_token(&key, alive),
     }

@@ -84,6 +84,32 @@ pub const DEFAULT_CAMERA_TOPIC: &str = "camera/image_raw/compressed";
 /// cannot use more, and decoding must not starve the scans).
 pub const CAMERA_MIN_PERIOD: Duration = Duration::from_millis(66);
 
+/// A camera message's picture, decoded.
+#[derive(Clone, Debug)]
+pub struct CameraPixels {
+    /// The sender's stamp, seconds.
+    pub stamp_s: f64,
+    /// Width in pixels.
+    pub width: u32,
+    /// Height in pixels.
+    pub height: u32,
+    /// RGBA, row-major from the top-left.
+    pub rgba: Vec<u8>,
+}
+
+/// Decodes a `sensor_msgs/CompressedImage` payload down to its pixels; the error names what failed.
+pub fn decode_camera(payload: &[u8]) -> Result<CameraPixels, String> {
+    let img = msgs::decode::<msgs::CompressedImage>(payload).map_err(|e| e.to_string())?;
+    let (width, height, rgba) =
+        crate::camera::decode(&img.format, &img.data.0).map_err(|e| e.to_string())?;
+    Ok(CameraPixels {
+        stamp_s: img.header.stamp.as_secs_f64(),
+        width,
+        height,
+        rgba,
+    })
+}
+
 /// Topic names, relative ones resolved under the namespace (`scan` → `/robot1/scan`).
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct TopicNames {
@@ -482,6 +508,60 @@ impl Ros2Robot {
         attachment: Option<&[u8]>,
         now: Instant,
     ) {
+        self.account(role, payload, attachment, now);
+        if role == Role::Camera {
+            let pixels = self.camera_due(now).then(|| decode_camera(payload));
+            self.store_camera(pixels, now);
+            return;
+        }
+        if let Err(e) = self.decode_into(role, payload, now) {
+            self.error(role, e.to_string());
+        }
+        self.place_scans(now);
+    }
+
+    /// True when the next camera frame would be shown (the rest are skipped undecoded, see
+    /// [`CAMERA_MIN_PERIOD`]).
+    pub fn camera_due(&self, now: Instant) -> bool {
+        self.camera
+            .as_ref()
+            .is_none_or(|f| now.saturating_duration_since(f.received) >= CAMERA_MIN_PERIOD)
+    }
+
+    /// A camera message whose image the caller decoded (or skipped: `None`) without holding this
+    /// state's lock, as the worker does: decoding a picture takes milliseconds.
+    pub fn on_camera_sample(
+        &mut self,
+        payload: &[u8],
+        attachment: Option<&[u8]>,
+        now: Instant,
+        pixels: Option<Result<CameraPixels, String>>,
+    ) {
+        self.account(Role::Camera, payload, attachment, now);
+        self.store_camera(pixels, now);
+    }
+
+    fn store_camera(&mut self, pixels: Option<Result<CameraPixels, String>>, now: Instant) {
+        match pixels {
+            None => self.camera_skipped += 1,
+            Some(Ok(p)) => {
+                self.camera_frames += 1;
+                self.camera = Some(std::sync::Arc::new(CameraFrame {
+                    topic: self.topic(Role::Camera).to_string(),
+                    seq: self.camera_frames,
+                    stamp_s: p.stamp_s,
+                    received: now,
+                    width: p.width,
+                    height: p.height,
+                    rgba: p.rgba,
+                }));
+            }
+            Some(Err(e)) => self.error(Role::Camera, e),
+        }
+    }
+
+    /// Health numbers of one message: count, bytes, age, sequence gaps.
+    fn account(&mut self, role: Role, payload: &[u8], attachment: Option<&[u8]>, now: Instant) {
         if let Some(h) = self.health.get_mut(&role) {
             h.messages += 1;
             h.bytes += payload.len() as u64;
@@ -496,7 +576,17 @@ impl Ros2Robot {
             }
         }
         self.revision += 1;
-        let result = match role {
+    }
+
+    /// Decodes and applies one message (the camera's goes through [`Ros2Robot::store_camera`]).
+    fn decode_into(
+        &mut self,
+        role: Role,
+        payload: &[u8],
+        now: Instant,
+    ) -> Result<(), msgs::CdrError> {
+        match role {
+            Role::Camera => Ok(()),
             Role::Scan => msgs::decode::<msgs::LaserScan>(payload).map(|s| {
                 self.pending.push_back((now, s));
                 if self.pending.len() > self.config.pending_limit {
@@ -545,36 +635,7 @@ impl Ros2Robot {
             Role::Path => msgs::decode::<msgs::Path>(payload).map(|p| {
                 self.robot_path = Some(trajectory_from_path(&p));
             }),
-            Role::Camera => msgs::decode::<msgs::CompressedImage>(payload).map(|img| {
-                let due = self
-                    .camera
-                    .as_ref()
-                    .is_none_or(|f| now.saturating_duration_since(f.received) >= CAMERA_MIN_PERIOD);
-                if !due {
-                    self.camera_skipped += 1;
-                    return;
-                }
-                match crate::camera::decode(&img.format, &img.data.0) {
-                    Ok((width, height, rgba)) => {
-                        self.camera_frames += 1;
-                        self.camera = Some(std::sync::Arc::new(CameraFrame {
-                            topic: self.topic(Role::Camera).to_string(),
-                            seq: self.camera_frames,
-                            stamp_s: img.header.stamp.as_secs_f64(),
-                            received: now,
-                            width,
-                            height,
-                            rgba,
-                        }));
-                    }
-                    Err(e) => self.error(role, e.to_string()),
-                }
-            }),
-        };
-        if let Err(e) = result {
-            self.error(role, e.to_string());
         }
-        self.place_scans(now);
     }
 
     /// Places waiting scans whose transform is known; after `scan_wait`, with the nearest sample or
