@@ -344,6 +344,9 @@ pub struct AppState {
     changes: u64,
     /// `changes` at the last save or open.
     saved_changes: u64,
+    /// Bumped when the robot list is replaced (a session opened): sources must not trust indexes
+    /// into it they kept from before.
+    robots_generation: u64,
 }
 
 impl Default for AppState {
@@ -376,6 +379,7 @@ impl AppState {
             session_path: None,
             notices: Vec::new(),
             changes: 0,
+            robots_generation: 0,
             saved_changes: 0,
         }
     }
@@ -383,6 +387,11 @@ impl AppState {
     /// The annotations (read only; edit through [`AppState::edit`] and friends).
     pub fn annotations(&self) -> &Annotations {
         &self.annotations
+    }
+
+    /// Grows each time the robot list is replaced (see [`AppState::open_session`]).
+    pub fn robots_generation(&self) -> u64 {
+        self.robots_generation
     }
 
     /// A number that grows on every change the autosave must write.
@@ -800,6 +809,7 @@ impl AppState {
             .map(|r| RobotView::from_record(r, &mut warnings))
             .collect();
         self.base_layers = decode_layers(&session.base_layers, &mut warnings);
+        self.robots_generation += 1;
         self.selected_robot = 0;
         self.selection = None;
         self.pending_delete = None;

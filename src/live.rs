@@ -44,6 +44,7 @@ pub struct LiveSource {
     health_at: Option<Instant>,
     scan_seen: HashMap<String, (u64, u64)>,
     commands: Option<crate::link::NativeCommandSink>,
+    robots_generation: u64,
 }
 
 impl LiveSource {
@@ -82,6 +83,7 @@ impl LiveSource {
             health_at: None,
             scan_seen: HashMap::new(),
             commands: None,
+            robots_generation: 0,
         }
     }
 
@@ -131,6 +133,13 @@ impl LiveSource {
             if let Some((level, text)) = describe_event(&e) {
                 state.notify(level, text);
             }
+        }
+        if state.robots_generation() != self.robots_generation {
+            // A session replaced the robot list: our layer indexes point into the old one.
+            self.robots_generation = state.robots_generation();
+            self.layers.clear();
+            self.scan_seen.clear();
+            self.revision = None;
         }
         let now = Instant::now();
         let health_due = self.health_at.is_none_or(|t| now - t >= HEALTH_PERIOD);
@@ -337,6 +346,62 @@ mod tests {
         );
         assert_eq!(shown.grid.first_difference(onboard.grid()), None);
         assert_eq!(r.path.len(), robot.current_path().unwrap().len());
+    }
+
+    #[test]
+    fn opening_a_session_does_not_pour_live_tiles_into_its_saved_layers() {
+        let sim = SimConfig {
+            time_scale: 4.0,
+            ..SimConfig::default()
+        };
+        let mut live = LiveSource::simulated(sim, StationConfig::default()).unwrap();
+        let mut state = AppState::new();
+        let deadline = Instant::now() + Duration::from_secs(30);
+        while !state
+            .robot()
+            .is_some_and(|r| r.shown().is_some_and(|l| l.grid.tile_count() > 0))
+        {
+            assert!(Instant::now() < deadline, "no map from the simulated robot");
+            live.pump(&mut state);
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        // A saved session in which robot "sim" has one fallback layer with a single cell.
+        let mut saved = AppState::new();
+        let mut g = crate::grid::BeliefGrid::new(0.25).unwrap();
+        g.set(crate::grid::CellIndex::new(3, 4), 77);
+        saved
+            .robot_entry("sim", "Simulated robot")
+            .layers
+            .push(crate::app_state::LiveLayer::new(
+                "fallback",
+                LayerSource::Fallback,
+                250,
+                g.clone(),
+            ));
+        state.open_session(
+            crate::session::Loaded {
+                session: saved.to_session(),
+                warnings: Vec::new(),
+            },
+            None,
+        );
+        for _ in 0..10 {
+            std::thread::sleep(Duration::from_millis(100));
+            live.pump(&mut state);
+        }
+        let r = state.robot().unwrap();
+        assert_eq!(r.layers[0].source, LayerSource::Fallback);
+        assert_eq!(
+            r.layers[0].grid.first_difference(&g),
+            None,
+            "the saved layer is untouched"
+        );
+        assert!(
+            r.layers
+                .iter()
+                .any(|l| matches!(l.source, LayerSource::Onboard { .. }) && l.grid.tile_count() > 0),
+            "the live map comes back as its own layer"
+        );
     }
 
     #[test]
