@@ -357,10 +357,12 @@ mod tests {
         let mut live = LiveSource::simulated(sim, StationConfig::default()).unwrap();
         let mut state = AppState::new();
         let deadline = Instant::now() + Duration::from_secs(30);
-        while !state
-            .robot()
-            .is_some_and(|r| r.shown().is_some_and(|l| l.grid.tile_count() > 0))
-        {
+        let has_map = |state: &AppState| {
+            state
+                .robot()
+                .is_some_and(|r| r.shown().is_some_and(|l| l.grid.tile_count() > 0))
+        };
+        while !has_map(&state) {
             assert!(Instant::now() < deadline, "no map from the simulated robot");
             live.pump(&mut state);
             std::thread::sleep(Duration::from_millis(50));
