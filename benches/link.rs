@@ -16,7 +16,7 @@ use rescue_station::link::protocol::{self, MapUpdate};
 use rescue_station::link::{
     Endpoints, EventKind, LayerKind, LinkConfig, StationEvent, StationLink,
 };
-use rescue_station::mapper::MapperConfig;
+use rescue_station::mapping::mapper::MapperConfig;
 use rescue_station::sim::{self, PublishRecord, SimConfig};
 
 const TIME_SCALE: f64 = 4.0;

@@ -13,14 +13,14 @@
 use std::time::{Duration, Instant};
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use rescue_station::app_state::{AppState, LiveLayer};
-use rescue_station::geometry::Pose2;
-use rescue_station::grid::{BeliefGrid, TILE_SIZE, TileIndex};
-use rescue_station::mapper::{MapperConfig, insert_scan};
-use rescue_station::scan::LaserScan;
+use rescue_station::mapping::geometry::Pose2;
+use rescue_station::mapping::grid::{BeliefGrid, TILE_SIZE, TileIndex};
+use rescue_station::mapping::mapper::{MapperConfig, insert_scan};
+use rescue_station::mapping::scan::LaserScan;
 use rescue_station::session::LayerSource;
+use rescue_station::station::app_state::{AppState, LiveLayer};
+use rescue_station::station::view::{ScreenRect, ViewTransform};
 use rescue_station::ui::map_view::{MapViewUi, map_view_ui};
-use rescue_station::view::{ScreenRect, ViewTransform};
 
 const CELLS: i32 = 2000;
 const SCREEN: [f32; 2] = [1280.0, 800.0];

@@ -6,10 +6,10 @@
 //!   when ../shared/data is present.
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
-use rescue_station::geometry::Pose2;
-use rescue_station::grid::BeliefGrid;
-use rescue_station::mapper::{MapperConfig, insert_scan};
-use rescue_station::scan::LaserScan;
+use rescue_station::mapping::geometry::Pose2;
+use rescue_station::mapping::grid::BeliefGrid;
+use rescue_station::mapping::mapper::{MapperConfig, insert_scan};
+use rescue_station::mapping::scan::LaserScan;
 
 fn synthetic_scans() -> Vec<LaserScan> {
     // Deterministic pseudo-random ranges so runs compare.

@@ -12,9 +12,9 @@ use std::time::Duration;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use rescue_station::logs::{LogOptions, read_log};
-use rescue_station::mapper::MapperConfig;
-use rescue_station::scan::LaserScan;
-use rescue_station::scanmatch::{CorrectedMapper, PoseCorrection, ScanMatchConfig};
+use rescue_station::mapping::mapper::MapperConfig;
+use rescue_station::mapping::scan::LaserScan;
+use rescue_station::mapping::scanmatch::{CorrectedMapper, PoseCorrection, ScanMatchConfig};
 
 fn bench_csail(c: &mut Criterion) {
     let path = std::path::Path::new(concat!(

@@ -1,36 +1,26 @@
 //! Rescue Station: the operator control station for teleoperated rescue robots.
 //!
-//! The library holds every part that knows nothing of the GUI (grid, mapper, logs, link, exports);
-//! the `ui` module is a thin egui layer over it. See ARCHITECTURE.md for the data flow.
+//! The source tree is layered; each layer uses only the ones listed before it (its `mod.rs` says
+//! which exactly, and `tests/layers.rs` fails when an import reaches up):
+//!
+//! - [`mapping`]: the pure core (geometry, scans, belief grid, mapper, scan matcher, metrics);
+//! - [`session`]: the mission document (annotations, mission details, map layers, session files);
+//! - [`logs`], [`export`], [`link`]: log files in, the rescue team's exports out, the native robot link;
+//! - [`record`], [`sim`], [`ros2`]: MCAP recordings, the built-in simulated robot, ROS 2 robots;
+//! - [`station`]: the station's plain state and its sources, without egui;
+//! - [`ui`]: the egui panels and the eframe app, a thin layer over [`station`];
+//! - [`cli`]: the command line.
+//!
+//! See ARCHITECTURE.md for the data flow.
 
-pub mod annotations;
-pub mod app;
-pub mod app_state;
-pub mod autosave;
-pub mod camera;
 pub mod cli;
-pub mod connect;
-pub mod eval;
 pub mod export;
-pub mod export_job;
-pub mod fsutil;
-pub mod geometry;
-pub mod grid;
 pub mod link;
-pub mod live;
 pub mod logs;
-pub mod mapper;
-pub mod odometry;
+pub mod mapping;
 pub mod record;
-pub mod render;
-pub mod replay;
 pub mod ros2;
-pub mod scan;
-pub mod scanmatch;
 pub mod session;
 pub mod sim;
-pub mod source;
-pub mod teleop;
-pub mod trajectory;
+pub mod station;
 pub mod ui;
-pub mod view;

@@ -10,13 +10,13 @@ use std::process::Command;
 
 use chrono::{DateTime, Utc};
 use image::RgbImage;
-use rescue_station::annotations::{Edit, FeatureKind};
 use rescue_station::export::briefing::ExportModel;
 use rescue_station::export::{ExportTargets, LayerChoice, Paper, geotiff, nav2, pdf, png};
-use rescue_station::geometry::Pose2;
-use rescue_station::grid::{BeliefGrid, CellIndex};
+use rescue_station::mapping::geometry::Pose2;
+use rescue_station::mapping::grid::{BeliefGrid, CellIndex};
+use rescue_station::mapping::trajectory::Trajectory;
+use rescue_station::session::annotations::{Edit, FeatureKind};
 use rescue_station::session::{EncodedGrid, LayerSource, MapLayer, Mission, RobotRecord, Session};
-use rescue_station::trajectory::Trajectory;
 
 /// A pillar believed half occupied: seed red at half intensity.
 const OCC_HALF: CellIndex = CellIndex::new(41, 5);
@@ -246,7 +246,7 @@ fn png_shows_seed_colours_at_known_cells_and_markers_where_they_are() {
         .count();
     assert!(dark > 5, "digit ink at the centre: {dark}");
     // The path: blue at a point on it, away from markers.
-    assert_eq!(px(6.5, 3.5), rescue_station::render::PATH_BLUE);
+    assert_eq!(px(6.5, 3.5), rescue_station::mapping::render::PATH_BLUE);
     // Deterministic: the same model gives the same bytes.
     let (a, _) = png::render_png(&m, &opts, &mut |_| {}).unwrap();
     let (b, _) = png::render_png(&m, &opts, &mut |_| {}).unwrap();

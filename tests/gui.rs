@@ -9,15 +9,15 @@ use std::path::{Path, PathBuf};
 use egui::{Key, Modifiers};
 use egui_kittest::Harness;
 use egui_kittest::kittest::Queryable;
-use rescue_station::annotations::{FeatureKind, MarkerKind};
-use rescue_station::app::{AppConfig, StationApp};
-use rescue_station::app_state::{AppState, LiveLayer, Tool};
-use rescue_station::geometry::Pose2;
-use rescue_station::grid::{BeliefGrid, CellIndex};
-use rescue_station::render::ColorScheme;
+use rescue_station::mapping::geometry::Pose2;
+use rescue_station::mapping::grid::{BeliefGrid, CellIndex};
+use rescue_station::mapping::render::ColorScheme;
+use rescue_station::session::annotations::{FeatureKind, MarkerKind};
 use rescue_station::session::{LayerSource, Session};
+use rescue_station::station::app_state::{AppState, LiveLayer, Tool};
+use rescue_station::station::view::{ScreenRect, ViewTransform};
+use rescue_station::ui::app::{AppConfig, StationApp};
 use rescue_station::ui::map_view::{MapViewUi, map_view_ui};
-use rescue_station::view::{ScreenRect, ViewTransform};
 
 /// A 12 m × 8 m room at 0.25 m: walls occupied, the inside free with a gradient, a doorway, a
 /// pillar; the robot drove along the middle.
@@ -339,7 +339,7 @@ fn declining_the_restore_keeps_the_file_aside() {
     let now = chrono::Utc::now();
     s.annotations
         .apply(
-            rescue_station::annotations::Edit::AddVictim {
+            rescue_station::session::annotations::Edit::AddVictim {
                 x: 1.0,
                 y: 1.0,
                 robot_id: None,
@@ -374,7 +374,7 @@ fn snapshot_state(scheme: ColorScheme) -> AppState {
     s.select(Some(v));
     s.show_rays = true;
     if let Some(r) = s.robots.first_mut() {
-        r.latest_scan = Some(rescue_station::scan::LaserScan {
+        r.latest_scan = Some(rescue_station::mapping::scan::LaserScan {
             timestamp: 20.0,
             angle_min: -1.2,
             angle_increment: 0.1,
@@ -423,7 +423,7 @@ fn the_default_start_shows_the_simulated_robot_and_takes_victims() {
     // What `rescue-station` with no arguments does: the built-in simulated robot, reached through
     // the real Zenoh link on loopback.
     let app = StationApp::new(AppConfig {
-        live: rescue_station::app::LiveChoice::Simulated,
+        live: rescue_station::ui::app::LiveChoice::Simulated,
         ..AppConfig::default()
     });
     let mut h = harness(app);
@@ -622,7 +622,7 @@ fn victims_can_be_dropped_during_a_log_replay() {
     let r = h.state_mut().replay_mut().unwrap();
     assert_eq!(
         r.pose_correction(),
-        rescue_station::scanmatch::PoseCorrection::ScanMatch
+        rescue_station::mapping::scanmatch::PoseCorrection::ScanMatch
     );
     assert!(r.run() > run, "the map restarted");
     assert_eq!(h.state().state.annotations().markers().len(), 1);
@@ -706,10 +706,10 @@ fn the_connect_dialog_names_a_bad_field_and_keeps_what_was_typed() {
 
 #[test]
 fn disconnecting_a_link_keeps_its_robots_maps_and_stops_driving() {
-    use rescue_station::source::SourceStatus;
-    use rescue_station::teleop::Blocked;
+    use rescue_station::station::source::SourceStatus;
+    use rescue_station::station::teleop::Blocked;
     let a = StationApp::new(AppConfig {
-        live: rescue_station::app::LiveChoice::Simulated,
+        live: rescue_station::ui::app::LiveChoice::Simulated,
         ..AppConfig::default()
     });
     let mut h = harness(a);

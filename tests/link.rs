@@ -7,18 +7,18 @@ use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use rescue_station::geometry::Pose2;
-use rescue_station::grid::BeliefGrid;
 use rescue_station::link::protocol::{
     self, MapUpdate, PoseMsg, ScanMsg, Stream, TileCells, WireTile,
 };
 use rescue_station::link::{
     Endpoints, FallbackPolicy, LayerKind, LinkConfig, StationConfig, StationLink,
 };
-use rescue_station::mapper::{Mapper, MapperConfig};
+use rescue_station::mapping::geometry::Pose2;
+use rescue_station::mapping::grid::BeliefGrid;
+use rescue_station::mapping::mapper::{Mapper, MapperConfig};
+use rescue_station::mapping::trajectory::Trajectory;
 use rescue_station::record::{McapRecorder, read_scans};
 use rescue_station::sim::{self, SimConfig, SimHandle};
-use rescue_station::trajectory::Trajectory;
 use zenoh::Wait;
 
 const ANY_PORT: &str = "tcp/127.0.0.1:0";
@@ -707,7 +707,7 @@ fn a_station_requiring_a_password_hears_only_robots_that_know_it() {
 
 #[test]
 fn the_station_can_scan_match_a_scans_only_robot() {
-    use rescue_station::scanmatch::PoseCorrection;
+    use rescue_station::mapping::scanmatch::PoseCorrection;
     let sim = sim::spawn(SimConfig {
         scans_only: true,
         ..sim_config("blind", Endpoints::listen(ANY_PORT), 5)

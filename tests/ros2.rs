@@ -12,15 +12,15 @@ use std::process::{Child, ChildStdin, Command, Stdio};
 use std::sync::mpsc::{Receiver, channel};
 use std::time::{Duration, Instant};
 
-use rescue_station::geometry::Pose2;
-use rescue_station::mapper::{Mapper, MapperConfig};
+use rescue_station::mapping::geometry::Pose2;
+use rescue_station::mapping::mapper::{Mapper, MapperConfig};
+use rescue_station::mapping::scan::LaserScan;
 use rescue_station::ros2::convert::belief_from_occupancy;
 use rescue_station::ros2::keys::{KeyFormat, Naming};
 use rescue_station::ros2::source::lock;
 use rescue_station::ros2::{
     Role, Ros2Config, Ros2Robot, Ros2Source, SessionEndpoints, open_session,
 };
-use rescue_station::scan::LaserScan;
 use serde_json::json;
 
 fn free_port() -> u16 {
@@ -485,8 +485,8 @@ fn dds_robot_behind_zenoh_bridge_ros2dds() {
 
 #[test]
 fn ros_tools_see_the_victims_as_a_marker_array() {
-    use rescue_station::annotations::{Annotations, Edit};
     use rescue_station::ros2::markers::MarkerPublisher;
+    use rescue_station::session::annotations::{Annotations, Edit};
     let port = free_port();
     let session = open_session(&SessionEndpoints {
         listen: vec![format!("tcp/127.0.0.1:{port}")],
@@ -681,8 +681,8 @@ print(dict(n))
 #[test]
 fn the_station_window_connects_to_a_ros2_robot_and_publishes_its_victims() {
     use egui_kittest::kittest::Queryable;
-    use rescue_station::app::{AppConfig, StationApp};
     use rescue_station::session::LayerSource;
+    use rescue_station::ui::app::{AppConfig, StationApp};
 
     let frames = trajectory(80);
     let (_, map) = grid_json(40, 30);
@@ -906,8 +906,8 @@ fn teleop_set_points_reach_the_robot_as_twist_and_twist_stamped() {
 fn the_window_drives_a_ros2_robot_with_twist_and_stop_sends_zero() {
     use egui::Key;
     use egui_kittest::kittest::Queryable;
-    use rescue_station::app::{AppConfig, LiveChoice, StationApp};
-    use rescue_station::ros2::live::Ros2LiveConfig;
+    use rescue_station::station::ros2_live::Ros2LiveConfig;
+    use rescue_station::ui::app::{AppConfig, LiveChoice, StationApp};
 
     let port = free_port();
     let peer = Peer::spawn(json!({
@@ -973,7 +973,7 @@ fn the_window_drives_a_ros2_robot_with_twist_and_stop_sends_zero() {
             got.push(serde_json::from_str(v).unwrap());
         }
     }
-    let max_linear = rescue_station::teleop::TeleopConfig::default().max_linear;
+    let max_linear = rescue_station::station::teleop::TeleopConfig::default().max_linear;
     let ahead: Vec<&serde_json::Value> = got
         .iter()
         .filter(|v| v[1].as_f64() == Some(max_linear))
@@ -1010,7 +1010,7 @@ fn the_window_drives_a_ros2_robot_with_twist_and_stop_sends_zero() {
 /// native `map --pose-correction scan-match`: the same map, cell for cell, and the same poses.
 #[test]
 fn scan_matching_a_ros2_robot_matches_the_native_corrected_mapper() {
-    use rescue_station::scanmatch::{CorrectedMapper, PoseCorrection, ScanMatchConfig};
+    use rescue_station::mapping::scanmatch::{CorrectedMapper, PoseCorrection, ScanMatchConfig};
     let frames = trajectory(120);
     let config = MapperConfig {
         resolution: 0.1,

@@ -8,12 +8,13 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use rescue_station::eval::{DEFAULT_TOLERANCE_S, evaluate_relations, parse_poses, read_relations};
+use rescue_station::logs::poses::read_relations;
 use rescue_station::logs::{LogEvent, LogOptions, read_log};
-use rescue_station::mapper::MapperConfig;
-use rescue_station::scan::LaserScan;
-use rescue_station::scanmatch::{CorrectedMapper, PoseCorrection, ScanMatchConfig};
-use rescue_station::trajectory::TimedPose;
+use rescue_station::mapping::eval::{DEFAULT_TOLERANCE_S, evaluate_relations, parse_poses};
+use rescue_station::mapping::mapper::MapperConfig;
+use rescue_station::mapping::scan::LaserScan;
+use rescue_station::mapping::scanmatch::{CorrectedMapper, PoseCorrection, ScanMatchConfig};
+use rescue_station::mapping::trajectory::TimedPose;
 
 fn csail() -> Option<PathBuf> {
     let p = Path::new(concat!(
@@ -300,7 +301,7 @@ fn pose_correction_on_a_recording_is_refused_with_a_reason() {
 /// matcher the `map` command uses, scan for scan, under the GUI's per-frame budget.
 #[test]
 fn the_replay_switch_runs_the_same_scan_matcher_under_the_frame_budget() {
-    use rescue_station::replay::{Replay, ReplayLog};
+    use rescue_station::station::replay::{Replay, ReplayLog};
     use std::sync::Arc;
     use std::time::Duration;
     let Some(dir) = csail() else { return };

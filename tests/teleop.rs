@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 use rescue_station::link::protocol::{self, CmdVelMsg, PROTOCOL_VERSION, Stream};
 use rescue_station::link::{NativeCommandSink, StationConfig, StationLink};
 use rescue_station::sim::{self, PilotMode, SimConfig, SimHandle, Twist};
-use rescue_station::teleop::{DriveInput, DriveTarget, Teleop, TeleopConfig};
+use rescue_station::station::teleop::{DriveInput, DriveTarget, Teleop, TeleopConfig};
 use zenoh::Wait;
 
 fn start(id: &str, seed: u64) -> (SimHandle, StationLink) {
@@ -115,11 +115,11 @@ fn set_points_arrive_at_the_rate_and_drive_the_robot_within_its_limits() {
     let (th0, t0) = (heading(&sim), Instant::now());
     drive_for(&mut t, &mut sink, Duration::from_secs(3));
     let elapsed = t0.elapsed().as_secs_f64();
-    let turned = rescue_station::geometry::normalize_angle(heading(&sim) - th0);
+    let turned = rescue_station::mapping::geometry::normalize_angle(heading(&sim) - th0);
     // 1 rad/s for 3 s (the angle wraps: compare on the circle).
-    let expected = rescue_station::geometry::normalize_angle(elapsed * 1.0);
+    let expected = rescue_station::mapping::geometry::normalize_angle(elapsed * 1.0);
     assert!(
-        rescue_station::geometry::normalize_angle(turned - expected).abs() < 0.25,
+        rescue_station::mapping::geometry::normalize_angle(turned - expected).abs() < 0.25,
         "turned {turned:.2} rad, expected {expected:.2}"
     );
     let arrivals: Vec<Instant> = sim

@@ -8,8 +8,8 @@ use std::time::{Duration, Instant};
 use egui::Key;
 use egui_kittest::Harness;
 use egui_kittest::kittest::Queryable;
-use rescue_station::app::{AppConfig, StationApp};
-use rescue_station::teleop::{Blocked, Outgoing, RecordingSink, Twist};
+use rescue_station::station::teleop::{Blocked, Outgoing, RecordingSink, Twist};
+use rescue_station::ui::app::{AppConfig, StationApp};
 
 fn app(present: Option<bool>) -> (StationApp, RecordingSink) {
     let mut app = StationApp::new(AppConfig::default());
@@ -190,9 +190,9 @@ fn driving_is_off_with_a_reason_when_the_link_is_down_or_the_robot_is_replayed()
 
 #[test]
 fn the_window_drives_the_built_in_simulated_robot_over_the_link() {
-    use rescue_station::app::LiveChoice;
     use rescue_station::sim::PilotMode;
-    use rescue_station::source::Source;
+    use rescue_station::station::source::Source;
+    use rescue_station::ui::app::LiveChoice;
     let app = StationApp::new(AppConfig {
         live: LiveChoice::Simulated,
         ..AppConfig::default()

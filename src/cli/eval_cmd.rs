@@ -5,7 +5,8 @@ use std::path::PathBuf;
 use anyhow::Context;
 use clap::Args;
 
-use crate::eval::{DEFAULT_TOLERANCE_S, evaluate_relations, read_poses, read_relations};
+use crate::logs::poses::{read_poses, read_relations};
+use crate::mapping::eval::{DEFAULT_TOLERANCE_S, evaluate_relations};
 
 /// Arguments of `eval-relations`.
 #[derive(Debug, Args)]
@@ -61,7 +62,7 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
     );
     if let Some(json) = &args.json {
         let text = serde_json::to_string_pretty(&report)?;
-        crate::fsutil::write_atomic(json, text.as_bytes())
+        crate::session::fsutil::write_atomic(json, text.as_bytes())
             .with_context(|| format!("cannot write {}", json.display()))?;
     }
     Ok(())

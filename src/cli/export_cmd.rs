@@ -8,7 +8,7 @@ use std::time::Instant;
 use anyhow::{Context, bail};
 use clap::Args;
 
-use super::ExportFlags;
+use super::flags::ExportFlags;
 use crate::export::briefing::{DEFAULT_MAX_BELIEF, prior_layer_from_nav2};
 use crate::export::{ExportModel, ExportTargets, LayerChoice, export_all};
 use crate::session::Session;

@@ -1,90 +1,19 @@
-//! Link flags shared by the live commands, and `map` fed from the live link or from a recording.
+//! `map` fed from the live link or from a recording.
 
-use std::path::{Path, PathBuf};
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::{Duration, Instant};
+use std::path::Path;
+use std::time::Instant;
 
 use anyhow::{Context, bail};
-use clap::Args;
 use serde::Serialize;
 
-use super::map_cmd::{MapArgs, write_grid_outputs};
-use crate::grid::GridCensus;
+use super::flags::MapArgs;
+use super::interrupt::wait_until;
+use super::outputs::write_grid_outputs;
 use crate::link::station::{FallbackPolicy, LayerKind, StationConfig};
-use crate::link::{Endpoints, HealthSummary, LinkConfig, StationLink};
-use crate::mapper::Mapper;
-use crate::trajectory::Trajectory;
-
-/// Where the Zenoh session connects and listens.
-#[derive(Debug, Clone, Args, Default)]
-pub struct LinkFlags {
-    /// Zenoh endpoint to connect to, e.g. `tcp/192.168.1.20:7447` (repeatable).
-    #[arg(long, value_name = "ENDPOINT")]
-    pub connect: Vec<String>,
-    /// Zenoh endpoint to listen on, e.g. `tcp/0.0.0.0:7447` (repeatable).
-    #[arg(long, value_name = "ENDPOINT")]
-    pub listen: Vec<String>,
-    /// Zenoh config file (JSON5) to start from: TLS, user/password, access control.
-    #[arg(long, value_name = "FILE")]
-    pub zenoh_config: Option<PathBuf>,
-}
-
-impl LinkFlags {
-    /// True when any endpoint or config file is given.
-    pub fn is_set(&self) -> bool {
-        !(self.connect.is_empty() && self.listen.is_empty() && self.zenoh_config.is_none())
-    }
-
-    /// The endpoints.
-    pub fn endpoints(&self) -> Endpoints {
-        Endpoints {
-            connect: self.connect.clone(),
-            listen: self.listen.clone(),
-            config_file: self.zenoh_config.clone(),
-        }
-    }
-}
-
-/// Set once Ctrl+C is pressed (the handler lives for the rest of the process).
-pub fn interrupt_flag() -> Arc<AtomicBool> {
-    let flag = Arc::new(AtomicBool::new(false));
-    let f = flag.clone();
-    let spawned = std::thread::Builder::new()
-        .name("ctrl-c".into())
-        .spawn(move || {
-            match tokio::runtime::Builder::new_current_thread()
-                .enable_all()
-                .build()
-            {
-                Ok(rt) => {
-                    if rt.block_on(tokio::signal::ctrl_c()).is_ok() {
-                        f.store(true, Ordering::SeqCst);
-                    }
-                }
-                Err(e) => tracing::warn!("Ctrl+C will not stop cleanly: {e}"),
-            }
-        });
-    if let Err(e) = spawned {
-        tracing::warn!("Ctrl+C will not stop cleanly: {e}");
-    }
-    flag
-}
-
-/// Waits until `seconds` pass, Ctrl+C, or `done()` turns true. Returns true if interrupted.
-pub fn wait_until(seconds: Option<f64>, mut done: impl FnMut() -> bool) -> bool {
-    let interrupted = interrupt_flag();
-    let start = Instant::now();
-    loop {
-        if interrupted.load(Ordering::SeqCst) {
-            return true;
-        }
-        if seconds.is_some_and(|s| start.elapsed().as_secs_f64() >= s) || done() {
-            return false;
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    }
-}
+use crate::link::{HealthSummary, LinkConfig, StationLink};
+use crate::mapping::grid::GridCensus;
+use crate::mapping::mapper::Mapper;
+use crate::mapping::trajectory::Trajectory;
 
 /// What `map --connect ... --stats-json` writes.
 #[derive(Debug, Serialize)]

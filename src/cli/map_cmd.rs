@@ -1,68 +1,16 @@
 //! `rescue-station map LOG`: headless mapping with the fallback mapper.
 
 use std::io::IsTerminal;
-use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use clap::Args;
 use serde::Serialize;
 
-use super::{MapOutputs, MapperFlags};
-use crate::export::ExportModel;
+use super::flags::MapArgs;
+use super::outputs::write_outputs;
 use crate::logs::{LogEvent, LogOptions, LogReader};
-use crate::mapper::Mapper;
-use crate::scanmatch::{CorrectedMapper, PoseCorrection, ScanMatchConfig};
-use crate::trajectory::Trajectory;
-
-/// Arguments of `map`.
-#[derive(Debug, Args)]
-pub struct MapArgs {
-    /// The log to map: Carmen `.clf`/`.log` (optionally gzipped), DP-SLAM, or a link recording
-    /// (`.mcap`, re-mapped from its scans). Omit it to map from the live link (`--connect`).
-    #[arg(value_name = "LOG", required_unless_present_any = ["connect", "listen"])]
-    pub log: Option<PathBuf>,
-    /// Live link: where to connect / listen (instead of LOG).
-    #[command(flatten)]
-    pub link: super::live::LinkFlags,
-    /// Live link or recording: the robot to map (default: the first one heard).
-    #[arg(long, value_name = "ID")]
-    pub robot: Option<String>,
-    /// Live link: stop after this many seconds (default: at Ctrl+C).
-    #[arg(long, value_name = "N")]
-    pub seconds: Option<f64>,
-    /// Live link: write the station's fallback map of the robot's scans instead of its own map.
-    #[arg(long)]
-    pub fallback: bool,
-    /// Live ROS 2 robot (`--ros2`): which robot and how its topics are named.
-    #[command(flatten)]
-    pub ros2: super::ros2_cmd::Ros2Flags,
-    /// Live ROS 2: save the robot's own /map (nav2 YAML via --map-yaml) instead of the fallback map.
-    #[arg(long, requires = "ros2")]
-    pub robot_map: bool,
-    /// Skip malformed lines (counted and reported) instead of stopping at the first one.
-    #[arg(long)]
-    pub skip_malformed: bool,
-    /// Mapper numbers.
-    #[command(flatten)]
-    pub mapper: MapperFlags,
-    /// Output files.
-    #[command(flatten)]
-    pub outputs: MapOutputs,
-    /// Pose correction: `none` (odometry as logged, the seed's mapper) or `scan-match` (each scan
-    /// aligned to the map built so far before it is inserted).
-    #[arg(long, value_name = "MODE", default_value_t = PoseCorrection::None)]
-    pub pose_correction: PoseCorrection,
-    /// Scan matcher settings as JSON (fields of `ScanMatchConfig`; missing fields keep their defaults).
-    #[arg(long, value_name = "FILE.json")]
-    pub scan_match_config: Option<PathBuf>,
-    /// Write the trajectory the scans were inserted at: `timestamp x y theta` per scan.
-    #[arg(long, value_name = "FILE")]
-    pub poses_out: Option<PathBuf>,
-    /// Write the same trajectory in the TUM format (`t x y z qx qy qz qw`).
-    #[arg(long, value_name = "FILE")]
-    pub trajectory_tum: Option<PathBuf>,
-}
+use crate::mapping::scanmatch::{CorrectedMapper, PoseCorrection, ScanMatchConfig};
+use crate::mapping::trajectory::Trajectory;
 
 /// What `--stats-json` writes.
 #[derive(Debug, Serialize)]
@@ -242,64 +190,15 @@ fn write_trajectories(path: &Trajectory, args: &MapArgs) -> anyhow::Result<()> {
     let outputs = [
         (
             &args.poses_out,
-            crate::eval::format_poses as fn(&[_]) -> String,
+            crate::mapping::eval::format_poses as fn(&[_]) -> String,
         ),
-        (&args.trajectory_tum, crate::eval::format_tum),
+        (&args.trajectory_tum, crate::mapping::eval::format_tum),
     ];
     for (file, format) in outputs {
         if let Some(file) = file {
-            crate::fsutil::write_atomic(file, format(path.poses()).as_bytes())
+            crate::session::fsutil::write_atomic(file, format(path.poses()).as_bytes())
                 .with_context(|| format!("cannot write {}", file.display()))?;
         }
-    }
-    Ok(())
-}
-
-/// Writes the requested outputs of a mapping run.
-pub fn write_outputs(
-    mapper: &Mapper,
-    path: &Trajectory,
-    stats: &impl Serialize,
-    outputs: &MapOutputs,
-    name: &str,
-) -> anyhow::Result<()> {
-    write_grid_outputs(
-        mapper.grid(),
-        mapper.config().max_belief,
-        path,
-        stats,
-        outputs,
-        name,
-        None,
-    )
-}
-
-/// Writes the requested outputs for a grid (a mapper's, or a robot's own map from the link);
-/// `layer` names the map in the exports when it is not the fallback mapper's.
-pub fn write_grid_outputs(
-    grid: &crate::grid::BeliefGrid,
-    max_belief: i16,
-    path: &Trajectory,
-    stats: &impl Serialize,
-    outputs: &MapOutputs,
-    name: &str,
-    layer: Option<&str>,
-) -> anyhow::Result<()> {
-    let targets = outputs.targets();
-    if !targets.is_empty() {
-        // The same exports as `export SESSION`, from a model of this run (one robot, no markers).
-        let mut model =
-            ExportModel::from_map_run(grid.clone(), max_belief, path, name, chrono::Utc::now());
-        model.north_in_map = outputs.export.north_deg.map(f64::to_radians);
-        if let Some(layer) = layer {
-            model.layer_names = vec![layer.to_string()];
-        }
-        super::export_cmd::run_exports(&model, &targets)?;
-    }
-    if let Some(js) = &outputs.stats_json {
-        let text = serde_json::to_string_pretty(stats)?;
-        crate::fsutil::write_atomic(js, text.as_bytes())
-            .with_context(|| format!("cannot write {}", js.display()))?;
     }
     Ok(())
 }

@@ -1,38 +1,16 @@
 //! `rescue-station record`: writes every link message into an MCAP file.
 
-use std::path::PathBuf;
 use std::sync::atomic::Ordering;
 use std::sync::mpsc::RecvTimeoutError;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
-use clap::Args;
 
-use super::live::{LinkFlags, interrupt_flag};
+use super::flags::RecordArgs;
+use super::interrupt::interrupt_flag;
 use crate::link::station::{FallbackPolicy, StationConfig};
 use crate::link::{LinkConfig, StationLink};
 use crate::record::McapRecorder;
-
-/// Arguments of `record`.
-#[derive(Debug, Args)]
-pub struct RecordArgs {
-    /// Where to connect / listen (one is required).
-    #[command(flatten)]
-    pub link: LinkFlags,
-    /// The MCAP file to write.
-    #[arg(long, value_name = "FILE.mcap")]
-    pub out: PathBuf,
-    /// Stop after this many seconds (default: at Ctrl+C).
-    #[arg(long, value_name = "N")]
-    pub seconds: Option<f64>,
-    /// Record only this robot.
-    #[arg(long, value_name = "ID")]
-    pub robot: Option<String>,
-    /// A ROS 2 robot (`--ros2`): record its topics (ros2msg schemas, CDR as received) instead of
-    /// link messages.
-    #[command(flatten)]
-    pub ros2: super::ros2_cmd::Ros2Flags,
-}
 
 /// Runs `record`.
 pub fn run(args: &RecordArgs) -> anyhow::Result<()> {

@@ -5,93 +5,17 @@ use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 use anyhow::Context;
-use clap::Args;
 use serde::Serialize;
 
-use super::live::{LinkFlags, wait_until};
-use super::map_cmd::MapArgs;
-use super::record_cmd::RecordArgs;
-use crate::export::nav2::{self, OccupancyMap};
-use crate::mapper::MapperConfig;
-use crate::ros2::keys::{KeyFormat, Naming};
+use super::flags::{LinkFlags, MapArgs, RecordArgs, Ros2Flags};
+use super::interrupt::wait_until;
+use crate::export::nav2;
+use crate::mapping::mapper::MapperConfig;
+use crate::mapping::occupancy::OccupancyMap;
 use crate::ros2::record::McapRecorder;
 use crate::ros2::source::{RawSink, lock};
 use crate::ros2::state::{Role, ScanCounters, TopicHealth};
-use crate::ros2::{Ros2Config, Ros2Robot, Ros2Source, TopicNames, open_session};
-
-/// Which robot, and how its topics are named.
-#[derive(Debug, Clone, Args)]
-pub struct Ros2Flags {
-    /// The robot runs ROS 2 (rmw_zenoh, or DDS behind zenoh-bridge-ros2dds with --bridge).
-    #[arg(long)]
-    pub ros2: bool,
-    /// The robot is a DDS robot behind zenoh-bridge-ros2dds (keys are bare topic names).
-    #[arg(long)]
-    pub bridge: bool,
-    /// ROS domain id (rmw_zenoh keys start with it).
-    #[arg(long, default_value_t = 0)]
-    pub domain: u32,
-    /// Robot namespace: relative topic names resolve under it (`/robot1` → `/robot1/scan`).
-    #[arg(long, default_value = "")]
-    pub namespace: String,
-    /// LaserScan topic.
-    #[arg(long, default_value = "scan")]
-    pub scan_topic: String,
-    /// Odometry topic.
-    #[arg(long, default_value = "odom")]
-    pub odom_topic: String,
-    /// TF topic (give `/tf` for a global tree under a namespaced robot).
-    #[arg(long, default_value = "tf")]
-    pub tf_topic: String,
-    /// Static TF topic.
-    #[arg(long, default_value = "tf_static")]
-    pub tf_static_topic: String,
-    /// OccupancyGrid topic.
-    #[arg(long, default_value = "map")]
-    pub map_topic: String,
-    /// OccupancyGridUpdate topic.
-    #[arg(long, default_value = "map_updates")]
-    pub map_updates_topic: String,
-    /// nav_msgs/Path topic.
-    #[arg(long, default_value = "path")]
-    pub path_topic: String,
-    /// sensor_msgs/CompressedImage topic of the operator's camera (JPEG or PNG).
-    #[arg(long, default_value = crate::ros2::state::DEFAULT_CAMERA_TOPIC)]
-    pub camera_topic: String,
-    /// Frame the fallback map is built in.
-    #[arg(long, default_value = "odom")]
-    pub fixed_frame: String,
-}
-
-impl Ros2Flags {
-    /// The source configuration these flags describe.
-    pub fn config(&self, mapper: MapperConfig) -> Ros2Config {
-        Ros2Config {
-            naming: Naming {
-                format: if self.bridge {
-                    KeyFormat::Bridge
-                } else {
-                    KeyFormat::RmwZenoh
-                },
-                domain: self.domain,
-            },
-            namespace: self.namespace.clone(),
-            topics: TopicNames {
-                scan: self.scan_topic.clone(),
-                odom: self.odom_topic.clone(),
-                tf: self.tf_topic.clone(),
-                tf_static: self.tf_static_topic.clone(),
-                map: self.map_topic.clone(),
-                map_updates: self.map_updates_topic.clone(),
-                path: self.path_topic.clone(),
-                camera: self.camera_topic.clone(),
-            },
-            fixed_frame: self.fixed_frame.clone(),
-            mapper,
-            ..Ros2Config::default()
-        }
-    }
-}
+use crate::ros2::{Ros2Robot, Ros2Source, open_session};
 
 /// What `--stats-json` writes for a live ROS 2 run.
 #[derive(Debug, Serialize)]
@@ -264,7 +188,7 @@ pub fn map_live(args: &MapArgs) -> anyhow::Result<()> {
         }
         if let Some(js) = &outputs.stats_json {
             let text = serde_json::to_string_pretty(&stats)?;
-            crate::fsutil::write_atomic(js, text.as_bytes())
+            crate::session::fsutil::write_atomic(js, text.as_bytes())
                 .with_context(|| format!("cannot write {}", js.display()))?;
         }
         return Ok(());
@@ -276,7 +200,7 @@ pub fn map_live(args: &MapArgs) -> anyhow::Result<()> {
         st.health().get(&Role::Scan).map_or(0, |h| h.messages),
         stats.scans.no_transform
     );
-    super::map_cmd::write_outputs(st.mapper(), st.path(), &stats, outputs, &stats.robot)
+    super::outputs::write_outputs(st.mapper(), st.path(), &stats, outputs, &stats.robot)
 }
 
 /// `record --ros2 …`: the robot's topics into MCAP (ros2msg schemas, CDR as received).

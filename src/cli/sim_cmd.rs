@@ -5,8 +5,8 @@ use std::path::PathBuf;
 use anyhow::Context;
 use clap::Args;
 
-use super::MapperFlags;
-use super::live::{LinkFlags, wait_until};
+use super::flags::{LinkFlags, MapperFlags};
+use super::interrupt::wait_until;
 use crate::sim::{self, Arena, PilotKind, SimConfig};
 
 /// Arguments of `sim`.

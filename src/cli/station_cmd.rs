@@ -13,10 +13,10 @@ use std::path::PathBuf;
 use anyhow::Context;
 use clap::Args;
 
-use super::ros2_cmd::Ros2Flags;
-use crate::app::{AppConfig, LiveChoice, run};
+use super::flags::Ros2Flags;
 use crate::link::zenoh_cfg::Endpoints;
-use crate::mapper::MapperConfig;
+use crate::mapping::mapper::MapperConfig;
+use crate::ui::app::{AppConfig, LiveChoice, run};
 
 /// Flags of the station window (used when no subcommand is given).
 #[derive(Debug, Args)]
@@ -43,14 +43,14 @@ pub struct StationArgs {
     /// How the station's fallback mapper places live robots' scans: `none` (at the robot's pose,
     /// the seed's mapper) or `scan-match` (aligned to the map so far first; docs/scan-matching.md).
     /// Replays choose in their panel.
-    #[arg(long, value_name = "MODE", default_value_t = crate::scanmatch::PoseCorrection::None)]
-    pub pose_correction: crate::scanmatch::PoseCorrection,
+    #[arg(long, value_name = "MODE", default_value_t = crate::mapping::scanmatch::PoseCorrection::None)]
+    pub pose_correction: crate::mapping::scanmatch::PoseCorrection,
     /// The robot runs ROS 2 (see the ROS 2 flags: `--domain`, `--namespace`, topic names).
     #[command(flatten)]
     pub ros2: Ros2Flags,
     /// With `--ros2`: publish the operator's victims and features as a latched
     /// `visualization_msgs/MarkerArray` on this topic.
-    #[arg(long, value_name = "TOPIC", default_value = crate::ros2::live::DEFAULT_MARKERS_TOPIC)]
+    #[arg(long, value_name = "TOPIC", default_value = crate::station::ros2_live::DEFAULT_MARKERS_TOPIC)]
     pub markers_topic: String,
     /// With `--ros2`: do not publish the markers.
     #[arg(long)]
@@ -98,13 +98,13 @@ pub struct StationArgs {
 
 impl StationArgs {
     /// The teleoperation limits these flags give, checked.
-    pub fn teleop(&self) -> anyhow::Result<crate::teleop::TeleopConfig> {
-        let config = crate::teleop::TeleopConfig {
+    pub fn teleop(&self) -> anyhow::Result<crate::station::teleop::TeleopConfig> {
+        let config = crate::station::teleop::TeleopConfig {
             max_linear: self.drive_max_speed,
             max_angular: self.drive_max_turn,
             slow_factor: self.drive_slow,
             rate_hz: self.drive_rate,
-            ..crate::teleop::TeleopConfig::default()
+            ..crate::station::teleop::TeleopConfig::default()
         };
         config.validate().context("invalid --drive-* settings")?;
         Ok(config)
@@ -125,7 +125,7 @@ impl StationArgs {
             } else {
                 // rmw_zenoh's own default: the router on this machine.
                 Endpoints {
-                    connect: vec![crate::ros2::live::DEFAULT_ROUTER.to_string()],
+                    connect: vec![crate::station::ros2_live::DEFAULT_ROUTER.to_string()],
                     ..endpoints
                 }
             };
@@ -133,7 +133,7 @@ impl StationArgs {
                 None
             } else {
                 Some(
-                    crate::ros2::live::check_markers_topic(&self.markers_topic)
+                    crate::station::ros2_live::check_markers_topic(&self.markers_topic)
                         .map_err(|e| anyhow::anyhow!("--markers-topic: {e}"))?,
                 )
             };
@@ -143,7 +143,7 @@ impl StationArgs {
             };
             crate::ros2::Ros2Robot::new(robot.clone()).context("invalid ROS 2 settings")?;
             return Ok(LiveChoice::Ros2(Box::new(
-                crate::ros2::live::Ros2LiveConfig {
+                crate::station::ros2_live::Ros2LiveConfig {
                     endpoints,
                     robot,
                     markers_topic,
@@ -164,11 +164,11 @@ impl StationArgs {
 
 /// Opens the window and runs until it is closed.
 pub fn run_station(args: &StationArgs) -> anyhow::Result<()> {
-    let data_dir = crate::autosave::data_dir();
+    let data_dir = crate::station::autosave::data_dir();
     if data_dir.is_none() {
         tracing::warn!(
             "no data directory (set {}): autosave and crash restore are off",
-            crate::autosave::DATA_DIR_ENV
+            crate::station::autosave::DATA_DIR_ENV
         );
     }
     let station = crate::link::StationConfig {

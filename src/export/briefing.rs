@@ -8,11 +8,11 @@
 
 use chrono::{DateTime, Utc};
 
-use crate::annotations::{FeatureKind, MarkerKind};
-use crate::geometry::Pose2;
-use crate::grid::{BeliefGrid, CellIndex, TILE_SHIFT, TILE_SIZE};
+use crate::mapping::geometry::Pose2;
+use crate::mapping::grid::{BeliefGrid, CellIndex, TILE_SHIFT, TILE_SIZE};
+use crate::mapping::trajectory::Trajectory;
+use crate::session::annotations::{FeatureKind, MarkerKind};
 use crate::session::{MapLayer, Mission, Session};
-use crate::trajectory::Trajectory;
 
 use super::ExportError;
 
@@ -407,7 +407,7 @@ pub fn composite_over(dst: &mut BeliefGrid, dst_max: i16, src: &BeliefGrid, src_
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::annotations::Edit;
+    use crate::session::annotations::Edit;
     use crate::session::{EncodedGrid, LayerSource, RobotRecord};
 
     fn layer(name: &str, g: &BeliefGrid, max: i16) -> MapLayer {

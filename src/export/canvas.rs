@@ -11,7 +11,7 @@ use ab_glyph_rasterizer::Rasterizer;
 use image::RgbImage;
 
 use super::fonts::{Fonts, Weight, clean_text};
-use crate::render::Rgb;
+use crate::mapping::render::Rgb;
 
 /// An axis-aligned rectangle on the canvas.
 #[derive(Clone, Copy, Debug, PartialEq)]

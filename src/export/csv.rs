@@ -84,8 +84,8 @@ pub fn write_victims_csv(model: &ExportModel, path: &Path) -> Result<(), ExportE
 mod tests {
     use super::*;
     use crate::export::briefing::VictimEntry;
-    use crate::grid::BeliefGrid;
-    use crate::trajectory::Trajectory;
+    use crate::mapping::grid::BeliefGrid;
+    use crate::mapping::trajectory::Trajectory;
     use chrono::DateTime;
 
     #[test]

@@ -11,7 +11,7 @@
 //!
 //! Unlike hector (which turns the map so map x points up), the image is not rotated: map x right,
 //! map y up, and the world file says so. Cell classes use the RoboCup view's trinary rule of
-//! [`crate::render::ColorScheme::Robocup`] (past a quarter of the belief bound).
+//! [`crate::mapping::render::ColorScheme::Robocup`] (past a quarter of the belief bound).
 //!
 //! World file: pixel size, 0, 0, −pixel size, then the map-frame centre of the top-left pixel.
 //! File names: `<competition>_<team>_<mission>` with every character that some filesystem refuses
@@ -32,10 +32,10 @@ use super::fonts::{Fonts, Weight, fonts};
 use super::mappage::{MapPlacement, entry_arrow};
 use super::raster::MAX_RASTER_SIDE;
 use super::{ExportError, write_file};
-use crate::annotations::FeatureKind;
-use crate::grid::{CellIndex, TILE_SHIFT, TILE_SIZE};
-use crate::render::{self, ColorScheme};
+use crate::mapping::grid::{CellIndex, TILE_SHIFT, TILE_SIZE};
+use crate::mapping::render::{self, ColorScheme};
 use crate::session::Mission;
+use crate::session::annotations::FeatureKind;
 
 /// Checkerboard, darker square.
 pub const CHECKER_DARK: render::Rgb = [226, 226, 227];

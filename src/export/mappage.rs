@@ -12,10 +12,10 @@ use super::briefing::{ExportModel, Reference};
 use super::canvas::{Canvas, Rect, Shape};
 use super::fonts::{Fonts, Weight};
 use super::raster::{RasterView, render_beliefs};
-use crate::annotations::FeatureKind;
-use crate::geometry::Pose2;
-use crate::grid::CellIndex;
-use crate::render::{self, ColorScheme, Rgb};
+use crate::mapping::geometry::Pose2;
+use crate::mapping::grid::CellIndex;
+use crate::mapping::render::{self, ColorScheme, Rgb};
+use crate::session::annotations::FeatureKind;
 
 /// Victim marker fill.
 pub const VICTIM_FILL: Rgb = [255, 255, 255];

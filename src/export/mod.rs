@@ -73,7 +73,7 @@ pub enum ExportError {
 
 /// Writes a file atomically, naming it in the error.
 pub(crate) fn write_file(path: &Path, bytes: &[u8]) -> Result<(), ExportError> {
-    crate::fsutil::write_atomic(path, bytes).map_err(|source| ExportError::Io {
+    crate::session::fsutil::write_atomic(path, bytes).map_err(|source| ExportError::Io {
         path: path.to_path_buf(),
         source,
     })

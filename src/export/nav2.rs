@@ -16,7 +16,8 @@ use std::fs;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-use crate::grid::{BeliefGrid, CellIndex};
+use crate::mapping::grid::BeliefGrid;
+pub use crate::mapping::occupancy::OccupancyMap;
 
 /// Pixel value of a free cell.
 pub const PGM_FREE: u8 = 254;
@@ -61,84 +62,6 @@ pub enum Nav2Error {
     /// Nothing to export.
     #[error("the grid is empty: nothing to write")]
     Empty,
-}
-
-/// A ROS-style occupancy map: `data` row-major from the BOTTOM row (as `nav_msgs/OccupancyGrid`),
-/// values -1 unknown, 0 free, 100 occupied.
-#[derive(Clone, Debug, PartialEq)]
-pub struct OccupancyMap {
-    /// Metres per cell.
-    pub resolution: f64,
-    /// Map-frame position of the lower-left corner of cell (0, 0).
-    pub origin: (f64, f64),
-    /// Cells per row.
-    pub width: u32,
-    /// Rows.
-    pub height: u32,
-    /// Row-major from the bottom row.
-    pub data: Vec<i8>,
-}
-
-impl OccupancyMap {
-    /// The trinary view of a belief grid over its known bounds.
-    pub fn from_grid(grid: &BeliefGrid) -> Option<Self> {
-        let (lo, hi) = grid.known_bounds()?;
-        let width = (hi.i - lo.i + 1) as u32;
-        let height = (hi.j - lo.j + 1) as u32;
-        let mut data = Vec::with_capacity(width as usize * height as usize);
-        for j in lo.j..=hi.j {
-            for i in lo.i..=hi.i {
-                let b = grid.get(CellIndex::new(i, j));
-                data.push(match b.signum() {
-                    1 => 100,
-                    -1 => 0,
-                    _ => -1,
-                });
-            }
-        }
-        let (ox, oy) = grid.cell_min_corner_in_map(lo);
-        Some(Self {
-            resolution: grid.resolution(),
-            origin: (ox, oy),
-            width,
-            height,
-            data,
-        })
-    }
-
-    /// Value at column `x`, row `y` from the bottom.
-    pub fn get(&self, x: u32, y: u32) -> Option<i8> {
-        if x >= self.width || y >= self.height {
-            return None;
-        }
-        self.data
-            .get(y as usize * self.width as usize + x as usize)
-            .copied()
-    }
-
-    /// A belief grid with occupied = `max_belief`, free = −`max_belief`, unknown untouched. Cells are
-    /// placed by their centres, so an origin that is not a multiple of the resolution still lands each
-    /// cell in exactly one grid cell.
-    pub fn to_grid(&self, max_belief: i16) -> Option<BeliefGrid> {
-        let mut g = BeliefGrid::new(self.resolution).ok()?;
-        let v = g.begin_change();
-        for y in 0..self.height {
-            for x in 0..self.width {
-                let val = match self.get(x, y) {
-                    Some(100) => max_belief,
-                    Some(0) => -max_belief,
-                    Some(p) if p > 0 => ((i32::from(p) * i32::from(max_belief)) / 100) as i16,
-                    _ => continue,
-                };
-                let cx = self.origin.0 + (f64::from(x) + 0.5) * self.resolution;
-                let cy = self.origin.1 + (f64::from(y) + 0.5) * self.resolution;
-                if let Some(c) = g.cell_from_world(cx, cy) {
-                    g.set_in_batch(c, val, v);
-                }
-            }
-        }
-        Some(g)
-    }
 }
 
 fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> Nav2Error + '_ {
@@ -188,7 +111,7 @@ pub fn write_occupancy_map(map: &OccupancyMap, yaml_path: &Path) -> Result<PathB
 }
 
 fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), Nav2Error> {
-    crate::fsutil::write_atomic(path, bytes).map_err(io_err(path))
+    crate::session::fsutil::write_atomic(path, bytes).map_err(io_err(path))
 }
 
 /// Reads a nav2 map YAML and its image.
@@ -371,6 +294,7 @@ fn read_grey_image(path: &Path) -> Result<(u32, u32, Vec<u8>), Nav2Error> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::mapping::grid::CellIndex;
 
     #[test]
     fn write_read_round_trip_keeps_cell_classes() {

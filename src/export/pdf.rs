@@ -30,7 +30,7 @@ use super::canvas::{Canvas, Rect, Seg, Shape};
 use super::fonts::{BOLD_TTF, Fonts, REGULAR_TTF, Weight, fonts};
 use super::mappage::{self, LEGEND_H, MapPage, MapPlacement, TITLE_H, draw_map_page, fit_line};
 use super::{ExportError, Paper, write_file};
-use crate::render::Rgb;
+use crate::mapping::render::Rgb;
 
 /// Options of the PDF briefing.
 #[derive(Clone, Debug, Default, PartialEq)]

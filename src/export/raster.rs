@@ -5,9 +5,9 @@
 
 use image::{Rgb, RgbImage};
 
-use crate::geometry::Pose2;
-use crate::grid::{BeliefGrid, CellIndex, TILE_SHIFT, TILE_SIZE};
-use crate::render::{self, ColorScheme};
+use crate::mapping::geometry::Pose2;
+use crate::mapping::grid::{BeliefGrid, CellIndex, TILE_SHIFT, TILE_SIZE};
+use crate::mapping::render::{self, ColorScheme};
 
 /// Which part of the grid becomes which pixels.
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -16,8 +16,31 @@ use zenoh::sample::Locality;
 
 use super::LinkError;
 use super::protocol::{self, CmdVelMsg, Stream};
-use crate::sim::robot::Twist;
-use crate::teleop::{CommandSink, SinkError};
+use crate::mapping::geometry::Twist;
+
+/// A sink refused a command.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{0}")]
+pub struct SinkError(pub String);
+
+impl SinkError {
+    /// An error with this message.
+    pub fn new(what: impl Into<String>) -> Self {
+        SinkError(what.into())
+    }
+}
+
+/// Where set-points go: the native link ([`NativeCommandSink`], `rescue/<id>/cmd_vel`), a ROS 2
+/// `geometry_msgs/Twist` publisher, a test recorder (the station's teleoperation drives any of them).
+///
+/// Called on the GUI thread, at most a few times per tick (the rate, plus zeros on release,
+/// STOP, or a change of robot), so it must not block: publish with a drop-on-congestion QoS.
+/// `twist` is already within the station's limits (linear m/s forward, angular rad/s CCW, robot
+/// frame); a zero means stop. An error is logged and shown; the next tick tries again.
+pub trait CommandSink: Send {
+    /// Sends one set-point to the robot `robot_id`.
+    fn send(&mut self, robot_id: &str, twist: Twist) -> Result<(), SinkError>;
+}
 
 /// One command as the robot received it.
 #[derive(Clone, Copy, Debug, PartialEq)]

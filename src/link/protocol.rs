@@ -9,13 +9,13 @@
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
-use crate::geometry::Pose2;
-use crate::grid::{
+use crate::mapping::geometry::Pose2;
+use crate::mapping::grid::{
     BeliefGrid, GridDelta, MAX_CELL_INDEX, TILE_CELLS, TILE_SHIFT, TileData, TileIndex,
 };
-use crate::mapper::MapperConfig;
-use crate::scan::{LaserScan, OdometryReading};
-use crate::trajectory::{TimedPose, Trajectory};
+use crate::mapping::mapper::MapperConfig;
+use crate::mapping::scan::{LaserScan, OdometryReading};
+use crate::mapping::trajectory::{TimedPose, Trajectory};
 
 /// Version byte that starts every payload. Bump it for any incompatible change.
 pub const PROTOCOL_VERSION: u8 = 1;
@@ -911,7 +911,7 @@ pub fn path_msg(epoch: u64, path: &Trajectory) -> PathMsg {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::grid::{BeliefGrid, CellIndex};
+    use crate::mapping::grid::{BeliefGrid, CellIndex};
 
     fn sample_update() -> MapUpdate {
         let mut g = BeliefGrid::new(0.25).unwrap();

@@ -15,10 +15,10 @@ use zenoh::qos::{CongestionControl, Priority, Reliability};
 use super::LinkError;
 use super::protocol::{self, MapUpdate, OdomMsg, PoseMsg, RobotInfo, ScanMsg, Stream, key};
 use super::zenoh_cfg::{Endpoints, zenoh_config};
-use crate::geometry::Pose2;
-use crate::grid::BeliefGrid;
-use crate::scan::{LaserScan, OdometryReading};
-use crate::trajectory::Trajectory;
+use crate::mapping::geometry::Pose2;
+use crate::mapping::grid::BeliefGrid;
+use crate::mapping::scan::{LaserScan, OdometryReading};
+use crate::mapping::trajectory::Trajectory;
 
 /// What the queryables serve.
 struct Shared {

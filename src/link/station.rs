@@ -29,12 +29,12 @@ use super::health::LinkHealth;
 use super::protocol::{
     self, MapUpdate, OdomMsg, PathMsg, PoseMsg, ProtocolError, RobotInfo, ScanMsg, Stream,
 };
-use crate::grid::BeliefGrid;
-use crate::mapper::{Mapper, MapperConfig};
-use crate::scan::LaserScan;
-use crate::scanmatch::{CorrectedMapper, PoseCorrection, ScanMatchConfig};
+use crate::mapping::grid::BeliefGrid;
+use crate::mapping::mapper::{Mapper, MapperConfig};
+use crate::mapping::scan::LaserScan;
+use crate::mapping::scanmatch::{CorrectedMapper, PoseCorrection, ScanMatchConfig};
+use crate::mapping::trajectory::Trajectory;
 use crate::session::{EncodedGrid, LayerSource, MapLayer, RobotRecord};
-use crate::trajectory::Trajectory;
 
 /// When the station runs its fallback mapper on a robot's scans.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -259,7 +259,7 @@ impl Layer {
 
     /// The fallback mapper's pose-correction counts (scans matched, fallen back), for fallback
     /// layers.
-    pub fn fallback_correction(&self) -> Option<&crate::scanmatch::CorrectionStats> {
+    pub fn fallback_correction(&self) -> Option<&crate::mapping::scanmatch::CorrectionStats> {
         match &self.grid {
             LayerGrid::Fallback(m) => Some(m.stats()),
             LayerGrid::Mirror { .. } => None,
@@ -485,7 +485,11 @@ impl RobotState {
 }
 
 /// Appends a pose if it is newer than the path's last one (pose and scan streams may both carry it).
-fn push_newer(path: &mut Trajectory, timestamp: f64, pose: crate::geometry::Pose2) -> bool {
+fn push_newer(
+    path: &mut Trajectory,
+    timestamp: f64,
+    pose: crate::mapping::geometry::Pose2,
+) -> bool {
     if path
         .poses()
         .last()

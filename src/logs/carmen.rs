@@ -21,7 +21,7 @@ use std::f64::consts::{PI, TAU};
 use super::{
     LineError, LogEvent, Parsed, field, parse_count, parse_finite, parse_pose, parse_ranges,
 };
-use crate::scan::{LaserScan, OdometryReading};
+use crate::mapping::scan::{LaserScan, OdometryReading};
 
 /// Fields after the ranges of a FLASER line: two poses and the IPC timestamp, then optionally the
 /// hostname and the logger timestamp.

@@ -13,8 +13,8 @@
 use std::f64::consts::PI;
 
 use super::{LineError, LogEvent, Parsed, parse_count, parse_pose, parse_ranges};
-use crate::geometry::Pose2;
-use crate::scan::{LaserScan, OdometryReading};
+use crate::mapping::geometry::Pose2;
+use crate::mapping::scan::{LaserScan, OdometryReading};
 
 /// Synthesized time between consecutive `Odometry` lines, seconds.
 pub const DPSLAM_TIME_STEP: f64 = 1.0;

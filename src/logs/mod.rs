@@ -18,7 +18,7 @@
 //!
 //! Field numbers in error messages count from 1 with the message keyword as field 1 (like awk's `$N`).
 //!
-//! Frames: Carmen and DP-SLAM poses are in the robot's odometry/map frame (see [`crate::geometry`]).
+//! Frames: Carmen and DP-SLAM poses are in the robot's odometry/map frame (see [`crate::mapping::geometry`]).
 
 // The team rule "never panic on user data" is enforced for this module's non-test code.
 #![cfg_attr(
@@ -33,6 +33,7 @@
 
 mod carmen;
 mod dpslam;
+pub mod poses;
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -43,7 +44,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 use serde::{Deserialize, Serialize};
 
-use crate::scan::{LaserScan, OdometryReading};
+use crate::mapping::scan::{LaserScan, OdometryReading};
 
 pub use dpslam::DPSLAM_TIME_STEP;
 
@@ -752,8 +753,8 @@ fn parse_pose(
     tokens: &[&str],
     idx: usize,
     message: &str,
-) -> Result<crate::geometry::Pose2, LineError> {
-    Ok(crate::geometry::Pose2::new(
+) -> Result<crate::mapping::geometry::Pose2, LineError> {
+    Ok(crate::mapping::geometry::Pose2::new(
         parse_finite(tokens, idx, message, "pose")?,
         parse_finite(tokens, idx + 1, message, "pose")?,
         parse_finite(tokens, idx + 2, message, "pose")?,

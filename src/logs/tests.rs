@@ -4,7 +4,7 @@ use std::io::{Cursor, Write};
 use proptest::prelude::*;
 
 use super::*;
-use crate::geometry::Pose2;
+use crate::mapping::geometry::Pose2;
 
 fn reader(name: &str, bytes: impl Into<Vec<u8>>, options: LogOptions) -> LogReader {
     let bytes = bytes.into();

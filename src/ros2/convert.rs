@@ -10,11 +10,11 @@
 //! int8 cells are kept alongside, so saving the robot's map (`--robot-map`) loses nothing but the
 //! 50 % / unknown distinction of the trinary nav2 format.
 
-use crate::export::nav2::OccupancyMap;
-use crate::geometry::Pose2;
-use crate::grid::{BeliefGrid, CellIndex};
-use crate::scan;
-use crate::trajectory::Trajectory;
+use crate::mapping::geometry::Pose2;
+use crate::mapping::grid::{BeliefGrid, CellIndex};
+use crate::mapping::occupancy::OccupancyMap;
+use crate::mapping::scan;
+use crate::mapping::trajectory::Trajectory;
 
 use super::msgs;
 use super::tf::{PlanarSensor, Transform3, planar};

@@ -7,7 +7,7 @@
 //! feature an orange sphere with its label (`features` / `feature_labels`, id = marker id). The
 //! topic is published latched (transient local), so a late RViz still gets it.
 
-use crate::annotations::{Marker, MarkerKind};
+use crate::session::annotations::{Marker, MarkerKind};
 
 use super::Ros2Error;
 use super::keys::{MARKER_ARRAY, Naming};
@@ -172,7 +172,7 @@ impl MarkerPublisher {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::annotations::{Annotations, Edit, FeatureKind};
+    use crate::session::annotations::{Annotations, Edit, FeatureKind};
 
     #[test]
     fn victims_become_cylinders_with_labels() {

@@ -11,14 +11,15 @@
 //! - [`markers`]: the operator's victims as a `MarkerArray` for RViz / Foxglove;
 //! - [`cmd_vel`]: teleoperation set-points as `geometry_msgs/Twist` (or `TwistStamped`);
 //! - [`record`]: MCAP recording with `ros2msg` schemas;
-//! - [`live`]: one robot in the station window (layers, path, health into `AppState`; markers out).
 //!
-//! Formats and the occupancy → belief mapping: docs/ROS2.md.
+//! Formats and the occupancy → belief mapping: docs/ROS2.md. One robot in the station window is
+//! [`crate::station::ros2_live`].
+//!
+//! May use: `mapping`, `session`, `link` (Zenoh session config).
 
 pub mod cmd_vel;
 pub mod convert;
 pub mod keys;
-pub mod live;
 pub mod markers;
 pub mod msgs;
 pub mod publisher;

@@ -11,13 +11,13 @@ use std::time::{Duration, Instant};
 
 use serde::Serialize;
 
-use crate::camera::CameraFrame;
-use crate::mapper::{ConfigError, Mapper, MapperConfig};
-use crate::scan::LaserScan;
-use crate::scanmatch::{
+use crate::mapping::camera::CameraFrame;
+use crate::mapping::mapper::{ConfigError, Mapper, MapperConfig};
+use crate::mapping::scan::LaserScan;
+use crate::mapping::scanmatch::{
     CorrectedMapper, CorrectionStats, PoseCorrection, ScanMatchConfig, ScanMatchError,
 };
-use crate::trajectory::Trajectory;
+use crate::mapping::trajectory::Trajectory;
 
 use super::convert::{RosMapLayer, scan_from_ros, trajectory_from_path};
 use super::keys::{self, EntityKind, KeyError, KeyFormat, KnownType, Naming};
@@ -101,7 +101,7 @@ pub struct CameraPixels {
 pub fn decode_camera(payload: &[u8]) -> Result<CameraPixels, String> {
     let img = msgs::decode::<msgs::CompressedImage>(payload).map_err(|e| e.to_string())?;
     let (width, height, rgba) =
-        crate::camera::decode(&img.format, &img.data.0).map_err(|e| e.to_string())?;
+        crate::mapping::camera::decode(&img.format, &img.data.0).map_err(|e| e.to_string())?;
     Ok(CameraPixels {
         stamp_s: img.header.stamp.as_secs_f64(),
         width,

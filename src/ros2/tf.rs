@@ -10,7 +10,7 @@
 
 use std::collections::{HashMap, VecDeque};
 
-use crate::geometry::{Pose2, normalize_angle};
+use crate::mapping::geometry::{Pose2, normalize_angle};
 
 use super::msgs;
 

@@ -7,7 +7,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use crate::geometry::Pose2;
+use crate::mapping::geometry::Pose2;
 
 /// The `format` field of every arena file.
 pub const ARENA_FORMAT: &str = "rescue-station-arena";

@@ -19,9 +19,9 @@ pub use robot::{
     ManualLimits, OdometryModel, PilotKind, PilotMode, SensorModel, SimWorld, Twist, WorldParams,
 };
 
-use crate::geometry::Pose2;
 use crate::link::{Endpoints, LinkError, RobotInfo, RobotLink, RobotLinkStats};
-use crate::mapper::MapperConfig;
+use crate::mapping::geometry::Pose2;
+use crate::mapping::mapper::MapperConfig;
 
 /// How to run a simulated robot.
 #[derive(Clone, Debug)]
@@ -276,7 +276,7 @@ fn start(config: SimConfig, world: SimWorld, epoch: u64) -> Result<SimHandle, Si
     let grid = match world.mapper() {
         Some(m) => m.grid(),
         None => {
-            empty = crate::grid::BeliefGrid::new(config.mapper.resolution)
+            empty = crate::mapping::grid::BeliefGrid::new(config.mapper.resolution)
                 .map_err(|e| SimError::Config(e.to_string()))?;
             &empty
         }

@@ -12,12 +12,13 @@ use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 
 use super::arena::{Arena, GlassBehaviour};
-use crate::geometry::{Pose2, normalize_angle};
 use crate::link::protocol::SensorInfo;
-use crate::mapper::{Mapper, MapperConfig};
-use crate::odometry::{OdometryConfig, OdometryFusion};
-use crate::scan::{LaserScan, OdometryReading};
-use crate::trajectory::Trajectory;
+pub use crate::mapping::geometry::Twist;
+use crate::mapping::geometry::{Pose2, normalize_angle};
+use crate::mapping::mapper::{Mapper, MapperConfig};
+use crate::mapping::odometry::{OdometryConfig, OdometryFusion};
+use crate::mapping::scan::{LaserScan, OdometryReading};
+use crate::mapping::trajectory::Trajectory;
 
 /// Robot footprint radius, metres (collision checks).
 pub const ROBOT_RADIUS_M: f64 = 0.2;
@@ -164,15 +165,6 @@ impl Default for OdometryModel {
             fusion: OdometryConfig::default(),
         }
     }
-}
-
-/// A velocity command: linear m/s, angular rad/s.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct Twist {
-    /// Forward speed, m/s.
-    pub linear: f64,
-    /// Turn rate, rad/s (CCW positive).
-    pub angular: f64,
 }
 
 /// What a pilot sees to decide the next command.
@@ -519,7 +511,10 @@ impl std::fmt::Debug for SimWorld {
 
 impl SimWorld {
     /// A robot at the arena's start pose.
-    pub fn new(arena: Arena, params: WorldParams) -> Result<Self, crate::mapper::ConfigError> {
+    pub fn new(
+        arena: Arena,
+        params: WorldParams,
+    ) -> Result<Self, crate::mapping::mapper::ConfigError> {
         let mapper = params.mapper.map(Mapper::new).transpose()?;
         let pilot: Box<dyn Pilot> = match params.pilot {
             PilotKind::Route if !arena.route.is_empty() => {
@@ -695,7 +690,7 @@ impl SimWorld {
             self.odom_pose.y + ds_m * omid.sin(),
             normalize_angle(self.odom_pose.theta + dth_m),
         );
-        // The estimate: the robot's own odometry + compass fusion (`crate::odometry`).
+        // The estimate: the robot's own odometry + compass fusion (`crate::mapping::odometry`).
         self.last_compass =
             normalize_angle(self.truth.theta + m.compass_noise_rad * gauss(&mut self.rng));
         if let Err(e) = self

@@ -5,7 +5,7 @@ use std::time::Instant;
 
 use egui::{Color32, RichText, TextureHandle, TextureOptions, Ui};
 
-use crate::camera::CameraFrame;
+use crate::mapping::camera::CameraFrame;
 
 /// A frame older than this is flagged: the operator must not take an old picture for the present.
 pub const STALE_AFTER_S: f64 = 2.0;

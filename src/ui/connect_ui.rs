@@ -1,10 +1,10 @@
 //! The Connect dialog (File > Connect to robot…): a Rescue Station robot, a ROS 2 robot over
 //! rmw_zenoh, or a DDS robot behind zenoh-bridge-ros2dds. It edits a
-//! [`crate::connect::ConnectRequest`]; [`crate::app`] checks it and starts the source.
+//! [`crate::station::connect::ConnectRequest`]; [`crate::ui::app`] checks it and starts the source.
 
 use egui::{Color32, Id, Modal, RichText, TextEdit};
 
-use crate::connect::{ConnectRequest, RobotKind};
+use crate::station::connect::{ConnectRequest, RobotKind};
 
 /// Label of the dialog's connect button.
 pub const CONNECT_LABEL: &str = "Connect";

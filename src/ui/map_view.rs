@@ -7,12 +7,12 @@ use egui::{
     Shape, Stroke, StrokeKind, Ui, Vec2,
 };
 
-use crate::annotations::{FeatureKind, Marker, MarkerId, MarkerKind};
-use crate::app_state::{AppState, MARKER_HIT_POINTS, Tool};
 use crate::export::mappage;
-use crate::geometry::Pose2;
-use crate::render::{self, ColorScheme};
-use crate::view::{ScreenRect, ViewTransform, format_length, grid_spacing_m, scale_bar};
+use crate::mapping::geometry::Pose2;
+use crate::mapping::render::{self, ColorScheme};
+use crate::session::annotations::{FeatureKind, Marker, MarkerId, MarkerKind};
+use crate::station::app_state::{AppState, MARKER_HIT_POINTS, Tool};
+use crate::station::view::{ScreenRect, ViewTransform, format_length, grid_spacing_m, scale_bar};
 
 use super::tile_cache::TileCaches;
 
@@ -139,7 +139,7 @@ fn handle_input(
             mv.drag = None;
             if let Err(e) = state.move_marker(d.id, d.point_in_map, now) {
                 state.notify(
-                    crate::app_state::NoticeLevel::Error,
+                    crate::station::app_state::NoticeLevel::Error,
                     format!("cannot move the marker: {e}"),
                 );
             }
@@ -156,9 +156,9 @@ fn handle_input(
         && let Some(p) = response.interact_pointer_pos()
     {
         let outcome = state.click_map(to_map(state, p), hit_radius_m, now);
-        if let crate::app_state::ClickOutcome::Refused(e) = outcome {
+        if let crate::station::app_state::ClickOutcome::Refused(e) = outcome {
             state.notify(
-                crate::app_state::NoticeLevel::Error,
+                crate::station::app_state::NoticeLevel::Error,
                 format!("cannot place the marker: {e}"),
             );
         }
@@ -373,7 +373,7 @@ fn paint_rays(
     painter: &Painter,
     view: &ViewTransform,
     viewport: &ScreenRect,
-    scan: &crate::scan::LaserScan,
+    scan: &crate::mapping::scan::LaserScan,
     scheme: ColorScheme,
 ) {
     let origin = scan.sensor_pose_in_map;

@@ -3,8 +3,8 @@
 use chrono::{DateTime, Utc};
 use egui::{Color32, RichText, ScrollArea, Sense, TextEdit, Ui, Vec2};
 
-use crate::annotations::{FeatureKind, MarkerId, MarkerKind};
-use crate::app_state::{AppState, NoticeLevel};
+use crate::session::annotations::{FeatureKind, MarkerId, MarkerKind};
+use crate::station::app_state::{AppState, NoticeLevel};
 
 use super::map_view::paint_marker;
 
@@ -74,7 +74,7 @@ pub fn victims_ui(ui: &mut Ui, state: &mut AppState, mu: &mut MarkersUi, now: Da
             for (id, kind, text, robot) in rows {
                 ui.horizontal(|ui| {
                     let (rect, _) = ui.allocate_exact_size(Vec2::splat(26.0), Sense::hover());
-                    let icon = crate::annotations::Marker {
+                    let icon = crate::session::annotations::Marker {
                         id,
                         kind,
                         x: 0.0,
@@ -106,7 +106,7 @@ fn plural(n: usize) -> &'static str {
 
 /// A small marker icon, drawn like the marker on the map (features without their label: the list
 /// row says what they are).
-fn paint_icon(ui: &Ui, rect: egui::Rect, m: &crate::annotations::Marker) {
+fn paint_icon(ui: &Ui, rect: egui::Rect, m: &crate::session::annotations::Marker) {
     let painter = ui.painter_at(rect.expand(2.0));
     match &m.kind {
         MarkerKind::Victim { .. } => paint_marker(&painter, rect.center(), m, false),

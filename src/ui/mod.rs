@@ -1,6 +1,9 @@
-//! The egui layer: thin functions that draw [`crate::app_state::AppState`] and turn the operator's
-//! input into calls on it. Nothing outside this module (and `app`) knows about egui.
+//! The egui layer: the eframe app ([`app::StationApp`]) and thin functions that draw
+//! [`crate::station::app_state::AppState`] and turn the operator's input into calls on it. Nothing
+//! outside this module knows about egui.
+//! May use: every layer but `cli`.
 
+pub mod app;
 pub mod camera;
 pub mod connect_ui;
 pub mod map_view;

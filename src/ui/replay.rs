@@ -2,8 +2,8 @@
 
 use egui::{ProgressBar, RichText, Slider, Ui};
 
-use crate::replay::{Replay, SPEEDS};
-use crate::scanmatch::PoseCorrection;
+use crate::mapping::scanmatch::PoseCorrection;
+use crate::station::replay::{Replay, SPEEDS};
 
 /// Label of the pose-correction choice.
 pub const POSE_CORRECTION_LABEL: &str = "Pose correction";

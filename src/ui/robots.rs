@@ -3,7 +3,7 @@
 
 use egui::{Color32, RichText, Sense, Ui, Vec2};
 
-use crate::app_state::AppState;
+use crate::station::app_state::AppState;
 
 /// Presence colour: green present, red lost, grey not a live robot.
 fn presence_color(present: Option<bool>) -> Color32 {

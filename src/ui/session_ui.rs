@@ -1,13 +1,13 @@
 //! Session menus and dialogs (`session_ui`): File menu, mission details, the restore prompt and
-//! the unsaved-changes prompt. They only return what the operator asked for; [`crate::app`] does it.
+//! the unsaved-changes prompt. They only return what the operator asked for; [`crate::ui::app`] does it.
 
 use std::path::PathBuf;
 
 use egui::{Color32, Id, Modal, RichText, TextEdit, Ui};
 
-use crate::app_state::AppState;
-use crate::autosave::RestoreOffer;
-use crate::render::ColorScheme;
+use crate::mapping::render::ColorScheme;
+use crate::station::app_state::AppState;
+use crate::station::autosave::RestoreOffer;
 
 /// What the operator asked for in a menu or dialog.
 #[derive(Clone, Debug, PartialEq)]
@@ -41,7 +41,7 @@ pub enum SessionAction {
     /// Pick the export folder with a file dialog.
     ChooseExportFolder,
     /// Run this export.
-    Export(crate::export_job::ExportRequest),
+    Export(crate::station::export_job::ExportRequest),
 }
 
 /// Label of the File menu's Connect entry.
@@ -287,7 +287,7 @@ pub const EXPORT_LABEL: &str = "Export";
 /// The export dialog: which files, where, paper. `busy` disables Export while one runs.
 pub fn export_dialog_ui(
     ctx: &egui::Context,
-    request: &mut crate::export_job::ExportRequest,
+    request: &mut crate::station::export_job::ExportRequest,
     busy: bool,
 ) -> (Option<SessionAction>, bool) {
     let mut action = None;

@@ -2,10 +2,10 @@
 
 use egui::{Color32, RichText, Ui};
 
-use crate::app_state::{AppState, NoticeLevel, Tool};
-use crate::autosave::AutosaveStatus;
-use crate::source::SourceStatus;
-use crate::view::format_length;
+use crate::station::app_state::{AppState, NoticeLevel, Tool};
+use crate::station::autosave::AutosaveStatus;
+use crate::station::source::SourceStatus;
+use crate::station::view::format_length;
 
 /// What the toolbar asked for besides tool changes.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -33,7 +33,8 @@ pub fn toolbar_ui(ui: &mut Ui, state: &mut AppState, sources: &[SourceStatus]) -
             if super::markers::feature_kind_combo(ui, "Feature kind", &mut kind) {
                 state.feature_kind = kind;
             }
-            if let crate::annotations::FeatureKind::Other(label) = &mut state.feature_kind {
+            if let crate::session::annotations::FeatureKind::Other(label) = &mut state.feature_kind
+            {
                 let l = ui.label("Label");
                 ui.add(egui::TextEdit::singleline(label).desired_width(140.0))
                     .labelled_by(l.id);
@@ -164,7 +165,7 @@ pub fn status_ui(
             );
         }
         ui.separator();
-        let (m, _) = crate::view::scale_bar(state.view.points_per_metre, 100.0);
+        let (m, _) = crate::station::view::scale_bar(state.view.points_per_metre, 100.0);
         ui.label(format!(
             "{:.1} px/m (bar {})",
             state.view.points_per_metre,

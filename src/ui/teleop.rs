@@ -2,12 +2,12 @@
 //!
 //! Pad buttons are momentary: a direction is held while the pointer is down on its button
 //! (AccessKit labels "Forward", "Back", "Turn left", "Turn right"). The logic is in
-//! [`crate::teleop::Teleop`]; this only draws and reports what is held.
+//! [`crate::station::teleop::Teleop`]; this only draws and reports what is held.
 
 use egui::{Color32, RichText, Ui};
 
 use crate::sim::PilotMode;
-use crate::teleop::{DriveInput, TeleopConfig, TeleopStatus};
+use crate::station::teleop::{DriveInput, TeleopConfig, TeleopStatus};
 
 const STOP_RED: Color32 = Color32::from_rgb(200, 30, 30);
 

@@ -12,10 +12,10 @@ use std::collections::HashMap;
 
 use egui::{Color32, ColorImage, Context, Painter, Pos2, Rect, TextureHandle, TextureOptions};
 
-use crate::app_state::LiveLayer;
-use crate::grid::{TILE_SIZE, TileIndex};
-use crate::render::ColorScheme;
-use crate::view::{ScreenRect, ViewTransform};
+use crate::mapping::grid::{TILE_SIZE, TileIndex};
+use crate::mapping::render::ColorScheme;
+use crate::station::app_state::LiveLayer;
+use crate::station::view::{ScreenRect, ViewTransform};
 
 /// Tiles per chunk side.
 pub const CHUNK_TILES: i32 = 8;
@@ -264,7 +264,7 @@ impl TileCaches {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::grid::{BeliefGrid, CellIndex};
+    use crate::mapping::grid::{BeliefGrid, CellIndex};
     use crate::session::LayerSource;
 
     #[test]

@@ -4,7 +4,7 @@
 use std::time::{Duration, Instant};
 
 use egui_kittest::Harness;
-use rescue_station::app::StationApp;
+use rescue_station::ui::app::StationApp;
 
 /// Polls `cond` every `step` until it holds or `timeout` passes; returns its last value.
 pub fn wait_for_every(timeout: Duration, step: Duration, mut cond: impl FnMut() -> bool) -> bool {

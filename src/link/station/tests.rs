@@ -1,10 +1,10 @@
 //! The resync rules, without a network.
 
 use super::*;
-use crate::geometry::Pose2;
-use crate::grid::CellIndex;
 use crate::link::protocol::{SensorInfo, encode};
-use crate::trajectory::TimedPose;
+use crate::mapping::geometry::Pose2;
+use crate::mapping::grid::CellIndex;
+use crate::mapping::trajectory::TimedPose;
 
 /// A robot-side grid that publishes the way `RobotLink` does.
 struct FakeRobot {

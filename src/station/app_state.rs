@@ -1,20 +1,20 @@
 //! The station's plain state: the session being worked on (mission, annotations, robots and their
 //! maps), the operator's tool and selection, and the view. No GUI types in here: the egui layer in
-//! [`crate::ui`] reads this state and changes it only through the functions below, which are tested
+//! `ui` layer reads this state and changes it only through the functions below, which are tested
 //! without a window.
 
 use std::path::PathBuf;
 
 use chrono::{DateTime, Utc};
 
-use crate::annotations::{Annotations, Edit, EditError, FeatureKind, Marker, MarkerId};
-use crate::geometry::Pose2;
-use crate::grid::BeliefGrid;
-use crate::render::ColorScheme;
-use crate::scan::LaserScan;
+use crate::mapping::geometry::Pose2;
+use crate::mapping::grid::BeliefGrid;
+use crate::mapping::render::ColorScheme;
+use crate::mapping::scan::LaserScan;
+use crate::mapping::trajectory::Trajectory;
+use crate::session::annotations::{Annotations, Edit, EditError, FeatureKind, Marker, MarkerId};
 use crate::session::{EncodedGrid, LayerSource, Loaded, MapLayer, Mission, RobotRecord, Session};
-use crate::trajectory::Trajectory;
-use crate::view::{MapBox, ScreenRect, ViewTransform};
+use crate::station::view::{MapBox, ScreenRect, ViewTransform};
 
 /// What a click on the map does.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -152,7 +152,7 @@ pub struct RobotView {
     /// The latest laser scan, for the rays overlay.
     pub latest_scan: Option<LaserScan>,
     /// The newest camera frame, for robots that stream one (shared: frames are large).
-    pub camera: Option<std::sync::Arc<crate::camera::CameraFrame>>,
+    pub camera: Option<std::sync::Arc<crate::mapping::camera::CameraFrame>>,
     /// Link health; empty for logs and sessions.
     pub health: RobotHealth,
 }
@@ -884,8 +884,8 @@ fn decode_layers(layers: &[MapLayer], warnings: &mut Vec<String>) -> Vec<LiveLay
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::annotations::MarkerKind;
-    use crate::grid::CellIndex;
+    use crate::mapping::grid::CellIndex;
+    use crate::session::annotations::MarkerKind;
 
     fn t(s: i64) -> DateTime<Utc> {
         DateTime::from_timestamp(1_760_000_000 + s, 0).unwrap()

@@ -19,8 +19,8 @@
 //! `E`; coarse levels widen the basin (a level of cell size `r` pulls from about `r` away), the
 //! finest gives the precision.
 
-use crate::geometry::{Pose2, normalize_angle};
-use crate::scan::LaserScan;
+use crate::mapping::geometry::{Pose2, normalize_angle};
+use crate::mapping::scan::LaserScan;
 
 use super::grid::{LOG_ODDS_SCALE, ProbGrid, UpdateModel, cell_at};
 use super::{ScanMatchConfig, ScanMatchError};

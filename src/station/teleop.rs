@@ -16,8 +16,9 @@
 
 use std::time::{Duration, Instant};
 
+pub use crate::link::command::{CommandSink, SinkError};
 use crate::link::protocol::{MAX_CMD_ANGULAR, MAX_CMD_LINEAR};
-pub use crate::sim::robot::Twist;
+pub use crate::mapping::geometry::Twist;
 
 /// Limits and timing of teleoperation.
 #[derive(Clone, Debug, PartialEq)]
@@ -222,30 +223,6 @@ pub struct TeleopStatus {
     pub sent: u64,
     /// The sink's last error.
     pub last_error: Option<String>,
-}
-
-/// A sink refused a command.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("{0}")]
-pub struct SinkError(pub String);
-
-impl SinkError {
-    /// An error with this message.
-    pub fn new(what: impl Into<String>) -> Self {
-        SinkError(what.into())
-    }
-}
-
-/// Where set-points go: the native link ([`crate::link::NativeCommandSink`], `rescue/<id>/cmd_vel`),
-/// a ROS 2 `geometry_msgs/Twist` publisher, a test recorder.
-///
-/// Called on the GUI thread, at most a few times per tick (the rate, plus zeros on release,
-/// STOP, or a change of robot), so it must not block: publish with a drop-on-congestion QoS.
-/// `twist` is already within the station's limits (linear m/s forward, angular rad/s CCW, robot
-/// frame); a zero means stop. An error is logged and shown; the next tick tries again.
-pub trait CommandSink: Send {
-    /// Sends one set-point to the robot `robot_id`.
-    fn send(&mut self, robot_id: &str, twist: Twist) -> Result<(), SinkError>;
 }
 
 /// A sink that keeps every command with its time (tests, and a log of what was sent).

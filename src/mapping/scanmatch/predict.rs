@@ -13,7 +13,7 @@
 //!
 //! The matcher's correlative search tries every candidate and keeps the best-scoring one.
 
-use crate::geometry::Pose2;
+use crate::mapping::geometry::Pose2;
 
 /// One accepted scan: when, what the input said, where it was inserted.
 #[derive(Clone, Copy, Debug, PartialEq)]

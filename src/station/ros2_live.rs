@@ -1,5 +1,5 @@
 //! A ROS 2 robot in the station window: the [`Ros2Source`] of one robot on the station's own Zenoh
-//! session, copied into [`AppState`] each frame like the native link ([`crate::live`]), and the
+//! session, copied into [`AppState`] each frame like the native link ([`crate::station::live`]), and the
 //! operator's markers published back as a latched `MarkerArray`.
 //!
 //! The robot appears as `ros2:/<namespace>` with up to two map layers: the station's fallback map
@@ -10,15 +10,15 @@
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
-use crate::annotations::Marker;
-use crate::app_state::{AppState, LiveLayer, NoticeLevel, RobotHealth, StreamHealth};
 use crate::link::zenoh_cfg::Endpoints;
 use crate::session::LayerSource;
+use crate::session::annotations::Marker;
+use crate::station::app_state::{AppState, LiveLayer, NoticeLevel, RobotHealth, StreamHealth};
 
-use super::markers::MarkerPublisher;
-use super::source::lock;
-use super::state::{Role, Ros2Event};
-use super::{Ros2Config, Ros2Error, Ros2Robot, Ros2Source, open_session};
+use crate::ros2::markers::MarkerPublisher;
+use crate::ros2::source::lock;
+use crate::ros2::state::{Role, Ros2Event};
+use crate::ros2::{Ros2Config, Ros2Error, Ros2Robot, Ros2Source, open_session};
 
 /// Name of the station's fallback-mapper layer of a ROS 2 robot.
 pub const FALLBACK_LAYER: &str = "fallback (/scan)";
@@ -76,8 +76,8 @@ pub struct Ros2Live {
     markers_sent: Option<(u64, Instant)>,
     cmd_vel_topic: String,
     cmd_vel_stamped: bool,
-    naming: super::keys::Naming,
-    cmd_vel: Option<super::cmd_vel::TwistPublisher>,
+    naming: crate::ros2::keys::Naming,
+    cmd_vel: Option<crate::ros2::cmd_vel::TwistPublisher>,
     // Last: the subscribers and the publisher above must be undeclared before it closes.
     _session: zenoh::Session,
 }
@@ -90,7 +90,7 @@ impl Ros2Live {
         let robot_id = config.robot.robot_id();
         let naming = config.robot.naming.clone();
         let cmd_vel_topic =
-            super::keys::resolve_topic(&config.robot.namespace, &config.cmd_vel_topic)
+            crate::ros2::keys::resolve_topic(&config.robot.namespace, &config.cmd_vel_topic)
                 .map_err(|e| Ros2Error::Config(format!("cmd_vel topic: {e}")))?;
         let robot = Ros2Robot::new(config.robot)?;
         let source = Ros2Source::start(&session, robot, None)?;
@@ -98,7 +98,7 @@ impl Ros2Live {
             Some(topic) => Some(MarkerPublisher::new(&session, &naming, topic)?),
             None => None,
         };
-        let mut endpoint = crate::live::describe(&config.endpoints);
+        let mut endpoint = crate::station::live::describe(&config.endpoints);
         endpoint.insert_str(0, "ROS 2 ");
         Ok(Self {
             source,
@@ -139,25 +139,25 @@ impl Ros2Live {
     /// the first one, so robots nobody drives see no extra publisher).
     pub fn send_command(
         &mut self,
-        twist: crate::teleop::Twist,
-    ) -> Result<(), crate::teleop::SinkError> {
+        twist: crate::station::teleop::Twist,
+    ) -> Result<(), crate::station::teleop::SinkError> {
         let publisher = match &mut self.cmd_vel {
             Some(p) => p,
             None => {
-                let p = super::cmd_vel::TwistPublisher::new(
+                let p = crate::ros2::cmd_vel::TwistPublisher::new(
                     &self._session,
                     &self.naming,
                     &self.cmd_vel_topic,
                     self.cmd_vel_stamped,
                     "base_link",
                 )
-                .map_err(|e| crate::teleop::SinkError::new(e.to_string()))?;
+                .map_err(|e| crate::station::teleop::SinkError::new(e.to_string()))?;
                 self.cmd_vel.insert(p)
             }
         };
         publisher
             .publish(twist.linear, twist.angular)
-            .map_err(|e| crate::teleop::SinkError::new(e.to_string()))
+            .map_err(|e| crate::station::teleop::SinkError::new(e.to_string()))
     }
 
     /// Robots present / known (one robot per source).
@@ -358,7 +358,7 @@ fn upsert_layer(
     name: &str,
     source: LayerSource,
     max_belief: i16,
-    grid: &crate::grid::BeliefGrid,
+    grid: &crate::mapping::grid::BeliefGrid,
 ) -> usize {
     let k = match layers
         .iter()

@@ -3,12 +3,12 @@
 //! the dialog in `ui::connect_ui` only edits a request and hands it back.
 
 use crate::link::zenoh_cfg::Endpoints;
-use crate::mapper::MapperConfig;
+use crate::mapping::mapper::MapperConfig;
 use crate::ros2::keys::{KeyFormat, Naming};
-use crate::ros2::live::{
+use crate::ros2::{Ros2Config, Ros2Robot};
+use crate::station::ros2_live::{
     DEFAULT_MARKERS_TOPIC, DEFAULT_ROUTER, Ros2LiveConfig, check_markers_topic,
 };
-use crate::ros2::{Ros2Config, Ros2Robot};
 
 /// Which robots the station talks to.
 #[derive(Clone, Debug, Default)]

@@ -5,7 +5,7 @@
 //!   Log poses and link poses are given in it. The start pose of a run is recorded separately so the UI can
 //!   show positions "from the start" without moving the frame.
 //! - **robot**: the robot base frame; **sensor**: the laser frame (beam angles are relative to its heading).
-//! - **grid**: integer cell indices, see [`crate::grid`].
+//! - **grid**: integer cell indices, see [`crate::mapping::grid`].
 
 use serde::{Deserialize, Serialize};
 
@@ -74,6 +74,15 @@ pub fn normalize_angle(a: f64) -> f64 {
         r -= two_pi;
     }
     r
+}
+
+/// A velocity command: linear m/s, angular rad/s.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Twist {
+    /// Forward speed, m/s.
+    pub linear: f64,
+    /// Turn rate, rad/s (CCW positive).
+    pub angular: f64,
 }
 
 #[cfg(test)]

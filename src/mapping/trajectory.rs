@@ -2,7 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::geometry::Pose2;
+use crate::mapping::geometry::Pose2;
 
 /// A pose with its timestamp (seconds, as the source gives it).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]

@@ -8,7 +8,6 @@
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
 
-use crate::app_state::{AppState, NoticeLevel, RobotHealth, RobotView, StreamHealth};
 use crate::link::station::ResyncReason;
 use crate::link::zenoh_cfg::Endpoints;
 use crate::link::{
@@ -17,6 +16,7 @@ use crate::link::{
 };
 use crate::session::LayerSource;
 use crate::sim::{SimConfig, SimError, SimHandle};
+use crate::station::app_state::{AppState, NoticeLevel, RobotHealth, RobotView, StreamHealth};
 
 /// Why the live source could not start.
 #[derive(Debug, thiserror::Error)]
@@ -101,9 +101,9 @@ impl LiveSource {
     pub fn send_command(
         &mut self,
         robot_id: &str,
-        twist: crate::teleop::Twist,
-    ) -> Result<(), crate::teleop::SinkError> {
-        use crate::teleop::CommandSink;
+        twist: crate::station::teleop::Twist,
+    ) -> Result<(), crate::station::teleop::SinkError> {
+        use crate::station::teleop::CommandSink;
         let session = self.link.session().clone();
         self.commands
             .get_or_insert_with(|| crate::link::NativeCommandSink::new(session))
@@ -222,10 +222,11 @@ fn sync_robot(
                     },
                     LayerKind::Fallback => LayerSource::Fallback,
                 };
-                let Ok(grid) = crate::grid::BeliefGrid::new(layer.grid().resolution()) else {
+                let Ok(grid) = crate::mapping::grid::BeliefGrid::new(layer.grid().resolution())
+                else {
                     continue;
                 };
-                view.layers.push(crate::app_state::LiveLayer::new(
+                view.layers.push(crate::station::app_state::LiveLayer::new(
                     layer.name(),
                     source,
                     layer.max_belief(),
@@ -369,17 +370,16 @@ mod tests {
         }
         // A saved session in which robot "sim" has one fallback layer with a single cell.
         let mut saved = AppState::new();
-        let mut g = crate::grid::BeliefGrid::new(0.25).unwrap();
-        g.set(crate::grid::CellIndex::new(3, 4), 77);
-        saved
-            .robot_entry("sim", "Simulated robot")
-            .layers
-            .push(crate::app_state::LiveLayer::new(
+        let mut g = crate::mapping::grid::BeliefGrid::new(0.25).unwrap();
+        g.set(crate::mapping::grid::CellIndex::new(3, 4), 77);
+        saved.robot_entry("sim", "Simulated robot").layers.push(
+            crate::station::app_state::LiveLayer::new(
                 "fallback",
                 LayerSource::Fallback,
                 250,
                 g.clone(),
-            ));
+            ),
+        );
         state.open_session(
             crate::session::Loaded {
                 session: saved.to_session(),

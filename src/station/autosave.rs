@@ -207,7 +207,7 @@ impl RecentFiles {
     pub fn save(&self, paths: &AutosavePaths) -> std::io::Result<()> {
         std::fs::create_dir_all(&paths.dir)?;
         let text = serde_json::to_string_pretty(self).unwrap_or_default();
-        crate::fsutil::write_atomic(&paths.recent(), text.as_bytes())
+        crate::session::fsutil::write_atomic(&paths.recent(), text.as_bytes())
     }
 }
 
@@ -323,7 +323,7 @@ fn writer(paths: AutosavePaths, rx: Receiver<Job>, status: Arc<Mutex<AutosaveSta
     };
     let write = |path: &Path, bytes: &[u8]| -> Result<(), String> {
         std::fs::create_dir_all(&paths.dir).map_err(|e| format!("{}: {e}", paths.dir.display()))?;
-        crate::fsutil::write_atomic(path, bytes)
+        crate::session::fsutil::write_atomic(path, bytes)
             .map_err(|e| format!("autosave to {}: {e}", path.display()))
     };
     while let Ok(first) = rx.recv() {
@@ -379,7 +379,7 @@ fn writer(paths: AutosavePaths, rx: Receiver<Job>, status: Arc<Mutex<AutosaveSta
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::annotations::Edit;
+    use crate::session::annotations::Edit;
 
     fn session_with_victim(note: &str) -> Session {
         let mut s = Session::default();
@@ -447,8 +447,8 @@ mod tests {
         saver.save_annotations(&light);
         saver.save_maps(Box::new(|| {
             let mut m = Session::default();
-            let mut path = crate::trajectory::Trajectory::new();
-            path.push(0.0, crate::geometry::Pose2::new(1.0, 2.0, 0.0));
+            let mut path = crate::mapping::trajectory::Trajectory::new();
+            path.push(0.0, crate::mapping::geometry::Pose2::new(1.0, 2.0, 0.0));
             m.robots.push(crate::session::RobotRecord {
                 id: "sim1".into(),
                 path,

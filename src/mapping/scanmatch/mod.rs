@@ -30,10 +30,10 @@ use std::str::FromStr;
 
 use serde::{Deserialize, Serialize};
 
-use crate::geometry::{Pose2, normalize_angle};
-use crate::grid::BeliefGrid;
-use crate::mapper::{ConfigError, InsertStats, Mapper, MapperConfig};
-use crate::scan::LaserScan;
+use crate::mapping::geometry::{Pose2, normalize_angle};
+use crate::mapping::grid::BeliefGrid;
+use crate::mapping::mapper::{ConfigError, InsertStats, Mapper, MapperConfig};
+use crate::mapping::scan::LaserScan;
 
 pub use matcher::{MatchResult, ScanMatcher};
 pub use predict::{Prediction, Predictor};

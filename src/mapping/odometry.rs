@@ -20,8 +20,8 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::geometry::{Pose2, normalize_angle};
-use crate::scan::OdometryReading;
+use crate::mapping::geometry::{Pose2, normalize_angle};
+use crate::mapping::scan::OdometryReading;
 
 /// Parameters of the odometry/compass fusion.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

@@ -16,7 +16,7 @@ use std::time::{SystemTime, UNIX_EPOCH};
 
 use crate::link::protocol::{self, MapUpdate, OdomMsg, PROTOCOL_VERSION, PoseMsg, ScanMsg, Stream};
 use crate::link::{RawKind, RawMessage};
-use crate::scan::LaserScan;
+use crate::mapping::scan::LaserScan;
 
 /// MCAP message encoding of every channel.
 pub const MESSAGE_ENCODING: &str = "rescue-link-v1";
@@ -430,7 +430,7 @@ pub fn last_snapshot(rec: &Recording, robot: &str) -> Option<MapUpdate> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geometry::Pose2;
+    use crate::mapping::geometry::Pose2;
 
     fn raw(key: &str, kind: RawKind, payload: Vec<u8>) -> RawMessage {
         let (robot, stream) = protocol::parse_key(key).unwrap();

@@ -1,7 +1,7 @@
 //! The map view's transform between the map frame and the screen: pure math, no GUI types.
 //!
 //! # Spaces
-//! - `point_in_map`: metres, x right, y **up** (see [`crate::geometry`]).
+//! - `point_in_map`: metres, x right, y **up** (see [`crate::mapping::geometry`]).
 //! - `point_in_screen`: GUI points (logical pixels), x right, y **down**, in the window's coordinates.
 //!   The viewport is the screen rectangle the map is drawn into.
 //!

@@ -2,7 +2,7 @@
 //!
 //! Separate from the belief grid on purpose: the belief grid is the seed's Algorithm 1 (readings
 //! < 3 m, ±10 steps) and must stay exact, while matching wants long beams and a probability it can
-//! interpolate. Cells use the same `cell_in_grid` convention as [`crate::grid`] (cell `(i, j)` covers
+//! interpolate. Cells use the same `cell_in_grid` convention as [`crate::mapping::grid`] (cell `(i, j)` covers
 //! `[i·r, (i+1)·r) × [j·r, (j+1)·r)`) and the same 64×64 tiles, allocated on first touch.
 //!
 //! Reads and writes of one scan go through a `Window`: a dense table of the tiles around the
@@ -11,8 +11,10 @@
 use std::collections::HashMap;
 use std::hash::BuildHasherDefault;
 
-use crate::grid::{CellIndex, MAX_CELL_INDEX, TILE_CELLS, TILE_SHIFT, TileHasher, TileIndex};
-use crate::mapper::for_each_crossed_cell;
+use crate::mapping::grid::{
+    CellIndex, MAX_CELL_INDEX, TILE_CELLS, TILE_SHIFT, TileHasher, TileIndex,
+};
+use crate::mapping::mapper::for_each_crossed_cell;
 
 /// Log-odds are stored as `i16` in units of 1/`LOG_ODDS_SCALE` nat.
 pub(crate) const LOG_ODDS_SCALE: f64 = 100.0;

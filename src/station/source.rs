@@ -8,10 +8,10 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Duration;
 
-use crate::app_state::{AppState, NoticeLevel, RobotView};
-use crate::mapper::MapperConfig;
-use crate::replay::{Replay, ReplayLoader, ReplayLog};
+use crate::mapping::mapper::MapperConfig;
 use crate::session::LayerSource;
+use crate::station::app_state::{AppState, NoticeLevel, RobotView};
+use crate::station::replay::{Replay, ReplayLoader, ReplayLog};
 
 /// Name of the fallback-mapper layer of a replayed log.
 pub const REPLAY_LAYER: &str = "fallback (log)";
@@ -126,7 +126,7 @@ impl ReplaySource {
     pub fn from_log(
         log: ReplayLog,
         config: MapperConfig,
-    ) -> Result<Self, crate::replay::ReplayError> {
+    ) -> Result<Self, crate::station::replay::ReplayError> {
         let robot_id = format!("log:{}", log.name);
         Ok(Self {
             robot_id,
@@ -242,9 +242,9 @@ pub enum Source {
     /// A recorded log through the fallback mapper.
     Replay(Box<ReplaySource>),
     /// The live robot link (and maybe the built-in simulated robot).
-    Live(Box<crate::live::LiveSource>),
+    Live(Box<crate::station::live::LiveSource>),
     /// A ROS 2 robot over rmw_zenoh (or zenoh-bridge-ros2dds).
-    Ros2(Box<crate::ros2::live::Ros2Live>),
+    Ros2(Box<crate::station::ros2_live::Ros2Live>),
 }
 
 impl Source {
@@ -307,8 +307,8 @@ impl Source {
     pub fn send_command(
         &mut self,
         robot_id: &str,
-        twist: crate::teleop::Twist,
-    ) -> Option<Result<(), crate::teleop::SinkError>> {
+        twist: crate::station::teleop::Twist,
+    ) -> Option<Result<(), crate::station::teleop::SinkError>> {
         if !self.drives(robot_id) {
             return None;
         }
@@ -328,21 +328,21 @@ impl Source {
     }
 }
 
-/// The sources as one [`crate::teleop::CommandSink`]: each set-point goes to the source that
+/// The sources as one [`crate::station::teleop::CommandSink`]: each set-point goes to the source that
 /// reaches its robot.
 pub struct SourcesSink<'a>(pub &'a mut Vec<Source>);
 
-impl crate::teleop::CommandSink for SourcesSink<'_> {
+impl crate::station::teleop::CommandSink for SourcesSink<'_> {
     fn send(
         &mut self,
         robot_id: &str,
-        twist: crate::teleop::Twist,
-    ) -> Result<(), crate::teleop::SinkError> {
+        twist: crate::station::teleop::Twist,
+    ) -> Result<(), crate::station::teleop::SinkError> {
         self.0
             .iter_mut()
             .find_map(|s| s.send_command(robot_id, twist))
             .unwrap_or_else(|| {
-                Err(crate::teleop::SinkError::new(format!(
+                Err(crate::station::teleop::SinkError::new(format!(
                     "no link reaches {robot_id}"
                 )))
             })
@@ -352,8 +352,8 @@ impl crate::teleop::CommandSink for SourcesSink<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geometry::Pose2;
-    use crate::scan::LaserScan;
+    use crate::mapping::geometry::Pose2;
+    use crate::mapping::scan::LaserScan;
 
     fn log(n: usize) -> ReplayLog {
         let scans = (0..n)

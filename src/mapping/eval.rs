@@ -19,12 +19,12 @@
 //! benchmark's published figures do, plus the mean squared errors (Kümmerle's ε).
 
 use std::fmt::Write as _;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use serde::Serialize;
 
-use crate::geometry::{Pose2, normalize_angle};
-use crate::trajectory::TimedPose;
+use crate::mapping::geometry::{Pose2, normalize_angle};
+use crate::mapping::trajectory::TimedPose;
 
 /// Default timestamp tolerance: relations print 5 decimals and logs 6, so matching timestamps differ
 /// by at most 5 µs; 1 ms is far below the scan period of any laser.
@@ -258,23 +258,6 @@ pub fn parse_poses(text: &str, file: &str) -> Result<Vec<TimedPose>, EvalError> 
         .collect()
 }
 
-fn read_text(path: &Path) -> Result<String, EvalError> {
-    std::fs::read_to_string(path).map_err(|source| EvalError::Io {
-        path: path.to_owned(),
-        source,
-    })
-}
-
-/// Reads a `.relations` file.
-pub fn read_relations(path: &Path) -> Result<Vec<Relation>, EvalError> {
-    parse_relations(&read_text(path)?, &path.display().to_string())
-}
-
-/// Reads a poses file (see the module docs).
-pub fn read_poses(path: &Path) -> Result<Vec<TimedPose>, EvalError> {
-    parse_poses(&read_text(path)?, &path.display().to_string())
-}
-
 /// The poses file text: `timestamp x y theta` per line, timestamps with 6 decimals (µs, as Carmen
 /// logs print them), positions with 6 (µm), headings with 9.
 pub fn format_poses(poses: &[TimedPose]) -> String {
@@ -417,8 +400,6 @@ mod tests {
         );
         let err = parse_poses("1 2 3 4 5\n", "p.txt").unwrap_err();
         assert!(err.to_string().contains("found 5"), "{err}");
-        let err = read_poses(Path::new("/nonexistent/poses.txt")).unwrap_err();
-        assert!(err.to_string().contains("/nonexistent/poses.txt"), "{err}");
     }
 
     #[test]

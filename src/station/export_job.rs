@@ -162,9 +162,9 @@ impl ExportJob {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::app_state::{AppState, LiveLayer};
-    use crate::grid::{BeliefGrid, CellIndex};
+    use crate::mapping::grid::{BeliefGrid, CellIndex};
     use crate::session::LayerSource;
+    use crate::station::app_state::{AppState, LiveLayer};
 
     #[test]
     fn stems_are_safe_file_names() {
@@ -192,7 +192,8 @@ mod tests {
             250,
             g,
         ));
-        r.path.push(0.0, crate::geometry::Pose2::new(1.0, 1.0, 0.0));
+        r.path
+            .push(0.0, crate::mapping::geometry::Pose2::new(1.0, 1.0, 0.0));
         let now = DateTime::from_timestamp(1_760_000_000, 0).unwrap();
         s.drop_victim_at([2.0, 1.0], now).unwrap();
         let mut req = ExportRequest::new(dir.path().to_path_buf(), &s.mission.name);

@@ -1,8 +1,13 @@
-//! Session files: the operator's annotations, mission metadata, robots and their map layers, as one
-//! JSON document (format documented in docs/FORMATS.md so other tools can read the victims).
+//! The mission document: the operator's annotations ([`annotations`]), mission metadata, robots and
+//! their map layers, saved as one JSON session file (format documented in docs/FORMATS.md so other
+//! tools can read the victims), written atomically ([`fsutil`]).
+//! May use: `mapping`.
 //!
 //! Map layers are stored tile by tile, each tile run-length encoded and base64'd, so a session with a
 //! 2000×2000-cell map stays small enough to autosave.
+
+pub mod annotations;
+pub mod fsutil;
 
 use std::path::{Path, PathBuf};
 
@@ -10,10 +15,10 @@ use base64::Engine;
 use chrono::{DateTime, Utc};
 use serde::{Deserialize, Serialize};
 
-use crate::annotations::Annotations;
-use crate::geometry::Pose2;
-use crate::grid::{BeliefGrid, GridDelta, TILE_CELLS, TileData, TileIndex};
-use crate::trajectory::Trajectory;
+use crate::mapping::geometry::Pose2;
+use crate::mapping::grid::{BeliefGrid, GridDelta, TILE_CELLS, TileData, TileIndex};
+use crate::mapping::trajectory::Trajectory;
+use crate::session::annotations::Annotations;
 
 /// The `format` field of every session file.
 pub const SESSION_FORMAT: &str = "rescue-station-session";
@@ -174,7 +179,7 @@ impl Session {
 
     /// Saves atomically (temp file, fsync, rename).
     pub fn save(&self, path: &Path) -> Result<(), SessionError> {
-        crate::fsutil::write_atomic(path, self.to_json().as_bytes()).map_err(|source| {
+        crate::session::fsutil::write_atomic(path, self.to_json().as_bytes()).map_err(|source| {
             SessionError::Io {
                 path: path.to_path_buf(),
                 source,
@@ -297,7 +302,7 @@ pub enum GridDecodeError {
     },
     /// The grid itself refuses it.
     #[error(transparent)]
-    Grid(#[from] crate::grid::GridError),
+    Grid(#[from] crate::mapping::grid::GridError),
 }
 
 impl EncodedGrid {
@@ -386,8 +391,8 @@ pub fn rle_decode(bytes: &[u8]) -> Result<Vec<i16>, usize> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::annotations::Edit;
-    use crate::grid::CellIndex;
+    use crate::mapping::grid::CellIndex;
+    use crate::session::annotations::Edit;
 
     fn sample() -> Session {
         let mut s = Session::default();

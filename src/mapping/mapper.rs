@@ -13,9 +13,11 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::geometry::Pose2;
-use crate::grid::{BeliefGrid, CellIndex, GridError, MAX_CELL_INDEX, TILE_CELLS, TILE_SIZE};
-use crate::scan::LaserScan;
+use crate::mapping::geometry::Pose2;
+use crate::mapping::grid::{
+    BeliefGrid, CellIndex, GridError, MAX_CELL_INDEX, TILE_CELLS, TILE_SIZE,
+};
+use crate::mapping::scan::LaserScan;
 
 /// The mapper's numbers. Defaults are the seed's.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]

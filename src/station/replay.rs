@@ -15,10 +15,10 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use crate::logs::{LogEvent, LogOptions, LogReader};
-use crate::mapper::{ConfigError, MapperConfig};
-use crate::scan::LaserScan;
-use crate::scanmatch::{CorrectedMapper, PoseCorrection, ScanMatchConfig, ScanMatchError};
-use crate::trajectory::Trajectory;
+use crate::mapping::mapper::{ConfigError, MapperConfig};
+use crate::mapping::scan::LaserScan;
+use crate::mapping::scanmatch::{CorrectedMapper, PoseCorrection, ScanMatchConfig, ScanMatchError};
+use crate::mapping::trajectory::Trajectory;
 
 /// Why a log cannot be replayed.
 #[derive(Debug, thiserror::Error)]
@@ -278,7 +278,7 @@ impl Replay {
     }
 
     /// The grid mapped so far.
-    pub fn grid(&self) -> &crate::grid::BeliefGrid {
+    pub fn grid(&self) -> &crate::mapping::grid::BeliefGrid {
         self.mapper.grid()
     }
 
@@ -511,8 +511,8 @@ impl Drop for ReplayLoader {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geometry::Pose2;
-    use crate::mapper::Mapper;
+    use crate::mapping::geometry::Pose2;
+    use crate::mapping::mapper::Mapper;
 
     fn scans(n: usize) -> Vec<LaserScan> {
         (0..n)
@@ -535,7 +535,7 @@ mod tests {
         .unwrap()
     }
 
-    fn mapped_directly(n: usize) -> crate::grid::BeliefGrid {
+    fn mapped_directly(n: usize) -> crate::mapping::grid::BeliefGrid {
         let mut m = Mapper::new(MapperConfig::default()).unwrap();
         for s in scans(n) {
             m.insert_scan(&s);
@@ -667,8 +667,8 @@ mod tests {
         rec.write(&raw("alpha", vec![1, 2, 3])).unwrap();
         rec.finish().unwrap();
         assert_eq!(
-            crate::source::detect_file_kind(&p).unwrap(),
-            crate::source::FileKind::Mcap
+            crate::station::source::detect_file_kind(&p).unwrap(),
+            crate::station::source::FileKind::Mcap
         );
 
         let log = ReplayLoader::start_recording(p).wait().unwrap();

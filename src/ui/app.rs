@@ -8,20 +8,20 @@ use std::time::{Duration, Instant};
 use chrono::Utc;
 use egui::{Key, KeyboardShortcut, Modifiers, Ui};
 
-use crate::app_state::{AppState, NoticeLevel, Tool};
-use crate::autosave::{self, AutosavePaths, Autosaver, RecentFiles, RestoreOffer};
 use crate::link::StationConfig;
-use crate::live::LiveSource;
-use crate::mapper::MapperConfig;
+use crate::mapping::mapper::MapperConfig;
 use crate::session::{Session, SessionError};
 use crate::sim::SimConfig;
-use crate::source::{FileKind, ReplaySource, Source, SourceStatus, detect_file_kind};
-use crate::teleop::{CommandSink, DriveInput, DriveTarget, Teleop, TeleopConfig};
+use crate::station::app_state::{AppState, NoticeLevel, Tool};
+use crate::station::autosave::{self, AutosavePaths, Autosaver, RecentFiles, RestoreOffer};
+use crate::station::live::LiveSource;
+use crate::station::source::{FileKind, ReplaySource, Source, SourceStatus, detect_file_kind};
+use crate::station::teleop::{CommandSink, DriveInput, DriveTarget, Teleop, TeleopConfig};
 use crate::ui::map_view::{MapViewUi, map_view_ui};
 use crate::ui::markers::MarkersUi;
 use crate::ui::session_ui::SessionAction;
 
-pub use crate::connect::LiveChoice;
+pub use crate::station::connect::LiveChoice;
 
 /// How the station starts.
 #[derive(Clone, Debug, Default)]
@@ -66,9 +66,9 @@ pub struct StationApp {
     last_frame: Option<Instant>,
     frame_ms: f64,
     mapper_config: MapperConfig,
-    export_dialog: Option<crate::export_job::ExportRequest>,
-    export_job: Option<crate::export_job::ExportJob>,
-    connect_dialog: Option<(crate::connect::ConnectRequest, Option<String>)>,
+    export_dialog: Option<crate::station::export_job::ExportRequest>,
+    export_job: Option<crate::station::export_job::ExportJob>,
+    connect_dialog: Option<(crate::station::connect::ConnectRequest, Option<String>)>,
     camera: crate::ui::camera::CameraUi,
     station_config: StationConfig,
     teleop: Teleop,
@@ -176,7 +176,7 @@ impl StationApp {
             }
             LiveChoice::Ros2(mut c) => {
                 // The station-wide choice (--pose-correction) holds for robots added later too.
-                if c.robot.pose_correction == crate::scanmatch::PoseCorrection::None {
+                if c.robot.pose_correction == crate::mapping::scanmatch::PoseCorrection::None {
                     c.robot.pose_correction = self.station_config.pose_correction;
                 }
                 let id = c.robot.robot_id();
@@ -187,7 +187,7 @@ impl StationApp {
                 if taken {
                     return Err(format!("{id} is already connected"));
                 }
-                crate::ros2::live::Ros2Live::start(*c)
+                crate::station::ros2_live::Ros2Live::start(*c)
                     .map(|r| Source::Ros2(Box::new(r)))
                     .map_err(|e| format!("ROS 2: {e}"))?
             }
@@ -255,7 +255,7 @@ impl StationApp {
     }
 
     /// The replay in progress, if any.
-    pub fn replay_mut(&mut self) -> Option<&mut crate::replay::Replay> {
+    pub fn replay_mut(&mut self) -> Option<&mut crate::station::replay::Replay> {
         self.sources.iter_mut().find_map(Source::replay_mut)
     }
 
@@ -420,7 +420,8 @@ impl StationApp {
             SessionAction::CancelQuit => self.quit_prompt = false,
             SessionAction::Disconnect(k) => self.disconnect(k),
             SessionAction::ConnectDialog => {
-                self.connect_dialog = Some((crate::connect::ConnectRequest::default(), None));
+                self.connect_dialog =
+                    Some((crate::station::connect::ConnectRequest::default(), None));
             }
             SessionAction::ExportDialog => {
                 let dir = self
@@ -431,7 +432,7 @@ impl StationApp {
                     .map(Path::to_path_buf)
                     .or_else(|| std::env::current_dir().ok())
                     .unwrap_or_default();
-                self.export_dialog = Some(crate::export_job::ExportRequest::new(
+                self.export_dialog = Some(crate::station::export_job::ExportRequest::new(
                     dir,
                     &self.state.mission.name,
                 ));
@@ -456,7 +457,10 @@ impl StationApp {
     }
 
     /// Starts an export of the session as shown (each robot's selected layer) on a worker thread.
-    pub fn start_export(&mut self, req: &crate::export_job::ExportRequest) -> Result<(), String> {
+    pub fn start_export(
+        &mut self,
+        req: &crate::station::export_job::ExportRequest,
+    ) -> Result<(), String> {
         if self.export_job.is_some() {
             return Err("an export is already running".into());
         }
@@ -469,7 +473,7 @@ impl StationApp {
                 .map(|r| (r.id.clone(), r.shown_layer.min(r.layers.len() - 1)))
                 .collect(),
         );
-        self.export_job = Some(crate::export_job::ExportJob::start(
+        self.export_job = Some(crate::station::export_job::ExportJob::start(
             session_snapshot(&self.state, true),
             choice,
             targets,
@@ -482,14 +486,14 @@ impl StationApp {
     pub fn export_progress(&self) -> Option<f32> {
         self.export_job
             .as_ref()
-            .map(crate::export_job::ExportJob::progress)
+            .map(crate::station::export_job::ExportJob::progress)
     }
 
     fn poll_export(&mut self) {
         let Some(result) = self
             .export_job
             .as_ref()
-            .and_then(crate::export_job::ExportJob::poll)
+            .and_then(crate::station::export_job::ExportJob::poll)
         else {
             return;
         };
@@ -652,8 +656,10 @@ impl StationApp {
             }
             // Each set-point goes to the source that reaches its robot (native link, ROS 2).
             None => {
-                self.teleop
-                    .drive(now, &mut crate::source::SourcesSink(&mut self.sources));
+                self.teleop.drive(
+                    now,
+                    &mut crate::station::source::SourcesSink(&mut self.sources),
+                );
             }
         }
         if self.teleop.wants_ticks() {
@@ -943,16 +949,16 @@ fn maps_snapshot(state: &AppState) -> impl FnOnce() -> Session + Send + 'static 
 /// The session (with the annotations and mission when `full`), built on another thread from
 /// copies made here: copying grids is a memcpy, encoding them is the slow part.
 fn session_snapshot(state: &AppState, full: bool) -> impl FnOnce() -> Session + Send + 'static {
-    let robots: Vec<crate::app_state::RobotView> = state
+    let robots: Vec<crate::station::app_state::RobotView> = state
         .robots
         .iter()
-        .map(|r| crate::app_state::RobotView {
+        .map(|r| crate::station::app_state::RobotView {
             latest_scan: None,
             camera: None,
             ..r.clone()
         })
         .collect();
-    let base: Vec<crate::app_state::LiveLayer> = state.base_layers.clone();
+    let base: Vec<crate::station::app_state::LiveLayer> = state.base_layers.clone();
     let (mission, annotations) = if full {
         (state.mission.clone(), state.annotations().clone())
     } else {
@@ -963,11 +969,11 @@ fn session_snapshot(state: &AppState, full: bool) -> impl FnOnce() -> Session + 
         annotations,
         robots: robots
             .iter()
-            .map(crate::app_state::RobotView::to_record)
+            .map(crate::station::app_state::RobotView::to_record)
             .collect(),
         base_layers: base
             .iter()
-            .map(crate::app_state::LiveLayer::to_map_layer)
+            .map(crate::station::app_state::LiveLayer::to_map_layer)
             .collect(),
         ..Session::default()
     }

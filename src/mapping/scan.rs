@@ -2,7 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::geometry::Pose2;
+use crate::mapping::geometry::Pose2;
 
 /// One planar laser scan with the sensor pose at which it was taken.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
