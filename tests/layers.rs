@@ -13,9 +13,10 @@ const LAYERS: &[(&str, &[&str])] = &[
     ("logs", &["mapping"]),
     ("export", &["mapping", "session"]),
     ("link", &["mapping", "session"]),
-    ("record", &["mapping", "link"]),
     ("sim", &["mapping", "link"]),
     ("ros2", &["mapping", "session", "link"]),
+    // Recordings carry standard ROS 2 channels: the ros2 message structs and schemas.
+    ("record", &["mapping", "session", "link", "ros2"]),
     (
         "station",
         &[

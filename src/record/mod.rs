@@ -7,6 +7,16 @@
 //! `rescue-link-v1`, text); presence changes are recorded on `rescue/<robot>/alive` as one byte
 //! (1 = appeared, 0 = vanished); snapshot / path / info replies are recorded on their keys with
 //! channel metadata `kind = reply`. Format details: docs/PROTOCOL.md.
+//!
+//! Beside them, every recording carries standard ROS 2 channels (`ros2msg` schemas, CDR) that
+//! Foxglove and the ROS tools show without a plugin: the station's map of each robot as
+//! `nav_msgs/OccupancyGrid`, its path, scans, transforms, set-points, camera frames and the
+//! operator's markers ([`standard`]; topics in docs/FORMATS.md). Readers of the link messages skip
+//! them, so `map run.mcap` re-maps exactly as before, and older recordings without them still read.
+//!
+//! May use: `mapping`, `session`, `link`, `ros2` (message structs and schemas).
+
+pub mod standard;
 
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::fs::File;
@@ -17,8 +27,11 @@ use std::time::{SystemTime, UNIX_EPOCH};
 use crate::link::protocol::{self, MapUpdate, OdomMsg, PROTOCOL_VERSION, PoseMsg, ScanMsg, Stream};
 use crate::link::{RawKind, RawMessage};
 use crate::mapping::scan::LaserScan;
+use crate::ros2::record::ros2msg_schema;
+use crate::session::annotations::Marker;
+pub use standard::{StandardChannels, StandardMessage, StandardOptions};
 
-/// MCAP message encoding of every channel.
+/// MCAP message encoding of every link channel.
 pub const MESSAGE_ENCODING: &str = "rescue-link-v1";
 /// MCAP schema encoding (the schema data is a text description of the struct).
 pub const SCHEMA_ENCODING: &str = "rescue-link-v1-text";
@@ -97,15 +110,17 @@ fn robot_time(stream: Stream, payload: &[u8]) -> Option<f64> {
 /// Counts of a finished recording.
 #[derive(Clone, Debug, Default, PartialEq, Eq, serde::Serialize)]
 pub struct RecordStats {
-    /// Messages written.
+    /// Link messages written.
     pub messages: u64,
-    /// Payload bytes written.
+    /// Link payload bytes written.
     pub bytes: u64,
-    /// Messages per topic.
+    /// Messages on the standard ROS 2 channels.
+    pub standard_messages: u64,
+    /// Messages per topic (link keys and standard topics).
     pub per_topic: BTreeMap<String, u64>,
 }
 
-/// Writes link messages into an MCAP file.
+/// Writes link messages into an MCAP file, with the standard channels derived from them.
 pub struct McapRecorder {
     path: PathBuf,
     writer: mcap::Writer<BufWriter<File>>,
@@ -113,11 +128,20 @@ pub struct McapRecorder {
     channels: HashMap<(String, bool), u16>,
     sequence: u32,
     stats: RecordStats,
+    standard: StandardChannels,
+    ros_schemas: HashMap<&'static str, u16>,
+    ros_channels: HashMap<String, (u16, u32)>,
 }
 
 impl McapRecorder {
-    /// Creates (truncates) the file.
+    /// Creates (truncates) the file; the standard channels follow the default station rules.
     pub fn create(path: &Path) -> Result<Self, RecordError> {
+        Self::create_with(path, StandardOptions::default())
+    }
+
+    /// Creates (truncates) the file; the standard channels' maps follow `options` (pass the
+    /// station's own config so the recorded map is the one the operator saw).
+    pub fn create_with(path: &Path, options: StandardOptions) -> Result<Self, RecordError> {
         let file = File::create(path).map_err(|source| RecordError::Io {
             path: path.to_path_buf(),
             source,
@@ -140,7 +164,98 @@ impl McapRecorder {
             channels: HashMap::new(),
             sequence: 0,
             stats: RecordStats::default(),
+            standard: StandardChannels::new(options),
+            ros_schemas: HashMap::new(),
+            ros_channels: HashMap::new(),
         })
+    }
+
+    /// The state the standard channels' maps and paths come from.
+    pub fn standard(&self) -> &StandardChannels {
+        &self.standard
+    }
+
+    fn write_standard(&mut self, m: &StandardMessage) -> Result<(), RecordError> {
+        let (channel_id, sequence) = match self.ros_channels.get(&m.topic) {
+            Some(&c) => c,
+            None => {
+                let schema = match self.ros_schemas.get(m.ros_type) {
+                    Some(&s) => s,
+                    None => {
+                        let text = ros2msg_schema(m.ros_type).ok_or_else(|| RecordError::Mcap {
+                            path: self.path.clone(),
+                            what: format!("no ros2msg definition of {}", m.ros_type),
+                        })?;
+                        let s = self
+                            .writer
+                            .add_schema(m.ros_type, "ros2msg", text.as_bytes())
+                            .map_err(|e| self.mcap_err(e))?;
+                        self.ros_schemas.insert(m.ros_type, s);
+                        s
+                    }
+                };
+                let mut metadata = BTreeMap::from([
+                    ("offered_qos_profiles".to_string(), String::new()),
+                    ("derived_from".to_string(), "rescue-link-v1".to_string()),
+                ]);
+                if let Some(r) = &m.robot {
+                    metadata.insert("robot".to_string(), r.clone());
+                }
+                let c = self
+                    .writer
+                    .add_channel(schema, &m.topic, "cdr", &metadata)
+                    .map_err(|e| self.mcap_err(e))?;
+                (c, 0)
+            }
+        };
+        let header = mcap::records::MessageHeader {
+            channel_id,
+            sequence,
+            log_time: m.log_time_ns,
+            publish_time: m.publish_time_ns,
+        };
+        self.writer
+            .write_to_known_channel(&header, &m.cdr)
+            .map_err(|e| self.mcap_err(e))?;
+        self.ros_channels
+            .insert(m.topic.clone(), (channel_id, sequence.wrapping_add(1)));
+        self.stats.standard_messages += 1;
+        *self.stats.per_topic.entry(m.topic.clone()).or_default() += 1;
+        Ok(())
+    }
+
+    fn write_all_standard(&mut self, list: Vec<StandardMessage>) -> Result<(), RecordError> {
+        for m in &list {
+            self.write_standard(m)?;
+        }
+        Ok(())
+    }
+
+    /// Writes the operator's markers (victims, features) as a `MarkerArray` on
+    /// [`standard::MARKERS_TOPIC`]; call it whenever they change.
+    pub fn write_markers<'a>(
+        &mut self,
+        markers: impl IntoIterator<Item = &'a Marker>,
+        at: SystemTime,
+    ) -> Result<(), RecordError> {
+        let list = self.standard.markers(markers, at);
+        self.write_all_standard(list)
+    }
+
+    /// Writes one camera frame of `robot` (compressed bytes, `format` "jpeg" or "png", robot time
+    /// `timestamp` in seconds) as a `sensor_msgs/CompressedImage`.
+    pub fn write_camera(
+        &mut self,
+        robot: &str,
+        timestamp: f64,
+        format: &str,
+        data: &[u8],
+        received: SystemTime,
+    ) -> Result<(), RecordError> {
+        let list = self
+            .standard
+            .camera(robot, timestamp, format, data, received);
+        self.write_all_standard(list)
     }
 
     fn mcap_err(&self, e: mcap::McapError) -> RecordError {
@@ -216,7 +331,8 @@ impl McapRecorder {
         self.stats.messages += 1;
         self.stats.bytes += data.len() as u64;
         *self.stats.per_topic.entry(msg.key.clone()).or_default() += 1;
-        Ok(())
+        let derived = self.standard.on_message(msg);
+        self.write_all_standard(derived)
     }
 
     /// Counts so far.
@@ -224,8 +340,10 @@ impl McapRecorder {
         &self.stats
     }
 
-    /// Writes the summary and closes the file.
+    /// Writes the last grids and paths, the summary, and closes the file.
     pub fn finish(mut self) -> Result<RecordStats, RecordError> {
+        let last = self.standard.finish();
+        self.write_all_standard(last)?;
         self.writer.finish().map_err(|e| self.mcap_err(e))?;
         Ok(self.stats)
     }
@@ -255,6 +373,8 @@ pub struct Recording {
     pub messages: Vec<RecordedMessage>,
     /// Messages on topics outside the link vocabulary (skipped).
     pub foreign_messages: u64,
+    /// Messages on the standard ROS 2 channels (skipped: they are derived from the link ones).
+    pub standard_messages: u64,
     /// Set when the file ends early (recorder killed): what the reader stopped at.
     pub truncated: Option<String>,
 }
@@ -287,6 +407,14 @@ pub fn read_recording(path: &Path) -> Result<Recording, RecordError> {
                 break;
             }
         };
+        if m.channel.message_encoding != MESSAGE_ENCODING {
+            if m.channel.message_encoding == "cdr" {
+                rec.standard_messages += 1;
+            } else {
+                rec.foreign_messages += 1;
+            }
+            continue;
+        }
         let Some((robot, stream)) = protocol::parse_key(&m.channel.topic) else {
             rec.foreign_messages += 1;
             continue;
@@ -499,6 +627,87 @@ mod tests {
             s.scans[3].sensor_pose_in_map,
             Pose2::new(0.30000000000000004, 0.0, 0.0)
         );
+    }
+
+    #[test]
+    fn recordings_carry_standard_channels_and_link_readers_skip_them() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("run.mcap");
+        let mut r = McapRecorder::create(&p).unwrap();
+        r.write(&raw("rescue/a/alive", RawKind::PresenceUp, vec![]))
+            .unwrap();
+        for k in 0..5 {
+            r.write(&raw("rescue/a/scan", RawKind::Sample, scan(5, k)))
+                .unwrap();
+        }
+        let stats = r.finish().unwrap();
+        assert_eq!(stats.messages, 6);
+        assert_eq!(stats.per_topic.get("/a/scan"), Some(&5));
+        // Scans, one transform each (no pose stream), the mounting, the path at the end.
+        assert!(stats.standard_messages >= 5 + 5 + 1 + 1, "{stats:?}");
+        let data = std::fs::read(&p).unwrap();
+        let mut cdr_topics = BTreeSet::new();
+        for m in mcap::MessageStream::new(&data).unwrap() {
+            let m = m.unwrap();
+            if m.channel.message_encoding == "cdr" {
+                let schema = m.channel.schema.as_ref().unwrap();
+                assert_eq!(schema.encoding, "ros2msg");
+                cdr_topics.insert((m.channel.topic.clone(), schema.name.clone()));
+            }
+        }
+        for want in [
+            ("/a/scan", "sensor_msgs/msg/LaserScan"),
+            ("/tf", "tf2_msgs/msg/TFMessage"),
+            ("/tf_static", "tf2_msgs/msg/TFMessage"),
+            ("/a/path", "nav_msgs/msg/Path"),
+        ] {
+            assert!(
+                cdr_topics.contains(&(want.0.to_string(), want.1.to_string())),
+                "{want:?} in {cdr_topics:?}"
+            );
+        }
+        let rec = read_recording(&p).unwrap();
+        assert_eq!(rec.messages.len(), 6);
+        assert_eq!(rec.foreign_messages, 0);
+        assert_eq!(rec.standard_messages, stats.standard_messages);
+        assert_eq!(read_scans(&p, None).unwrap().scans.len(), 5);
+    }
+
+    /// A recording as this station wrote them before the standard channels (link channels only)
+    /// still reads and re-maps.
+    #[test]
+    fn recordings_without_standard_channels_still_read() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("old.mcap");
+        let mut w = mcap::WriteOptions::new()
+            .profile("")
+            .create(BufWriter::new(File::create(&p).unwrap()))
+            .unwrap();
+        let schema = w
+            .add_schema(
+                "rescue_station.link.Scan",
+                SCHEMA_ENCODING,
+                schema_text(Stream::Scan).as_bytes(),
+            )
+            .unwrap();
+        let meta = BTreeMap::from([("kind".to_string(), "sample".to_string())]);
+        let ch = w
+            .add_channel(schema, "rescue/old/scan", MESSAGE_ENCODING, &meta)
+            .unwrap();
+        for k in 0..7 {
+            let header = mcap::records::MessageHeader {
+                channel_id: ch,
+                sequence: k as u32,
+                log_time: 1_000 + k,
+                publish_time: 1_000 + k,
+            };
+            w.write_to_known_channel(&header, &scan(3, k)).unwrap();
+        }
+        w.finish().unwrap();
+        drop(w);
+        let s = read_scans(&p, None).unwrap();
+        assert_eq!((s.robot.as_str(), s.scans.len()), ("old", 7));
+        assert_eq!(read_recording(&p).unwrap().standard_messages, 0);
     }
 
     #[test]

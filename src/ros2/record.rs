@@ -194,6 +194,9 @@ pub enum RecordError {
     /// No schema for a type.
     #[error("no ros2msg definition for {0}")]
     UnknownType(String),
+    /// A message the station derives could not be encoded.
+    #[error(transparent)]
+    Cdr(#[from] super::msgs::CdrError),
 }
 
 /// Writes ROS 2 messages into an MCAP file (profile `ros2`, zstd chunks).
