@@ -12,6 +12,7 @@ use super::interrupt::wait_until;
 use crate::export::nav2;
 use crate::mapping::mapper::MapperConfig;
 use crate::mapping::occupancy::OccupancyMap;
+use crate::ros2::keys::{OCCUPANCY_GRID, PATH};
 use crate::ros2::record::McapRecorder;
 use crate::ros2::source::{RawSink, lock};
 use crate::ros2::state::{Role, ScanCounters, TopicHealth};
@@ -39,13 +40,14 @@ pub struct Ros2RunStats {
 }
 
 /// Runs the ROS 2 source until `seconds` pass or Ctrl+C; returns its state, the messages dropped
-/// because the station fell behind, and the seconds run.
+/// because the station fell behind, and the seconds run. `on_tick` sees the state every 50 ms.
 fn run_source(
     link: &LinkFlags,
     ros2: &Ros2Flags,
     mapper: MapperConfig,
     seconds: Option<f64>,
     sink: Option<RawSink>,
+    mut on_tick: impl FnMut(&Ros2Robot),
 ) -> anyhow::Result<(Arc<Mutex<Ros2Robot>>, u64, f64)> {
     if let Some(seconds) = seconds {
         anyhow::ensure!(
@@ -81,6 +83,7 @@ fn run_source(
                 crate::ros2::state::Ros2Event::Presence(_) => {}
             }
         }
+        on_tick(&st);
         false
     });
     if interrupted {
@@ -130,7 +133,8 @@ pub fn map_live(args: &MapArgs) -> anyhow::Result<()> {
     }
     let mapper = args.mapper.config();
     mapper.validate().context("invalid mapper settings")?;
-    let (state, dropped, secs) = run_source(&args.link, &args.ros2, mapper, args.seconds, None)?;
+    let (state, dropped, secs) =
+        run_source(&args.link, &args.ros2, mapper, args.seconds, None, |_| {})?;
     let st = lock(&state);
     let census = st.mapper().grid().census();
     let stats = Ros2RunStats {
@@ -203,7 +207,64 @@ pub fn map_live(args: &MapArgs) -> anyhow::Result<()> {
     super::outputs::write_outputs(st.mapper(), st.path(), &stats, outputs, &stats.robot)
 }
 
-/// `record --ros2 …`: the robot's topics into MCAP (ros2msg schemas, CDR as received).
+/// Writes the station's fallback map (`<ns>/rescue_station/fallback_map`, OccupancyGrid) and its
+/// path (`<ns>/rescue_station/path`) of a ROS 2 robot, in the fixed frame, at most once a second
+/// and once more at the end.
+struct StationMapWriter {
+    map_topic: String,
+    path_topic: String,
+    frame: String,
+    written: Option<(Instant, u64, usize)>,
+}
+
+impl StationMapWriter {
+    fn new(config: &crate::ros2::Ros2Config) -> anyhow::Result<Self> {
+        let name = |t: &str| {
+            crate::ros2::keys::resolve_topic(&config.namespace, t)
+                .with_context(|| format!("namespace {:?}", config.namespace))
+        };
+        Ok(Self {
+            map_topic: name("rescue_station/fallback_map")?,
+            path_topic: name("rescue_station/path")?,
+            frame: config.fixed_frame.clone(),
+            written: None,
+        })
+    }
+
+    fn write(
+        &mut self,
+        st: &Ros2Robot,
+        rec: &mut McapRecorder,
+        last: bool,
+    ) -> Result<(), crate::ros2::record::RecordError> {
+        use crate::record::standard::{occupancy_grid, path_msg};
+        let (version, poses) = (st.mapper().grid().version(), st.path().len());
+        let changed = self
+            .written
+            .is_none_or(|(_, v, n)| v != version || n != poses);
+        let due = last || self.written.is_none_or(|(t, ..)| t.elapsed().as_secs_f64() >= 1.0);
+        if !(changed && due) {
+            return Ok(());
+        }
+        self.written = Some((Instant::now(), version, poses));
+        let now_ns = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX));
+        let t = st.path().poses().last().map_or(0.0, |p| p.timestamp);
+        if let Some(g) = occupancy_grid(st.mapper().grid(), &self.frame, t) {
+            let cdr = crate::ros2::msgs::encode(&g)?;
+            rec.write(&self.map_topic, OCCUPANCY_GRID.ros_name, &cdr, now_ns, now_ns)?;
+        }
+        if !st.path().is_empty() {
+            let cdr = crate::ros2::msgs::encode(&path_msg(st.path(), &self.frame, t))?;
+            rec.write(&self.path_topic, PATH.ros_name, &cdr, now_ns, now_ns)?;
+        }
+        Ok(())
+    }
+}
+
+/// `record --ros2 …`: the robot's topics into MCAP (ros2msg schemas, CDR as received), and the
+/// station's map of its scans.
 pub fn record(args: &RecordArgs) -> anyhow::Result<()> {
     anyhow::ensure!(
         args.robot.is_none(),
@@ -228,13 +289,28 @@ pub fn record(args: &RecordArgs) -> anyhow::Result<()> {
             }
         })
     };
-    let (_state, dropped, secs) = run_source(
+    // Beside the robot's own topics: the station's map of its scans and its path, so that a
+    // robot without a map of its own still shows one in Foxglove.
+    let mut station_map = StationMapWriter::new(&args.ros2.config(MapperConfig::default()))?;
+    let (state, dropped, secs) = run_source(
         &args.link,
         &args.ros2,
         MapperConfig::default(),
         args.seconds,
         Some(sink),
+        |st| {
+            if let Some(r) = lock(&recorder).as_mut()
+                && let Err(e) = station_map.write(st, r, false)
+            {
+                lock(&failure).get_or_insert(e.to_string());
+            }
+        },
     )?;
+    if let Some(r) = lock(&recorder).as_mut() {
+        station_map
+            .write(&lock(&state), r, true)
+            .with_context(|| format!("cannot write {}", args.out.display()))?;
+    }
     if let Some(e) = lock(&failure).take() {
         anyhow::bail!("recording into {} failed: {e}", args.out.display());
     }
