@@ -1,10 +1,11 @@
-//! Teleoperation from the station, without egui: held inputs (keys, pad buttons) become velocity
-//! set-points, published at a fixed rate while held, with a STOP latch.
+//! Teleoperation from the station, without egui: held inputs (keys, pad buttons, a gamepad's
+//! sticks) become velocity set-points, published at a fixed rate while held, with a STOP latch.
 //!
 //! Rules ([`Teleop::tick`] decides what goes out, [`Teleop::drive`] hands it to a [`CommandSink`]):
 //!
 //! - While a direction is held and driving is enabled, the set-point goes out at
-//!   [`TeleopConfig::rate_hz`] (and at once when it changes).
+//!   [`TeleopConfig::rate_hz`] (and at once when a key changes or driving starts; a stick that
+//!   moves is sampled at the rate, not sent every frame).
 //! - On release, **one** zero goes out; then nothing (the robot's dead-man timeout covers a lost
 //!   zero).
 //! - [`Teleop::stop`] sends a zero at the next tick and **latches**: while latched, inputs are
@@ -148,6 +149,32 @@ impl DriveInput {
     }
 }
 
+/// Proportional input (a gamepad's stick or triggers): fractions of the limits, each in
+/// [−1, 1], added to the keys' directions and clamped, then scaled like them (slow mode too).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Analog {
+    /// Forward (+) / backward (−).
+    pub linear: f64,
+    /// Turn left, counter-clockwise (+) / right (−).
+    pub angular: f64,
+}
+
+impl Analog {
+    /// True when it asks for nothing.
+    pub fn is_zero(&self) -> bool {
+        self.linear == 0.0 && self.angular == 0.0
+    }
+
+    /// Clamped into [−1, 1]; anything not finite is 0 (never a runaway).
+    pub fn clamped(self) -> Analog {
+        let c = |v: f64| if v.is_finite() { v.clamp(-1.0, 1.0) } else { 0.0 };
+        Analog {
+            linear: c(self.linear),
+            angular: c(self.angular),
+        }
+    }
+}
+
 /// Which robot the operator would drive, as the station knows it.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
 pub enum DriveTarget {
@@ -262,6 +289,9 @@ impl CommandSink for RecordingSink {
 pub struct Teleop {
     config: TeleopConfig,
     input: DriveInput,
+    analog: Analog,
+    /// The keys behind the last set-point sent (a key change goes out at once).
+    sent_input: DriveInput,
     target: DriveTarget,
     latched: bool,
     /// After STOP is released, held directions count only once all are released.
@@ -286,6 +316,8 @@ impl Teleop {
         Self {
             config,
             input: DriveInput::default(),
+            analog: Analog::default(),
+            sent_input: DriveInput::default(),
             target: DriveTarget::NoRobot,
             latched: false,
             rearm: false,
@@ -305,10 +337,28 @@ impl Teleop {
 
     /// What is held now (call every frame).
     pub fn set_input(&mut self, input: DriveInput) {
-        if self.rearm && !input.any() {
+        self.input = input;
+        if self.rearm && !self.held() {
             self.rearm = false;
         }
-        self.input = input;
+    }
+
+    /// The proportional input now (a gamepad; call every frame, zero when none).
+    pub fn set_analog(&mut self, analog: Analog) {
+        self.analog = analog.clamped();
+        if self.rearm && !self.held() {
+            self.rearm = false;
+        }
+    }
+
+    /// The proportional input.
+    pub fn analog(&self) -> Analog {
+        self.analog
+    }
+
+    /// True while something asks to drive (a direction key or button, or the stick off rest).
+    pub fn held(&self) -> bool {
+        self.input.any() || !self.analog.is_zero()
     }
 
     /// The inputs held.
@@ -340,7 +390,7 @@ impl Teleop {
             tracing::info!("teleop: STOP released");
         }
         self.latched = false;
-        self.rearm = self.input.any();
+        self.rearm = self.held();
     }
 
     /// True while STOP is latched.
@@ -374,10 +424,12 @@ impl Teleop {
         }
         let i = self.input;
         let f = if i.slow { self.config.slow_factor } else { 1.0 };
-        let axis = |plus: bool, minus: bool| f64::from(i8::from(plus) - i8::from(minus));
+        let axis = |plus: bool, minus: bool, analog: f64| {
+            (f64::from(i8::from(plus) - i8::from(minus)) + analog).clamp(-1.0, 1.0)
+        };
         Twist {
-            linear: axis(i.forward, i.back) * self.config.max_linear * f,
-            angular: axis(i.left, i.right) * self.config.max_angular * f,
+            linear: axis(i.forward, i.back, self.analog.linear) * self.config.max_linear * f,
+            angular: axis(i.left, i.right, self.analog.angular) * self.config.max_angular * f,
         }
     }
 
@@ -436,17 +488,25 @@ impl Teleop {
         }
         let due = self.next_due.is_none_or(|d| now >= d);
         match enabled {
-            Some(id) if self.input.any() && !self.rearm => {
+            Some(id) if self.held() && !self.rearm => {
                 let sp = self.setpoint();
-                if due || self.last_setpoint != Some(sp) {
+                let changed = self.last_setpoint != Some(sp);
+                // A key, a start or a stop goes out at once; a stick that only moved waits for
+                // the next period, so a sweeping stick keeps the rate.
+                let urgent = changed
+                    && (self.input != self.sent_input
+                        || self.last_setpoint.is_none_or(|l| l == ZERO)
+                        || sp == ZERO);
+                if due || urgent {
                     out.push(Outgoing {
                         robot_id: id.clone(),
                         twist: sp,
                     });
-                    if self.last_setpoint != Some(sp) {
+                    if urgent {
                         self.next_due = None;
                     }
                     self.last_setpoint = Some(sp);
+                    self.sent_input = self.input;
                     self.moving = Some(id);
                     self.schedule(now);
                 }
@@ -462,7 +522,7 @@ impl Teleop {
                 // Latched with a direction held: zeros at the rate, so the robot hears "stop"
                 // whatever it heard before.
                 if self.latched
-                    && self.input.any()
+                    && self.held()
                     && let DriveTarget::Robot { id, link_up: true } = &self.target
                     && due
                     && out.is_empty()
@@ -478,7 +538,7 @@ impl Teleop {
     /// True while ticks are needed at the rate (driving, or zeros pending): the GUI keeps
     /// repainting until then.
     pub fn wants_ticks(&self) -> bool {
-        self.stop_pending.is_some() || self.moving.is_some() || self.input.any()
+        self.stop_pending.is_some() || self.moving.is_some() || self.held()
     }
 
     /// Time until the next set-point is due, for the GUI's repaint request.
