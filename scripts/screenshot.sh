@@ -67,9 +67,10 @@ if [ ! -e "/tmp/.X11-unix/X$display" ]; then
   exit 2
 fi
 
-mkdir -p "$work/runtime" "$work/data"
+mkdir -p "$work/runtime" "$work/data" "$work/config"
 chmod 700 "$work/runtime"
 DISPLAY=":$display" XDG_RUNTIME_DIR="$work/runtime" RESCUE_STATION_DATA_DIR="$work/data" \
+  RESCUE_STATION_CONFIG_DIR="$work/config" \
   WGPU_BACKEND="${WGPU_BACKEND:-vulkan}" "$bin" "$@" >"$work/app.log" 2>&1 &
 app_pid=$!
 sleep "$secs"

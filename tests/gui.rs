@@ -745,3 +745,106 @@ fn disconnecting_a_link_keeps_its_robots_maps_and_stops_driving() {
     assert!(!status.enabled);
     assert_eq!(status.blocked, Some(Blocked::NoCommandLink));
 }
+
+/// A file dropped on the window, as eframe's winit integration hands it to egui.
+#[derive(Debug)]
+struct Dropped(PathBuf);
+
+impl egui::DroppedFile for Dropped {
+    fn path(&self) -> &Path {
+        &self.0
+    }
+
+    fn bytes(&self) -> Result<Vec<u8>, String> {
+        std::fs::read(&self.0).map_err(|e| e.to_string())
+    }
+}
+
+fn drop_file(h: &mut Harness<'_, StationApp>, path: &Path) {
+    h.input_mut()
+        .dropped_files
+        .push(std::sync::Arc::new(Dropped(path.to_path_buf())));
+    h.run();
+}
+
+#[test]
+fn files_dropped_on_the_window_open_and_unsupported_ones_are_refused_with_why() {
+    let dir = tempfile::tempdir().unwrap();
+    // A saved session with one victim and a note.
+    let saved = dir.path().join("mission.json");
+    {
+        let mut a = app(None);
+        let now = chrono::Utc::now();
+        let id = a.state.drop_victim_at([1.0, 2.0], now).unwrap();
+        a.state.set_note(id, "in the stairwell".into(), now).unwrap();
+        a.save_to(&saved).unwrap();
+    }
+    let mut h = harness(StationApp::new(AppConfig::default()));
+    h.run();
+    drop_file(&mut h, &saved);
+    assert_eq!(victims(&h), vec![(1, "in the stairwell".to_string())]);
+    assert_eq!(h.state().state.session_path.as_deref(), Some(saved.as_path()));
+    h.get_by_label("Victim 1: in the stairwell");
+
+    // A picture: refused, with what it is and what the station opens; the session is untouched.
+    let png = dir.path().join("map.png");
+    std::fs::write(&png, b"\x89PNG\r\n\x1a\n\0\0\0\rIHDR").unwrap();
+    drop_file(&mut h, &png);
+    h.get_by_label_contains("cannot open map.png: it is a PNG image");
+    h.get_by_label_contains("the station opens sessions (.json)");
+    assert_eq!(victims(&h).len(), 1);
+    let notes = dir.path().join("notes.txt");
+    std::fs::write(&notes, "shopping list\n").unwrap();
+    drop_file(&mut h, &notes);
+    h.get_by_label_contains("cannot open notes.txt: it is a text file without Carmen");
+
+    // A Carmen log: replayed as a robot of this session, beside the victim.
+    let log = dir.path().join("run.log");
+    let mut text = String::new();
+    for k in 0..20 {
+        let x = 0.1 * f64::from(k);
+        text += &format!("FLASER 5 1.0 1.5 2.0 1.5 1.0 {x} 0.0 0.0 {x} 0.0 0.0 {k}.0 host {k}.0\n");
+    }
+    std::fs::write(&log, text).unwrap();
+    drop_file(&mut h, &log);
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+    while !h.state().state.robots.iter().any(|r| r.id == "log:run.log") {
+        assert!(std::time::Instant::now() < deadline, "the dropped log did not load");
+        h.step();
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    assert_eq!(victims(&h).len(), 1, "a log joins the session");
+}
+
+#[test]
+fn dropping_a_session_over_unsaved_changes_asks_first() {
+    let dir = tempfile::tempdir().unwrap();
+    let other = dir.path().join("other.json");
+    {
+        let mut a = app(None);
+        let now = chrono::Utc::now();
+        for x in [1.0, 2.0] {
+            a.state.drop_victim_at([x, 1.0], now).unwrap();
+        }
+        a.save_to(&other).unwrap();
+    }
+    let mut h = harness(app(None));
+    drop_victim(&mut h);
+    h.key_press(Key::Escape);
+    h.run();
+    assert!(h.state().state.is_dirty());
+    drop_file(&mut h, &other);
+    h.get_by_label("Open other.json?");
+    assert_eq!(victims(&h).len(), 1, "nothing replaced before the answer");
+    h.get_by_label("Cancel").click();
+    h.run();
+    assert!(h.query_by_label("Open other.json?").is_none());
+    assert_eq!(victims(&h).len(), 1);
+    assert!(h.state().pending_open().is_none());
+
+    drop_file(&mut h, &other);
+    h.get_by_label("Open without saving").click();
+    h.run();
+    assert_eq!(victims(&h).len(), 2, "the dropped session replaced the unsaved one");
+    assert!(!h.state().state.is_dirty());
+}

@@ -223,3 +223,99 @@ fn the_window_drives_the_built_in_simulated_robot_over_the_link() {
     assert!(h.state().teleop().status().sent >= 2);
     assert_eq!(h.state().teleop().status().last_error, None);
 }
+
+/// A gamepad through the window (synthetic events, as the polling thread delivers them): the
+/// Drive panel names the pad and its state, the stick drives only with the dead-man held, the
+/// pad's STOP latches like the toolbar's, and unplugging it mid-drive sends a zero at once.
+#[test]
+fn a_gamepad_drives_with_its_deadman_shows_in_the_drive_panel_and_unplugging_stops() {
+    use rescue_station::station::gamepad::{PadAxis, PadButton, PadEvent};
+    let (app, sink) = app(Some(true));
+    let mut h = harness(app);
+    h.run();
+    h.get_by_label_contains("no gamepad connected");
+    h.state_mut().gamepad_event(PadEvent::Connected {
+        pad: 0,
+        name: "Xbox Wireless Controller".into(),
+    });
+    h.run();
+    h.get_by_label_contains("Xbox Wireless Controller: hold LB to drive, B STOP");
+    h.get_by_label_contains("gamepad connected: Xbox Wireless Controller");
+
+    // Stick forward without the dead-man: nothing.
+    h.state_mut().gamepad_event(PadEvent::Axis {
+        pad: 0,
+        axis: PadAxis::LeftStickY,
+        value: 1.0,
+    });
+    frames_for(&mut h, Duration::from_millis(200));
+    assert!(sink.sent().is_empty(), "{:?}", sink.sent());
+
+    // LB held: full ahead at the keyboard's rate.
+    let t0 = Instant::now();
+    h.state_mut().gamepad_event(PadEvent::Button {
+        pad: 0,
+        button: PadButton::LeftBumper,
+        value: 1.0,
+    });
+    frames_for(&mut h, Duration::from_millis(1000));
+    let held = since(&sink, t0);
+    assert!(
+        (9..=12).contains(&held.len()),
+        "{} commands in 1 s: {held:?}",
+        held.len()
+    );
+    assert!(held.iter().all(|o| o.twist == FULL_AHEAD), "{held:?}");
+    h.get_by_label_contains("Xbox Wireless Controller: driving (LB held)");
+
+    // Unplugged while driving: one zero at once, the panel and the status bar say so.
+    let t1 = Instant::now();
+    h.state_mut().gamepad_event(PadEvent::Disconnected { pad: 0 });
+    h.step();
+    let after = since(&sink, t1);
+    assert_eq!(after.len(), 1, "{after:?}");
+    assert_eq!(after[0].twist, Twist::default());
+    frames_for(&mut h, Duration::from_millis(300));
+    assert_eq!(since(&sink, t1).len(), 1, "nothing more after the zero");
+    h.get_by_label_contains("no gamepad connected");
+    h.get_by_label_contains("disconnected while driving: stop sent");
+
+    // Back, driving, then its STOP button: zero at once and latched as the toolbar's STOP.
+    h.state_mut().gamepad_event(PadEvent::Connected {
+        pad: 0,
+        name: "Xbox Wireless Controller".into(),
+    });
+    for (button, value) in [(PadButton::LeftBumper, 1.0)] {
+        h.state_mut().gamepad_event(PadEvent::Button {
+            pad: 0,
+            button,
+            value,
+        });
+    }
+    h.state_mut().gamepad_event(PadEvent::Axis {
+        pad: 0,
+        axis: PadAxis::LeftStickX,
+        value: 1.0,
+    });
+    frames_for(&mut h, Duration::from_millis(150));
+    assert!(since(&sink, t1).iter().any(|o| o.twist.angular == -1.0));
+    let t2 = Instant::now();
+    h.state_mut().gamepad_event(PadEvent::Button {
+        pad: 0,
+        button: PadButton::East,
+        value: 1.0,
+    });
+    h.step();
+    let stop = since(&sink, t2);
+    assert_eq!(stop.first().map(|o| o.twist), Some(Twist::default()));
+    assert_eq!(
+        h.state().teleop().status().blocked,
+        Some(Blocked::StopLatched)
+    );
+    h.get_by_label("Release STOP");
+    frames_for(&mut h, Duration::from_millis(300));
+    assert!(
+        since(&sink, t2).iter().all(|o| o.twist == Twist::default()),
+        "only zeros while latched"
+    );
+}

@@ -16,7 +16,7 @@ use clap::Args;
 use super::flags::Ros2Flags;
 use crate::link::zenoh_cfg::Endpoints;
 use crate::mapping::mapper::MapperConfig;
-use crate::ui::app::{AppConfig, LiveChoice, run};
+use crate::ui::app::{AppConfig, GamepadChoice, LiveChoice, run};
 
 /// Flags of the station window (used when no subcommand is given).
 #[derive(Debug, Args)]
@@ -94,6 +94,10 @@ pub struct StationArgs {
     /// instead of `Twist`.
     #[arg(long)]
     pub cmd_vel_stamped: bool,
+    /// Do not read gamepads (their settings: `gamepad.json` in the config directory,
+    /// `~/.config/rescue-station/` or `$RESCUE_STATION_CONFIG_DIR`).
+    #[arg(long)]
+    pub no_gamepad: bool,
 }
 
 impl StationArgs {
@@ -187,6 +191,11 @@ pub fn run_station(args: &StationArgs) -> anyhow::Result<()> {
         open: args.open.clone(),
         mapper: MapperConfig::default(),
         teleop: args.teleop()?,
+        gamepad: if args.no_gamepad {
+            GamepadChoice::Off
+        } else {
+            GamepadChoice::from_config_dir(crate::station::gamepad::config_dir())
+        },
     };
     run(config)
         .map_err(|e| anyhow::anyhow!("{e}"))

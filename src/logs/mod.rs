@@ -670,8 +670,9 @@ pub fn read_log(path: impl AsRef<Path>, options: LogOptions) -> Result<Log, LogE
     LogReader::open(path, options)?.read_all()
 }
 
-/// Format revealed by a line's keyword, if it is one of either format's known keywords.
-fn detect_format(keyword: &str) -> Option<LogFormat> {
+/// Format revealed by a line's keyword, if it is one of either format's known keywords (also
+/// used to tell a dropped file that is a log from one that is not).
+pub fn detect_format(keyword: &str) -> Option<LogFormat> {
     const DPSLAM: [&str; 2] = ["odometry", "laser"];
     const CARMEN: [&str; 16] = [
         "flaser",

@@ -14,6 +14,8 @@ use crate::session::{Session, SessionError};
 use crate::sim::SimConfig;
 use crate::station::app_state::{AppState, NoticeLevel, Tool};
 use crate::station::autosave::{self, AutosavePaths, Autosaver, RecentFiles, RestoreOffer};
+use crate::station::gamepad::{Gamepad, GamepadSettings, PadEvent, PadNotice};
+use crate::station::gamepad_poll::{GamepadPoller, PollMessage};
 use crate::station::live::LiveSource;
 use crate::station::source::{FileKind, ReplaySource, Source, SourceStatus, detect_file_kind};
 use crate::station::teleop::{CommandSink, DriveInput, DriveTarget, Teleop, TeleopConfig};
@@ -38,6 +40,60 @@ pub struct AppConfig {
     pub mapper: MapperConfig,
     /// Teleoperation limits and rate.
     pub teleop: TeleopConfig,
+    /// Gamepads: read real pads or not.
+    pub gamepad: GamepadChoice,
+}
+
+/// Whether the station reads real gamepads.
+#[derive(Clone, Debug, Default)]
+pub enum GamepadChoice {
+    /// No polling (tests; events can still be fed with [`StationApp::gamepad_event`]).
+    #[default]
+    None,
+    /// Turned off by the operator (`--no-gamepad`): the panel says so.
+    Off,
+    /// Poll real pads with these settings; `settings_note` says what happened to the settings
+    /// file (created, unreadable), for the operator.
+    Poll {
+        /// The settings.
+        settings: GamepadSettings,
+        /// The file they came from.
+        file: Option<PathBuf>,
+        /// A problem with the file (then the defaults are used).
+        problem: Option<String>,
+    },
+}
+
+impl GamepadChoice {
+    /// Polls pads with the settings in `dir/gamepad.json`: the defaults when the file is missing
+    /// (and a file with them is written, to be edited), or when it is unreadable (with the
+    /// problem for the operator).
+    pub fn from_config_dir(dir: Option<PathBuf>) -> Self {
+        use crate::station::gamepad::SETTINGS_FILE;
+        let Some(file) = dir.map(|d| d.join(SETTINGS_FILE)) else {
+            return Self::Poll {
+                settings: GamepadSettings::default(),
+                file: None,
+                problem: None,
+            };
+        };
+        let existed = file.exists();
+        let (settings, problem) = match GamepadSettings::load(&file) {
+            Ok(s) => (s, None),
+            Err(e) => (
+                GamepadSettings::default(),
+                Some(format!("gamepad settings not used, defaults instead: {e}")),
+            ),
+        };
+        if !existed && let Err(e) = settings.save(&file) {
+            tracing::warn!("cannot write the default gamepad settings: {e}");
+        }
+        Self::Poll {
+            settings,
+            file: Some(file),
+            problem,
+        }
+    }
 }
 
 /// Mapping work allowed per frame for replays: the rest of a 60 Hz frame stays free for drawing.
@@ -75,6 +131,12 @@ pub struct StationApp {
     command_sink: Option<Box<dyn CommandSink>>,
     teleop_pad: DriveInput,
     teleop_slow: bool,
+    gamepad: Gamepad,
+    /// Start polling real pads at the first frame (the poller wakes the GUI through its context).
+    gamepad_wanted: bool,
+    gamepad_poller: Option<GamepadPoller>,
+    /// A session file waiting for the unsaved-changes prompt's answer.
+    pending_open: Option<PathBuf>,
 }
 
 impl StationApp {
@@ -89,6 +151,31 @@ impl StationApp {
             TeleopConfig::default()
         } else {
             config.teleop.clone()
+        };
+        let (gamepad, gamepad_wanted, gamepad_problem) = match &config.gamepad {
+            GamepadChoice::None => (Gamepad::new(GamepadSettings::default()), false, None),
+            GamepadChoice::Off => (
+                Gamepad::new(GamepadSettings {
+                    enabled: false,
+                    ..GamepadSettings::default()
+                }),
+                false,
+                None,
+            ),
+            GamepadChoice::Poll {
+                settings,
+                file,
+                problem,
+            } => {
+                if let Some(f) = file {
+                    tracing::info!("gamepad settings: {}", f.display());
+                }
+                (
+                    Gamepad::new(settings.clone()),
+                    settings.enabled,
+                    problem.clone(),
+                )
+            }
         };
         let mut app = Self {
             state: AppState::new(),
@@ -116,7 +203,14 @@ impl StationApp {
             command_sink: None,
             teleop_pad: DriveInput::default(),
             teleop_slow: false,
+            gamepad,
+            gamepad_wanted,
+            gamepad_poller: None,
+            pending_open: None,
         };
+        if let Some(p) = gamepad_problem {
+            app.state.notify(NoticeLevel::Warning, p);
+        }
         if let Some(e) = teleop_error {
             app.state
                 .notify(NoticeLevel::Error, format!("{e}; using the defaults"));
@@ -147,6 +241,60 @@ impl StationApp {
     /// The teleoperation state (set-point, STOP latch, why driving is off).
     pub fn teleop(&self) -> &Teleop {
         &self.teleop
+    }
+
+    /// The gamepads as the station sees them.
+    pub fn gamepad(&self) -> &Gamepad {
+        &self.gamepad
+    }
+
+    /// One gamepad event, as the polling thread delivers them (tests feed synthetic ones).
+    pub fn gamepad_event(&mut self, ev: PadEvent) {
+        match self.gamepad.on_event(ev) {
+            Some(PadNotice::Connected(name)) => self
+                .state
+                .notify(NoticeLevel::Info, format!("gamepad connected: {name}")),
+            Some(PadNotice::Disconnected {
+                name,
+                was_driving: true,
+            }) => self.state.notify(
+                NoticeLevel::Warning,
+                format!("gamepad {name} disconnected while driving: stop sent"),
+            ),
+            Some(PadNotice::Disconnected { name, .. }) => self
+                .state
+                .notify(NoticeLevel::Info, format!("gamepad disconnected: {name}")),
+            None => {}
+        }
+        if self.gamepad.take_stop() {
+            self.teleop.stop();
+        }
+    }
+
+    /// Starts the polling thread once, then hands its events to the state.
+    fn poll_gamepads(&mut self, ctx: &egui::Context) {
+        if self.gamepad_wanted && self.gamepad_poller.is_none() {
+            self.gamepad_wanted = false;
+            let ctx = ctx.clone();
+            match GamepadPoller::start(Box::new(move || ctx.request_repaint())) {
+                Ok(p) => self.gamepad_poller = Some(p),
+                Err(e) => self
+                    .gamepad
+                    .set_unavailable(format!("cannot start the gamepad thread: {e}")),
+            }
+        }
+        let Some(p) = self.gamepad_poller.as_mut() else {
+            return;
+        };
+        for m in p.drain() {
+            match m {
+                PollMessage::Event(e) => self.gamepad_event(e),
+                PollMessage::Unavailable(why) => {
+                    tracing::info!("no gamepad support: {why}");
+                    self.gamepad.set_unavailable(why);
+                }
+            }
+        }
     }
 
     /// The restore prompt waiting for an answer, if any.
@@ -246,6 +394,95 @@ impl StationApp {
             }
         }
         Ok(())
+    }
+
+    /// Opens `path` as File → Open does, asking first (the unsaved-changes prompt) when a session
+    /// file would replace a session with unsaved changes. Logs and recordings never ask: they are
+    /// added to the current session.
+    pub fn request_open(&mut self, path: &Path) {
+        match detect_file_kind(path) {
+            Ok(FileKind::Session) if self.state.is_dirty() => {
+                self.pending_open = Some(path.to_path_buf());
+            }
+            _ => self.open_reporting(path),
+        }
+    }
+
+    /// The session file waiting for the unsaved-changes prompt, if any.
+    pub fn pending_open(&self) -> Option<&Path> {
+        self.pending_open.as_deref()
+    }
+
+    /// Files dropped on the window: the first the station can open is opened as File → Open
+    /// does; each one it cannot open is refused with the reason.
+    pub fn open_dropped(&mut self, paths: &[PathBuf]) {
+        let mut opened: Option<String> = None;
+        let mut ignored = 0;
+        for p in paths {
+            let name = p
+                .file_name()
+                .map_or_else(|| p.display().to_string(), |n| n.to_string_lossy().into_owned());
+            match crate::station::dropped::classify(p) {
+                Err(why) => self
+                    .state
+                    .notify(NoticeLevel::Error, format!("cannot open {name}: {why}")),
+                Ok(_) if opened.is_some() => ignored += 1,
+                Ok(_) => {
+                    tracing::info!("dropped on the window: {}", p.display());
+                    self.request_open(p);
+                    opened = Some(name);
+                }
+            }
+        }
+        if let Some(name) = opened
+            && ignored > 0
+        {
+            self.state.notify(
+                NoticeLevel::Warning,
+                format!("opened {name}; {ignored} more dropped file(s) not opened: drop one at a time"),
+            );
+        }
+    }
+
+    /// Dropped files of this frame, and the "drop to open" hint while files hover.
+    fn dropped_files_ui(&mut self, ctx: &egui::Context) {
+        let (hovered, dropped): (Vec<PathBuf>, Vec<PathBuf>) = ctx.input(|i| {
+            (
+                i.raw.hovered_files.iter().filter_map(|f| f.path.clone()).collect(),
+                i.raw
+                    .dropped_files
+                    .iter()
+                    .map(|f| f.path().to_path_buf())
+                    .collect(),
+            )
+        });
+        if !dropped.is_empty() {
+            self.open_dropped(&dropped);
+        }
+        if !ctx.input(|i| i.raw.hovered_files.is_empty()) {
+            let names: Vec<String> = hovered
+                .iter()
+                .filter_map(|p| p.file_name().map(|n| n.to_string_lossy().into_owned()))
+                .collect();
+            let text = if names.is_empty() {
+                "Drop to open".to_string()
+            } else {
+                format!("Drop to open {}", names.join(", "))
+            };
+            let painter = ctx.layer_painter(egui::LayerId::new(
+                egui::Order::Foreground,
+                egui::Id::unique("drop-hint"),
+            ));
+            let rect = ctx.content_rect();
+            painter.rect_filled(rect, 0.0, egui::Color32::from_black_alpha(170));
+            painter.text(
+                rect.center(),
+                egui::Align2::CENTER_CENTER,
+                text,
+                egui::FontId::proportional(26.0),
+                egui::Color32::WHITE,
+            );
+        }
     }
 
     /// Replaces any replay with `replay` (one at a time; a live link keeps running).
@@ -378,10 +615,25 @@ impl StationApp {
                     .add_filter("All files", &["*"])
                     .pick_file();
                 if let Some(p) = picked {
+                    self.request_open(&p);
+                }
+            }
+            SessionAction::Open(p) => self.request_open(&p),
+            SessionAction::SaveAndOpen => {
+                self.run_action(ctx, SessionAction::Save);
+                // Saved (or Save As chosen a file): open; a cancelled Save As keeps the prompt.
+                if !self.state.is_dirty()
+                    && let Some(p) = self.pending_open.take()
+                {
                     self.open_reporting(&p);
                 }
             }
-            SessionAction::Open(p) => self.open_reporting(&p),
+            SessionAction::OpenWithoutSaving => {
+                if let Some(p) = self.pending_open.take() {
+                    self.open_reporting(&p);
+                }
+            }
+            SessionAction::CancelOpen => self.pending_open = None,
             SessionAction::Save => match self.state.session_path.clone() {
                 Some(p) => self.save_reporting(&p),
                 None => self.run_action(ctx, SessionAction::SaveAsDialog),
@@ -648,7 +900,9 @@ impl StationApp {
             },
         };
         self.teleop.set_target(target);
-        self.teleop.set_input(keys.or(self.teleop_pad));
+        self.teleop
+            .set_input(keys.or(self.teleop_pad).or(self.gamepad.input()));
+        self.teleop.set_analog(self.gamepad.analog());
         let now = Instant::now();
         match self.command_sink.as_deref_mut() {
             Some(sink) => {
@@ -681,11 +935,13 @@ impl StationApp {
             _ => None,
         });
         let status = self.teleop.status();
+        let pad = self.gamepad.status();
         let out = crate::ui::teleop::teleop_ui(
             ui,
             &status,
             self.teleop.config(),
             mode,
+            &pad,
             &mut self.teleop_slow,
         );
         self.teleop_pad = out.pad;
@@ -708,6 +964,7 @@ impl StationApp {
         let busy = self.tick(dt);
 
         let mut actions: Vec<SessionAction> = self.shortcuts(&ctx).into_iter().collect();
+        self.poll_gamepads(&ctx);
         let drive_keys = self.teleop_keys(&ctx);
         let source_status: Vec<SourceStatus> = self.sources.iter().map(Source::status).collect();
 
@@ -843,6 +1100,15 @@ impl StationApp {
         {
             actions.push(a);
         }
+        if let Some(p) = &self.pending_open {
+            let name = p
+                .file_name()
+                .map_or_else(|| p.display().to_string(), |n| n.to_string_lossy().into_owned());
+            if let Some(a) = crate::ui::session_ui::open_prompt_ui(&ctx, &name) {
+                actions.push(a);
+            }
+        }
+        self.dropped_files_ui(&ctx);
         for a in actions {
             self.run_action(&ctx, a);
         }

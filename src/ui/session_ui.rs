@@ -1,5 +1,5 @@
 //! Session menus and dialogs (`session_ui`): File menu, mission details, the restore prompt and
-//! the unsaved-changes prompt. They only return what the operator asked for; [`crate::ui::app`] does it.
+//! the unsaved-changes prompts (quit, open). They only return what the operator asked for; [`crate::ui::app`] does it.
 
 use std::path::PathBuf;
 
@@ -42,6 +42,12 @@ pub enum SessionAction {
     ChooseExportFolder,
     /// Run this export.
     Export(crate::station::export_job::ExportRequest),
+    /// Save the session, then open the file waiting on the unsaved-changes prompt.
+    SaveAndOpen,
+    /// Open the waiting file, dropping the unsaved changes.
+    OpenWithoutSaving,
+    /// Keep the current session; forget the waiting file.
+    CancelOpen,
 }
 
 /// Label of the File menu's Connect entry.
@@ -277,6 +283,32 @@ pub fn quit_prompt_ui(ctx: &egui::Context) -> Option<SessionAction> {
     });
     if action.is_none() && modal.should_close() {
         action = Some(SessionAction::CancelQuit);
+    }
+    action
+}
+
+/// The unsaved-changes prompt before a session file replaces the current session.
+pub fn open_prompt_ui(ctx: &egui::Context, name: &str) -> Option<SessionAction> {
+    let mut action = None;
+    let modal = Modal::new(Id::unique("open-prompt")).show(ctx, |ui| {
+        ui.heading(format!("Open {name}?"));
+        ui.label(
+            "It replaces the current session, whose markers and notes changed since the last save.",
+        );
+        ui.horizontal(|ui| {
+            if ui.button("Save and open").clicked() {
+                action = Some(SessionAction::SaveAndOpen);
+            }
+            if ui.button("Open without saving").clicked() {
+                action = Some(SessionAction::OpenWithoutSaving);
+            }
+            if ui.button("Cancel").clicked() {
+                action = Some(SessionAction::CancelOpen);
+            }
+        });
+    });
+    if action.is_none() && modal.should_close() {
+        action = Some(SessionAction::CancelOpen);
     }
     action
 }

@@ -1,4 +1,5 @@
-//! The teleoperation panel (pad, set-point, limits, why driving is off) and the toolbar's STOP.
+//! The teleoperation panel (pad, set-point, limits, the gamepad, why driving is off) and the
+//! toolbar's STOP.
 //!
 //! Pad buttons are momentary: a direction is held while the pointer is down on its button
 //! (AccessKit labels "Forward", "Back", "Turn left", "Turn right"). The logic is in
@@ -7,6 +8,7 @@
 use egui::{Color32, RichText, Ui};
 
 use crate::sim::PilotMode;
+use crate::station::gamepad::{GamepadStatus, PadState};
 use crate::station::teleop::{DriveInput, TeleopConfig, TeleopStatus};
 
 const STOP_RED: Color32 = Color32::from_rgb(200, 30, 30);
@@ -61,13 +63,24 @@ fn pad_button(ui: &mut Ui, label: &str, enabled: bool, active: bool) -> bool {
     enabled && r.is_pointer_button_down_on()
 }
 
-/// The teleop panel: robot and who drives it, the pad, set-point and limits, the reason when
-/// driving is off. `slow` is the panel's slow-mode toggle (Shift works too).
+/// The gamepad's line: its name and state, green while its dead-man is held.
+fn gamepad_ui(ui: &mut Ui, pad: &GamepadStatus) {
+    let colour = match pad.state {
+        PadState::Armed => Color32::from_rgb(90, 210, 120),
+        PadState::Idle => Color32::from_gray(210),
+        _ => Color32::from_gray(150),
+    };
+    ui.label(RichText::new(format!("Gamepad: {}", pad.text())).color(colour));
+}
+
+/// The teleop panel: robot and who drives it, the pad, set-point and limits, the gamepad, the
+/// reason when driving is off. `slow` is the panel's slow-mode toggle (Shift works too).
 pub fn teleop_ui(
     ui: &mut Ui,
     status: &TeleopStatus,
     config: &TeleopConfig,
     mode: Option<PilotMode>,
+    gamepad: &GamepadStatus,
     slow: &mut bool,
 ) -> TeleopUiOutput {
     ui.heading("Drive");
@@ -134,6 +147,7 @@ pub fn teleop_ui(
     ui.label(
         RichText::new("Arrows / WASD drive, Shift slow, Space STOP").color(Color32::from_gray(150)),
     );
+    gamepad_ui(ui, gamepad);
     if let Some(e) = &status.last_error {
         ui.label(RichText::new(format!("not sent: {e}")).color(Color32::from_rgb(255, 100, 90)));
     }
