@@ -37,8 +37,17 @@ pub struct SimArgs {
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// Wander instead of driving the arena's waypoint route.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "still")]
     pub wander: bool,
+    /// Stand still until a station drives the robot (cmd_vel).
+    #[arg(long)]
+    pub still: bool,
+    /// No forward camera (nothing published on `rescue/<ID>/camera`).
+    #[arg(long)]
+    pub no_camera: bool,
+    /// Camera frames per second (320×240 JPEG).
+    #[arg(long, default_value_t = 5.0, value_name = "HZ")]
+    pub camera_rate: f64,
     /// No onboard mapper: publish only scans and odometry (the station maps them).
     #[arg(long)]
     pub scans_only: bool,
@@ -102,9 +111,15 @@ pub fn run(args: &SimArgs) -> anyhow::Result<()> {
         mapper: args.mapper.config(),
         pilot: if args.wander {
             PilotKind::Wander
+        } else if args.still {
+            PilotKind::Still
         } else {
             PilotKind::Route
         },
+        camera: (!args.no_camera).then(|| sim::CameraModel {
+            rate_hz: args.camera_rate,
+            ..sim::CameraModel::default()
+        }),
         wait_for_station: args
             .wait_for_station
             .filter(|s| s.is_finite() && *s > 0.0)

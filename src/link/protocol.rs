@@ -37,6 +37,10 @@ pub const MAX_TEXT_LEN: usize = 256;
 pub const MAX_CMD_LINEAR: f64 = 10.0;
 /// A `cmd_vel` turn rate beyond this (rad/s, either sign) is refused as absurd.
 pub const MAX_CMD_ANGULAR: f64 = 20.0;
+/// Largest `camera` payload (a 320×240 JPEG is 10–30 KiB; this leaves room for 640×480).
+pub const MAX_CAMERA_FRAME_BYTES: usize = 256 * 1024;
+/// Largest camera image side, pixels.
+pub const MAX_CAMERA_SIDE: u32 = 4096;
 
 /// The streams (key suffixes) of one robot.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
@@ -59,11 +63,13 @@ pub enum Stream {
     Alive,
     /// `cmd_vel`: velocity set-points from a station to the robot (teleoperation).
     CmdVel,
+    /// `camera`: the robot's forward camera, compressed frames (latest value, may be dropped).
+    Camera,
 }
 
 impl Stream {
     /// Every stream, in key order.
-    pub const ALL: [Stream; 9] = [
+    pub const ALL: [Stream; 10] = [
         Stream::Info,
         Stream::MapDelta,
         Stream::MapSnapshot,
@@ -73,6 +79,7 @@ impl Stream {
         Stream::Odom,
         Stream::Alive,
         Stream::CmdVel,
+        Stream::Camera,
     ];
 
     /// The key suffix after `rescue/<robot_id>/`.
@@ -87,6 +94,7 @@ impl Stream {
             Stream::Odom => "odom",
             Stream::Alive => "alive",
             Stream::CmdVel => "cmd_vel",
+            Stream::Camera => "camera",
         }
     }
 
@@ -109,6 +117,7 @@ impl Stream {
             Stream::Alive => 0,
             // seq + timestamp + two f64: 29 bytes at most; room for a future field or two.
             Stream::CmdVel => 64,
+            Stream::Camera => MAX_CAMERA_FRAME_BYTES,
         }
     }
 
@@ -605,6 +614,29 @@ impl CmdVelMsg {
     }
 }
 
+/// `rescue/<id>/camera`: one compressed frame of the robot's forward camera.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CameraMsg {
+    /// The robot's epoch.
+    pub epoch: u64,
+    /// Frame counter within the epoch (gaps show dropped frames).
+    pub seq: u64,
+    /// Robot time of the exposure, seconds.
+    pub timestamp: f64,
+    /// `"jpeg"` (or `"png"`): how `data` is compressed.
+    pub format: String,
+    /// Image width, pixels.
+    pub width: u32,
+    /// Image height, pixels.
+    pub height: u32,
+    /// Horizontal field of view, radians.
+    pub hfov: f64,
+    /// The robot's pose in its map frame (its own estimate) when the frame was taken.
+    pub robot_pose_in_map: Pose2,
+    /// The compressed image.
+    pub data: Vec<u8>,
+}
+
 /// A message type of the link: its stream and its validation.
 pub trait WireMessage: Serialize + DeserializeOwned {
     /// The stream it travels on (a snapshot reply uses [`Stream::MapSnapshot`] with [`MapUpdate`]).
@@ -871,6 +903,42 @@ impl WireMessage for CmdVelMsg {
     }
 }
 
+impl WireMessage for CameraMsg {
+    const STREAM: Stream = Stream::Camera;
+    fn validate(&self) -> Result<(), ProtocolError> {
+        check_finite("timestamp", self.timestamp)?;
+        check_pose("robot_pose_in_map", &self.robot_pose_in_map)?;
+        let format = self.format.to_ascii_lowercase();
+        if !matches!(format.as_str(), "jpeg" | "png") {
+            return Err(invalid(
+                "format",
+                format!(
+                    "{:?} is not jpeg or png",
+                    self.format.chars().take(32).collect::<String>()
+                ),
+            ));
+        }
+        for (field, v) in [("width", self.width), ("height", self.height)] {
+            if v == 0 || v > MAX_CAMERA_SIDE {
+                return Err(invalid(
+                    field,
+                    format!("{v} pixels is outside 1..={MAX_CAMERA_SIDE}"),
+                ));
+            }
+        }
+        if !(self.hfov.is_finite() && self.hfov > 0.0 && self.hfov < std::f64::consts::TAU) {
+            return Err(invalid(
+                "hfov",
+                format!("{} rad is not a field of view", self.hfov),
+            ));
+        }
+        if self.data.is_empty() {
+            return Err(invalid("data", "no image bytes"));
+        }
+        Ok(())
+    }
+}
+
 /// Encodes a message: version byte + postcard.
 pub fn encode<T: WireMessage>(msg: &T) -> Result<Vec<u8>, ProtocolError> {
     postcard::to_extend(msg, vec![PROTOCOL_VERSION])
@@ -1076,6 +1144,78 @@ mod tests {
     }
 
     #[test]
+    fn camera_frames_round_trip_and_refuse_nonsense() {
+        let c = CameraMsg {
+            epoch: 3,
+            seq: 9,
+            timestamp: 1.7e9,
+            format: "jpeg".into(),
+            width: 320,
+            height: 240,
+            hfov: 1.2,
+            robot_pose_in_map: Pose2::new(1.0, 2.0, 0.5),
+            data: vec![0xff, 0xd8, 0xff, 0xd9],
+        };
+        let bytes = encode(&c).unwrap();
+        assert_eq!(decode::<CameraMsg>(Stream::Camera, &bytes), Ok(c.clone()));
+        assert_eq!(parse_key("rescue/r1/camera"), Some(("r1", Stream::Camera)));
+        for (bad, field) in [
+            (
+                CameraMsg {
+                    format: "bmp".into(),
+                    ..c.clone()
+                },
+                "format",
+            ),
+            (
+                CameraMsg {
+                    width: 0,
+                    ..c.clone()
+                },
+                "width",
+            ),
+            (
+                CameraMsg {
+                    height: 5000,
+                    ..c.clone()
+                },
+                "height",
+            ),
+            (
+                CameraMsg {
+                    data: Vec::new(),
+                    ..c.clone()
+                },
+                "data",
+            ),
+            (
+                CameraMsg {
+                    timestamp: f64::NAN,
+                    ..c.clone()
+                },
+                "timestamp",
+            ),
+        ] {
+            assert!(
+                matches!(
+                    decode::<CameraMsg>(Stream::Camera, &encode(&bad).unwrap()),
+                    Err(ProtocolError::Invalid { field: f, .. }) if f == field
+                ),
+                "{field}"
+            );
+        }
+        // The size limit holds before decoding.
+        let big = CameraMsg {
+            data: vec![0; MAX_CAMERA_FRAME_BYTES],
+            ..c
+        };
+        assert!(matches!(
+            decode::<CameraMsg>(Stream::Camera, &encode(&big).unwrap()),
+            Err(ProtocolError::TooLarge { .. })
+        ));
+    }
+
+    #[test]
     fn patches_carry_only_changed_cells_and_apply_exactly() {
         let mut robot = BeliefGrid::new(0.05).unwrap();
         for k in 0..300 {
@@ -1124,6 +1264,7 @@ mod tests {
                 let _ = decode::<RobotInfo>(s, &bytes);
                 let _ = decode::<PathMsg>(s, &bytes);
                 let _ = decode::<CmdVelMsg>(s, &bytes);
+                let _ = decode::<CameraMsg>(s, &bytes);
             }
         }
 

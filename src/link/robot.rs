@@ -13,7 +13,9 @@ use zenoh::Wait;
 use zenoh::qos::{CongestionControl, Priority, Reliability};
 
 use super::LinkError;
-use super::protocol::{self, MapUpdate, OdomMsg, PoseMsg, RobotInfo, ScanMsg, Stream, key};
+use super::protocol::{
+    self, CameraMsg, MapUpdate, OdomMsg, PoseMsg, RobotInfo, ScanMsg, Stream, key,
+};
 use super::zenoh_cfg::{Endpoints, zenoh_config};
 use crate::mapping::geometry::Pose2;
 use crate::mapping::grid::BeliefGrid;
@@ -48,6 +50,10 @@ pub struct RobotLinkStats {
     pub snapshot_replies: u64,
     /// Bytes of the last snapshot served.
     pub last_snapshot_bytes: u64,
+    /// Camera frames published.
+    pub camera_frames: u64,
+    /// Bytes of camera frames published.
+    pub camera_bytes: u64,
 }
 
 /// The robot's Zenoh session and everything it declares.
@@ -59,6 +65,7 @@ pub struct RobotLink {
     pose_pub: zenoh::pubsub::Publisher<'static>,
     scan_pub: zenoh::pubsub::Publisher<'static>,
     odom_pub: zenoh::pubsub::Publisher<'static>,
+    camera_pub: zenoh::pubsub::Publisher<'static>,
     shared: Arc<Mutex<Shared>>,
     stats: RobotLinkStats,
     snapshot_replies: Arc<AtomicU64>,
@@ -163,6 +170,15 @@ impl RobotLink {
             Priority::DataLow,
             false,
         )?;
+        // Camera frames are the largest messages and the least urgent for mapping: lowest priority,
+        // dropped under congestion, so they never hold up scans, poses or deltas.
+        let camera_pub = declare(
+            Stream::Camera,
+            CongestionControl::Drop,
+            Reliability::BestEffort,
+            Priority::Background,
+            false,
+        )?;
         let info_pub = declare(
             Stream::Info,
             CongestionControl::Block,
@@ -253,6 +269,7 @@ impl RobotLink {
             pose_pub,
             scan_pub,
             odom_pub,
+            camera_pub,
             shared,
             stats: RobotLinkStats::default(),
             snapshot_replies,
@@ -375,6 +392,32 @@ impl RobotLink {
             .map_err(|e| LinkError::zenoh("publish odom", e))?;
         self.stats.odoms += 1;
         Ok(())
+    }
+
+    /// Publishes a camera frame (its `epoch` is set to the link's). Returns its size in bytes.
+    pub fn publish_camera(&mut self, frame: &CameraMsg) -> Result<usize, LinkError> {
+        let bytes = if frame.epoch == self.epoch {
+            protocol::encode(frame)?
+        } else {
+            protocol::encode(&CameraMsg {
+                epoch: self.epoch,
+                ..frame.clone()
+            })?
+        };
+        let n = bytes.len();
+        if n > Stream::Camera.max_frame_bytes() {
+            return Err(LinkError::Protocol(protocol::ProtocolError::TooLarge {
+                len: n,
+                max: Stream::Camera.max_frame_bytes(),
+            }));
+        }
+        self.camera_pub
+            .put(bytes)
+            .wait()
+            .map_err(|e| LinkError::zenoh("publish camera", e))?;
+        self.stats.camera_frames += 1;
+        self.stats.camera_bytes += n as u64;
+        Ok(n)
     }
 
     /// True when some subscriber (a station, a recorder) listens to this robot's scans.

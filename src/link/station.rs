@@ -23,12 +23,15 @@
 //! state at all, so no link event can touch them.
 
 use std::collections::BTreeMap;
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use super::health::LinkHealth;
 use super::protocol::{
-    self, MapUpdate, OdomMsg, PathMsg, PoseMsg, ProtocolError, RobotInfo, ScanMsg, Stream,
+    self, CameraMsg, MapUpdate, OdomMsg, PathMsg, PoseMsg, ProtocolError, RobotInfo, ScanMsg,
+    Stream,
 };
+use crate::mapping::camera::CameraFrame;
 use crate::mapping::grid::BeliefGrid;
 use crate::mapping::mapper::{Mapper, MapperConfig};
 use crate::mapping::scan::LaserScan;
@@ -81,6 +84,42 @@ impl Default for StationConfig {
             stale_resync_threshold: 3,
         }
     }
+}
+
+/// Camera frames are decoded at most this often per robot (about 11 Hz); the others are counted
+/// and skipped undecoded: a person watching cannot tell, and a fast camera cannot load the station.
+pub const CAMERA_DECODE_PERIOD: Duration = Duration::from_millis(90);
+
+/// A `camera` sample, decoded: the message, and its picture when it was due for decoding
+/// (`None`: skipped by [`CAMERA_DECODE_PERIOD`]). The link's worker decodes it before taking the
+/// state's lock, so the GUI never waits for a JPEG decoder.
+#[derive(Debug)]
+pub struct CameraSample {
+    /// The message.
+    pub msg: CameraMsg,
+    /// Width, height and RGBA pixels, or why the image did not decode.
+    pub pixels: Option<Result<(u32, u32, Vec<u8>), String>>,
+}
+
+/// Decodes a `camera` payload, and its image when `decode_pixels` (the size in the message must
+/// match the image's).
+pub fn decode_camera_sample(
+    payload: &[u8],
+    decode_pixels: bool,
+) -> Result<CameraSample, ProtocolError> {
+    let msg = protocol::decode::<CameraMsg>(Stream::Camera, payload)?;
+    let pixels = decode_pixels.then(|| {
+        let (w, h, rgba) =
+            crate::mapping::camera::decode(&msg.format, &msg.data).map_err(|e| e.to_string())?;
+        if (w, h) != (msg.width, msg.height) {
+            return Err(format!(
+                "the image is {w}×{h} pixels, the message says {}×{}",
+                msg.width, msg.height
+            ));
+        }
+        Ok((w, h, rgba))
+    });
+    Ok(CameraSample { msg, pixels })
 }
 
 /// Identifies a query the station sent, so that only the answer to the latest one is used.
@@ -318,6 +357,10 @@ pub struct RobotState {
     info_query: Option<QueryId>,
     last_scan: Option<ScanMsg>,
     last_odom: Option<OdomMsg>,
+    camera: Option<Arc<CameraFrame>>,
+    camera_frames: u64,
+    camera_skipped: u64,
+    camera_decoded_at: Option<Instant>,
     first_seen: Instant,
     /// Link health numbers.
     pub health: LinkHealth,
@@ -340,9 +383,29 @@ impl RobotState {
             info_query: None,
             last_scan: None,
             last_odom: None,
+            camera: None,
+            camera_frames: 0,
+            camera_skipped: 0,
+            camera_decoded_at: None,
             first_seen: now,
             health: LinkHealth::default(),
         }
+    }
+
+    /// The newest decoded camera frame.
+    pub fn camera(&self) -> Option<&Arc<CameraFrame>> {
+        self.camera.as_ref()
+    }
+
+    /// Camera frames decoded / skipped by the decode rate limit.
+    pub fn camera_counts(&self) -> (u64, u64) {
+        (self.camera_frames, self.camera_skipped)
+    }
+
+    /// True when the next camera frame should be decoded ([`CAMERA_DECODE_PERIOD`]).
+    pub fn camera_due(&self, now: Instant) -> bool {
+        self.camera_decoded_at
+            .is_none_or(|t| now.saturating_duration_since(t) >= CAMERA_DECODE_PERIOD)
     }
 
     /// The robot id.
@@ -742,6 +805,11 @@ impl StationState {
             // station's state (and must not make a robot appear).
             return Vec::new();
         }
+        if stream == Stream::Camera {
+            let due = self.robots.get(robot).is_none_or(|r| r.camera_due(now));
+            let sample = decode_camera_sample(payload, due);
+            return self.on_camera(robot, payload.len(), sample, now);
+        }
         self.robot_mut(robot, now)
             .health
             .stream_mut(stream)
@@ -759,12 +827,14 @@ impl StationState {
                     .map(|o| self.on_odom(robot, o, now)),
                 Stream::Info => protocol::decode::<RobotInfo>(stream, payload)
                     .and_then(|i| self.on_info(robot, i, now)),
-                Stream::MapSnapshot | Stream::Path | Stream::Alive | Stream::CmdVel => {
-                    Err(ProtocolError::Invalid {
-                        field: "key",
-                        what: format!("{} is not published, only queried", stream.suffix()),
-                    })
-                }
+                Stream::MapSnapshot
+                | Stream::Path
+                | Stream::Alive
+                | Stream::CmdVel
+                | Stream::Camera => Err(ProtocolError::Invalid {
+                    field: "key",
+                    what: format!("{} is not published, only queried", stream.suffix()),
+                }),
             };
         match result {
             Ok(actions) => actions,
@@ -1273,6 +1343,64 @@ impl StationState {
         t.path = merged;
         self.emit(now, robot, EventKind::PathUpdated);
         actions
+    }
+
+    /// A `camera` sample of `payload_len` bytes, decoded by the caller with
+    /// [`decode_camera_sample`] (the link's worker does it outside this state's lock; ask
+    /// [`RobotState::camera_due`] whether to decode the picture).
+    pub fn on_camera(
+        &mut self,
+        robot: &str,
+        payload_len: usize,
+        sample: Result<CameraSample, ProtocolError>,
+        now: Instant,
+    ) -> Vec<Action> {
+        self.robot_mut(robot, now)
+            .health
+            .stream_mut(Stream::Camera)
+            .record(now, payload_len);
+        self.revision += 1;
+        let sample = match sample {
+            Ok(s) => s,
+            Err(e) => {
+                self.decode_error(robot, Stream::Camera, &e, now);
+                return Vec::new();
+            }
+        };
+        let Some(r) = self.robots.get_mut(robot) else {
+            return Vec::new();
+        };
+        if r.is_old_epoch(sample.msg.epoch) {
+            return Vec::new();
+        }
+        match sample.pixels {
+            None => r.camera_skipped += 1,
+            Some(Ok((width, height, rgba))) => {
+                r.camera_frames += 1;
+                r.camera_decoded_at = Some(now);
+                let msg = sample.msg;
+                r.camera = Some(Arc::new(CameraFrame {
+                    topic: protocol::key(robot, Stream::Camera),
+                    seq: r.camera_frames,
+                    stamp_s: msg.timestamp,
+                    received: now,
+                    width,
+                    height,
+                    rgba,
+                    format: msg.format.to_ascii_lowercase(),
+                    data: msg.data.into(),
+                    robot_pose_in_map: Some(msg.robot_pose_in_map),
+                }));
+            }
+            Some(Err(e)) => {
+                let err = ProtocolError::Invalid {
+                    field: "data",
+                    what: e,
+                };
+                self.decode_error(robot, Stream::Camera, &err, now);
+            }
+        }
+        Vec::new()
     }
 
     /// A decoded, validated `odom`.

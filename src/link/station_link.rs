@@ -13,7 +13,10 @@ use zenoh::sample::SampleKind;
 
 use super::LinkError;
 use super::protocol::{self, KEY_PREFIX, Stream};
-use super::station::{Action, QueryId, StationConfig, StationEvent, StationState};
+use super::station::{
+    Action, CAMERA_DECODE_PERIOD, CameraSample, QueryId, StationConfig, StationEvent, StationState,
+    decode_camera_sample,
+};
 use super::zenoh_cfg::{Endpoints, zenoh_config};
 
 /// How a station link is set up.
@@ -283,27 +286,54 @@ struct Worker {
     taps: Listeners<RawMessage>,
 }
 
+type CameraSampleResult = Result<CameraSample, protocol::ProtocolError>;
+
 const TICK: Duration = Duration::from_millis(100);
 const QUERY_TIMEOUT: Duration = Duration::from_secs(5);
 
 impl Worker {
     fn run(self) {
         let mut last_tick = Instant::now();
+        let mut camera_decoded: BTreeMap<String, Instant> = BTreeMap::new();
         while !self.stop.load(Ordering::SeqCst) {
             let first = match self.rx.recv_timeout(TICK) {
                 Ok(m) => Some(m),
                 Err(mpsc::RecvTimeoutError::Timeout) => None,
                 Err(mpsc::RecvTimeoutError::Disconnected) => break,
             };
+            let batch: Vec<Inbound> = first
+                .into_iter()
+                .chain(std::iter::from_fn(|| self.rx.try_recv().ok()).take(256))
+                .collect();
+            // Camera pictures are decoded here, before the state's lock: a JPEG takes a few
+            // milliseconds, and the GUI locks the state every frame.
+            let batch: Vec<(Inbound, Option<CameraSampleResult>)> = batch
+                .into_iter()
+                .map(|m| {
+                    let camera = match &m {
+                        Inbound::Message { raw, at, .. }
+                            if raw.stream == Stream::Camera && raw.kind == RawKind::Sample =>
+                        {
+                            let due = camera_decoded.get(&raw.robot).is_none_or(|t| {
+                                at.saturating_duration_since(*t) >= CAMERA_DECODE_PERIOD
+                            });
+                            let sample = decode_camera_sample(&raw.payload, due);
+                            if due && matches!(&sample, Ok(s) if matches!(s.pixels, Some(Ok(_)))) {
+                                camera_decoded.insert(raw.robot.clone(), *at);
+                            }
+                            Some(sample)
+                        }
+                        _ => None,
+                    };
+                    (m, camera)
+                })
+                .collect();
             let mut actions = Vec::new();
             let mut events = Vec::new();
             {
                 let mut st = lock(&self.state);
-                for m in first
-                    .into_iter()
-                    .chain(std::iter::from_fn(|| self.rx.try_recv().ok()).take(256))
-                {
-                    actions.extend(self.handle(&mut st, m));
+                for (m, camera) in batch {
+                    actions.extend(self.handle(&mut st, m, camera));
                 }
                 let now = Instant::now();
                 for (robot, n) in std::mem::take(&mut *lock(&self.drops)) {
@@ -326,7 +356,12 @@ impl Worker {
         }
     }
 
-    fn handle(&self, st: &mut StationState, m: Inbound) -> Vec<Action> {
+    fn handle(
+        &self,
+        st: &mut StationState,
+        m: Inbound,
+        camera: Option<CameraSampleResult>,
+    ) -> Vec<Action> {
         match m {
             Inbound::UnknownKey(k) => {
                 st.on_unknown_key(&k);
@@ -335,6 +370,9 @@ impl Worker {
             Inbound::Message { raw, query, at } => {
                 if !lock(&self.taps).is_empty() {
                     broadcast(&self.taps, &raw);
+                }
+                if let Some(sample) = camera {
+                    return st.on_camera(&raw.robot, raw.payload.len(), sample, at);
                 }
                 match (raw.kind, query) {
                     (RawKind::PresenceUp, _) => st.on_presence(&raw.robot, true, at),

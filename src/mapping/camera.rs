@@ -1,7 +1,10 @@
 //! Camera frames for the operator: a compressed image (JPEG or PNG, as `sensor_msgs/CompressedImage`
 //! carries it) decoded off the GUI thread into RGBA pixels the camera panel uploads as a texture.
 
+use std::sync::Arc;
 use std::time::Instant;
+
+use crate::mapping::geometry::Pose2;
 
 /// Largest image accepted, per side (a bogus header must not make us allocate gigabytes).
 pub const MAX_SIDE: u32 = 4096;
@@ -47,6 +50,53 @@ pub struct CameraFrame {
     pub height: u32,
     /// RGBA, row-major from the top-left, `width * height * 4` bytes.
     pub rgba: Vec<u8>,
+    /// How [`CameraFrame::data`] is compressed: `jpeg` or `png` (as the sender named it).
+    pub format: String,
+    /// The compressed image exactly as received: what a marker keeps as its evidence.
+    pub data: Arc<[u8]>,
+    /// The robot's pose in its map frame when the frame was taken, when the sender says.
+    pub robot_pose_in_map: Option<Pose2>,
+}
+
+impl CameraFrame {
+    /// A frame decoded from `data` (`format` as in [`decode`]); `topic`, `seq`, `stamp_s` and
+    /// `received` as in the struct.
+    pub fn decode_from(
+        topic: impl Into<String>,
+        seq: u64,
+        stamp_s: f64,
+        received: Instant,
+        format: &str,
+        data: Arc<[u8]>,
+    ) -> Result<Self, CameraError> {
+        let (width, height, rgba) = decode(format, &data)?;
+        Ok(Self {
+            topic: topic.into(),
+            seq,
+            stamp_s,
+            received,
+            width,
+            height,
+            rgba,
+            format: normalized_format(format, &data).to_string(),
+            data,
+            robot_pose_in_map: None,
+        })
+    }
+}
+
+/// `"jpeg"` or `"png"` for a declared format (or, when it names no codec, the bytes' magic).
+pub fn normalized_format(format: &str, bytes: &[u8]) -> &'static str {
+    let f = format.to_ascii_lowercase();
+    if f.contains("png") && !f.contains("jpeg") && !f.contains("jpg") {
+        "png"
+    } else if f.contains("jpeg") || f.contains("jpg") || bytes.starts_with(&[0xff, 0xd8]) {
+        "jpeg"
+    } else if bytes.starts_with(b"\x89PNG") {
+        "png"
+    } else {
+        "jpeg"
+    }
 }
 
 /// Decodes a compressed image. `format` is `sensor_msgs/CompressedImage.format`: `jpeg`, `png`, or

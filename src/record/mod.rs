@@ -67,6 +67,9 @@ pub fn schema_text(stream: Stream) -> &'static str {
         }
         Stream::Alive => "Presence: one byte, 1 = liveliness token appeared, 0 = vanished",
         Stream::CmdVel => "CmdVelMsg { seq: u64, timestamp: f64, linear: f64, angular: f64 }",
+        Stream::Camera => {
+            "CameraMsg { epoch: u64, seq: u64, timestamp: f64, format: String /* jpeg or png */, width: u32, height: u32, hfov: f64, robot_pose_in_map: Pose2, data: Vec<u8> /* the compressed image */ }"
+        }
     }
 }
 
@@ -88,6 +91,9 @@ fn robot_time(stream: Stream, payload: &[u8]) -> Option<f64> {
             .ok()
             .map(|m| m.reading.timestamp),
         Stream::CmdVel => protocol::decode::<protocol::CmdVelMsg>(stream, payload)
+            .ok()
+            .map(|m| m.timestamp),
+        Stream::Camera => protocol::decode::<protocol::CameraMsg>(stream, payload)
             .ok()
             .map(|m| m.timestamp),
         _ => None,

@@ -95,6 +95,10 @@ pub struct CameraPixels {
     pub height: u32,
     /// RGBA, row-major from the top-left.
     pub rgba: Vec<u8>,
+    /// `jpeg` or `png`.
+    pub format: String,
+    /// The compressed image as received (evidence for the operator's markers).
+    pub data: std::sync::Arc<[u8]>,
 }
 
 /// Decodes a `sensor_msgs/CompressedImage` payload down to its pixels; the error names what failed.
@@ -102,11 +106,14 @@ pub fn decode_camera(payload: &[u8]) -> Result<CameraPixels, String> {
     let img = msgs::decode::<msgs::CompressedImage>(payload).map_err(|e| e.to_string())?;
     let (width, height, rgba) =
         crate::mapping::camera::decode(&img.format, &img.data.0).map_err(|e| e.to_string())?;
+    let format = crate::mapping::camera::normalized_format(&img.format, &img.data.0).to_string();
     Ok(CameraPixels {
         stamp_s: img.header.stamp.as_secs_f64(),
         width,
         height,
         rgba,
+        format,
+        data: img.data.0.into(),
     })
 }
 
@@ -554,6 +561,9 @@ impl Ros2Robot {
                     width: p.width,
                     height: p.height,
                     rgba: p.rgba,
+                    format: p.format,
+                    data: p.data,
+                    robot_pose_in_map: None,
                 }));
             }
             Some(Err(e)) => self.error(Role::Camera, e),

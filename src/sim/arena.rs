@@ -68,7 +68,26 @@ pub struct Glass {
     pub behaviour: GlassBehaviour,
 }
 
-/// A victim position (ground truth, for demos and scoring).
+/// Radius of a victim that the laser sees as a small obstacle ([`VictimLaser::Obstacle`]), metres.
+pub const VICTIM_OBSTACLE_RADIUS_M: f64 = 0.12;
+/// Longest hazmat text on a sign.
+pub const MAX_HAZMAT_CHARS: usize = 16;
+
+/// What the laser makes of a victim.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum VictimLaser {
+    /// Not there for the laser (a sign on the floor or a wall, a person lying down): only the
+    /// camera finds it.
+    #[default]
+    Invisible,
+    /// A small round obstacle ([`VICTIM_OBSTACLE_RADIUS_M`]) for the laser and the robot, as a
+    /// RoboCup victim box is.
+    Obstacle,
+}
+
+/// A victim: ground truth for demos and scoring, and a sign the simulated camera sees (a numbered
+/// victim sign, or a hazmat label).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Victim {
@@ -76,9 +95,28 @@ pub struct Victim {
     pub x: f64,
     /// y, metres.
     pub y: f64,
-    /// Label.
+    /// Label (free text, not shown on the sign).
     #[serde(default)]
     pub label: String,
+    /// The number on its sign; default: its position among the arena's numbered victims, from 1.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub number: Option<u32>,
+    /// Show a hazmat label with this text (e.g. `"2"`, `"TOXIC"`) instead of a numbered sign:
+    /// up to 16 characters of A–Z, 0–9, space, `-` and `.`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub hazmat: Option<String>,
+    /// Invisible to the laser (default) or a small obstacle.
+    #[serde(default)]
+    pub laser: VictimLaser,
+}
+
+/// What a victim's sign shows.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Sign {
+    /// A victim sign with its number.
+    Victim(u32),
+    /// A hazmat diamond with its text (upper case).
+    Hazmat(String),
 }
 
 /// An arena as stored in its JSON file.
@@ -137,6 +175,28 @@ pub enum ArenaError {
         /// What and where.
         what: String,
     },
+}
+
+/// The opaque surface a ray met first: a wall or a closed door, and where along it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SurfaceHit {
+    /// Distance along the ray, metres.
+    pub distance: f64,
+    /// Wall or door, and its index in [`Arena::walls`] / [`Arena::doors`].
+    pub surface: Surface,
+    /// Distance from the segment's first end to the hit, metres (for textures).
+    pub along_m: f64,
+    /// Direction of the segment, radians (for shading).
+    pub segment_angle: f64,
+}
+
+/// Which kind of opaque surface.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Surface {
+    /// `walls[k]`.
+    Wall(usize),
+    /// `doors[k]` (closed at the time of the cast).
+    Door(usize),
 }
 
 /// What a beam hit first among opaque things, and the glass it crossed on the way.
@@ -261,8 +321,23 @@ impl Arena {
             }
         }
         for (k, v) in self.victims.iter().enumerate() {
-            if !(v.x.is_finite() && v.y.is_finite()) {
+            if !(v.x.is_finite() && v.y.is_finite() && v.x.abs() < 1e5 && v.y.abs() < 1e5) {
                 return Err(format!("victims[{k}] position is not finite"));
+            }
+            if let Some(h) = &v.hazmat {
+                let ok = (1..=MAX_HAZMAT_CHARS).contains(&h.chars().count())
+                    && h.chars()
+                        .all(|c| c.is_ascii_alphanumeric() || matches!(c, ' ' | '-' | '.'));
+                if !ok || h.trim().is_empty() {
+                    return Err(format!(
+                        "victims[{k}].hazmat {h:?} must be 1-{MAX_HAZMAT_CHARS} characters of A-Z, 0-9, space, - and ."
+                    ));
+                }
+            }
+            if v.number.is_some_and(|n| n > 9999) {
+                return Err(format!(
+                    "victims[{k}].number must be at most 9999 (it is painted on a sign)"
+                ));
             }
         }
         if !self.start.is_finite() {
@@ -289,11 +364,78 @@ impl Arena {
             .chain(self.glass.iter().map(|g| &g.segment))
     }
 
-    /// Distance from a point to the nearest solid segment at time `t` (infinite in an empty arena).
+    /// Distance from a point to the nearest solid thing at time `t` (segments, and victims that
+    /// are obstacles); infinite in an empty arena.
     pub fn clearance(&self, x: f64, y: f64, t: f64) -> f64 {
+        let victims = self
+            .obstacle_victims()
+            .map(|v| ((v.x - x).hypot(v.y - y) - VICTIM_OBSTACLE_RADIUS_M).max(0.0));
         self.solid_segments(t)
             .map(|s| point_segment_distance(x, y, s))
+            .chain(victims)
             .fold(f64::INFINITY, f64::min)
+    }
+
+    fn obstacle_victims(&self) -> impl Iterator<Item = &Victim> {
+        self.victims
+            .iter()
+            .filter(|v| v.laser == VictimLaser::Obstacle)
+    }
+
+    /// What each victim's sign shows: hazmat text, or its number (given, else its position
+    /// among the numbered victims, from 1).
+    pub fn signs(&self) -> Vec<Sign> {
+        let mut next = 0u32;
+        self.victims
+            .iter()
+            .map(|v| match &v.hazmat {
+                Some(h) => Sign::Hazmat(h.trim().to_ascii_uppercase()),
+                None => {
+                    next += 1;
+                    Sign::Victim(v.number.unwrap_or(next))
+                }
+            })
+            .collect()
+    }
+
+    /// The nearest wall or closed door along a ray from `(x, y)` at heading `angle`, within
+    /// `max_range`, at time `t` (victims and glass are not surfaces: the camera draws them apart).
+    pub fn cast_surface(
+        &self,
+        x: f64,
+        y: f64,
+        angle: f64,
+        max_range: f64,
+        t: f64,
+    ) -> Option<SurfaceHit> {
+        let (dy, dx) = angle.sin_cos();
+        let walls = self
+            .walls
+            .iter()
+            .enumerate()
+            .map(|(k, s)| (Surface::Wall(k), s));
+        let doors = self
+            .doors
+            .iter()
+            .enumerate()
+            .filter(|(_, d)| d.is_closed(t))
+            .map(|(k, d)| (Surface::Door(k), &d.segment));
+        let mut best: Option<SurfaceHit> = None;
+        for (surface, s) in walls.chain(doors) {
+            if let Some(d) = ray_segment(x, y, dx, dy, s)
+                && d <= max_range
+                && best.is_none_or(|b| d < b.distance)
+            {
+                let (hx, hy) = (x + d * dx, y + d * dy);
+                best = Some(SurfaceHit {
+                    distance: d,
+                    surface,
+                    along_m: (hx - s[0]).hypot(hy - s[1]),
+                    segment_angle: (s[3] - s[1]).atan2(s[2] - s[0]),
+                });
+            }
+        }
+        best
     }
 
     /// Casts a ray from `(x, y)` at heading `angle` up to `max_range` at time `t`.
@@ -308,6 +450,14 @@ impl Arena {
         );
         for s in opaque_segments {
             if let Some(d) = ray_segment(x, y, dx, dy, s)
+                && d <= max_range
+                && opaque.is_none_or(|o| d < o)
+            {
+                opaque = Some(d);
+            }
+        }
+        for v in self.obstacle_victims() {
+            if let Some(d) = ray_circle(x, y, dx, dy, v.x, v.y, VICTIM_OBSTACLE_RADIUS_M)
                 && d <= max_range
                 && opaque.is_none_or(|o| d < o)
             {
@@ -360,6 +510,20 @@ pub fn ray_segment(x: f64, y: f64, dx: f64, dy: f64, s: &Segment) -> Option<f64>
     let d = (wx * ey - wy * ex) / denom;
     let u = (wx * dy - wy * dx) / denom;
     (d > 1e-9 && (0.0..=1.0).contains(&u)).then_some(d)
+}
+
+/// Distance along the ray `(x, y) + d·(dx, dy)` (unit direction) to a circle, if it hits from
+/// outside.
+pub fn ray_circle(x: f64, y: f64, dx: f64, dy: f64, cx: f64, cy: f64, r: f64) -> Option<f64> {
+    let (wx, wy) = (cx - x, cy - y);
+    let along = wx * dx + wy * dy;
+    let miss2 = wx * wx + wy * wy - along * along;
+    let r2 = r * r;
+    if miss2 > r2 {
+        return None;
+    }
+    let d = along - (r2 - miss2).sqrt();
+    (d > 1e-9).then_some(d)
 }
 
 /// Distance from a point to a segment.
@@ -432,6 +596,50 @@ mod tests {
             (a.clearance(0.5, 0.0, 0.0) - 0.5).abs() < 1e-9,
             "glass stops the robot"
         );
+    }
+
+    #[test]
+    fn victims_carry_signs_and_obstacles_stop_the_laser_and_the_robot() {
+        let a = Arena::from_json(
+            r#"{"format":"rescue-station-arena","version":1,"walls":[[5,-5,5,5]],
+                "victims":[{"x":2,"y":0},{"x":3,"y":1,"hazmat":"toxic"},
+                           {"x":2,"y":2,"laser":"obstacle","number":9},{"x":1,"y":3}],
+                "start":{"x":0,"y":0,"theta":0}}"#,
+            "t",
+        )
+        .unwrap();
+        assert_eq!(
+            a.signs(),
+            vec![
+                Sign::Victim(1),
+                Sign::Hazmat("TOXIC".into()),
+                Sign::Victim(9),
+                Sign::Victim(3)
+            ]
+        );
+        // An invisible victim lets the beam through to the wall; an obstacle stops it.
+        let h = a.cast(0.0, 0.0, 0.0, 10.0, 0.0);
+        assert!((h.opaque.unwrap() - 5.0).abs() < 1e-9);
+        let h = a.cast(0.0, 2.0, 0.0, 10.0, 0.0);
+        assert!((h.opaque.unwrap() - (2.0 - VICTIM_OBSTACLE_RADIUS_M)).abs() < 1e-9);
+        assert!((a.clearance(1.5, 2.0, 0.0) - (0.5 - VICTIM_OBSTACLE_RADIUS_M)).abs() < 1e-9);
+        // The invisible victim at (2, 0) is no obstacle: the nearest thing is the box at (2, 2).
+        assert!(
+            (a.clearance(1.5, 0.0, 0.0) - (0.5f64.hypot(2.0) - VICTIM_OBSTACLE_RADIUS_M)).abs()
+                < 1e-9
+        );
+        assert_eq!(ray_circle(0.0, 0.0, 1.0, 0.0, 2.0, 0.5, 0.4), None);
+        // The camera's cast names the surface and where on it.
+        let s = a.cast_surface(0.0, 1.0, 0.0, 10.0, 0.0).unwrap();
+        assert_eq!(s.surface, Surface::Wall(0));
+        assert!((s.distance - 5.0).abs() < 1e-9 && (s.along_m - 6.0).abs() < 1e-9);
+        let e = Arena::from_json(
+            r#"{"format":"rescue-station-arena","version":1,"walls":[[5,-5,5,5]],
+                "victims":[{"x":2,"y":0,"hazmat":"no/slash"}],"start":{"x":0,"y":0,"theta":0}}"#,
+            "h.json",
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("victims[0].hazmat"), "{e}");
     }
 
     #[test]

@@ -6,6 +6,7 @@
 //! test can restart the same robot with the same epoch ([`spawn_resumed`]).
 
 pub mod arena;
+pub mod camera;
 pub mod robot;
 
 use std::collections::VecDeque;
@@ -15,6 +16,7 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 pub use arena::Arena;
+pub use camera::CameraModel;
 pub use robot::{
     ManualLimits, OdometryModel, PilotKind, PilotMode, SensorModel, SimWorld, Twist, WorldParams,
 };
@@ -59,6 +61,8 @@ pub struct SimConfig {
     pub wait_for_station: Option<Duration>,
     /// Teleoperation (`cmd_vel`): the robot's own limits and dead-man timeout.
     pub manual: ManualLimits,
+    /// The forward camera published on `camera` (`None`: no camera).
+    pub camera: Option<CameraModel>,
 }
 
 impl Default for SimConfig {
@@ -80,6 +84,7 @@ impl Default for SimConfig {
             odometry: OdometryModel::default(),
             wait_for_station: None,
             manual: ManualLimits::default(),
+            camera: Some(CameraModel::default()),
         }
     }
 }
@@ -251,6 +256,9 @@ fn validate(config: &SimConfig) -> Result<(), SimError> {
             "teleop limits must be non-negative with a dead-man timeout, got {m:?}"
         )));
     }
+    if let Some(c) = &config.camera {
+        c.validate().map_err(|e| SimError::Config(e.to_string()))?;
+    }
     if config.seconds.is_some_and(|s| !(s.is_finite() && s >= 0.0)) {
         return Err(SimError::Config(
             "seconds must be a non-negative number".into(),
@@ -421,6 +429,50 @@ impl Drop for SimHandle {
     }
 }
 
+/// The sim's camera between frames.
+struct Camera {
+    model: CameraModel,
+    arena: Arena,
+    next_t: f64,
+    seq: u64,
+}
+
+impl Camera {
+    /// Renders the view from the true pose, encodes it and publishes it with the robot's own pose
+    /// estimate (what a real robot would attach).
+    fn shoot(
+        &mut self,
+        link: &mut RobotLink,
+        truth: &Pose2,
+        estimate: &Pose2,
+        stamp: f64,
+        t: f64,
+    ) -> Result<(), String> {
+        self.next_t += 1.0 / self.model.rate_hz;
+        if self.next_t < t {
+            // Fell behind (a paused or slow machine): no burst of late frames.
+            self.next_t = t + 1.0 / self.model.rate_hz;
+        }
+        let pose = truth.compose(&self.model.robot_from_camera);
+        let (img, _) = camera::render(&self.model, &self.arena, &pose, t);
+        let data = camera::encode_jpeg(&img, self.model.jpeg_quality).map_err(|e| e.to_string())?;
+        let msg = crate::link::protocol::CameraMsg {
+            epoch: link.epoch(),
+            seq: self.seq,
+            timestamp: stamp,
+            format: "jpeg".into(),
+            width: self.model.width,
+            height: self.model.height,
+            hfov: self.model.hfov_rad,
+            robot_pose_in_map: *estimate,
+            data,
+        };
+        self.seq += 1;
+        link.publish_camera(&msg).map_err(|e| e.to_string())?;
+        Ok(())
+    }
+}
+
 struct Runner {
     config: SimConfig,
     world: Arc<Mutex<Option<SimWorld>>>,
@@ -447,6 +499,19 @@ impl Runner {
         let mut base = Instant::now();
         let mut t_base = time(&self.world);
         let t0 = t_base;
+        // The camera renders outside the world's lock, from its own copy of the (fixed) arena.
+        let arena = lock(&self.world).as_ref().map(|w| w.arena().clone());
+        let mut camera = self
+            .config
+            .camera
+            .clone()
+            .zip(arena)
+            .map(|(model, arena)| Camera {
+                model,
+                arena,
+                next_t: t0,
+                seq: 0,
+            });
         let mut steps: u64 = 0;
         let mut errors_logged = false;
         while !self.stop.load(Ordering::SeqCst) {
@@ -509,6 +574,10 @@ impl Runner {
                 }
             };
             let t = world.time();
+            let shot = camera
+                .as_ref()
+                .filter(|c| t + 1e-9 >= c.next_t)
+                .map(|_| (world.truth(), world.estimate(), world.robot_time()));
             {
                 let mut s = lock(&self.status);
                 s.sim_time = t;
@@ -533,6 +602,16 @@ impl Runner {
                 }
             }
             drop(guard);
+            if let (Some(cam), Some((truth, estimate, stamp))) = (camera.as_mut(), shot)
+                && let Err(e) = cam.shoot(&mut self.link, &truth, &estimate, stamp, t)
+                && !errors_logged
+            {
+                tracing::warn!(
+                    "sim {}: camera: {e} (further errors are only counted)",
+                    self.config.robot_id
+                );
+                errors_logged = true;
+            }
             let due = base + Duration::from_secs_f64((t - t_base) / self.config.time_scale);
             let now = Instant::now();
             if due > now {

@@ -441,6 +441,18 @@ pub enum PilotKind {
     Route,
     /// Random wandering.
     Wander,
+    /// Stand still until teleoperated (demos of the camera, tests).
+    Still,
+}
+
+/// Stands still: the robot waits for the operator.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct StillPilot;
+
+impl Pilot for StillPilot {
+    fn command(&mut self, _view: &PilotView<'_>, _rng: &mut StdRng) -> Twist {
+        Twist::default()
+    }
 }
 
 /// One sensor frame: what the robot measured and estimated at a scan instant.
@@ -520,6 +532,7 @@ impl SimWorld {
             PilotKind::Route if !arena.route.is_empty() => {
                 Box::new(RoutePilot::new(arena.route.clone()))
             }
+            PilotKind::Still => Box::new(StillPilot),
             _ => Box::new(WanderPilot::default()),
         };
         let pilot: Box<dyn Pilot> = Box::new(TeleopPilot::new(pilot, params.manual));

@@ -254,6 +254,14 @@ fn sync_robot(
     if let Some(path) = robot.current_path() {
         view.sync_path(path);
     }
+    if let Some(frame) = robot.camera()
+        && view
+            .camera
+            .as_ref()
+            .is_none_or(|f| !std::sync::Arc::ptr_eq(f, frame))
+    {
+        view.camera = Some(frame.clone());
+    }
     if let Some(s) = robot.last_scan() {
         let seen = scan_seen.get(robot.id()).copied();
         if seen != Some((s.epoch, s.seq)) {
