@@ -94,6 +94,13 @@ pub struct StationArgs {
     /// instead of `Twist`.
     #[arg(long)]
     pub cmd_vel_stamped: bool,
+    /// Disk budget of the flight recordings (all of them together; the oldest are deleted first,
+    /// never the current one), e.g. `2GiB`, `500MB`.
+    #[arg(long, value_name = "SIZE", default_value = "2GiB", value_parser = crate::station::recorder::parse_byte_size)]
+    pub record_budget: u64,
+    /// Do not record live sessions (the flight recorder is on by default).
+    #[arg(long)]
+    pub no_record: bool,
 }
 
 impl StationArgs {
@@ -180,6 +187,17 @@ pub fn run_station(args: &StationArgs) -> anyhow::Result<()> {
         pose_correction: args.pose_correction,
         ..crate::link::StationConfig::default()
     };
+    let record = match (&data_dir, args.no_record) {
+        (_, true) => None,
+        (None, false) => {
+            tracing::warn!("no data directory: live sessions are not recorded");
+            None
+        }
+        (Some(d), false) => Some(crate::station::recorder::RecorderConfig {
+            budget_bytes: args.record_budget,
+            ..crate::station::recorder::RecorderConfig::in_data_dir(d)
+        }),
+    };
     let config = AppConfig {
         live: args.live()?,
         station,
@@ -187,6 +205,8 @@ pub fn run_station(args: &StationArgs) -> anyhow::Result<()> {
         open: args.open.clone(),
         mapper: MapperConfig::default(),
         teleop: args.teleop()?,
+        sim: crate::sim::SimConfig::default(),
+        record,
     };
     run(config)
         .map_err(|e| anyhow::anyhow!("{e}"))
@@ -267,5 +287,18 @@ mod tests {
             .live()
             .unwrap_err();
         assert!(format!("{e:#}").contains("ROS 2"), "{e:#}");
+    }
+
+    #[test]
+    fn the_flight_recorder_flags() {
+        let a = args(&[]);
+        assert_eq!(a.record_budget, 2 << 30);
+        assert!(!a.no_record);
+        let a = args(&["--record-budget", "500MiB", "--no-record"]);
+        assert_eq!(a.record_budget, 500 << 20);
+        assert!(a.no_record);
+        let e = crate::cli::Cli::try_parse_from(["rescue-station", "--record-budget", "plenty"])
+            .unwrap_err();
+        assert!(e.to_string().contains("--record-budget"), "{e}");
     }
 }

@@ -11,7 +11,7 @@ use chrono::{DateTime, Utc};
 use crate::mapping::geometry::Pose2;
 use crate::mapping::grid::{BeliefGrid, CellIndex, TILE_SHIFT, TILE_SIZE};
 use crate::mapping::trajectory::Trajectory;
-use crate::session::annotations::{FeatureKind, MarkerKind};
+use crate::session::annotations::{FeatureKind, MarkerKind, Picture};
 use crate::session::{MapLayer, Mission, Session};
 
 use super::ExportError;
@@ -49,6 +49,39 @@ pub struct VictimEntry {
     pub note: String,
     /// Robot the operator was watching.
     pub robot_id: Option<String>,
+    /// When it was seen on the robot's clock (the marker's evidence), seconds.
+    pub seen: Option<f64>,
+    /// How far into its recording that was, seconds.
+    pub seen_offset_s: Option<f64>,
+    /// The camera picture it was marked on.
+    pub picture: Option<Picture>,
+}
+
+impl VictimEntry {
+    /// When it was seen, `HH:MM:SS`: the robot's clock in UTC when that is a Unix time, else the
+    /// time into the recording; when neither is known, when the operator marked it (UTC).
+    pub fn seen_clock(&self) -> String {
+        match (self.seen, self.seen_offset_s) {
+            (Some(t), _) if t > 1e9 && t < 1e11 => {
+                DateTime::<Utc>::from_timestamp_millis((t * 1e3) as i64)
+                    .unwrap_or(self.found)
+                    .format("%H:%M:%S")
+                    .to_string()
+            }
+            (_, Some(o)) if o.is_finite() => format_hms(o),
+            _ => self.found.format("%H:%M:%S").to_string(),
+        }
+    }
+}
+
+/// `HH:MM:SS` of a duration in seconds (negative and non-finite ones count as 0).
+pub fn format_hms(seconds: f64) -> String {
+    let s = if seconds.is_finite() {
+        seconds.max(0.0).round() as u64
+    } else {
+        0
+    };
+    format!("{:02}:{:02}:{:02}", s / 3600, (s / 60) % 60, s % 60)
 }
 
 /// A feature marker as exported, with the label printed next to it on the map (`F1`, `F2`, ...).
@@ -200,6 +233,9 @@ impl ExportModel {
                     found: m.created,
                     note: m.note.clone(),
                     robot_id: m.robot_id.clone(),
+                    seen: m.evidence.as_ref().and_then(|e| e.time),
+                    seen_offset_s: m.evidence.as_ref().and_then(|e| e.offset_s),
+                    picture: m.evidence.as_ref().and_then(|e| e.picture.clone()),
                 }),
                 MarkerKind::Feature { .. } => None,
             })

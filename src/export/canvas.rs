@@ -213,6 +213,14 @@ pub trait Canvas {
     fn text(&mut self, x: f32, baseline: f32, size: f32, weight: Weight, text: &str, color: Rgb);
     /// Draws an image stretched over `rect`, pixels kept sharp (no interpolation).
     fn image(&mut self, img: &RgbImage, rect: Rect);
+    /// Draws a JPEG photo over `rect` (smoothly scaled). The PDF embeds the JPEG as it is; the
+    /// default decodes it and draws the pixels. A JPEG that does not decode draws nothing.
+    fn jpeg(&mut self, jpeg: &[u8], rect: Rect) {
+        match image::load_from_memory_with_format(jpeg, image::ImageFormat::Jpeg) {
+            Ok(img) => self.image(&img.to_rgb8(), rect),
+            Err(e) => tracing::warn!("picture not drawn: {e}"),
+        }
+    }
     /// Restricts drawing to a rectangle until the matching [`Canvas::pop_clip`].
     fn push_clip(&mut self, rect: Rect);
     /// Ends the innermost clip.

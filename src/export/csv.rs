@@ -3,8 +3,9 @@
 //! block of quoted lines — `"victims"`, `"1.0"`, team, country, date, time, mission, each line left
 //! out when empty — a blank line, then `id,time,name,x,y,z`, one row per victim.
 //!
-//! Our rows: `id` = the victim number printed on the maps; `time` = when the operator marked it
-//! (UTC, `HH:MM:SS`); `name` = the note on one line (line breaks become ` / `), or `victim_<n>` when
+//! Our rows: `id` = the victim number printed on the maps; `time` = when it was seen on the
+//! robot's clock (`HH:MM:SS` UTC; the time into the recording for a robot whose clock is no Unix
+//! time), or when the operator marked it for markers without evidence; `name` = the note on one line (line breaks become ` / `), or `victim_<n>` when
 //! there is none, quoted per RFC 4180 when needed; `x`, `y` = map-frame metres (the frame of the
 //! GeoTIFF's world file); `z` = 0 (2-D map). The header date and time are the export's, in UTC.
 
@@ -65,7 +66,7 @@ pub fn victims_csv(model: &ExportModel) -> String {
             out,
             "{},{},{},{:.3},{:.3},{:.3}",
             v.number,
-            v.found.format("%H:%M:%S"),
+            v.seen_clock(),
             field(&name),
             v.x,
             v.y,
@@ -107,6 +108,9 @@ mod tests {
             found: t,
             note: "conscious, leg trapped\nunder table".into(),
             robot_id: None,
+            seen: None,
+            seen_offset_s: None,
+            picture: None,
         });
         m.victims.push(VictimEntry {
             number: 3,
@@ -115,11 +119,39 @@ mod tests {
             found: t,
             note: String::new(),
             robot_id: None,
+            seen: None,
+            seen_offset_s: None,
+            picture: None,
+        });
+        // Seen by a live robot (Unix clock) and in a replayed log (time into the recording).
+        m.victims.push(VictimEntry {
+            number: 4,
+            x: 1.0,
+            y: 1.0,
+            found: t,
+            note: "seen".into(),
+            robot_id: None,
+            seen: Some(1_760_000_000.0 - 3600.0 - 61.0),
+            seen_offset_s: Some(30.0),
+            picture: None,
+        });
+        m.victims.push(VictimEntry {
+            number: 5,
+            x: 1.0,
+            y: 1.0,
+            found: t,
+            note: "replayed".into(),
+            robot_id: None,
+            seen: Some(351.2),
+            seen_offset_s: Some(751.4),
+            picture: None,
         });
         let csv = victims_csv(&m);
         let expected = "\"victims\"\n\"1.0\"\n\"Team \"\"Blue\"\"\"\n\"2025-10-09\"\n\"08:53:20\"\n\"Final 1\"\n\nid,time,name,x,y,z\n\
             1,08:53:20,\"conscious, leg trapped / under table\",1.500,-2.250,0.000\n\
-            3,08:53:20,victim_3,0.000,0.000,0.000\n";
+            3,08:53:20,victim_3,0.000,0.000,0.000\n\
+            4,07:52:19,seen,1.000,1.000,0.000\n\
+            5,00:12:31,replayed,1.000,1.000,0.000\n";
         assert_eq!(csv, expected);
     }
 }

@@ -230,6 +230,22 @@ impl Canvas for PdfCanvas<'_, '_> {
         self.surface.pop();
     }
 
+    fn jpeg(&mut self, jpeg: &[u8], rect: Rect) {
+        let Some(size) = Size::from_wh(rect.w, rect.h) else {
+            return;
+        };
+        // Embedded as it is (DCTDecode): the picture in the briefing is the frame, byte for byte.
+        match Image::from_jpeg(krilla::Data::from(jpeg.to_vec()), true) {
+            Ok(image) => {
+                self.surface
+                    .push_transform(&Transform::from_translate(rect.x, rect.y));
+                self.surface.draw_image(image, size);
+                self.surface.pop();
+            }
+            Err(e) => tracing::warn!("picture not embedded: {e}"),
+        }
+    }
+
     fn push_clip(&mut self, rect: Rect) {
         if let Some(p) = krilla_path(&Shape::rect(rect)) {
             self.surface.push_clip_path(&p, &FillRule::NonZero);
@@ -264,16 +280,33 @@ struct Column {
     align: Align,
 }
 
-/// One table row: the lines of each cell.
+/// One table row: the lines of each cell, and a picture in one of its columns.
 struct Row {
     cells: Vec<Vec<String>>,
+    /// Column, the JPEG, and its width and height on the page (points).
+    picture: Option<(usize, Vec<u8>, f32, f32)>,
 }
 
 impl Row {
+    fn text_row(cells: Vec<Vec<String>>) -> Self {
+        Self {
+            cells,
+            picture: None,
+        }
+    }
+
     fn lines(&self) -> usize {
-        self.cells.iter().map(Vec::len).max().unwrap_or(1).max(1)
+        let text = self.cells.iter().map(Vec::len).max().unwrap_or(1).max(1);
+        let picture = self
+            .picture
+            .as_ref()
+            .map_or(0, |(_, _, _, h)| ((h + 2.0) / LEADING).ceil() as usize);
+        text.max(picture)
     }
 }
+
+/// Width of a victim's picture in the table, points (its height follows the aspect).
+const PICTURE_W: f32 = 74.0;
 
 /// What goes on a table page, top to bottom.
 enum Block {
@@ -315,6 +348,20 @@ fn build_tables(fonts: &Fonts, model: &ExportModel, text_w: f32) -> [Table; 2] {
     };
     let dist = |dx: f64, dy: f64| metres(dx.hypot(dy));
     let fixed = 28.0 + 3.0 * 46.0 + 60.0 + 52.0;
+    // Victims: their picture beside the number, and when they were seen rather than marked.
+    let picture_col = PICTURE_W + 6.0;
+    let victims_fixed = 28.0 + picture_col + 3.0 * 40.0 + 62.0 + 52.0;
+    let seen = |v: &super::briefing::VictimEntry| {
+        let mut lines = vec![v.seen_clock()];
+        // Under a live robot's clock time, how far into its recording that was.
+        if v.seen.is_some_and(|t| t > 1e9)
+            && let Some(o) = v.seen_offset_s
+        {
+            lines.push(format!("run {}", super::briefing::format_hms(o)));
+        }
+        lines.push(v.found.format("%Y-%m-%d").to_string());
+        lines
+    };
     let victims = Table {
         columns: vec![
             Column {
@@ -323,23 +370,28 @@ fn build_tables(fonts: &Fonts, model: &ExportModel, text_w: f32) -> [Table; 2] {
                 align: Align::Left,
             },
             Column {
+                title: "Picture",
+                width: picture_col,
+                align: Align::Left,
+            },
+            Column {
                 title: "Δx (m)",
-                width: 46.0,
+                width: 40.0,
                 align: Align::Right,
             },
             Column {
                 title: "Δy (m)",
-                width: 46.0,
+                width: 40.0,
                 align: Align::Right,
             },
             Column {
                 title: "Dist. (m)",
-                width: 46.0,
+                width: 40.0,
                 align: Align::Right,
             },
             Column {
-                title: "Found (UTC)",
-                width: 60.0,
+                title: "Seen (UTC)",
+                width: 62.0,
                 align: Align::Left,
             },
             Column {
@@ -349,7 +401,7 @@ fn build_tables(fonts: &Fonts, model: &ExportModel, text_w: f32) -> [Table; 2] {
             },
             Column {
                 title: "Note",
-                width: text_w - fixed,
+                width: text_w - victims_fixed,
                 align: Align::Left,
             },
         ],
@@ -363,16 +415,26 @@ fn build_tables(fonts: &Fonts, model: &ExportModel, text_w: f32) -> [Table; 2] {
                 } else {
                     v.note.clone()
                 };
+                let picture = v.picture.as_ref().filter(|p| p.width > 0).map(|p| {
+                    let h = PICTURE_W * p.height as f32 / p.width as f32;
+                    (1, p.jpeg.clone(), PICTURE_W, h.min(PICTURE_W * 1.5))
+                });
                 Row {
                     cells: vec![
                         vec![v.number.to_string()],
+                        if picture.is_some() {
+                            Vec::new()
+                        } else {
+                            vec!["—".to_string()]
+                        },
                         vec![metres(dx)],
                         vec![metres(dy)],
                         vec![dist(dx, dy)],
-                        found(v.found),
+                        seen(v),
                         wrap(&robot_name(model, v.robot_id.as_deref()), 52.0),
-                        wrap(&note, text_w - fixed),
+                        wrap(&note, text_w - victims_fixed),
                     ],
+                    picture,
                 }
             })
             .collect(),
@@ -425,17 +487,15 @@ fn build_tables(fonts: &Fonts, model: &ExportModel, text_w: f32) -> [Table; 2] {
                 } else {
                     f.note.clone()
                 };
-                Row {
-                    cells: vec![
-                        vec![f.label.clone()],
-                        wrap(f.kind.label(), 60.0),
-                        vec![metres(dx)],
-                        vec![metres(dy)],
-                        vec![dist(dx, dy)],
-                        found(f.found),
-                        wrap(&note, text_w - (fixed - 52.0 + 60.0)),
-                    ],
-                }
+                Row::text_row(vec![
+                    vec![f.label.clone()],
+                    wrap(f.kind.label(), 60.0),
+                    vec![metres(dx)],
+                    vec![metres(dy)],
+                    vec![dist(dx, dy)],
+                    found(f.found),
+                    wrap(&note, text_w - (fixed - 52.0 + 60.0)),
+                ])
             })
             .collect(),
     };
@@ -672,6 +732,14 @@ fn draw_table_page(
                 let h = *count as f32 * LEADING + 2.0 * PAD;
                 if r % 2 == 1 {
                     c.fill(&Shape::rect(Rect::new(x, y, text_w, h)), [244, 244, 244]);
+                }
+                // The picture goes with the row's first part (a row split across pages repeats
+                // only its text).
+                if let Some((pc, jpeg, pw, ph)) = &row.picture
+                    && *first == 0
+                {
+                    let px = x + table.columns.iter().take(*pc).map(|c| c.width).sum::<f32>();
+                    c.jpeg(jpeg, Rect::new(px + 3.0, y + PAD + 1.0, *pw, *ph));
                 }
                 let mut cx = x;
                 for (ci, (col, lines)) in table.columns.iter().zip(&row.cells).enumerate() {

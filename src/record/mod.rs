@@ -22,6 +22,20 @@ use crate::mapping::scan::LaserScan;
 pub const MESSAGE_ENCODING: &str = "rescue-link-v1";
 /// MCAP schema encoding (the schema data is a text description of the struct).
 pub const SCHEMA_ENCODING: &str = "rescue-link-v1-text";
+/// The MCAP magic that starts and ends a complete file.
+const MCAP_MAGIC: &[u8] = b"\x89MCAP0\r\n";
+
+/// A channel of JSON messages outside the link (the station's own records, e.g. the operator's
+/// marker edits): message encoding `json`, schema encoding `jsonschema`, as Foxglove reads them.
+#[derive(Clone, Copy, Debug)]
+pub struct JsonChannel<'a> {
+    /// The topic, outside `rescue/<robot>/…` (e.g. `rescue_station/annotations`).
+    pub topic: &'a str,
+    /// Schema name.
+    pub schema_name: &'a str,
+    /// The JSON Schema of the messages.
+    pub schema: &'a str,
+}
 
 /// Errors writing or reading recordings; each names the file.
 #[derive(Debug, thiserror::Error)]
@@ -225,6 +239,61 @@ impl McapRecorder {
         Ok(())
     }
 
+    /// Writes one JSON message on a channel of the station's own (not a link message).
+    pub fn write_json(
+        &mut self,
+        channel: JsonChannel<'_>,
+        json: &[u8],
+        log_time: SystemTime,
+    ) -> Result<(), RecordError> {
+        let key = (channel.topic.to_string(), false);
+        let channel_id = match self.channels.get(&key) {
+            Some(&id) => id,
+            None => {
+                let schema = self
+                    .writer
+                    .add_schema(channel.schema_name, "jsonschema", channel.schema.as_bytes())
+                    .map_err(|e| self.mcap_err(e))?;
+                let id = self
+                    .writer
+                    .add_channel(schema, channel.topic, "json", &BTreeMap::new())
+                    .map_err(|e| self.mcap_err(e))?;
+                self.channels.insert(key, id);
+                id
+            }
+        };
+        let t = ns(log_time);
+        self.sequence = self.sequence.wrapping_add(1);
+        let header = mcap::records::MessageHeader {
+            channel_id,
+            sequence: self.sequence,
+            log_time: t,
+            publish_time: t,
+        };
+        self.writer
+            .write_to_known_channel(&header, json)
+            .map_err(|e| self.mcap_err(e))?;
+        self.stats.messages += 1;
+        self.stats.bytes += json.len() as u64;
+        *self
+            .stats
+            .per_topic
+            .entry(channel.topic.to_string())
+            .or_default() += 1;
+        Ok(())
+    }
+
+    /// Closes the open chunk and hands everything written so far to the operating system, so a
+    /// recorder killed afterwards (even with SIGKILL) leaves a file that reads up to here.
+    pub fn flush(&mut self) -> Result<(), RecordError> {
+        self.writer.flush().map_err(|e| self.mcap_err(e))
+    }
+
+    /// The file being written.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
     /// Counts so far.
     pub fn stats(&self) -> &RecordStats {
         &self.stats
@@ -259,8 +328,11 @@ pub struct RecordedMessage {
 pub struct Recording {
     /// Messages in log-time order.
     pub messages: Vec<RecordedMessage>,
-    /// Messages on topics outside the link vocabulary (skipped).
+    /// Messages on topics outside the link vocabulary (skipped, except [`Recording::json`]).
     pub foreign_messages: u64,
+    /// Messages of the station's own JSON channels ([`McapRecorder::write_json`]): topic, log
+    /// time (ns) and the JSON, in log-time order.
+    pub json: Vec<(String, u64, Vec<u8>)>,
     /// Set when the file ends early (recorder killed): what the reader stopped at.
     pub truncated: Option<String>,
 }
@@ -295,6 +367,10 @@ pub fn read_recording(path: &Path) -> Result<Recording, RecordError> {
         };
         let Some((robot, stream)) = protocol::parse_key(&m.channel.topic) else {
             rec.foreign_messages += 1;
+            if m.channel.message_encoding == "json" {
+                rec.json
+                    .push((m.channel.topic.clone(), m.log_time, m.data.to_vec()));
+            }
             continue;
         };
         let reply = m.channel.metadata.get("kind").is_some_and(|k| k == "reply");
@@ -319,8 +395,37 @@ pub fn read_recording(path: &Path) -> Result<Recording, RecordError> {
             payload,
         });
     }
+    if rec.truncated.is_none() && !bytes.ends_with(MCAP_MAGIC) {
+        // Every chunk before the cut read cleanly, but the summary and footer are missing.
+        rec.truncated = Some(format!(
+            "the file ends without its footer after {} messages (the recorder was killed, or is still recording)",
+            rec.messages.len()
+        ));
+    }
+    if let Some(t) = &rec.truncated {
+        tracing::warn!("{}: recording truncated: {t}", path.display());
+    }
     rec.messages.sort_by_key(|m| m.log_time_ns);
+    rec.json.sort_by_key(|j| j.1);
     Ok(rec)
+}
+
+/// The camera frames of `robot` in a recording, decoded (frames that do not decode are counted in
+/// the second value and skipped), in arrival order.
+pub fn camera_frames(rec: &Recording, robot: &str) -> (Vec<protocol::CameraMsg>, u64) {
+    let mut frames = Vec::new();
+    let mut errors = 0;
+    for m in rec
+        .messages
+        .iter()
+        .filter(|m| m.stream == Stream::Camera && m.robot == robot && m.kind == RawKind::Sample)
+    {
+        match protocol::decode::<protocol::CameraMsg>(Stream::Camera, &m.payload) {
+            Ok(f) => frames.push(f),
+            Err(_) => errors += 1,
+        }
+    }
+    (frames, errors)
 }
 
 /// The scans of one robot in a recording.
@@ -371,6 +476,15 @@ pub enum ScansError {
 /// Reads the laser scans of `robot` (or of the only robot) from a recording, for re-mapping.
 pub fn read_scans(path: &Path, robot: Option<&str>) -> Result<RecordedScans, ScansError> {
     let rec = read_recording(path)?;
+    scans_of(&rec, path, robot)
+}
+
+/// The laser scans of `robot` (or of the only robot) in a recording already read from `path`.
+pub fn scans_of(
+    rec: &Recording,
+    path: &Path,
+    robot: Option<&str>,
+) -> Result<RecordedScans, ScansError> {
     let with_scans: BTreeSet<String> = rec
         .messages
         .iter()
@@ -398,7 +512,7 @@ pub fn read_scans(path: &Path, robot: Option<&str>) -> Result<RecordedScans, Sca
     let mut out = RecordedScans {
         robot: chosen.clone(),
         robots: rec.messages.iter().map(|m| m.robot.clone()).collect(),
-        truncated: rec.truncated,
+        truncated: rec.truncated.clone(),
         ..RecordedScans::default()
     };
     for m in rec

@@ -9,6 +9,8 @@
 use chrono::{DateTime, Utc};
 use serde::{Deserialize, Serialize};
 
+use crate::mapping::geometry::Pose2;
+
 /// Stable identity of a marker (not its victim number).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 pub struct MarkerId(pub u64);
@@ -55,6 +57,115 @@ pub enum MarkerKind {
     },
 }
 
+/// Largest picture kept on a marker (a thumbnail, not a photo archive: the recording has the
+/// frames at full quality).
+pub const MAX_PICTURE_BYTES: usize = 64 * 1024;
+
+/// The camera frame a marker was dropped on: a JPEG thumbnail with where and when it was taken.
+#[derive(Clone, PartialEq, Serialize, Deserialize)]
+pub struct Picture {
+    /// Width in pixels.
+    pub width: u32,
+    /// Height in pixels.
+    pub height: u32,
+    /// Robot time of the frame, seconds (same clock as [`Evidence::time`]).
+    pub time: f64,
+    /// Where the frame came from: `rescue/<id>/camera`, a ROS topic.
+    #[serde(default)]
+    pub source: String,
+    /// The JPEG, base64 in the session file (at most [`MAX_PICTURE_BYTES`]).
+    #[serde(with = "base64_bytes")]
+    pub jpeg: Vec<u8>,
+}
+
+impl std::fmt::Debug for Picture {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Picture")
+            .field("width", &self.width)
+            .field("height", &self.height)
+            .field("time", &self.time)
+            .field("source", &self.source)
+            .field("jpeg_bytes", &self.jpeg.len())
+            .finish()
+    }
+}
+
+/// What the station knew when a marker was dropped: the moment on the robot's timeline, the
+/// robot's pose, the recording the moment is in, and the camera frame. Every field may be missing
+/// (a session from before evidence, a robot without a camera, a station not recording).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Evidence {
+    /// Time on the robot's timeline, seconds: its clock (Unix time for live robots) or the log's
+    /// time during a replay.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub time: Option<f64>,
+    /// Seconds from the start of [`Evidence::recording`] to [`Evidence::time`] ("Seen at
+    /// 00:12:31"): where the replay of the recording shows this moment.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub offset_s: Option<f64>,
+    /// The robot's (sensor) pose in its map frame at that time.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pose: Option<Pose2>,
+    /// The flight recording, MCAP recording or log the moment belongs to.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub recording: Option<String>,
+    /// The latest camera frame when it was at most 2 s old.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub picture: Option<Picture>,
+}
+
+impl Evidence {
+    /// True when nothing is known.
+    pub fn is_empty(&self) -> bool {
+        self == &Evidence::default()
+    }
+
+    /// Drops what makes no sense (non-finite numbers, a picture that is no JPEG or too large);
+    /// returns what was dropped, for a warning.
+    fn repair(&mut self) -> Vec<&'static str> {
+        let mut dropped = Vec::new();
+        if self.time.is_some_and(|t| !t.is_finite()) {
+            self.time = None;
+            dropped.push("time");
+        }
+        if self.offset_s.is_some_and(|t| !t.is_finite()) {
+            self.offset_s = None;
+            dropped.push("offset_s");
+        }
+        if self.pose.is_some_and(|p| !p.is_finite()) {
+            self.pose = None;
+            dropped.push("pose");
+        }
+        let bad_picture = self.picture.as_ref().is_some_and(|p| {
+            !p.jpeg.starts_with(&[0xff, 0xd8])
+                || p.jpeg.len() > 4 * MAX_PICTURE_BYTES
+                || !p.time.is_finite()
+        });
+        if bad_picture {
+            self.picture = None;
+            dropped.push("picture");
+        }
+        dropped
+    }
+}
+
+/// Bytes as standard base64 (padded) in JSON.
+mod base64_bytes {
+    use base64::Engine;
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(bytes: &[u8], s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(&base64::engine::general_purpose::STANDARD.encode(bytes))
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<u8>, D::Error> {
+        let text = String::deserialize(d)?;
+        base64::engine::general_purpose::STANDARD
+            .decode(text.trim())
+            .map_err(serde::de::Error::custom)
+    }
+}
+
 /// One marker.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Marker {
@@ -74,6 +185,9 @@ pub struct Marker {
     pub edited: DateTime<Utc>,
     /// Robot the operator was watching when it was seen, if any.
     pub robot_id: Option<String>,
+    /// The moment, pose, recording and camera frame it was seen in (absent in older sessions).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub evidence: Option<Evidence>,
 }
 
 impl Marker {
@@ -144,6 +258,13 @@ pub enum Edit {
     Delete {
         /// Which marker.
         id: MarkerId,
+    },
+    /// Replace a marker's evidence (`None` removes it), e.g. another camera frame as its picture.
+    SetEvidence {
+        /// Which marker.
+        id: MarkerId,
+        /// The new evidence.
+        evidence: Option<Box<Evidence>>,
     },
 }
 
@@ -248,6 +369,21 @@ impl Annotations {
 
     /// Applies an edit at time `now`. Returns the id of the marker concerned (new or edited).
     pub fn apply(&mut self, edit: Edit, now: DateTime<Utc>) -> Result<MarkerId, EditError> {
+        self.apply_with(edit, now, true)
+    }
+
+    /// Applies an edit as part of the previous change: it gets no undo step of its own, so one
+    /// undo takes back both (the evidence attached to a marker just dropped, say).
+    pub fn amend(&mut self, edit: Edit, now: DateTime<Utc>) -> Result<MarkerId, EditError> {
+        self.apply_with(edit, now, false)
+    }
+
+    fn apply_with(
+        &mut self,
+        edit: Edit,
+        now: DateTime<Utc>,
+        new_step: bool,
+    ) -> Result<MarkerId, EditError> {
         let before = self.markers.clone();
         let mut note_of = None;
         let id = match edit {
@@ -306,10 +442,21 @@ impl Annotations {
                 self.markers.remove(k);
                 id
             }
+            Edit::SetEvidence { id, evidence } => {
+                let m = self.marker_mut(id)?;
+                let evidence = evidence.map(|e| *e).filter(|e| !e.is_empty());
+                if m.evidence == evidence {
+                    return Ok(id);
+                }
+                m.evidence = evidence;
+                m.edited = now;
+                id
+            }
         };
-        let merge = note_of.is_some()
-            && self.undo.last().is_some_and(|s| s.note_of == note_of)
-            && self.redo.is_empty();
+        let merge = !new_step
+            || (note_of.is_some()
+                && self.undo.last().is_some_and(|s| s.note_of == note_of)
+                && self.redo.is_empty());
         if !merge {
             self.undo.push(UndoStep { before, note_of });
             if self.undo.len() > UNDO_DEPTH {
@@ -394,6 +541,18 @@ impl Annotations {
         if self.next_victim_number <= max_num {
             self.next_victim_number = max_num + 1;
         }
+        for m in &mut self.markers {
+            if let Some(e) = &mut m.evidence {
+                let dropped = e.repair();
+                if !dropped.is_empty() {
+                    problems.push(format!(
+                        "marker {}: evidence {} made no sense and was dropped",
+                        m.id.0,
+                        dropped.join(", ")
+                    ));
+                }
+            }
+        }
         let mut seen = std::collections::HashSet::new();
         for m in &mut self.markers {
             if !seen.insert(m.id) {
@@ -425,6 +584,7 @@ impl Annotations {
             created: now,
             edited: now,
             robot_id,
+            evidence: None,
         });
         id
     }
@@ -610,6 +770,109 @@ mod tests {
         );
         assert_eq!(a.markers(), &before[..]);
         assert_eq!(a.next_victim_number(), 2);
+    }
+
+    fn evidence() -> Evidence {
+        Evidence {
+            time: Some(1_765_000_123.5),
+            offset_s: Some(12.5),
+            pose: Some(Pose2::new(1.0, 2.0, 0.5)),
+            recording: Some("/data/recordings/run_20261203-141502.mcap".into()),
+            picture: Some(Picture {
+                width: 320,
+                height: 240,
+                time: 1_765_000_123.2,
+                source: "rescue/r1/camera".into(),
+                jpeg: vec![0xff, 0xd8, 1, 2, 3, 0xff, 0xd9],
+            }),
+        }
+    }
+
+    #[test]
+    fn evidence_is_amended_into_the_drop_and_replaced_as_its_own_step() {
+        let mut a = Annotations::new();
+        let v = victim(&mut a, 1.0);
+        a.amend(
+            Edit::SetEvidence {
+                id: v,
+                evidence: Some(Box::new(evidence())),
+            },
+            t(0),
+        )
+        .unwrap();
+        assert_eq!(a.get(v).unwrap().evidence, Some(evidence()));
+        // Replacing the picture is undoable on its own.
+        let mut other = evidence();
+        if let Some(p) = &mut other.picture {
+            p.jpeg = vec![0xff, 0xd8, 9, 0xff, 0xd9];
+        }
+        a.apply(
+            Edit::SetEvidence {
+                id: v,
+                evidence: Some(Box::new(other.clone())),
+            },
+            t(5),
+        )
+        .unwrap();
+        assert_eq!(a.get(v).unwrap().evidence, Some(other));
+        assert_eq!(a.get(v).unwrap().edited, t(5));
+        a.undo();
+        assert_eq!(a.get(v).unwrap().evidence, Some(evidence()));
+        // One undo takes back the drop with its evidence.
+        a.undo();
+        assert!(a.markers().is_empty());
+        assert!(!a.can_undo());
+    }
+
+    #[test]
+    fn evidence_round_trips_in_json_and_old_markers_still_load() {
+        let mut a = Annotations::new();
+        let v = victim(&mut a, 1.0);
+        a.amend(
+            Edit::SetEvidence {
+                id: v,
+                evidence: Some(Box::new(evidence())),
+            },
+            t(0),
+        )
+        .unwrap();
+        let json = serde_json::to_value(&a).unwrap();
+        let e = &json["markers"][0]["evidence"];
+        assert_eq!(e["time"].as_f64(), Some(1_765_000_123.5));
+        assert_eq!(e["pose"]["x"].as_f64(), Some(1.0));
+        assert_eq!(e["picture"]["jpeg"], "/9gBAgP/2Q==");
+        let mut back: Annotations = serde_json::from_value(json).unwrap();
+        assert!(back.validate_loaded().is_empty());
+        assert_eq!(back.markers(), a.markers());
+        // A marker written before evidence existed.
+        let old = r#"{"markers":[{"id":1,"kind":{"type":"victim","number":1},"x":1.0,"y":2.0,
+            "note":"n","created":"2025-01-01T00:00:00Z","edited":"2025-01-01T00:00:00Z",
+            "robot_id":"r1"}],"next_victim_number":2,"next_id":2}"#;
+        let mut old: Annotations = serde_json::from_str(old).unwrap();
+        assert!(old.validate_loaded().is_empty());
+        assert_eq!(old.markers()[0].evidence, None);
+        let out = serde_json::to_value(&old).unwrap();
+        assert!(
+            out["markers"][0].get("evidence").is_none(),
+            "nothing added to old markers"
+        );
+        // Nonsense evidence is dropped field by field with a warning.
+        let mut bad = a.clone();
+        let mut m = bad.markers[0].clone();
+        if let Some(e) = &mut m.evidence {
+            e.pose = Some(Pose2::new(f64::NAN, 0.0, 0.0));
+            if let Some(p) = &mut e.picture {
+                p.jpeg = b"not a jpeg".to_vec();
+            }
+        }
+        bad.markers[0] = m;
+        let problems = bad.validate_loaded();
+        assert!(
+            problems.len() == 1 && problems[0].contains("pose, picture"),
+            "{problems:?}"
+        );
+        let e = bad.markers()[0].evidence.clone().unwrap();
+        assert!(e.pose.is_none() && e.picture.is_none() && e.time.is_some());
     }
 
     #[test]

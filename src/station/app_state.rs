@@ -130,6 +130,20 @@ pub struct RobotHealth {
     pub decode_errors: u64,
 }
 
+/// Where a robot is on its timeline at the moment: what a marker dropped now records.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Timeline {
+    /// The robot's clock, seconds: the stamp of its latest message (live), or the replay's
+    /// position on the log's clock.
+    pub time_s: f64,
+    /// Seconds since the start of [`Timeline::recording`], where its replay shows this moment.
+    pub offset_s: Option<f64>,
+    /// The flight recording, MCAP recording or log this moment is in.
+    pub recording: Option<PathBuf>,
+    /// True during a replay: camera frames are matched by their stamps, not their arrival.
+    pub replay: bool,
+}
+
 /// A robot as the station shows it.
 #[derive(Clone, Debug)]
 pub struct RobotView {
@@ -155,6 +169,11 @@ pub struct RobotView {
     pub camera: Option<std::sync::Arc<crate::mapping::camera::CameraFrame>>,
     /// Link health; empty for logs and sessions.
     pub health: RobotHealth,
+    /// Where the robot is on its timeline now (live robots, replays).
+    pub timeline: Option<Timeline>,
+    /// For the replay of a recording: the recorded robot's id. Its markers are drawn on this map
+    /// too (the replay maps the same scans in the same frame).
+    pub frame_of: Option<String>,
 }
 
 impl RobotView {
@@ -172,6 +191,8 @@ impl RobotView {
             latest_scan: None,
             camera: None,
             health: RobotHealth::default(),
+            timeline: None,
+            frame_of: None,
         }
     }
 
@@ -477,14 +498,17 @@ impl AppState {
         self.robot().map(|r| r.id.clone())
     }
 
-    /// Markers drawn on the current map: those seen from the shown robot, and those tied to none.
-    /// (Robots have their own map frames, so another robot's markers would land in the wrong place.)
+    /// Markers drawn on the current map: those seen from the shown robot (or, in the replay of a
+    /// recording, from the robot recorded), and those tied to none. (Robots have their own map
+    /// frames, so another robot's markers would land in the wrong place.)
     pub fn visible_markers(&self) -> impl Iterator<Item = &Marker> {
         let id = self.robot().map(|r| r.id.as_str());
-        self.annotations
-            .markers()
-            .iter()
-            .filter(move |m| m.robot_id.is_none() || m.robot_id.as_deref() == id)
+        let recorded = self.robot().and_then(|r| r.frame_of.as_deref());
+        self.annotations.markers().iter().filter(move |m| {
+            m.robot_id.is_none()
+                || m.robot_id.as_deref() == id
+                || (recorded.is_some() && m.robot_id.as_deref() == recorded)
+        })
     }
 
     /// Applies an annotation edit; every annotation change goes through here (or undo/redo).
@@ -511,8 +535,67 @@ impl AppState {
             },
             now,
         )?;
+        self.attach_evidence(id, now);
         self.select(Some(id));
         Ok(id)
+    }
+
+    /// Gives a marker just dropped the shown robot's evidence (time, pose, recording, a fresh
+    /// camera frame), in the same undo step as the drop.
+    fn attach_evidence(&mut self, id: MarkerId, now: DateTime<Utc>) {
+        let Some(robot) = self.robot() else {
+            return;
+        };
+        let evidence = crate::station::evidence::capture(robot, std::time::Instant::now());
+        if evidence.is_empty() {
+            return;
+        }
+        let edit = Edit::SetEvidence {
+            id,
+            evidence: Some(Box::new(evidence)),
+        };
+        if let Err(e) = self.annotations.amend(edit, now) {
+            tracing::warn!("evidence not kept: {e}");
+        }
+        self.changes += 1;
+    }
+
+    /// Replaces a marker's evidence (one undo step).
+    pub fn set_evidence(
+        &mut self,
+        id: MarkerId,
+        evidence: Option<crate::session::annotations::Evidence>,
+        now: DateTime<Utc>,
+    ) -> Result<MarkerId, EditError> {
+        self.edit(
+            Edit::SetEvidence {
+                id,
+                evidence: evidence.map(Box::new),
+            },
+            now,
+        )
+    }
+
+    /// Replaces a marker's picture with the shown robot's current camera frame (e.g. a better
+    /// view found in the replay), keeping the rest of its evidence. Says why when there is none.
+    pub fn use_current_frame(&mut self, id: MarkerId, now: DateTime<Utc>) -> Result<(), String> {
+        let frame = self
+            .robot()
+            .and_then(|r| r.camera.clone())
+            .ok_or("no camera frame to use")?;
+        let picture =
+            crate::station::evidence::picture_from_frame(&frame).map_err(|e| e.to_string())?;
+        let mut evidence = self
+            .annotations
+            .get(id)
+            .ok_or("no such marker")?
+            .evidence
+            .clone()
+            .unwrap_or_default();
+        evidence.picture = Some(picture);
+        self.set_evidence(id, Some(evidence), now)
+            .map(|_| ())
+            .map_err(|e| e.to_string())
     }
 
     /// Drops a feature marker of the current feature kind at a map point and selects it.
@@ -531,6 +614,7 @@ impl AppState {
             },
             now,
         )?;
+        self.attach_evidence(id, now);
         self.select(Some(id));
         Ok(id)
     }

@@ -45,6 +45,8 @@ pub struct LiveSource {
     scan_seen: HashMap<String, (u64, u64)>,
     commands: Option<crate::link::NativeCommandSink>,
     robots_generation: u64,
+    recording: Option<std::path::PathBuf>,
+    first_stamps: HashMap<String, f64>,
 }
 
 impl LiveSource {
@@ -84,7 +86,22 @@ impl LiveSource {
             scan_seen: HashMap::new(),
             commands: None,
             robots_generation: 0,
+            recording: None,
+            first_stamps: HashMap::new(),
         }
+    }
+
+    /// Every raw message of this link from now on, for the flight recorder.
+    pub fn tap(&self) -> std::sync::mpsc::Receiver<crate::link::RawMessage> {
+        self.link.tap()
+    }
+
+    /// The flight recording this link is being recorded into (markers dropped on its robots
+    /// name it, with the moment's offset into it).
+    pub fn set_recording(&mut self, path: Option<std::path::PathBuf>) {
+        self.recording = path;
+        self.first_stamps.clear();
+        self.revision = None;
     }
 
     /// Where the link connects or listens, for the status bar.
@@ -158,6 +175,7 @@ impl LiveSource {
             if health_due {
                 view.health = health(robot, now);
             }
+            view.timeline = timeline(robot, self.recording.as_deref(), &mut self.first_stamps);
         }
         drop(st);
         if first_robot && !state.robots.is_empty() {
@@ -269,6 +287,36 @@ fn sync_robot(
             view.latest_scan = Some(s.to_scan());
         }
     }
+}
+
+/// The robot's present on its own clock (its latest scan or pose), and how far that is into the
+/// flight recording (from the first stamp seen since recording began).
+fn timeline(
+    robot: &RobotState,
+    recording: Option<&std::path::Path>,
+    first_stamps: &mut HashMap<String, f64>,
+) -> Option<crate::station::app_state::Timeline> {
+    let scan = robot.last_scan().map(|s| s.timestamp);
+    let pose = robot
+        .current_path()
+        .and_then(|p| p.poses().last().map(|p| p.timestamp));
+    let time_s = match (scan, pose) {
+        (Some(a), Some(b)) => a.max(b),
+        (a, b) => a.or(b)?,
+    };
+    if !time_s.is_finite() {
+        return None;
+    }
+    let offset_s = recording.map(|_| {
+        let first = *first_stamps.entry(robot.id().to_string()).or_insert(time_s);
+        (time_s - first).max(0.0)
+    });
+    Some(crate::station::app_state::Timeline {
+        time_s,
+        offset_s,
+        recording: recording.map(std::path::Path::to_path_buf),
+        replay: false,
+    })
 }
 
 fn health(robot: &RobotState, now: Instant) -> RobotHealth {

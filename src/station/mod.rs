@@ -6,8 +6,10 @@
 pub mod app_state;
 pub mod autosave;
 pub mod connect;
+pub mod evidence;
 pub mod export_job;
 pub mod live;
+pub mod recorder;
 pub mod replay;
 pub mod ros2_live;
 pub mod source;

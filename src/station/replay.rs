@@ -43,6 +43,21 @@ pub enum ReplayError {
     Recording(#[from] crate::record::ScansError),
 }
 
+/// One camera frame of a recording, kept compressed until it is shown.
+#[derive(Clone, Debug)]
+pub struct ReplayFrame {
+    /// Log time, seconds since the first scan (the replay clock).
+    pub time_s: f64,
+    /// The robot's stamp of the frame.
+    pub stamp_s: f64,
+    /// `jpeg` or `png`.
+    pub format: String,
+    /// The compressed image.
+    pub data: Arc<[u8]>,
+    /// The robot's pose in its map frame when it was taken.
+    pub robot_pose_in_map: crate::mapping::geometry::Pose2,
+}
+
 /// A log in memory, ready to replay.
 #[derive(Clone, Debug)]
 pub struct ReplayLog {
@@ -59,6 +74,10 @@ pub struct ReplayLog {
     /// Something the operator should know about the file (other robots in a recording, decode
     /// errors, truncation).
     pub note: Option<String>,
+    /// The recorded robot's id, for recordings.
+    pub robot: Option<String>,
+    /// The robot's camera frames (recordings), in time order.
+    pub camera: Vec<ReplayFrame>,
 }
 
 /// Scan spacing assumed for logs without usable timestamps (DP-SLAM logs have none): 10 Hz.
@@ -94,19 +113,31 @@ impl ReplayLog {
             times_s,
             skipped_malformed: 0,
             note: None,
+            robot: None,
+            camera: Vec::new(),
         }
+    }
+
+    /// The robot's clock at the first scan: log time 0.
+    pub fn start_stamp(&self) -> f64 {
+        self.scans
+            .first()
+            .map(|s| s.timestamp)
+            .filter(|t| t.is_finite())
+            .unwrap_or(0.0)
     }
 
     /// Reads the scans of an MCAP link recording (the first robot with scans when there are
     /// several; the others are named in [`ReplayLog::note`]).
     pub fn read_recording(path: &Path) -> Result<Self, ReplayError> {
-        use crate::record::{ScansError, read_scans};
-        let (rec, others) = match read_scans(path, None) {
+        use crate::record::{ScansError, scans_of};
+        let recording = crate::record::read_recording(path).map_err(ScansError::from)?;
+        let (rec, others) = match scans_of(&recording, path, None) {
             Err(ScansError::Ambiguous { robots, .. }) => {
                 let ids: Vec<&str> = robots.split(", ").collect();
                 let first = ids.first().copied().unwrap_or_default();
                 let others = ids.get(1..).unwrap_or_default().join(", ");
-                (read_scans(path, Some(first))?, Some(others))
+                (scans_of(&recording, path, Some(first))?, Some(others))
             }
             r => (r?, None),
         };
@@ -131,7 +162,27 @@ impl ReplayLog {
         if let Some(t) = &rec.truncated {
             notes.push(format!("recording truncated: {t}"));
         }
-        let mut log = Self::from_scans(format!("{file} ({})", rec.robot), path, rec.scans);
+        let (frames, bad_frames) = crate::record::camera_frames(&recording, &rec.robot);
+        if bad_frames > 0 {
+            notes.push(format!("{bad_frames} camera frames did not decode"));
+        }
+        let robot = rec.robot.clone();
+        let mut log = Self::from_scans(format!("{file} ({robot})"), path, rec.scans);
+        let t0 = log.start_stamp();
+        let mut camera: Vec<ReplayFrame> = frames
+            .into_iter()
+            .filter(|f| f.timestamp.is_finite())
+            .map(|f| ReplayFrame {
+                time_s: (f.timestamp - t0).max(0.0),
+                stamp_s: f.timestamp,
+                format: f.format.to_ascii_lowercase(),
+                data: f.data.into(),
+                robot_pose_in_map: f.robot_pose_in_map,
+            })
+            .collect();
+        camera.sort_by(|a, b| a.time_s.total_cmp(&b.time_s));
+        log.camera = camera;
+        log.robot = Some(robot);
         log.note = (!notes.is_empty()).then(|| notes.join("; "));
         Ok(log)
     }
@@ -390,6 +441,31 @@ impl Replay {
     /// Moves to a fraction of the log.
     pub fn seek_fraction(&mut self, fraction: f64) {
         self.seek(fraction * self.duration_s());
+    }
+
+    /// The robot's clock at the replay position.
+    pub fn time_s(&self) -> f64 {
+        self.log.start_stamp() + self.position_s
+    }
+
+    /// The replay position of a moment on the robot's clock.
+    pub fn position_of(&self, robot_time_s: f64) -> f64 {
+        robot_time_s - self.log.start_stamp()
+    }
+
+    /// Moves to a moment on the robot's clock (a marker's time) and pauses there.
+    pub fn seek_to_time(&mut self, robot_time_s: f64) {
+        self.seek(self.position_of(robot_time_s));
+        self.pause();
+    }
+
+    /// The camera frame at the replay position: the last one taken at or before it.
+    pub fn camera_index(&self) -> Option<usize> {
+        let n = self
+            .log
+            .camera
+            .partition_point(|f| f.time_s <= self.position_s + 1e-9);
+        n.checked_sub(1)
     }
 
     /// Advances by `wall_dt_s` seconds of wall time (when playing) and inserts the scans up to the

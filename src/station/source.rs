@@ -77,10 +77,25 @@ pub fn detect_file_kind(path: &Path) -> std::io::Result<FileKind> {
 /// A replayed log: loading, then replaying.
 pub struct ReplaySource {
     robot_id: String,
+    path: PathBuf,
     state: ReplayState,
     config: MapperConfig,
     synced_run: Option<u64>,
+    pending_seek: Option<f64>,
+    showing_moment: bool,
+    camera: CameraSync,
 }
+
+/// Which recorded camera frame the robot view shows, and when one was last decoded.
+#[derive(Default)]
+struct CameraSync {
+    shown: Option<usize>,
+    decoded_at: Option<std::time::Instant>,
+}
+
+/// While playing, recorded camera frames are decoded at most this often (on the GUI thread: a
+/// 320×240 JPEG takes a millisecond or two); paused or seeking, the frame at the position always.
+const REPLAY_CAMERA_PERIOD: Duration = Duration::from_millis(100);
 
 enum ReplayState {
     Loading(ReplayLoader),
@@ -99,9 +114,13 @@ impl ReplaySource {
         );
         Self {
             robot_id,
-            state: ReplayState::Loading(ReplayLoader::start(path)),
+            state: ReplayState::Loading(ReplayLoader::start(path.clone())),
+            path,
             config,
             synced_run: None,
+            pending_seek: None,
+            showing_moment: false,
+            camera: CameraSync::default(),
         }
     }
 
@@ -116,9 +135,13 @@ impl ReplaySource {
         );
         Self {
             robot_id,
-            state: ReplayState::Loading(ReplayLoader::start_recording(path)),
+            state: ReplayState::Loading(ReplayLoader::start_recording(path.clone())),
+            path,
             config,
             synced_run: None,
+            pending_seek: None,
+            showing_moment: false,
+            camera: CameraSync::default(),
         }
     }
 
@@ -128,12 +151,32 @@ impl ReplaySource {
         config: MapperConfig,
     ) -> Result<Self, crate::station::replay::ReplayError> {
         let robot_id = format!("log:{}", log.name);
+        let path = log.path.clone();
         Ok(Self {
             robot_id,
+            path,
             state: ReplayState::Ready(Box::new(Replay::new(Arc::new(log), config)?)),
             config,
             synced_run: None,
+            pending_seek: None,
+            showing_moment: false,
+            camera: CameraSync::default(),
         })
+    }
+
+    /// The file replayed.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Shows a moment on the robot's clock (a marker's time): at once when the file is read,
+    /// else as soon as it is; the replay pauses there.
+    pub fn show_time(&mut self, robot_time_s: f64) {
+        self.showing_moment = true;
+        match &mut self.state {
+            ReplayState::Ready(r) => r.seek_to_time(robot_time_s),
+            _ => self.pending_seek = Some(robot_time_s),
+        }
     }
 
     /// The replay, once loaded.
@@ -178,7 +221,10 @@ impl ReplaySource {
                 Replay::new(Arc::new(log), self.config)
             }) {
                 Ok(mut r) => {
-                    r.play();
+                    match self.pending_seek.take() {
+                        Some(t) => r.seek_to_time(t),
+                        None => r.play(),
+                    }
                     self.state = ReplayState::Ready(Box::new(r));
                 }
                 Err(e) => {
@@ -199,11 +245,50 @@ impl ReplaySource {
         let log_path = replay.log().path.display().to_string();
         let robot = state.robot_entry(&self.robot_id, &log_name);
         sync_robot(robot, replay, restarted, &log_path);
+        sync_camera(robot, replay, &mut self.camera, &self.robot_id);
         if first_sync && let Some(k) = state.robot_index(&self.robot_id) {
             state.select_robot(k);
-            state.follow = true;
+            // Opened to show a moment (a marker's), the view stays on it.
+            state.follow = !self.showing_moment;
         }
         replay.is_playing() || report.behind || report.inserted > 0
+    }
+}
+
+fn sync_camera(robot: &mut RobotView, replay: &Replay, sync: &mut CameraSync, robot_id: &str) {
+    let index = replay.camera_index();
+    if index == sync.shown {
+        return;
+    }
+    let Some(k) = index else {
+        robot.camera = None;
+        sync.shown = None;
+        return;
+    };
+    let now = std::time::Instant::now();
+    let due = !replay.is_playing()
+        || sync
+            .decoded_at
+            .is_none_or(|t| now.saturating_duration_since(t) >= REPLAY_CAMERA_PERIOD);
+    let Some(f) = replay.log().camera.get(k).filter(|_| due) else {
+        return;
+    };
+    sync.shown = index;
+    sync.decoded_at = Some(now);
+    let topic = format!("{robot_id} camera");
+    match crate::mapping::camera::CameraFrame::decode_from(
+        topic,
+        k as u64 + 1,
+        f.stamp_s,
+        now,
+        &f.format,
+        f.data.clone(),
+    ) {
+        Ok(mut frame) => {
+            frame.robot_pose_in_map = Some(f.robot_pose_in_map);
+            robot.camera = Some(Arc::new(frame));
+        }
+        Err(e) => tracing::debug!("recorded camera frame {k}: {e}"),
     }
 }
 
@@ -231,6 +316,13 @@ fn sync_robot(robot: &mut RobotView, replay: &Replay, restarted: bool, log_path:
         robot.start = replay.log().scans.first().map(|s| s.sensor_pose_in_map);
     }
     robot.latest_scan = replay.latest_scan().cloned();
+    robot.timeline = Some(crate::station::app_state::Timeline {
+        time_s: replay.time_s(),
+        offset_s: Some(replay.position_s()),
+        recording: Some(replay.log().path.clone()),
+        replay: true,
+    });
+    robot.frame_of.clone_from(&replay.log().robot);
 }
 
 /// The station's data source.
@@ -316,6 +408,14 @@ impl Source {
             Source::Idle | Source::Replay(_) => None,
             Source::Live(l) => Some(l.send_command(robot_id, twist)),
             Source::Ros2(r) => Some(r.send_command(twist)),
+        }
+    }
+
+    /// The replay source (loading or ready), when this is one.
+    pub fn replay_source_mut(&mut self) -> Option<&mut ReplaySource> {
+        match self {
+            Source::Replay(r) => Some(r),
+            Source::Idle | Source::Live(_) | Source::Ros2(_) => None,
         }
     }
 

@@ -38,6 +38,10 @@ pub struct AppConfig {
     pub mapper: MapperConfig,
     /// Teleoperation limits and rate.
     pub teleop: TeleopConfig,
+    /// The built-in simulated robot ([`LiveChoice::Simulated`]).
+    pub sim: SimConfig,
+    /// The flight recorder: where live sessions are recorded (`None`: not recorded).
+    pub record: Option<crate::station::recorder::RecorderConfig>,
 }
 
 /// Mapping work allowed per frame for replays: the rest of a 60 Hz frame stays free for drawing.
@@ -75,7 +79,16 @@ pub struct StationApp {
     command_sink: Option<Box<dyn CommandSink>>,
     teleop_pad: DriveInput,
     teleop_slow: bool,
+    sim_config: SimConfig,
+    record_config: Option<crate::station::recorder::RecorderConfig>,
+    recorder: Option<crate::station::recorder::FlightRecorder>,
+    recorder_failure_shown: bool,
+    recordings: Vec<crate::station::recorder::RecordingEntry>,
+    recordings_listed: Option<Instant>,
 }
+
+/// How often File → Recent recordings is read from the disk.
+const RECORDINGS_LIST_PERIOD: Duration = Duration::from_secs(2);
 
 impl StationApp {
     /// Builds the app: starts the autosave writer, looks for a crashed session to restore, opens
@@ -116,6 +129,12 @@ impl StationApp {
             command_sink: None,
             teleop_pad: DriveInput::default(),
             teleop_slow: false,
+            sim_config: config.sim.clone(),
+            record_config: config.record.clone(),
+            recorder: None,
+            recorder_failure_shown: false,
+            recordings: Vec::new(),
+            recordings_listed: None,
         };
         if let Some(e) = teleop_error {
             app.state
@@ -165,14 +184,17 @@ impl StationApp {
         let source = match choice {
             LiveChoice::None => return Ok(()),
             LiveChoice::Simulated => {
-                LiveSource::simulated(SimConfig::default(), self.station_config.clone())
-                    .map(|l| Source::Live(Box::new(l)))
-                    .map_err(|e| e.to_string())?
+                let mut live =
+                    LiveSource::simulated(self.sim_config.clone(), self.station_config.clone())
+                        .map_err(|e| e.to_string())?;
+                self.record_live(&mut live);
+                Source::Live(Box::new(live))
             }
             LiveChoice::Link(endpoints) => {
-                LiveSource::connect(endpoints, self.station_config.clone())
-                    .map(|l| Source::Live(Box::new(l)))
-                    .map_err(|e| e.to_string())?
+                let mut live = LiveSource::connect(endpoints, self.station_config.clone())
+                    .map_err(|e| e.to_string())?;
+                self.record_live(&mut live);
+                Source::Live(Box::new(live))
             }
             LiveChoice::Ros2(mut c) => {
                 // The station-wide choice (--pose-correction) holds for robots added later too.
@@ -194,6 +216,124 @@ impl StationApp {
         };
         self.sources.push(source);
         Ok(())
+    }
+
+    /// Records a live link with the flight recorder (started with the first link).
+    fn record_live(&mut self, live: &mut LiveSource) {
+        let Some(config) = &self.record_config else {
+            return;
+        };
+        if self.recorder.is_none() {
+            match crate::station::recorder::FlightRecorder::start(
+                config.clone(),
+                &self.state.mission.name,
+            ) {
+                Ok(r) => {
+                    let deleted = r.status().deleted.len();
+                    let text = if deleted > 0 {
+                        format!(
+                            "recording to {} ({deleted} old recordings deleted to stay within the budget)",
+                            r.path().display()
+                        )
+                    } else {
+                        format!("recording to {}", r.path().display())
+                    };
+                    self.state.notify(NoticeLevel::Info, text);
+                    self.recorder = Some(r);
+                }
+                Err(e) => {
+                    self.state
+                        .notify(NoticeLevel::Error, format!("not recording: {e}"));
+                    return;
+                }
+            }
+        }
+        if let Some(r) = &self.recorder {
+            r.attach(live.tap());
+            live.set_recording(Some(r.path().to_path_buf()));
+        }
+    }
+
+    /// The flight recorder, while a live session is recorded.
+    pub fn recorder(&self) -> Option<&crate::station::recorder::FlightRecorder> {
+        self.recorder.as_ref()
+    }
+
+    /// The recordings in the recordings directory, newest first (File → Recent recordings).
+    pub fn recordings(&self) -> &[crate::station::recorder::RecordingEntry] {
+        &self.recordings
+    }
+
+    /// Opens the recording of a marker's evidence in the replay at the marker's moment (or moves
+    /// the replay there when it already shows that recording), and centres the map on it.
+    pub fn show_in_recording(
+        &mut self,
+        id: crate::session::annotations::MarkerId,
+    ) -> Result<(), String> {
+        let m = self
+            .state
+            .annotations()
+            .get(id)
+            .ok_or("the marker is gone")?;
+        let title = m.title();
+        let e = m
+            .evidence
+            .as_ref()
+            .ok_or_else(|| format!("{title} has no evidence"))?;
+        let path = PathBuf::from(
+            e.recording
+                .as_deref()
+                .ok_or_else(|| format!("no recording is known for {title}"))?,
+        );
+        let time = e
+            .time
+            .ok_or_else(|| format!("no time is known for {title}"))?;
+        if let Some(r) = self
+            .sources
+            .iter_mut()
+            .filter_map(Source::replay_source_mut)
+            .find(|r| same_file(r.path(), &path))
+        {
+            r.show_time(time);
+        } else {
+            if !path.exists() {
+                return Err(format!(
+                    "{} is no longer there (deleted to stay within the recording budget, or moved)",
+                    path.display()
+                ));
+            }
+            let kind = detect_file_kind(&path)
+                .map_err(|e| format!("cannot open {}: {e}", path.display()))?;
+            let mut replay = match kind {
+                FileKind::Mcap => ReplaySource::open_recording(path, self.mapper_config),
+                FileKind::Log => ReplaySource::open(path, self.mapper_config),
+                FileKind::Session => {
+                    return Err(format!("{} is a session, not a recording", path.display()));
+                }
+            };
+            replay.show_time(time);
+            self.start_replay(replay);
+        }
+        self.state.center_on_marker(id);
+        Ok(())
+    }
+
+    /// A marker picked in the list during a replay of its recording: the replay jumps to it.
+    fn jump_to_marker(&mut self, id: crate::session::annotations::MarkerId) {
+        let Some((path, time)) = self.state.annotations().get(id).and_then(|m| {
+            let e = m.evidence.as_ref()?;
+            Some((PathBuf::from(e.recording.as_deref()?), e.time?))
+        }) else {
+            return;
+        };
+        if let Some(r) = self
+            .sources
+            .iter_mut()
+            .filter_map(Source::replay_source_mut)
+            .find(|r| same_file(r.path(), &path))
+        {
+            r.show_time(time);
+        }
     }
 
     /// Closes the live source at `index`: its robots stay with their maps and paths, shown as
@@ -316,8 +456,17 @@ impl StationApp {
         }
     }
 
-    /// Writes the final autosave and marks the exit clean.
+    /// Finishes the flight recording, writes the final autosave and marks the exit clean.
     pub fn shutdown(&mut self) {
+        if let Some(r) = self.recorder.as_mut() {
+            r.note_annotations(self.state.annotations(), Utc::now());
+        }
+        if let Some(r) = self.recorder.take() {
+            let status = r.finish();
+            if let Some(e) = status.error {
+                tracing::error!("the flight recording stopped early: {e}");
+            }
+        }
         if let Some(a) = &self.autosaver {
             if self.restore_offer.is_some() {
                 // Never answered: leave the crashed autosave as it is for the next start.
@@ -337,8 +486,62 @@ impl StationApp {
         for source in &mut self.sources {
             busy |= source.pump(&mut self.state, wall_dt_s, MAPPING_BUDGET);
         }
+        self.record_if_needed();
         self.autosave_if_needed();
         busy
+    }
+
+    /// Hands marker edits to the flight recorder, reports its failure once, and keeps the list of
+    /// recordings fresh.
+    fn record_if_needed(&mut self) {
+        if let Some(r) = self.recorder.as_mut() {
+            r.note_annotations(self.state.annotations(), Utc::now());
+            if !self.recorder_failure_shown
+                && let Some(e) = r.status().error
+            {
+                self.recorder_failure_shown = true;
+                self.state.notify(
+                    NoticeLevel::Error,
+                    format!("RECORDING STOPPED: {e} (what was written so far is kept)"),
+                );
+            }
+        }
+        if let Some(c) = &self.record_config
+            && self
+                .recordings_listed
+                .is_none_or(|t| t.elapsed() >= RECORDINGS_LIST_PERIOD)
+        {
+            self.recordings = crate::station::recorder::list_recordings(&c.dir);
+            self.recordings_listed = Some(Instant::now());
+        }
+    }
+
+    /// The flight recorder's line in the status bar: what and how much, or why it stopped.
+    fn recording_status(&self) -> Option<(String, bool)> {
+        let r = self.recorder.as_ref()?;
+        let s = r.status();
+        let name = r
+            .path()
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        Some(match (&s.error, s.over_budget) {
+            (Some(e), _) => (format!("RECORDING STOPPED: {e}"), true),
+            (None, true) => (
+                format!(
+                    "● REC {name} {} (over the budget)",
+                    crate::station::recorder::format_bytes(s.bytes_on_disk)
+                ),
+                true,
+            ),
+            (None, false) => (
+                format!(
+                    "● REC {name} {}",
+                    crate::station::recorder::format_bytes(s.bytes_on_disk)
+                ),
+                false,
+            ),
+        })
     }
 
     fn autosave_if_needed(&mut self) {
@@ -725,6 +928,7 @@ impl StationApp {
                 ui,
                 &mut self.state,
                 &recent,
+                &self.recordings,
                 &links,
                 &mut self.mission_open,
             ) {
@@ -754,12 +958,14 @@ impl StationApp {
         });
         let autosave_status = self.autosaver.as_ref().map(Autosaver::status);
         let export_progress = self.export_progress();
+        let recording = self.recording_status();
         egui::Panel::bottom("status").show(ui, |ui| {
             crate::ui::status::status_ui(
                 ui,
                 &mut self.state,
                 &source_status,
                 autosave_status.as_ref(),
+                recording.as_ref(),
                 export_progress,
                 self.frame_ms,
             );
@@ -803,11 +1009,26 @@ impl StationApp {
                         crate::ui::robots::robots_ui(ui, &mut self.state);
                     });
             });
-        egui::Panel::right("markers")
+        let marker_action = egui::Panel::right("markers")
             .default_size(340.0)
             .show(ui, |ui| {
-                crate::ui::markers::victims_ui(ui, &mut self.state, &mut self.markers, now);
-            });
+                egui::ScrollArea::vertical()
+                    .id_salt("markers-panel")
+                    .show(ui, |ui| {
+                        crate::ui::markers::victims_ui(ui, &mut self.state, &mut self.markers, now)
+                    })
+                    .inner
+            })
+            .inner;
+        match marker_action {
+            Some(crate::ui::markers::MarkerAction::ShowInRecording(id)) => {
+                if let Err(e) = self.show_in_recording(id) {
+                    self.state.notify(NoticeLevel::Error, e);
+                }
+            }
+            Some(crate::ui::markers::MarkerAction::Picked(id)) => self.jump_to_marker(id),
+            None => {}
+        }
         egui::CentralPanel::no_frame().show(ui, |ui| {
             map_view_ui(ui, &mut self.state, &mut self.map, now);
         });
@@ -924,6 +1145,15 @@ impl StationApp {
             None => {}
         }
     }
+}
+
+/// True when two paths name the same file (as given, or once resolved).
+fn same_file(a: &Path, b: &Path) -> bool {
+    a == b
+        || std::fs::canonicalize(a)
+            .ok()
+            .zip(std::fs::canonicalize(b).ok())
+            .is_some_and(|(x, y)| x == y)
 }
 
 /// Sum of everything that makes the maps autosave stale.

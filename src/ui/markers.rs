@@ -1,9 +1,9 @@
 //! The marker list and the editor of the selected marker (`victims_ui`).
 
 use chrono::{DateTime, Utc};
-use egui::{Color32, RichText, ScrollArea, Sense, TextEdit, Ui, Vec2};
+use egui::{Color32, RichText, ScrollArea, Sense, TextEdit, TextureHandle, Ui, Vec2};
 
-use crate::session::annotations::{FeatureKind, MarkerId, MarkerKind};
+use crate::session::annotations::{Evidence, FeatureKind, MarkerId, MarkerKind, Picture};
 use crate::station::app_state::{AppState, NoticeLevel};
 
 use super::map_view::paint_marker;
@@ -12,11 +12,29 @@ use super::map_view::paint_marker;
 pub const NOTE_LABEL: &str = "Note";
 /// Label of the delete button (opens the confirmation).
 pub const DELETE_LABEL: &str = "Delete…";
+/// Label of the button that opens the marker's recording at its moment.
+pub const SHOW_IN_RECORDING_LABEL: &str = "Show in recording";
+/// Label of the button that makes the camera frame on screen the marker's picture.
+pub const USE_FRAME_LABEL: &str = "Use current frame";
+/// Accessible label of the marker's picture.
+pub const PICTURE_LABEL: &str = "Marker picture";
 
-/// Drafts of text typed into fields that are applied as one edit (feature labels).
+/// What the operator asked of the markers panel that the app must do (the rest it does itself).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum MarkerAction {
+    /// A marker was picked in the list (and the map centred on it): in a replay of its recording,
+    /// the replay jumps to its moment.
+    Picked(MarkerId),
+    /// Open the marker's recording in the replay at its moment.
+    ShowInRecording(MarkerId),
+}
+
+/// Drafts of text typed into fields that are applied as one edit (feature labels), and the
+/// selected marker's picture as a texture.
 #[derive(Default)]
 pub struct MarkersUi {
     label_draft: Option<(MarkerId, String)>,
+    picture: Option<(MarkerId, usize, u64, TextureHandle)>,
 }
 
 /// The first line of a note, shortened for a list row.
@@ -31,7 +49,13 @@ pub fn first_line(note: &str, max_chars: usize) -> String {
 }
 
 /// The list of all markers and, below it, the editor of the selected one.
-pub fn victims_ui(ui: &mut Ui, state: &mut AppState, mu: &mut MarkersUi, now: DateTime<Utc>) {
+pub fn victims_ui(
+    ui: &mut Ui,
+    state: &mut AppState,
+    mu: &mut MarkersUi,
+    now: DateTime<Utc>,
+) -> Option<MarkerAction> {
+    let mut action = None;
     let victims = state.annotations().victims().len();
     let features = state.annotations().features().len();
     ui.heading("Markers");
@@ -83,6 +107,7 @@ pub fn victims_ui(ui: &mut Ui, state: &mut AppState, mu: &mut MarkersUi, now: Da
                         created: now,
                         edited: now,
                         robot_id: None,
+                        evidence: None,
                     };
                     paint_icon(ui, rect, &icon);
                     let text = match (several_robots, robot) {
@@ -92,12 +117,13 @@ pub fn victims_ui(ui: &mut Ui, state: &mut AppState, mu: &mut MarkersUi, now: Da
                     let selected = state.selection == Some(id);
                     if ui.selectable_label(selected, text).clicked() {
                         state.center_on_marker(id);
+                        action = Some(MarkerAction::Picked(id));
                     }
                 });
             }
         });
     ui.separator();
-    marker_editor_ui(ui, state, mu, now);
+    marker_editor_ui(ui, state, mu, now).or(action)
 }
 
 fn plural(n: usize) -> &'static str {
@@ -116,16 +142,23 @@ fn paint_icon(ui: &Ui, rect: egui::Rect, m: &crate::session::annotations::Marker
     }
 }
 
-/// The editor of the selected marker: note, kind, position, times, delete.
-pub fn marker_editor_ui(ui: &mut Ui, state: &mut AppState, mu: &mut MarkersUi, now: DateTime<Utc>) {
+/// The editor of the selected marker: its evidence (picture, moment, robot), note, kind,
+/// position, times, delete.
+pub fn marker_editor_ui(
+    ui: &mut Ui,
+    state: &mut AppState,
+    mu: &mut MarkersUi,
+    now: DateTime<Utc>,
+) -> Option<MarkerAction> {
     let Some(m) = state.selected_marker().cloned() else {
         ui.label(
             RichText::new("Select a marker on the map or in the list to edit its note.")
                 .italics()
                 .color(Color32::from_gray(160)),
         );
-        return;
+        return None;
     };
+    let mut action = None;
     let id = m.id;
     ui.heading(m.title());
     let from_start = state.from_start([m.x, m.y]);
@@ -150,6 +183,18 @@ pub fn marker_editor_ui(ui: &mut Ui, state: &mut AppState, mu: &mut MarkersUi, n
         ))
         .color(Color32::from_gray(170)),
     );
+
+    if evidence_ui(
+        ui,
+        state,
+        mu,
+        id,
+        m.evidence.as_ref(),
+        m.robot_id.as_deref(),
+        now,
+    ) {
+        action = Some(MarkerAction::ShowInRecording(id));
+    }
 
     if let MarkerKind::Feature { feature } = &m.kind {
         feature_kind_ui(ui, state, mu, id, feature, now);
@@ -184,6 +229,128 @@ pub fn marker_editor_ui(ui: &mut Ui, state: &mut AppState, mu: &mut MarkersUi, n
             state.request_delete(id);
         }
     });
+    action
+}
+
+/// "Seen at 00:12:31 by r1", from the marker's evidence and the robots the station knows.
+pub fn seen_text(state: &AppState, evidence: &Evidence, robot_id: Option<&str>) -> Option<String> {
+    let when = match (evidence.offset_s, evidence.time) {
+        (Some(o), _) => crate::station::evidence::format_offset(o),
+        // A robot clock in Unix time: its wall-clock time.
+        (None, Some(t)) if t > 1e9 => DateTime::<Utc>::from_timestamp_millis((t * 1e3) as i64)
+            .map(|d| {
+                d.with_timezone(&chrono::Local)
+                    .format("%H:%M:%S (robot clock)")
+                    .to_string()
+            })?,
+        (None, Some(t)) => format!("t = {t:.1} s"),
+        (None, None) => return None,
+    };
+    let who = robot_id.map(|id| {
+        state
+            .robot_index(id)
+            .and_then(|k| state.robots.get(k))
+            .map_or_else(|| id.to_string(), |r| r.name.clone())
+    });
+    Some(match who {
+        Some(w) => format!("Seen at {when} by {w}"),
+        None => format!("Seen at {when}"),
+    })
+}
+
+/// The evidence block: picture, when and by whom it was seen, the robot's pose, the recording;
+/// "Show in recording" (returns true when clicked) and "Use current frame".
+fn evidence_ui(
+    ui: &mut Ui,
+    state: &mut AppState,
+    mu: &mut MarkersUi,
+    id: MarkerId,
+    evidence: Option<&Evidence>,
+    robot_id: Option<&str>,
+    now: DateTime<Utc>,
+) -> bool {
+    let mut show = false;
+    if let Some(p) = evidence.and_then(|e| e.picture.as_ref()) {
+        picture_ui(ui, mu, id, p);
+    }
+    if let Some(e) = evidence {
+        if let Some(text) = seen_text(state, e, robot_id) {
+            ui.label(RichText::new(text).strong());
+        }
+        if let Some(p) = e.pose {
+            let d = state.from_start([p.x, p.y]);
+            ui.label(
+                RichText::new(format!(
+                    "robot at x {:+.2} m, y {:+.2} m from start, heading {:.0}°",
+                    d[0],
+                    d[1],
+                    p.theta.to_degrees()
+                ))
+                .color(Color32::from_gray(170)),
+            );
+        }
+        if let Some(r) = &e.recording {
+            let name = std::path::Path::new(r)
+                .file_name()
+                .map_or_else(|| r.clone(), |n| n.to_string_lossy().into_owned());
+            ui.label(RichText::new(format!("in {name}")).small())
+                .on_hover_text(r.as_str());
+        }
+    }
+    ui.horizontal(|ui| {
+        let can_show = evidence.is_some_and(|e| e.recording.is_some() && e.time.is_some());
+        if ui
+            .add_enabled(can_show, egui::Button::new(SHOW_IN_RECORDING_LABEL))
+            .on_hover_text("Open the recording in the replay at this marker's moment")
+            .on_disabled_hover_text("No recording or time is known for this marker")
+            .clicked()
+        {
+            show = true;
+        }
+        let has_frame = state.robot().is_some_and(|r| r.camera.is_some());
+        if ui
+            .add_enabled(has_frame, egui::Button::new(USE_FRAME_LABEL))
+            .on_hover_text("Make the camera frame on screen this marker's picture")
+            .clicked()
+            && let Err(e) = state.use_current_frame(id, now)
+        {
+            state.notify(NoticeLevel::Error, format!("picture not changed: {e}"));
+        }
+    });
+    show
+}
+
+/// The marker's picture, fitted to the panel's width (uploaded once per picture).
+fn picture_ui(ui: &mut Ui, mu: &mut MarkersUi, id: MarkerId, p: &Picture) {
+    let key = (id, p.jpeg.len(), p.time.to_bits());
+    let fresh = !matches!(&mu.picture, Some((i, n, t, _)) if (*i, *n, *t) == key);
+    if fresh {
+        mu.picture = None;
+        match crate::mapping::camera::decode("jpeg", &p.jpeg) {
+            Ok((w, h, rgba)) => {
+                let image =
+                    egui::ColorImage::from_rgba_unmultiplied([w as usize, h as usize], &rgba);
+                let tex =
+                    ui.ctx()
+                        .load_texture("marker-picture", image, egui::TextureOptions::LINEAR);
+                mu.picture = Some((key.0, key.1, key.2, tex));
+            }
+            Err(e) => {
+                ui.label(
+                    RichText::new(format!("picture cannot be shown: {e}"))
+                        .color(Color32::from_rgb(255, 170, 60)),
+                );
+            }
+        }
+    }
+    if let Some((_, _, _, tex)) = &mu.picture {
+        let size = tex.size_vec2();
+        let w = ui.available_width().clamp(40.0, 260.0);
+        let h = w * size.y / size.x.max(1.0);
+        let r = ui.add(egui::Image::new((tex.id(), egui::vec2(w, h))));
+        r.widget_info(|| egui::WidgetInfo::labeled(egui::Role::Image, true, PICTURE_LABEL));
+        r.on_hover_text(format!("{}×{} px from {}", p.width, p.height, p.source));
+    }
 }
 
 fn feature_kind_ui(

@@ -44,6 +44,10 @@ pub enum SessionAction {
     Export(crate::station::export_job::ExportRequest),
 }
 
+/// Label of the File menu's list of flight recordings.
+pub const RECENT_RECORDINGS_LABEL: &str = "Recent recordings";
+/// How many recordings File → Recent recordings lists.
+pub const RECENT_RECORDINGS_SHOWN: usize = 15;
 /// Label of the File menu's Connect entry.
 pub const CONNECT_MENU_LABEL: &str = "Connect to robot…";
 /// Label of the restore button in the restore prompt.
@@ -56,6 +60,7 @@ pub fn menu_bar_ui(
     ui: &mut Ui,
     state: &mut AppState,
     recent: &[PathBuf],
+    recordings: &[crate::station::recorder::RecordingEntry],
     links: &[(usize, String)],
     mission_open: &mut bool,
 ) -> Option<SessionAction> {
@@ -74,6 +79,25 @@ pub fn menu_bar_ui(
                     let name = p.display().to_string();
                     if ui.button(name).clicked() {
                         action = Some(SessionAction::Open(p.clone()));
+                        ui.close();
+                    }
+                }
+            });
+            ui.menu_button(RECENT_RECORDINGS_LABEL, |ui| {
+                if recordings.is_empty() {
+                    ui.label("(none)");
+                }
+                for r in recordings.iter().take(RECENT_RECORDINGS_SHOWN) {
+                    let when = r
+                        .modified
+                        .map(|t| t.format("%Y-%m-%d %H:%M").to_string())
+                        .unwrap_or_default();
+                    if ui
+                        .button(r.label())
+                        .on_hover_text(format!("{} (last written {when})", r.path.display()))
+                        .clicked()
+                    {
+                        action = Some(SessionAction::Open(r.path.clone()));
                         ui.close();
                     }
                 }

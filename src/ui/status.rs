@@ -93,6 +93,7 @@ pub fn status_ui(
     state: &mut AppState,
     sources: &[SourceStatus],
     autosave: Option<&AutosaveStatus>,
+    recording: Option<&(String, bool)>,
     export_progress: Option<f32>,
     frame_ms: f64,
 ) {
@@ -155,6 +156,15 @@ pub fn status_ui(
             None => {
                 ui.label(RichText::new("autosave off").color(Color32::from_rgb(255, 170, 60)));
             }
+        }
+        if let Some((text, problem)) = recording {
+            ui.separator();
+            let color = if *problem {
+                Color32::from_rgb(255, 120, 90)
+            } else {
+                Color32::from_rgb(230, 90, 90)
+            };
+            ui.label(RichText::new(text).color(color));
         }
         if let Some(p) = export_progress {
             ui.separator();
