@@ -103,9 +103,9 @@ fn a_victim_keeps_its_frame_moment_and_pose_and_shows_in_the_recording() {
     let frame = h.state().state.robot().unwrap().camera.clone().unwrap();
     assert!(magenta(&frame.data) > 150, "the camera shows the sign");
     h.get_by_label("Victim (V)").click();
-    h.run();
+    h.run_steps(4);
     h.get_by_label("Map").click();
-    h.run();
+    h.run_steps(4);
     let now_robot = h.state().state.robot().unwrap().timeline.clone().unwrap();
     let m = h.state().state.annotations().markers()[0].clone();
     let e = m.evidence.clone().expect("the victim has evidence");
@@ -148,7 +148,7 @@ fn a_victim_keeps_its_frame_moment_and_pose_and_shows_in_the_recording() {
 
     // Show in recording: the recording being written opens in the replay at the marker's moment.
     h.get_by_label("Show in recording").click();
-    h.run();
+    h.run_steps(4);
     wait_until(
         &mut h,
         "the recording replayed at the marker",
@@ -205,7 +205,7 @@ fn a_victim_keeps_its_frame_moment_and_pose_and_shows_in_the_recording() {
         .expect("recorded frames shown");
     assert!((replayed.stamp_s - time).abs() > 0.5, "another moment");
     h.get_by_label("Use current frame").click();
-    h.run();
+    h.run_steps(4);
     let e2 = h
         .state()
         .state
@@ -224,9 +224,9 @@ fn a_victim_keeps_its_frame_moment_and_pose_and_shows_in_the_recording() {
     let replay_time = h.state_mut().replay_mut().unwrap().time_s();
     h.state_mut().state.view.pan_by_screen([150.0, 0.0]);
     h.get_by_label("Victim (V)").click();
-    h.run();
+    h.run_steps(4);
     h.get_by_label("Map").click();
-    h.run();
+    h.run_steps(4);
     let v2 = h.state().state.annotations().markers()[1].clone();
     let e3 = v2.evidence.unwrap();
     assert!(

@@ -36,6 +36,10 @@ pub fn run(args: &RecordArgs) -> anyhow::Result<()> {
     let tap = link.tap();
     let interrupted = interrupt_flag();
     let started = Instant::now();
+    // Like the station's flight recorder: the open chunk goes to disk twice a second, so a kill
+    // loses at most that much.
+    let mut flushed = Instant::now();
+    let mut dirty = false;
     tracing::info!("recording the link into {}", args.out.display());
     loop {
         if interrupted.load(Ordering::SeqCst) {
@@ -48,11 +52,21 @@ pub fn run(args: &RecordArgs) -> anyhow::Result<()> {
             break;
         }
         match tap.recv_timeout(Duration::from_millis(50)) {
-            Ok(m) => recorder
-                .write(&m)
-                .with_context(|| format!("cannot write {}", args.out.display()))?,
+            Ok(m) => {
+                recorder
+                    .write(&m)
+                    .with_context(|| format!("cannot write {}", args.out.display()))?;
+                dirty = true;
+            }
             Err(RecvTimeoutError::Timeout) => {}
             Err(RecvTimeoutError::Disconnected) => break,
+        }
+        if dirty && flushed.elapsed() >= crate::station::recorder::FLUSH_PERIOD {
+            recorder
+                .flush()
+                .with_context(|| format!("cannot write {}", args.out.display()))?;
+            flushed = Instant::now();
+            dirty = false;
         }
     }
     link.stop();

@@ -529,14 +529,14 @@ impl StationApp {
             (Some(e), _) => (format!("RECORDING STOPPED: {e}"), true),
             (None, true) => (
                 format!(
-                    "● REC {name} {} (over the budget)",
+                    "REC {name} {} (over the budget)",
                     crate::station::recorder::format_bytes(s.bytes_on_disk)
                 ),
                 true,
             ),
             (None, false) => (
                 format!(
-                    "● REC {name} {}",
+                    "REC {name} {}",
                     crate::station::recorder::format_bytes(s.bytes_on_disk)
                 ),
                 false,
