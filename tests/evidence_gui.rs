@@ -239,6 +239,22 @@ fn a_victim_keeps_its_frame_moment_and_pose_and_shows_in_the_recording() {
         Some(recording.display().to_string().as_str())
     );
     assert!(v2.robot_id.unwrap().starts_with("mcap:"));
+    // Picked in the list during the replay of its recording, the marker brings the replay back
+    // to its moment.
+    h.get_by_label_contains("Victim 1 (no note)").click();
+    h.run_steps(4);
+    {
+        let replay = h.state_mut().replay_mut().unwrap();
+        assert!(
+            (replay.time_s() - time).abs() <= 0.5 && !replay.is_playing(),
+            "replay at {} after picking the marker at {time}",
+            replay.time_s()
+        );
+    }
+    assert!(
+        h.state().state.robot().unwrap().id.starts_with("mcap:"),
+        "the replayed map stays in view: it shows the marker"
+    );
 
     // The marker edits are in the recording too, with their times.
     h.state_mut().shutdown();
@@ -264,4 +280,105 @@ fn a_victim_keeps_its_frame_moment_and_pose_and_shows_in_the_recording() {
             && e["marker"]["evidence"]["picture"]["jpeg_bytes"].as_u64() > Some(1000)),
         "{edits:?}"
     );
+}
+
+/// A recording on disk: 30 scans at 3 Hz in a corridor and a camera frame per second.
+fn write_recording(path: &std::path::Path) {
+    use rescue_station::link::protocol::{self, CameraMsg, ScanMsg};
+    use rescue_station::link::{RawKind, RawMessage, Stream};
+    use rescue_station::mapping::geometry::Pose2;
+    use rescue_station::mapping::scan::LaserScan;
+    use rescue_station::sim::camera::{CameraModel, encode_jpeg, render};
+    let mut rec = rescue_station::record::McapRecorder::create(path).unwrap();
+    let raw = |stream: Stream, payload: Vec<u8>| RawMessage {
+        key: protocol::key("r7", stream),
+        robot: "r7".into(),
+        stream,
+        kind: RawKind::Sample,
+        payload,
+        received: std::time::SystemTime::now(),
+    };
+    let model = CameraModel::default();
+    let (img, _) = render(&model, &arena(), &Pose2::new(0.12, 0.0, 0.0), 0.0);
+    let jpeg = encode_jpeg(&img, 80).unwrap();
+    for k in 0..30u32 {
+        let t = 1_780_000_000.0 + f64::from(k) / 3.0;
+        let scan = LaserScan {
+            timestamp: t,
+            angle_min: -1.4,
+            angle_increment: 0.05,
+            ranges: vec![1.5; 57],
+            sensor_pose_in_map: Pose2::new(0.02 * f64::from(k), 0.0, 0.0),
+            odom_pose: None,
+        };
+        let msg = ScanMsg::from_scan(1, u64::from(k), &scan);
+        rec.write(&raw(Stream::Scan, protocol::encode(&msg).unwrap()))
+            .unwrap();
+        if k % 3 == 0 {
+            let cam = CameraMsg {
+                epoch: 1,
+                seq: u64::from(k / 3),
+                timestamp: t,
+                format: "jpeg".into(),
+                width: 320,
+                height: 240,
+                hfov: model.hfov_rad,
+                robot_pose_in_map: scan.sensor_pose_in_map,
+                data: jpeg.clone(),
+            };
+            rec.write(&raw(Stream::Camera, protocol::encode(&cam).unwrap()))
+                .unwrap();
+        }
+    }
+    rec.finish().unwrap();
+}
+
+#[test]
+fn file_recent_recordings_lists_the_flight_recordings_and_opens_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    let config = RecorderConfig::in_data_dir(&data);
+    std::fs::create_dir_all(&config.dir).unwrap();
+    let file = config.dir.join("drill_20261203-141502.mcap");
+    write_recording(&file);
+    let app = StationApp::new(AppConfig {
+        data_dir: Some(data.clone()),
+        record: Some(config),
+        ..AppConfig::default()
+    });
+    let mut h = harness(app);
+    h.run_steps(3);
+    assert_eq!(h.state().recordings().len(), 1);
+    assert!(
+        h.state().recorder().is_none(),
+        "nothing live: nothing recorded"
+    );
+    h.get_by_label("File").click();
+    h.run_steps(3);
+    h.get_by_label("Recent recordings").click();
+    h.run_steps(3);
+    let entry = h.state().recordings()[0].label();
+    assert!(
+        entry.starts_with("drill_20261203-141502.mcap · "),
+        "{entry}"
+    );
+    h.get_by_label(&entry).click();
+    h.run_steps(3);
+    wait_until(
+        &mut h,
+        "the recording replayed",
+        Duration::from_secs(20),
+        |app| {
+            app.state
+                .robot()
+                .is_some_and(|r| r.id == "mcap:drill_20261203-141502.mcap" && r.camera.is_some())
+        },
+    );
+    let r = h.state().state.robot().unwrap();
+    assert_eq!(r.frame_of.as_deref(), Some("r7"));
+    assert!(
+        magenta(&r.camera.as_ref().unwrap().data) > 150,
+        "the recorded frame is shown"
+    );
+    h.get_by_label("Camera");
 }

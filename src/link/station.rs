@@ -90,6 +90,9 @@ impl Default for StationConfig {
 /// and skipped undecoded: a person watching cannot tell, and a fast camera cannot load the station.
 pub const CAMERA_DECODE_PERIOD: Duration = Duration::from_millis(90);
 
+/// A camera image decoded: width, height and RGBA pixels, or why it did not decode.
+pub type CameraPixels = Result<(u32, u32, Vec<u8>), String>;
+
 /// A `camera` sample, decoded: the message, and its picture when it was due for decoding
 /// (`None`: skipped by [`CAMERA_DECODE_PERIOD`]). The link's worker decodes it before taking the
 /// state's lock, so the GUI never waits for a JPEG decoder.
@@ -98,7 +101,7 @@ pub struct CameraSample {
     /// The message.
     pub msg: CameraMsg,
     /// Width, height and RGBA pixels, or why the image did not decode.
-    pub pixels: Option<Result<(u32, u32, Vec<u8>), String>>,
+    pub pixels: Option<CameraPixels>,
 }
 
 /// Decodes a `camera` payload, and its image when `decode_pixels` (the size in the message must
@@ -361,6 +364,7 @@ pub struct RobotState {
     camera_frames: u64,
     camera_skipped: u64,
     camera_decoded_at: Option<Instant>,
+    first_scan_stamp: Option<f64>,
     first_seen: Instant,
     /// Link health numbers.
     pub health: LinkHealth,
@@ -387,9 +391,16 @@ impl RobotState {
             camera_frames: 0,
             camera_skipped: 0,
             camera_decoded_at: None,
+            first_scan_stamp: None,
             first_seen: now,
             health: LinkHealth::default(),
         }
+    }
+
+    /// The robot stamp of the first scan this station received from it (what a replay of a
+    /// recording of this link counts its time from).
+    pub fn first_scan_stamp(&self) -> Option<f64> {
+        self.first_scan_stamp
     }
 
     /// The newest decoded camera frame.
@@ -1431,6 +1442,9 @@ impl StationState {
         let Some(r) = self.robots.get_mut(robot) else {
             return actions;
         };
+        if r.first_scan_stamp.is_none() && s.timestamp.is_finite() {
+            r.first_scan_stamp = Some(s.timestamp);
+        }
         r.last_scan = Some(s.clone());
         let fallback = match (policy, r.fallback_on) {
             (FallbackPolicy::Always, _) => Some(true),

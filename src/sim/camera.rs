@@ -191,7 +191,7 @@ pub fn render(
                         // Plywood sheets 1.22 m wide: dark seams give a sense of motion.
                         let seam = (s.along_m / 1.22).fract();
                         let skirting = height_here < 0.06;
-                        if seam < 0.012 || seam > 0.988 || skirting {
+                        if !(0.012..=0.988).contains(&seam) || skirting {
                             [120, 105, 85]
                         } else {
                             [206, 188, 152]
@@ -374,7 +374,7 @@ fn text_ink(text: &str, u: f64, v: f64, height: f64) -> bool {
     let (w, h) = (cells_w * cell, 7.0 * cell);
     let (x0, y0) = ((1.0 - w) / 2.0, (1.0 - h) / 2.0);
     let (gx, gy) = ((u - x0) / cell, (v - y0) / cell);
-    if gx < 0.0 || gy < 0.0 || gy >= 7.0 || gx >= cells_w {
+    if !(0.0..cells_w).contains(&gx) || !(0.0..7.0).contains(&gy) {
         return false;
     }
     let (k, cx) = ((gx / 6.0) as usize, (gx % 6.0) as usize);

@@ -772,7 +772,9 @@ impl AppState {
             return;
         };
         let (x, y) = (m.x, m.y);
-        if let Some(k) = m.robot_id.as_deref().and_then(|r| self.robot_index(r)) {
+        // Stay on this map when it shows the marker (the replay of its robot's recording).
+        let shown_here = self.visible_markers().any(|v| v.id == id);
+        if !shown_here && let Some(k) = m.robot_id.as_deref().and_then(|r| self.robot_index(r)) {
             self.selected_robot = k;
         }
         self.follow = false;
@@ -1113,6 +1115,80 @@ mod tests {
         s.apply_follow();
         assert_eq!(s.view.center_in_map, [2.0, 1.5]);
         assert_eq!(s.from_start([4.0, 0.0]), [3.0, -1.0]);
+    }
+
+    fn frame(stamp: f64, shade: u8) -> std::sync::Arc<crate::mapping::camera::CameraFrame> {
+        let img = image::RgbImage::from_pixel(32, 24, image::Rgb([shade, 40, 200]));
+        let mut jpeg = Vec::new();
+        image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, 90)
+            .encode_image(&img)
+            .unwrap();
+        std::sync::Arc::new(
+            crate::mapping::camera::CameraFrame::decode_from(
+                "rescue/sim1/camera",
+                1,
+                stamp,
+                std::time::Instant::now(),
+                "jpeg",
+                std::sync::Arc::from(jpeg),
+            )
+            .unwrap(),
+        )
+    }
+
+    #[test]
+    fn a_drop_keeps_the_robots_evidence_in_the_same_undo_step() {
+        let mut s = with_robot();
+        // A robot of a saved session (no present): no evidence.
+        let v0 = s.drop_victim_at([1.0, 1.0], t(0)).unwrap();
+        assert_eq!(s.annotations().get(v0).unwrap().evidence, None);
+        let r = &mut s.robots[0];
+        r.timeline = Some(Timeline {
+            time_s: 1.2,
+            offset_s: Some(1.2),
+            recording: Some("/rec/a.mcap".into()),
+            replay: false,
+        });
+        r.camera = Some(frame(1.1, 200));
+        let v = s.drop_victim_at([3.0, 1.0], t(1)).unwrap();
+        let e = s.annotations().get(v).unwrap().evidence.clone().unwrap();
+        assert_eq!(e.time, Some(1.2));
+        assert_eq!(e.pose, Some(Pose2::new(2.0, 1.5, 0.3)));
+        assert_eq!(e.recording.as_deref(), Some("/rec/a.mcap"));
+        let p = e.picture.clone().unwrap();
+        assert_eq!(p.jpeg, s.robots[0].camera.as_ref().unwrap().data.to_vec());
+        // Another frame replaces the picture (its own undo step), the moment stays.
+        s.robots[0].camera = Some(frame(5.0, 20));
+        s.use_current_frame(v, t(2)).unwrap();
+        let e2 = s.annotations().get(v).unwrap().evidence.clone().unwrap();
+        assert_eq!(
+            (e2.time, e2.picture.as_ref().map(|p| p.time)),
+            (Some(1.2), Some(5.0))
+        );
+        assert!(s.undo());
+        assert_eq!(s.annotations().get(v).unwrap().evidence, Some(e));
+        assert!(s.undo());
+        assert!(
+            s.annotations().get(v).is_none(),
+            "the drop and its evidence went together"
+        );
+        // Features get evidence too.
+        s.tool = Tool::Feature;
+        let ClickOutcome::Dropped(f) = s.click_map([6.0, 6.0], 0.3, t(3)) else {
+            panic!()
+        };
+        assert!(s.annotations().get(f).unwrap().evidence.is_some());
+    }
+
+    #[test]
+    fn a_replayed_recording_shows_the_recorded_robots_markers() {
+        let mut s = with_robot();
+        let v = s.drop_victim_at([1.0, 1.0], t(0)).unwrap();
+        s.robot_entry("mcap:run.mcap", "run.mcap (sim1)");
+        s.select_robot(1);
+        assert!(s.visible_markers().all(|m| m.id != v));
+        s.robots[1].frame_of = Some("sim1".into());
+        assert!(s.visible_markers().any(|m| m.id == v));
     }
 
     #[test]

@@ -120,13 +120,14 @@ pub fn is_fresh(frame: &CameraFrame, robot: &RobotView, now: Instant) -> bool {
 }
 
 /// The evidence of `robot` at this moment (everything it knows; the picture only when fresh).
+/// Empty for a robot with no present (a saved session's robot, looked at after the run): its
+/// path's end is no moment the operator saw.
 pub fn capture(robot: &RobotView, now: Instant) -> Evidence {
-    let timeline = robot.timeline.as_ref();
-    let time = timeline
-        .map(|t| t.time_s)
-        .or_else(|| robot.latest_scan.as_ref().map(|s| s.timestamp))
-        .or_else(|| robot.path.poses().last().map(|p| p.timestamp))
-        .filter(|t| t.is_finite());
+    let Some(timeline) = robot.timeline.as_ref() else {
+        return Evidence::default();
+    };
+    let time = Some(timeline.time_s).filter(|t| t.is_finite());
+    let timeline = Some(timeline);
     let picture = robot
         .camera
         .as_deref()
@@ -239,5 +240,8 @@ mod tests {
         }
         assert!(capture(&r, now).picture.is_none());
         assert_eq!(format_offset(3751.4), "01:02:31");
+        // A robot of a saved session has no present: no evidence.
+        r.timeline = None;
+        assert!(capture(&r, now).is_empty());
     }
 }

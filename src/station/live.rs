@@ -307,8 +307,13 @@ fn timeline(
     if !time_s.is_finite() {
         return None;
     }
+    // The recording's replay counts from the robot's first scan in it: the first this link got
+    // (the recorder taps the link from its start).
     let offset_s = recording.map(|_| {
-        let first = *first_stamps.entry(robot.id().to_string()).or_insert(time_s);
+        let first = match robot.first_scan_stamp() {
+            Some(f) => f,
+            None => *first_stamps.entry(robot.id().to_string()).or_insert(time_s),
+        };
         (time_s - first).max(0.0)
     });
     Some(crate::station::app_state::Timeline {

@@ -266,6 +266,22 @@ impl Ros2Live {
             self.scans_seen = inserted;
             view.latest_scan = Some(s.clone());
         }
+        // The robot's present on its own clock, for the evidence of markers dropped now (not
+        // recorded by the flight recorder: no recording to go back to).
+        let latest = view
+            .latest_scan
+            .as_ref()
+            .map(|s| s.timestamp)
+            .into_iter()
+            .chain(view.path.poses().last().map(|p| p.timestamp))
+            .filter(|t| t.is_finite())
+            .fold(None, |a: Option<f64>, t| Some(a.map_or(t, |a| a.max(t))));
+        view.timeline = latest.map(|time_s| crate::station::app_state::Timeline {
+            time_s,
+            offset_s: None,
+            recording: None,
+            replay: false,
+        });
     }
 
     fn health(&mut self, robot: &Ros2Robot, now: Instant, dropped: u64) -> RobotHealth {
