@@ -285,10 +285,12 @@ pub fn render(
                 };
                 let Some(color) = color else { continue };
                 let i = (row * w + col) as usize;
-                if depth.get(i).is_some_and(|&z| fwd < z) {
+                if let (Some(z), Some(o)) = (depth.get_mut(i), owner.get_mut(i))
+                    && fwd < *z
+                {
                     img.put_pixel(col, row, image::Rgb(shade(color, fog(fwd).max(0.55))));
-                    depth[i] = fwd;
-                    owner[i] = (y < plate_bottom).then_some(k);
+                    *z = fwd;
+                    *o = (y < plate_bottom).then_some(k);
                 }
             }
         }
