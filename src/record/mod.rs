@@ -35,6 +35,20 @@ pub use standard::{StandardChannels, StandardMessage, StandardOptions};
 pub const MESSAGE_ENCODING: &str = "rescue-link-v1";
 /// MCAP schema encoding (the schema data is a text description of the struct).
 pub const SCHEMA_ENCODING: &str = "rescue-link-v1-text";
+/// The MCAP magic that starts and ends a complete file.
+const MCAP_MAGIC: &[u8] = b"\x89MCAP0\r\n";
+
+/// A channel of JSON messages outside the link (the station's own records, e.g. the operator's
+/// marker edits): message encoding `json`, schema encoding `jsonschema`, as Foxglove reads them.
+#[derive(Clone, Copy, Debug)]
+pub struct JsonChannel<'a> {
+    /// The topic, outside `rescue/<robot>/…` (e.g. `rescue_station/annotations`).
+    pub topic: &'a str,
+    /// Schema name.
+    pub schema_name: &'a str,
+    /// The JSON Schema of the messages.
+    pub schema: &'a str,
+}
 
 /// Errors writing or reading recordings; each names the file.
 #[derive(Debug, thiserror::Error)]
@@ -80,6 +94,9 @@ pub fn schema_text(stream: Stream) -> &'static str {
         }
         Stream::Alive => "Presence: one byte, 1 = liveliness token appeared, 0 = vanished",
         Stream::CmdVel => "CmdVelMsg { seq: u64, timestamp: f64, linear: f64, angular: f64 }",
+        Stream::Camera => {
+            "CameraMsg { epoch: u64, seq: u64, timestamp: f64, format: String /* jpeg or png */, width: u32, height: u32, hfov: f64, robot_pose_in_map: Pose2, data: Vec<u8> /* the compressed image */ }"
+        }
     }
 }
 
@@ -101,6 +118,9 @@ fn robot_time(stream: Stream, payload: &[u8]) -> Option<f64> {
             .ok()
             .map(|m| m.reading.timestamp),
         Stream::CmdVel => protocol::decode::<protocol::CmdVelMsg>(stream, payload)
+            .ok()
+            .map(|m| m.timestamp),
+        Stream::Camera => protocol::decode::<protocol::CameraMsg>(stream, payload)
             .ok()
             .map(|m| m.timestamp),
         _ => None,
@@ -335,6 +355,61 @@ impl McapRecorder {
         self.write_all_standard(derived)
     }
 
+    /// Writes one JSON message on a channel of the station's own (not a link message).
+    pub fn write_json(
+        &mut self,
+        channel: JsonChannel<'_>,
+        json: &[u8],
+        log_time: SystemTime,
+    ) -> Result<(), RecordError> {
+        let key = (channel.topic.to_string(), false);
+        let channel_id = match self.channels.get(&key) {
+            Some(&id) => id,
+            None => {
+                let schema = self
+                    .writer
+                    .add_schema(channel.schema_name, "jsonschema", channel.schema.as_bytes())
+                    .map_err(|e| self.mcap_err(e))?;
+                let id = self
+                    .writer
+                    .add_channel(schema, channel.topic, "json", &BTreeMap::new())
+                    .map_err(|e| self.mcap_err(e))?;
+                self.channels.insert(key, id);
+                id
+            }
+        };
+        let t = ns(log_time);
+        self.sequence = self.sequence.wrapping_add(1);
+        let header = mcap::records::MessageHeader {
+            channel_id,
+            sequence: self.sequence,
+            log_time: t,
+            publish_time: t,
+        };
+        self.writer
+            .write_to_known_channel(&header, json)
+            .map_err(|e| self.mcap_err(e))?;
+        self.stats.messages += 1;
+        self.stats.bytes += json.len() as u64;
+        *self
+            .stats
+            .per_topic
+            .entry(channel.topic.to_string())
+            .or_default() += 1;
+        Ok(())
+    }
+
+    /// Closes the open chunk and hands everything written so far to the operating system, so a
+    /// recorder killed afterwards (even with SIGKILL) leaves a file that reads up to here.
+    pub fn flush(&mut self) -> Result<(), RecordError> {
+        self.writer.flush().map_err(|e| self.mcap_err(e))
+    }
+
+    /// The file being written.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
     /// Counts so far.
     pub fn stats(&self) -> &RecordStats {
         &self.stats
@@ -371,10 +446,13 @@ pub struct RecordedMessage {
 pub struct Recording {
     /// Messages in log-time order.
     pub messages: Vec<RecordedMessage>,
-    /// Messages on topics outside the link vocabulary (skipped).
+    /// Messages on topics outside the link vocabulary (skipped, except [`Recording::json`]).
     pub foreign_messages: u64,
     /// Messages on the standard ROS 2 channels (skipped: they are derived from the link ones).
     pub standard_messages: u64,
+    /// Messages of the station's own JSON channels ([`McapRecorder::write_json`]): topic, log
+    /// time (ns) and the JSON, in log-time order.
+    pub json: Vec<(String, u64, Vec<u8>)>,
     /// Set when the file ends early (recorder killed): what the reader stopped at.
     pub truncated: Option<String>,
 }
@@ -408,10 +486,14 @@ pub fn read_recording(path: &Path) -> Result<Recording, RecordError> {
             }
         };
         if m.channel.message_encoding != MESSAGE_ENCODING {
-            if m.channel.message_encoding == "cdr" {
-                rec.standard_messages += 1;
-            } else {
-                rec.foreign_messages += 1;
+            match m.channel.message_encoding.as_str() {
+                "cdr" => rec.standard_messages += 1,
+                "json" => {
+                    rec.foreign_messages += 1;
+                    rec.json
+                        .push((m.channel.topic.clone(), m.log_time, m.data.to_vec()));
+                }
+                _ => rec.foreign_messages += 1,
             }
             continue;
         }
@@ -441,8 +523,37 @@ pub fn read_recording(path: &Path) -> Result<Recording, RecordError> {
             payload,
         });
     }
+    if rec.truncated.is_none() && !bytes.ends_with(MCAP_MAGIC) {
+        // Every chunk before the cut read cleanly, but the summary and footer are missing.
+        rec.truncated = Some(format!(
+            "the file ends without its footer after {} messages (the recorder was killed, or is still recording)",
+            rec.messages.len()
+        ));
+    }
+    if let Some(t) = &rec.truncated {
+        tracing::warn!("{}: recording truncated: {t}", path.display());
+    }
     rec.messages.sort_by_key(|m| m.log_time_ns);
+    rec.json.sort_by_key(|j| j.1);
     Ok(rec)
+}
+
+/// The camera frames of `robot` in a recording, decoded (frames that do not decode are counted in
+/// the second value and skipped), in arrival order.
+pub fn camera_frames(rec: &Recording, robot: &str) -> (Vec<protocol::CameraMsg>, u64) {
+    let mut frames = Vec::new();
+    let mut errors = 0;
+    for m in rec
+        .messages
+        .iter()
+        .filter(|m| m.stream == Stream::Camera && m.robot == robot && m.kind == RawKind::Sample)
+    {
+        match protocol::decode::<protocol::CameraMsg>(Stream::Camera, &m.payload) {
+            Ok(f) => frames.push(f),
+            Err(_) => errors += 1,
+        }
+    }
+    (frames, errors)
 }
 
 /// The scans of one robot in a recording.
@@ -493,6 +604,15 @@ pub enum ScansError {
 /// Reads the laser scans of `robot` (or of the only robot) from a recording, for re-mapping.
 pub fn read_scans(path: &Path, robot: Option<&str>) -> Result<RecordedScans, ScansError> {
     let rec = read_recording(path)?;
+    scans_of(&rec, path, robot)
+}
+
+/// The laser scans of `robot` (or of the only robot) in a recording already read from `path`.
+pub fn scans_of(
+    rec: &Recording,
+    path: &Path,
+    robot: Option<&str>,
+) -> Result<RecordedScans, ScansError> {
     let with_scans: BTreeSet<String> = rec
         .messages
         .iter()
@@ -520,7 +640,7 @@ pub fn read_scans(path: &Path, robot: Option<&str>) -> Result<RecordedScans, Sca
     let mut out = RecordedScans {
         robot: chosen.clone(),
         robots: rec.messages.iter().map(|m| m.robot.clone()).collect(),
-        truncated: rec.truncated,
+        truncated: rec.truncated.clone(),
         ..RecordedScans::default()
     };
     for m in rec

@@ -26,9 +26,9 @@
 //! 0 → −1). Plain state: no file, no thread; the recorder writes what it returns.
 
 use std::collections::{BTreeMap, HashMap};
-use std::time::{Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
-use crate::link::protocol::{self, CmdVelMsg, PoseMsg, RobotInfo, ScanMsg, Stream};
+use crate::link::protocol::{self, CameraMsg, CmdVelMsg, PoseMsg, RobotInfo, ScanMsg, Stream};
 use crate::link::station::{Action, EventKind, QueryId};
 use crate::link::{LayerKind, RawKind, RawMessage, StationConfig, StationState};
 use crate::mapping::geometry::Pose2;
@@ -494,6 +494,18 @@ impl StandardChannels {
                     &twist,
                 );
             }
+            // Camera frames of the native link (a sim's or robot's forward camera) become
+            // `CompressedImage`s, so a recording shows what the operator saw.
+            Stream::Camera => {
+                let Ok(c) = protocol::decode::<CameraMsg>(Stream::Camera, &msg.payload) else {
+                    return;
+                };
+                if current != Some(c.epoch) {
+                    return;
+                }
+                let at = UNIX_EPOCH + Duration::from_nanos(log_ns);
+                out.extend(self.camera(robot, c.timestamp, &c.format, &c.data, at));
+            }
             _ => {}
         }
     }
@@ -752,7 +764,6 @@ mod tests {
     use crate::link::protocol::{MapUpdate, SensorInfo, encode};
     use crate::mapping::grid::CellIndex;
     use crate::mapping::mapper::MapperConfig;
-    use std::time::Duration;
 
     fn at(ms: u64) -> SystemTime {
         UNIX_EPOCH + Duration::from_secs(1_700_000_000) + Duration::from_millis(ms)
