@@ -19,6 +19,7 @@ pub mod link;
 pub mod logs;
 pub mod mapping;
 pub mod record;
+pub mod report;
 pub mod ros2;
 pub mod session;
 pub mod sim;

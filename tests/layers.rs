@@ -8,6 +8,8 @@ use std::path::{Path, PathBuf};
 /// Each top-level module and the other top-level modules it may use. Keep in step with the
 /// "May use" line of each module's doc comment and with ARCHITECTURE.md.
 const LAYERS: &[(&str, &[&str])] = &[
+    // How errors are said (their chain, once): below every layer, usable by all.
+    ("report", &[]),
     ("mapping", &[]),
     ("session", &["mapping"]),
     ("logs", &["mapping"]),
@@ -125,7 +127,7 @@ fn no_import_reaches_up() {
         for (path, text) in files {
             for (n, line) in text.lines().enumerate() {
                 for used in crate_refs(code(line)) {
-                    if used != module && !may_use.contains(&used.as_str()) {
+                    if used != module && used != "report" && !may_use.contains(&used.as_str()) {
                         violations.push(format!(
                             "{}:{}: `{module}` may not use `crate::{used}`: {}",
                             path.display(),

@@ -26,7 +26,7 @@ pub use briefing::{ExportModel, LayerChoice};
 #[derive(Debug, thiserror::Error)]
 pub enum ExportError {
     /// File system trouble.
-    #[error("{path}: {source}")]
+    #[error("{path}")]
     Io {
         /// The file.
         path: PathBuf,
@@ -48,7 +48,7 @@ pub enum ExportError {
     #[error("cannot build the PDF: {0}")]
     Pdf(String),
     /// Image encoding failed.
-    #[error("cannot encode the {what}: {source}")]
+    #[error("cannot encode the {what}")]
     Image {
         /// Which image.
         what: &'static str,
@@ -56,7 +56,7 @@ pub enum ExportError {
         source: image::ImageError,
     },
     /// TIFF encoding failed.
-    #[error("cannot encode the GeoTIFF {path}: {source}")]
+    #[error("cannot encode the GeoTIFF {path}")]
     Tiff {
         /// The file.
         path: PathBuf,

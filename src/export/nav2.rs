@@ -34,7 +34,7 @@ pub const FREE_THRESH: f64 = 0.196;
 #[derive(Debug, thiserror::Error)]
 pub enum Nav2Error {
     /// File system trouble.
-    #[error("{path}: {source}")]
+    #[error("{path}")]
     Io {
         /// The file.
         path: PathBuf,

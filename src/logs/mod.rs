@@ -158,7 +158,7 @@ impl Log {
 #[derive(Debug, thiserror::Error)]
 pub enum LogError {
     /// The file could not be opened or its header could not be read.
-    #[error("cannot open {}: {source}", .path.display())]
+    #[error("cannot open {}", .path.display())]
     Open {
         /// The path given.
         path: PathBuf,
@@ -167,7 +167,7 @@ pub enum LogError {
         source: io::Error,
     },
     /// Reading failed part-way (I/O error or corrupt gzip stream). The reader stops after it.
-    #[error("{file}:{line}: read error: {source}")]
+    #[error("{file}:{line}: read error")]
     Read {
         /// File (or source) name.
         file: String,

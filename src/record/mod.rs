@@ -54,7 +54,7 @@ pub struct JsonChannel<'a> {
 #[derive(Debug, thiserror::Error)]
 pub enum RecordError {
     /// File system trouble.
-    #[error("{path}: {source}")]
+    #[error("{path}")]
     Io {
         /// The file.
         path: PathBuf,

@@ -176,7 +176,7 @@ pub fn ros2msg_schema(ros_name: &str) -> Option<String> {
 #[derive(Debug, thiserror::Error)]
 pub enum RecordError {
     /// File trouble.
-    #[error("{path}: {source}")]
+    #[error("{path}")]
     Io {
         /// File.
         path: PathBuf,
@@ -184,7 +184,7 @@ pub enum RecordError {
         source: std::io::Error,
     },
     /// MCAP writer trouble.
-    #[error("{path}: MCAP: {source}")]
+    #[error("{path}: MCAP")]
     Mcap {
         /// File.
         path: PathBuf,

@@ -29,7 +29,7 @@ pub const SESSION_VERSION: u32 = 1;
 #[derive(Debug, thiserror::Error)]
 pub enum SessionError {
     /// File system trouble.
-    #[error("{path}: {source}")]
+    #[error("{path}")]
     Io {
         /// The file.
         path: PathBuf,
@@ -37,7 +37,7 @@ pub enum SessionError {
         source: std::io::Error,
     },
     /// Not JSON, or not the expected shape (serde names line and column).
-    #[error("{path}: not a valid session file: {source}")]
+    #[error("{path}: not a valid session file")]
     Json {
         /// The file.
         path: PathBuf,

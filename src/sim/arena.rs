@@ -152,7 +152,7 @@ pub struct Arena {
 #[derive(Debug, thiserror::Error)]
 pub enum ArenaError {
     /// Cannot read the file.
-    #[error("{path}: {source}")]
+    #[error("{path}")]
     Io {
         /// File.
         path: String,
@@ -160,7 +160,7 @@ pub enum ArenaError {
         source: std::io::Error,
     },
     /// Not JSON or not the arena shape (serde names line and column).
-    #[error("{path}: not a valid arena file: {source}")]
+    #[error("{path}: not a valid arena file")]
     Json {
         /// File.
         path: String,

@@ -121,7 +121,7 @@ impl ExportJob {
                             p.store(f.clamp(0.0, 1.0).to_bits(), Ordering::Relaxed);
                         })
                     })
-                    .map_err(|e| e.to_string());
+                    .map_err(|e| crate::report::chain(&e));
                 let _ = tx.send(result);
             });
         if let Err(e) = spawned {

@@ -206,7 +206,7 @@ impl Default for GamepadSettings {
 #[derive(Debug, thiserror::Error)]
 pub enum SettingsError {
     /// Unreadable.
-    #[error("{path}: {source}")]
+    #[error("{path}")]
     Io {
         /// The file.
         path: PathBuf,
@@ -214,7 +214,7 @@ pub enum SettingsError {
         source: std::io::Error,
     },
     /// Not valid settings JSON.
-    #[error("{path}: {source}")]
+    #[error("{path}")]
     Json {
         /// The file.
         path: PathBuf,

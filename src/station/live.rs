@@ -22,10 +22,10 @@ use crate::station::app_state::{AppState, NoticeLevel, RobotHealth, RobotView, S
 #[derive(Debug, thiserror::Error)]
 pub enum LiveError {
     /// The station link failed.
-    #[error("robot link: {0}")]
+    #[error("robot link")]
     Link(#[from] LinkError),
     /// The simulated robot failed.
-    #[error("simulated robot: {0}")]
+    #[error("simulated robot")]
     Sim(#[from] SimError),
 }
 

@@ -27,6 +27,7 @@ use chrono::{DateTime, Local, Utc};
 
 use crate::link::RawMessage;
 use crate::record::{JsonChannel, McapRecorder};
+use crate::report::Chain;
 use crate::session::annotations::{Annotations, Marker};
 
 /// The default disk budget of all recordings together: 2 GiB.
@@ -67,7 +68,7 @@ impl RecorderConfig {
 #[derive(Debug, thiserror::Error)]
 pub enum RecorderError {
     /// The directory or the file could not be made.
-    #[error("flight recorder: {path}: {source}")]
+    #[error("flight recorder: {path}")]
     Io {
         /// The directory or file.
         path: PathBuf,
@@ -75,7 +76,7 @@ pub enum RecorderError {
         source: std::io::Error,
     },
     /// The MCAP writer refused.
-    #[error("flight recorder: {0}")]
+    #[error("flight recorder")]
     Record(#[from] crate::record::RecordError),
     /// The writer thread could not start.
     #[error("flight recorder: cannot start its thread: {0}")]
@@ -512,7 +513,7 @@ impl Writer {
                     stats.messages,
                     path.display()
                 ),
-                Err(e) => self.failed(format!("cannot finish the recording: {e}")),
+                Err(e) => self.failed(format!("cannot finish the recording: {}", Chain(&e))),
             }
             if let Ok(meta) = std::fs::metadata(&path) {
                 lock(&self.status).bytes_on_disk = meta.len();
@@ -576,7 +577,7 @@ impl Writer {
                 true
             }
             Some(Err(e)) => {
-                self.failed(e.to_string());
+                self.failed(crate::report::chain(&e));
                 false
             }
             None => false,
@@ -588,7 +589,7 @@ impl Writer {
             return;
         };
         if let Err(e) = r.flush() {
-            self.failed(format!("cannot write out the recording: {e}"));
+            self.failed(format!("cannot write out the recording: {}", Chain(&e)));
             return;
         }
         let bytes = std::fs::metadata(r.path()).map_or(0, |m| m.len());

@@ -30,10 +30,10 @@ pub enum ReplayError {
     #[error("{0}: no laser scans in this file")]
     NoScans(PathBuf),
     /// Mapper settings refused.
-    #[error("mapper settings: {0}")]
+    #[error("mapper settings")]
     Mapper(#[from] ConfigError),
     /// Pose-correction settings refused.
-    #[error("pose correction: {0}")]
+    #[error("pose correction")]
     PoseCorrection(#[from] ScanMatchError),
     /// Loading was cancelled.
     #[error("loading {0} was cancelled")]

@@ -8,6 +8,7 @@ use std::time::{Duration, Instant};
 use chrono::Utc;
 use egui::{Key, KeyboardShortcut, Modifiers, Ui};
 
+use crate::report::{self, Chain};
 use crate::link::StationConfig;
 use crate::mapping::mapper::MapperConfig;
 use crate::session::{Session, SessionError};
@@ -334,13 +335,13 @@ impl StationApp {
             LiveChoice::Simulated => {
                 let mut live =
                     LiveSource::simulated(self.sim_config.clone(), self.station_config.clone())
-                        .map_err(|e| e.to_string())?;
+                        .map_err(|e| report::chain(&e))?;
                 self.record_live(&mut live);
                 Source::Live(Box::new(live))
             }
             LiveChoice::Link(endpoints) => {
                 let mut live = LiveSource::connect(endpoints, self.station_config.clone())
-                    .map_err(|e| e.to_string())?;
+                    .map_err(|e| report::chain(&e))?;
                 self.record_live(&mut live);
                 Source::Live(Box::new(live))
             }
@@ -391,7 +392,7 @@ impl StationApp {
                 }
                 Err(e) => {
                     self.state
-                        .notify(NoticeLevel::Error, format!("not recording: {e}"));
+                        .notify(NoticeLevel::Error, format!("not recording: {}", Chain(&e)));
                     return;
                 }
             }
@@ -515,7 +516,7 @@ impl StationApp {
             detect_file_kind(path).map_err(|e| format!("cannot open {}: {e}", path.display()))?;
         match kind {
             FileKind::Session => {
-                let loaded = Session::load(path).map_err(|e| e.to_string())?;
+                let loaded = Session::load(path).map_err(|e| report::chain(&e))?;
                 // A live link keeps running: its robots come back as they talk.
                 self.sources
                     .retain(|s| matches!(s, Source::Live(_) | Source::Ros2(_)));
@@ -675,7 +676,7 @@ impl StationApp {
             Err(e) => {
                 // Keep the file where it is: the operator can still open it by hand.
                 self.state
-                    .notify(NoticeLevel::Error, format!("cannot restore: {e}"));
+                    .notify(NoticeLevel::Error, format!("cannot restore: {}", Chain(&e)));
             }
         }
     }
@@ -977,7 +978,7 @@ impl StationApp {
     fn save_reporting(&mut self, p: &Path) {
         if let Err(e) = self.save_to(p) {
             self.state
-                .notify(NoticeLevel::Error, format!("not saved: {e}"));
+                .notify(NoticeLevel::Error, format!("not saved: {}", Chain(&e)));
         }
     }
 
