@@ -764,7 +764,9 @@ fn drop_file(h: &mut Harness<'_, StationApp>, path: &Path) {
     h.input_mut()
         .dropped_files
         .push(std::sync::Arc::new(Dropped(path.to_path_buf())));
-    h.run();
+    // A fixed number of frames, not `run()`: a dropped log keeps the window repainting while it
+    // loads, which on a loaded machine outlasts `run()`'s step limit.
+    h.run_steps(3);
 }
 
 #[test]
