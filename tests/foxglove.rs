@@ -85,11 +85,12 @@ fn a_sim_recording_decodes_in_foxglove_tools_with_the_stations_map_and_path() {
         std::thread::spawn(move || {
             let mut rec = McapRecorder::create(&out).unwrap();
             rec.write_markers(&markers, SystemTime::now()).unwrap();
-            rec.write_camera("fox", 1.0, "jpeg", &picture, SystemTime::now())
-                .unwrap();
             while let Ok(m) = tap.recv() {
                 rec.write(&m).unwrap();
             }
+            // Last, so it is the channel's last image (the sim's own camera frames come before).
+            rec.write_camera("fox", 1.0, "jpeg", &picture, SystemTime::now())
+                .unwrap();
             rec.finish().unwrap()
         })
     };
@@ -112,7 +113,8 @@ fn a_sim_recording_decodes_in_foxglove_tools_with_the_stations_map_and_path() {
         st.lock_state().robot("fox").is_some_and(|r| {
             r.current_layer(LayerKind::Onboard)
                 .is_some_and(|l| l.version() == robot_grid.version())
-                && r.current_path().is_some_and(|p| p.len() == robot_path.len())
+                && r.current_path()
+                    .is_some_and(|p| p.len() == robot_path.len())
         })
     });
     assert!(synced, "the station never caught up with the paused robot");
@@ -138,7 +140,10 @@ fn a_sim_recording_decodes_in_foxglove_tools_with_the_stations_map_and_path() {
         ("/fox/scan", "sensor_msgs/msg/LaserScan"),
         ("/tf", "tf2_msgs/msg/TFMessage"),
         ("/tf_static", "tf2_msgs/msg/TFMessage"),
-        ("/rescue_station/markers", "visualization_msgs/msg/MarkerArray"),
+        (
+            "/rescue_station/markers",
+            "visualization_msgs/msg/MarkerArray",
+        ),
         ("/fox/camera/compressed", "sensor_msgs/msg/CompressedImage"),
     ] {
         assert_eq!(schemas[topic], ty, "{topic}: {schemas}");
@@ -186,11 +191,15 @@ fn a_sim_recording_decodes_in_foxglove_tools_with_the_stations_map_and_path() {
     let poses = p["poses"].as_array().unwrap();
     assert_eq!(poses.len(), station_path.len());
     for (a, b) in poses.iter().zip(station_path.poses()) {
-        let a: Vec<f64> = a.as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+        let a: Vec<f64> = a
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect();
         assert!((a[0] - b.timestamp).abs() < 1e-6, "stamp {a:?} vs {b:?}");
         assert!((a[1] - b.pose.x).abs() < 1e-12 && (a[2] - b.pose.y).abs() < 1e-12);
-        let dyaw = (a[3] - b.pose.theta + std::f64::consts::PI)
-            .rem_euclid(std::f64::consts::TAU)
+        let dyaw = (a[3] - b.pose.theta + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
             - std::f64::consts::PI;
         assert!(dyaw.abs() < 1e-9, "yaw {a:?} vs {b:?}");
     }
@@ -202,7 +211,10 @@ fn a_sim_recording_decodes_in_foxglove_tools_with_the_stations_map_and_path() {
     );
     let statics = got["tf_static"].as_array().unwrap();
     let mount = statics.last().unwrap();
-    assert_eq!((&mount[0], &mount[1]), (&"fox/base_link".into(), &"fox/laser".into()));
+    assert_eq!(
+        (&mount[0], &mount[1]),
+        (&"fox/base_link".into(), &"fox/laser".into())
+    );
     assert!((mount[3].as_f64().unwrap() - 0.1).abs() < 1e-12, "{mount}");
     let scans = &got["scans"]["/fox/scan"];
     assert_eq!(scans["frames"], serde_json::json!(["fox/laser"]));
@@ -221,12 +233,23 @@ fn a_sim_recording_decodes_in_foxglove_tools_with_the_stations_map_and_path() {
     );
 
     // The operator's markers, in the robot's map frame, and the camera frame byte for byte.
-    let m = got["markers"]["/rescue_station/markers"].as_array().unwrap();
+    let m = got["markers"]["/rescue_station/markers"]
+        .as_array()
+        .unwrap();
     assert_eq!(m[0]["action"], 3, "starts with DELETEALL");
     let victim = m.iter().find(|x| x["ns"] == "victims").unwrap();
-    assert_eq!((&victim["frame"], &victim["x"]), (&"fox/map".into(), &2.0.into()));
+    assert_eq!(
+        (&victim["frame"], &victim["x"]),
+        (&"fox/map".into(), &2.0.into())
+    );
     assert!(m.iter().any(|x| x["text"] == "Victim 1"));
-    assert!(m.iter().any(|x| x["ns"] == "features" && x["frame"] == "fox/map"));
+    assert!(
+        m.iter()
+            .any(|x| x["ns"] == "features" && x["frame"] == "fox/map")
+    );
+    // The sim's camera frames on the link became CompressedImages too, before the test's own.
+    let frames = got["counts"]["/fox/camera/compressed"].as_u64().unwrap();
+    assert!(frames >= 3, "{frames} camera frames in about 3 s at 5 Hz");
     let img = &got["images"]["/fox/camera/compressed"];
     assert_eq!(img["format"], "jpeg");
     let hex: String = picture.iter().map(|b| format!("{b:02x}")).collect();

@@ -778,14 +778,19 @@ fn files_dropped_on_the_window_open_and_unsupported_ones_are_refused_with_why() 
         let mut a = app(None);
         let now = chrono::Utc::now();
         let id = a.state.drop_victim_at([1.0, 2.0], now).unwrap();
-        a.state.set_note(id, "in the stairwell".into(), now).unwrap();
+        a.state
+            .set_note(id, "in the stairwell".into(), now)
+            .unwrap();
         a.save_to(&saved).unwrap();
     }
     let mut h = harness(StationApp::new(AppConfig::default()));
     h.run();
     drop_file(&mut h, &saved);
     assert_eq!(victims(&h), vec![(1, "in the stairwell".to_string())]);
-    assert_eq!(h.state().state.session_path.as_deref(), Some(saved.as_path()));
+    assert_eq!(
+        h.state().state.session_path.as_deref(),
+        Some(saved.as_path())
+    );
     h.get_by_label("Victim 1: in the stairwell");
 
     // A picture: refused, with what it is and what the station opens; the session is untouched.
@@ -811,7 +816,10 @@ fn files_dropped_on_the_window_open_and_unsupported_ones_are_refused_with_why() 
     drop_file(&mut h, &log);
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
     while !h.state().state.robots.iter().any(|r| r.id == "log:run.log") {
-        assert!(std::time::Instant::now() < deadline, "the dropped log did not load");
+        assert!(
+            std::time::Instant::now() < deadline,
+            "the dropped log did not load"
+        );
         h.step();
         std::thread::sleep(std::time::Duration::from_millis(20));
     }
@@ -847,6 +855,10 @@ fn dropping_a_session_over_unsaved_changes_asks_first() {
     drop_file(&mut h, &other);
     h.get_by_label("Open without saving").click();
     h.run();
-    assert_eq!(victims(&h).len(), 2, "the dropped session replaced the unsaved one");
+    assert_eq!(
+        victims(&h).len(),
+        2,
+        "the dropped session replaced the unsaved one"
+    );
     assert!(!h.state().state.is_dirty());
 }

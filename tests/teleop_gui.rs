@@ -270,7 +270,8 @@ fn a_gamepad_drives_with_its_deadman_shows_in_the_drive_panel_and_unplugging_sto
 
     // Unplugged while driving: one zero at once, the panel and the status bar say so.
     let t1 = Instant::now();
-    h.state_mut().gamepad_event(PadEvent::Disconnected { pad: 0 });
+    h.state_mut()
+        .gamepad_event(PadEvent::Disconnected { pad: 0 });
     h.step();
     let after = since(&sink, t1);
     assert_eq!(after.len(), 1, "{after:?}");

@@ -99,8 +99,8 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
         skip_malformed: args.skip_malformed,
         ..LogOptions::default()
     };
-    let mut reader = LogReader::open(log, options)
-        .with_context(|| format!("cannot open log {}", log.display()))?;
+    // The reader's error already names the file ("cannot open X: cause").
+    let mut reader = LogReader::open(log, options)?;
     let progress = progress_bar(reader.total_bytes().unwrap_or(0));
     let mut path = Trajectory::new();
     let mut insert_time = Duration::ZERO;
@@ -120,6 +120,13 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
     }
     if let Some(p) = progress {
         p.finish_and_clear();
+    }
+    // An empty map written without a word would look like a real (blank) result.
+    if n == 0 {
+        anyhow::bail!(
+            "{}: no laser scans in this file (a Carmen or DP-SLAM log was expected)",
+            log.display()
+        );
     }
     let malformed = reader.stats().skipped_malformed;
     if malformed > 0 {

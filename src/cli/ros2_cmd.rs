@@ -242,7 +242,10 @@ impl StationMapWriter {
         let changed = self
             .written
             .is_none_or(|(_, v, n)| v != version || n != poses);
-        let due = last || self.written.is_none_or(|(t, ..)| t.elapsed().as_secs_f64() >= 1.0);
+        let due = last
+            || self
+                .written
+                .is_none_or(|(t, ..)| t.elapsed().as_secs_f64() >= 1.0);
         if !(changed && due) {
             return Ok(());
         }
@@ -253,7 +256,13 @@ impl StationMapWriter {
         let t = st.path().poses().last().map_or(0.0, |p| p.timestamp);
         if let Some(g) = occupancy_grid(st.mapper().grid(), &self.frame, t) {
             let cdr = crate::ros2::msgs::encode(&g)?;
-            rec.write(&self.map_topic, OCCUPANCY_GRID.ros_name, &cdr, now_ns, now_ns)?;
+            rec.write(
+                &self.map_topic,
+                OCCUPANCY_GRID.ros_name,
+                &cdr,
+                now_ns,
+                now_ns,
+            )?;
         }
         if !st.path().is_empty() {
             let cdr = crate::ros2::msgs::encode(&path_msg(st.path(), &self.frame, t))?;

@@ -331,10 +331,7 @@ impl StandardChannels {
                 ros_type: to.ty.ros_name,
                 cdr,
                 log_time_ns: to.log_time_ns,
-                publish_time_ns: to
-                    .robot_time
-                    .and_then(robot_ns)
-                    .unwrap_or(to.log_time_ns),
+                publish_time_ns: to.robot_time.and_then(robot_ns).unwrap_or(to.log_time_ns),
                 robot: to.robot.map(str::to_string),
             }),
             Err(e) => self.encode_error(&to.topic, &e),
@@ -616,7 +613,13 @@ impl StandardChannels {
                 .state
                 .robot(robot)
                 .and_then(|s| s.current_layer(key.kind()))
-                .map(|l| (l.id(), l.version(), occupancy_grid(l.grid(), &map_frame(robot), t)));
+                .map(|l| {
+                    (
+                        l.id(),
+                        l.version(),
+                        occupancy_grid(l.grid(), &map_frame(robot), t),
+                    )
+                });
             let Some(r) = self.robots.get_mut(robot) else {
                 return;
             };
@@ -625,7 +628,10 @@ impl StandardChannels {
             let Some((id, version, grid)) = layer else {
                 continue;
             };
-            if r.grids.get(&key).is_some_and(|g| (g.0, g.1) == (id, version)) {
+            if r.grids
+                .get(&key)
+                .is_some_and(|g| (g.0, g.1) == (id, version))
+            {
                 continue;
             }
             r.grids.insert(key, (id, version, log_ns));
@@ -846,7 +852,13 @@ mod tests {
             let before = grid.version();
             grid.set(CellIndex::new(k, 3), 40);
             let d = encode(&MapUpdate::from_delta(5, 250, &grid.changes_since(before))).unwrap();
-            out.extend(sc.on_message(&raw("r", Stream::MapDelta, RawKind::Sample, d, 100 + 100 * k as u64)));
+            out.extend(sc.on_message(&raw(
+                "r",
+                Stream::MapDelta,
+                RawKind::Sample,
+                d,
+                100 + 100 * k as u64,
+            )));
         }
         let grids = of(&out, "/r/map");
         assert_eq!(grids.len(), 3, "resync at 0.1 s, then 1.1 s and 2.1 s");
@@ -882,10 +894,22 @@ mod tests {
     fn scans_of_a_robot_without_a_mapper_give_scans_transforms_and_the_fallback_map() {
         let mut sc = StandardChannels::new(StandardOptions::default());
         let mut out = Vec::new();
-        out.extend(sc.on_message(&raw("s", Stream::Info, RawKind::Sample, info("s", false), 0)));
+        out.extend(sc.on_message(&raw(
+            "s",
+            Stream::Info,
+            RawKind::Sample,
+            info("s", false),
+            0,
+        )));
         let sensor = Pose2::new(1.0, 2.0, std::f64::consts::FRAC_PI_2);
         for k in 0..5 {
-            out.extend(sc.on_message(&raw("s", Stream::Scan, RawKind::Sample, scan(k, sensor), 100 * k)));
+            out.extend(sc.on_message(&raw(
+                "s",
+                Stream::Scan,
+                RawKind::Sample,
+                scan(k, sensor),
+                100 * k,
+            )));
         }
         out.extend(sc.finish());
         let scans = of(&out, "/s/scan");
@@ -901,7 +925,10 @@ mod tests {
         assert_eq!(tfs.len(), 5);
         let tf: msgs::TfMessage = msgs::decode(&tfs[0].cdr).unwrap();
         let t = &tf.transforms[0];
-        assert_eq!((t.header.frame_id.as_str(), t.child_frame_id.as_str()), ("s/map", "s/base_link"));
+        assert_eq!(
+            (t.header.frame_id.as_str(), t.child_frame_id.as_str()),
+            ("s/map", "s/base_link")
+        );
         assert!((t.transform.translation.x - 1.0).abs() < 1e-12);
         assert!((t.transform.translation.y - 1.8).abs() < 1e-12);
         let fallback = of(&out, "/s/fallback_map");
@@ -965,7 +992,10 @@ mod tests {
         let out = sc.camera("c", 12.5, "jpeg", &[0xff, 0xd8, 0xff], at(0));
         let img: msgs::CompressedImage = msgs::decode(&out[0].cdr).unwrap();
         assert_eq!(out[0].topic, "/c/camera/compressed");
-        assert_eq!((img.format.as_str(), &img.data.0[..]), ("jpeg", &[0xff, 0xd8, 0xff][..]));
+        assert_eq!(
+            (img.format.as_str(), &img.data.0[..]),
+            ("jpeg", &[0xff, 0xd8, 0xff][..])
+        );
         assert_eq!(img.header.frame_id, "c/camera");
         let cmd = encode(&CmdVelMsg {
             seq: 1,

@@ -468,9 +468,10 @@ mod tests {
             p,
         )
         .unwrap_err();
+        let said = crate::report::chain(&e);
         assert!(
-            e.to_string().contains("mission.json") && e.to_string().contains("line 1"),
-            "{e}"
+            said.contains("mission.json") && said.contains("line 1"),
+            "{said}"
         );
         let e = Session::from_json_bytes(b"{\"format\": \"other\"}", p).unwrap_err();
         assert!(

@@ -661,9 +661,7 @@ mod tests {
         .unwrap_err();
         assert!(e.to_string().contains("walls[0]"), "{e}");
         let e = Arena::from_json("{\"format\": 1", "c.json").unwrap_err();
-        assert!(
-            e.to_string().contains("c.json") && e.to_string().contains("line 1"),
-            "{e}"
-        );
+        let said = crate::report::chain(&e);
+        assert!(said.contains("c.json") && said.contains("line 1"), "{said}");
     }
 }

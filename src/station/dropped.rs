@@ -9,8 +9,7 @@ use super::source::FileKind;
 use crate::logs::detect_format;
 
 /// What the station opens, for messages.
-pub const OPENS: &str =
-    "the station opens sessions (.json), Carmen / DP-SLAM logs (.clf, .log, .gz) and MCAP recordings (.mcap)";
+pub const OPENS: &str = "the station opens sessions (.json), Carmen / DP-SLAM logs (.clf, .log, .gz) and MCAP recordings (.mcap)";
 
 /// Bytes looked at to recognise a log (its first lines).
 const SNIFF_BYTES: usize = 64 * 1024;
@@ -27,7 +26,10 @@ fn known_other(head: &[u8]) -> Option<&'static str> {
         (b"PK\x03\x04", "a ZIP archive"),
         (b"\x7fELF", "a program"),
         (b"#ROSBAG", "a ROS 1 bag (convert it to MCAP first)"),
-        (b"SQLite format 3\0", "an SQLite database (a ROS 2 .db3 bag? record it as MCAP)"),
+        (
+            b"SQLite format 3\0",
+            "an SQLite database (a ROS 2 .db3 bag? record it as MCAP)",
+        ),
     ];
     KINDS
         .iter()
@@ -89,7 +91,9 @@ pub fn classify(path: &Path) -> Result<FileKind, String> {
         return Ok(FileKind::Log);
     }
     if std::str::from_utf8(&head).is_err() && head.contains(&0) {
-        return Err(format!("it is a binary file of a kind the station does not know; {OPENS}"));
+        return Err(format!(
+            "it is a binary file of a kind the station does not know; {OPENS}"
+        ));
     }
     Err(format!(
         "it is a text file without Carmen (FLASER, ODOM, …) or DP-SLAM (Odometry, Laser) lines; {OPENS}"
@@ -110,7 +114,10 @@ mod tests {
         };
         let session = put("s.json", b"  {\"format\": \"rescue-station-session\"}");
         assert_eq!(classify(&session), Ok(FileKind::Session));
-        let log = put("a.clf", b"# a comment\nPARAM robot_x 0\nFLASER 3 1 1 1 0 0 0 0 0 0 1.0 h 1.0\n");
+        let log = put(
+            "a.clf",
+            b"# a comment\nPARAM robot_x 0\nFLASER 3 1 1 1 0 0 0 0 0 0 1.0 h 1.0\n",
+        );
         assert_eq!(classify(&log), Ok(FileKind::Log));
         let dp = put("loop5.log", b"Odometry 0 0 0\nLaser 3 1 1 1\n");
         assert_eq!(classify(&dp), Ok(FileKind::Log));

@@ -392,7 +392,11 @@ impl Pad {
 
 /// Rescales `v` (−1..1) so the dead zone reads 0 and full deflection 1.
 fn shaped(v: f32, deadzone: f32) -> f64 {
-    let v = if v.is_finite() { v.clamp(-1.0, 1.0) } else { 0.0 };
+    let v = if v.is_finite() {
+        v.clamp(-1.0, 1.0)
+    } else {
+        0.0
+    };
     if v.abs() <= deadzone {
         return 0.0;
     }
@@ -833,7 +837,10 @@ mod tests {
     fn settings_file_round_trip_defaults_and_refusals() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("sub").join(SETTINGS_FILE);
-        assert_eq!(GamepadSettings::load(&p).unwrap(), GamepadSettings::default());
+        assert_eq!(
+            GamepadSettings::load(&p).unwrap(),
+            GamepadSettings::default()
+        );
         let s = GamepadSettings {
             deadman_button: PadButton::RightBumper,
             slow_button: None,
@@ -843,17 +850,23 @@ mod tests {
         s.save(&p).unwrap();
         assert_eq!(GamepadSettings::load(&p).unwrap(), s);
         let text = std::fs::read_to_string(&p).unwrap();
-        assert!(text.contains("\"deadman_button\": \"right_bumper\""), "{text}");
+        assert!(
+            text.contains("\"deadman_button\": \"right_bumper\""),
+            "{text}"
+        );
         std::fs::write(&p, r#"{"deadzone": 0.2}"#).unwrap();
         assert_eq!(GamepadSettings::load(&p).unwrap().deadzone, 0.2);
         for (bad, says) in [
             (r#"{"deadzone": 2}"#, "deadzone"),
-            (r#"{"stop_button": "left_bumper"}"#, "deadman_button and stop_button"),
+            (
+                r#"{"stop_button": "left_bumper"}"#,
+                "deadman_button and stop_button",
+            ),
             (r#"{"deadman": "south"}"#, "unknown field"),
             (r#"{"stop_button": "Z"}"#, "unknown variant"),
         ] {
             std::fs::write(&p, bad).unwrap();
-            let e = GamepadSettings::load(&p).unwrap_err().to_string();
+            let e = crate::report::chain(&GamepadSettings::load(&p).unwrap_err());
             assert!(e.contains(says) && e.contains("gamepad.json"), "{bad}: {e}");
         }
     }

@@ -235,8 +235,14 @@ mod tests {
 
     #[test]
     fn gilrs_names_map_to_the_xbox_layout() {
-        assert_eq!(button(gilrs::Button::LeftTrigger), Some(PadButton::LeftBumper));
-        assert_eq!(button(gilrs::Button::RightTrigger2), Some(PadButton::RightTrigger));
+        assert_eq!(
+            button(gilrs::Button::LeftTrigger),
+            Some(PadButton::LeftBumper)
+        );
+        assert_eq!(
+            button(gilrs::Button::RightTrigger2),
+            Some(PadButton::RightTrigger)
+        );
         assert_eq!(button(gilrs::Button::East), Some(PadButton::East));
         assert_eq!(button(gilrs::Button::Unknown), None);
         assert_eq!(axis(gilrs::Axis::LeftStickY), Some(PadAxis::LeftStickY));

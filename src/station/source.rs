@@ -228,7 +228,10 @@ impl ReplaySource {
                     self.state = ReplayState::Ready(Box::new(r));
                 }
                 Err(e) => {
-                    state.notify(NoticeLevel::Error, format!("cannot replay: {}", crate::report::Chain(&e)));
+                    state.notify(
+                        NoticeLevel::Error,
+                        format!("cannot replay: {}", crate::report::Chain(&e)),
+                    );
                     self.state = ReplayState::Failed;
                     return false;
                 }

@@ -167,7 +167,13 @@ impl Analog {
 
     /// Clamped into [−1, 1]; anything not finite is 0 (never a runaway).
     pub fn clamped(self) -> Analog {
-        let c = |v: f64| if v.is_finite() { v.clamp(-1.0, 1.0) } else { 0.0 };
+        let c = |v: f64| {
+            if v.is_finite() {
+                v.clamp(-1.0, 1.0)
+            } else {
+                0.0
+            }
+        };
         Analog {
             linear: c(self.linear),
             angular: c(self.angular),

@@ -8,9 +8,9 @@ use std::time::{Duration, Instant};
 use chrono::Utc;
 use egui::{Key, KeyboardShortcut, Modifiers, Ui};
 
-use crate::report::{self, Chain};
 use crate::link::StationConfig;
 use crate::mapping::mapper::MapperConfig;
+use crate::report::{self, Chain};
 use crate::session::{Session, SessionError};
 use crate::sim::SimConfig;
 use crate::station::app_state::{AppState, NoticeLevel, Tool};
@@ -560,9 +560,10 @@ impl StationApp {
         let mut opened: Option<String> = None;
         let mut ignored = 0;
         for p in paths {
-            let name = p
-                .file_name()
-                .map_or_else(|| p.display().to_string(), |n| n.to_string_lossy().into_owned());
+            let name = p.file_name().map_or_else(
+                || p.display().to_string(),
+                |n| n.to_string_lossy().into_owned(),
+            );
             match crate::station::dropped::classify(p) {
                 Err(why) => self
                     .state
@@ -580,7 +581,9 @@ impl StationApp {
         {
             self.state.notify(
                 NoticeLevel::Warning,
-                format!("opened {name}; {ignored} more dropped file(s) not opened: drop one at a time"),
+                format!(
+                    "opened {name}; {ignored} more dropped file(s) not opened: drop one at a time"
+                ),
             );
         }
     }
@@ -589,7 +592,11 @@ impl StationApp {
     fn dropped_files_ui(&mut self, ctx: &egui::Context) {
         let (hovered, dropped): (Vec<PathBuf>, Vec<PathBuf>) = ctx.input(|i| {
             (
-                i.raw.hovered_files.iter().filter_map(|f| f.path.clone()).collect(),
+                i.raw
+                    .hovered_files
+                    .iter()
+                    .filter_map(|f| f.path.clone())
+                    .collect(),
                 i.raw
                     .dropped_files
                     .iter()
@@ -1323,9 +1330,10 @@ impl StationApp {
             actions.push(a);
         }
         if let Some(p) = &self.pending_open {
-            let name = p
-                .file_name()
-                .map_or_else(|| p.display().to_string(), |n| n.to_string_lossy().into_owned());
+            let name = p.file_name().map_or_else(
+                || p.display().to_string(),
+                |n| n.to_string_lossy().into_owned(),
+            );
             if let Some(a) = crate::ui::session_ui::open_prompt_ui(&ctx, &name) {
                 actions.push(a);
             }
