@@ -286,13 +286,11 @@ fn a_gamepad_drives_with_its_deadman_shows_in_the_drive_panel_and_unplugging_sto
         pad: 0,
         name: "Xbox Wireless Controller".into(),
     });
-    for (button, value) in [(PadButton::LeftBumper, 1.0)] {
-        h.state_mut().gamepad_event(PadEvent::Button {
-            pad: 0,
-            button,
-            value,
-        });
-    }
+    h.state_mut().gamepad_event(PadEvent::Button {
+        pad: 0,
+        button: PadButton::LeftBumper,
+        value: 1.0,
+    });
     h.state_mut().gamepad_event(PadEvent::Axis {
         pad: 0,
         axis: PadAxis::LeftStickX,

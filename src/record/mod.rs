@@ -764,7 +764,7 @@ mod tests {
         assert_eq!(stats.messages, 6);
         assert_eq!(stats.per_topic.get("/a/scan"), Some(&5));
         // Scans, one transform each (no pose stream), the mounting, the path at the end.
-        assert!(stats.standard_messages >= 5 + 5 + 1 + 1, "{stats:?}");
+        assert!(stats.standard_messages > 5 + 5 + 1, "{stats:?}");
         let data = std::fs::read(&p).unwrap();
         let mut cdr_topics = BTreeSet::new();
         for m in mcap::MessageStream::new(&data).unwrap() {

@@ -124,7 +124,7 @@ fn ns(t: SystemTime) -> u64 {
 
 /// Robot seconds → ns, for times that can be one (positive, finite, before 2286).
 fn robot_ns(t: f64) -> Option<u64> {
-    (t.is_finite() && t > 0.0 && t < 1e10).then(|| (t * 1e9) as u64)
+    (t.is_finite() && t > 0.0 && t < 1e10).then_some((t * 1e9) as u64)
 }
 
 fn stamp(t: f64) -> Time {

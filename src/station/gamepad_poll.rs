@@ -115,6 +115,8 @@ fn run(tx: &Sender<PollMessage>, wake: &(dyn Fn() + Send), stop: &AtomicBool) {
     };
     // gilrs' platform code has panicking paths (`unimplemented!`, unwraps on device paths): a
     // panic here must end only gamepad support, with a reason, never the station.
+    // gilrs' own error type is large; it is matched once, right below.
+    #[allow(clippy::result_large_err)]
     let built = std::panic::catch_unwind(|| {
         gilrs::GilrsBuilder::new()
             .with_force_feedback(false)
