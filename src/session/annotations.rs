@@ -13,31 +13,101 @@ use serde::{Deserialize, Serialize};
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 pub struct MarkerId(pub u64);
 
-/// What a feature marker marks.
+/// What a feature marker marks. The kinds follow what search teams mark on a building (INSARAG /
+/// FEMA structure and hazard marking): ways in and out, hazards by type, the structure's state.
 #[derive(Clone, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum FeatureKind {
-    /// A hazard (fire, gas, unstable structure...).
+    /// A hazard of no more specific kind (unstable structure, debris...).
     Hazard,
     /// Stairs.
     Stairs,
     /// A blocked passage.
     Blocked,
+    /// A way in or out of the building; routes to the victims start at the entries.
+    Entry,
+    /// Fire or smoke.
+    Fire,
+    /// Gas (smell, leak, CO₂...).
+    Gas,
+    /// Water (flooding, burst pipe).
+    Water,
+    /// Electrical hazard (live cables).
+    Electrical,
+    /// Collapsed structure.
+    Collapse,
     /// Anything else, with the operator's label.
     Other(String),
 }
 
 impl FeatureKind {
+    /// Every kind the operator picks from, in menu order (`Other` with an empty label last).
+    pub const CHOICES: [FeatureKind; 9] = [
+        FeatureKind::Entry,
+        FeatureKind::Hazard,
+        FeatureKind::Fire,
+        FeatureKind::Gas,
+        FeatureKind::Water,
+        FeatureKind::Electrical,
+        FeatureKind::Collapse,
+        FeatureKind::Stairs,
+        FeatureKind::Blocked,
+    ];
+
     /// Short human label.
     pub fn label(&self) -> &str {
         match self {
             FeatureKind::Hazard => "Hazard",
             FeatureKind::Stairs => "Stairs",
             FeatureKind::Blocked => "Blocked",
+            FeatureKind::Entry => "Entry / exit",
+            FeatureKind::Fire => "Fire",
+            FeatureKind::Gas => "Gas",
+            FeatureKind::Water => "Water",
+            FeatureKind::Electrical => "Electrical",
+            FeatureKind::Collapse => "Collapse",
             FeatureKind::Other(s) => s,
         }
     }
 }
+
+/// A victim's condition as the search team reports it (the INSARAG victim marking's "L" and "D",
+/// split by whether the person responds).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum VictimStatus {
+    /// Alive and responds (voice, movement).
+    AliveResponsive,
+    /// Alive, does not respond.
+    AliveUnresponsive,
+    /// Deceased.
+    Deceased,
+    /// The operator looked and cannot tell (distinct from "not set yet").
+    Unknown,
+}
+
+impl VictimStatus {
+    /// Every status, in menu order.
+    pub const ALL: [VictimStatus; 4] = [
+        VictimStatus::AliveResponsive,
+        VictimStatus::AliveUnresponsive,
+        VictimStatus::Deceased,
+        VictimStatus::Unknown,
+    ];
+
+    /// Human label, e.g. "alive, responsive".
+    pub fn label(self) -> &'static str {
+        match self {
+            VictimStatus::AliveResponsive => "alive, responsive",
+            VictimStatus::AliveUnresponsive => "alive, unresponsive",
+            VictimStatus::Deceased => "deceased",
+            VictimStatus::Unknown => "unknown",
+        }
+    }
+}
+
+/// Most persons one victim marker may stand for (a typo of 1000 is not a victim count).
+pub const MAX_PERSONS: u32 = 999;
 
 /// Victim or feature.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -74,6 +144,17 @@ pub struct Marker {
     pub edited: DateTime<Utc>,
     /// Robot the operator was watching when it was seen, if any.
     pub robot_id: Option<String>,
+    /// Victims: their condition; `None` until the operator sets it (the review before handover
+    /// asks for it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub status: Option<VictimStatus>,
+    /// Victims: how many persons the marker stands for; `None` (older files) reads as one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub persons: Option<u32>,
+    /// Name of the robot's map layer the operator was looking at when placing it: a marker placed
+    /// on one layer (say a robot's map before it restarted) may sit elsewhere on another.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub layer: Option<String>,
 }
 
 impl Marker {
@@ -90,6 +171,22 @@ impl Marker {
         match self.kind {
             MarkerKind::Victim { number } => Some(number),
             MarkerKind::Feature { .. } => None,
+        }
+    }
+
+    /// The feature kind, if a feature.
+    pub fn feature(&self) -> Option<&FeatureKind> {
+        match &self.kind {
+            MarkerKind::Feature { feature } => Some(feature),
+            MarkerKind::Victim { .. } => None,
+        }
+    }
+
+    /// Persons a victim marker stands for (one unless the operator said otherwise); 0 for features.
+    pub fn person_count(&self) -> u32 {
+        match self.kind {
+            MarkerKind::Victim { .. } => self.persons.unwrap_or(1),
+            MarkerKind::Feature { .. } => 0,
         }
     }
 }
@@ -145,6 +242,20 @@ pub enum Edit {
         /// Which marker.
         id: MarkerId,
     },
+    /// Set (or clear) a victim's status.
+    SetVictimStatus {
+        /// Which victim.
+        id: MarkerId,
+        /// The status; `None` = not set.
+        status: Option<VictimStatus>,
+    },
+    /// Set how many persons a victim marker stands for (1..=[`MAX_PERSONS`]).
+    SetPersons {
+        /// Which victim.
+        id: MarkerId,
+        /// Number of persons.
+        persons: u32,
+    },
 }
 
 /// Why an edit was refused.
@@ -162,6 +273,12 @@ pub enum EditError {
     /// Note too long to be a note.
     #[error("note of {0} characters exceeds the {MAX_NOTE_CHARS}-character limit")]
     NoteTooLong(usize),
+    /// A victim's field set on a feature.
+    #[error("marker {0} is a feature, not a victim")]
+    NotAVictim(u64),
+    /// A person count out of range.
+    #[error("a victim marker stands for 1 to {MAX_PERSONS} persons, got {0}")]
+    BadPersons(u32),
 }
 
 /// Longest note accepted (a paste of a whole document is a mistake, not a note).
@@ -306,6 +423,27 @@ impl Annotations {
                 self.markers.remove(k);
                 id
             }
+            Edit::SetVictimStatus { id, status } => {
+                let m = self.victim_mut(id)?;
+                if m.status == status {
+                    return Ok(id);
+                }
+                m.status = status;
+                m.edited = now;
+                id
+            }
+            Edit::SetPersons { id, persons } => {
+                if !(1..=MAX_PERSONS).contains(&persons) {
+                    return Err(EditError::BadPersons(persons));
+                }
+                let m = self.victim_mut(id)?;
+                if m.persons == Some(persons) {
+                    return Ok(id);
+                }
+                m.persons = Some(persons);
+                m.edited = now;
+                id
+            }
         };
         let merge = note_of.is_some()
             && self.undo.last().is_some_and(|s| s.note_of == note_of)
@@ -381,6 +519,23 @@ impl Annotations {
             }
             ok
         });
+        for m in &mut self.markers {
+            let victim = matches!(m.kind, MarkerKind::Victim { .. });
+            match m.persons {
+                Some(n) if victim && !(1..=MAX_PERSONS).contains(&n) => {
+                    problems.push(format!(
+                        "marker {} stands for {n} persons (1 to {MAX_PERSONS}); set to 1",
+                        m.id.0
+                    ));
+                    m.persons = Some(1);
+                }
+                Some(_) if !victim => m.persons = None,
+                _ => {}
+            }
+            if !victim {
+                m.status = None;
+            }
+        }
         let max_id = self.markers.iter().map(|m| m.id.0).max().unwrap_or(0);
         if self.next_id <= max_id {
             self.next_id = max_id + 1;
@@ -416,6 +571,7 @@ impl Annotations {
         self.next_id = self.next_id.max(1);
         let id = MarkerId(self.next_id);
         self.next_id += 1;
+        let persons = matches!(kind, MarkerKind::Victim { .. }).then_some(1);
         self.markers.push(Marker {
             id,
             kind,
@@ -425,6 +581,9 @@ impl Annotations {
             created: now,
             edited: now,
             robot_id,
+            status: None,
+            persons,
+            layer: None,
         });
         id
     }
@@ -434,6 +593,25 @@ impl Annotations {
             .iter_mut()
             .find(|m| m.id == id)
             .ok_or(EditError::NoSuchMarker(id.0))
+    }
+
+    fn victim_mut(&mut self, id: MarkerId) -> Result<&mut Marker, EditError> {
+        let m = self.marker_mut(id)?;
+        match m.kind {
+            MarkerKind::Victim { .. } => Ok(m),
+            MarkerKind::Feature { .. } => Err(EditError::NotAVictim(id.0)),
+        }
+    }
+
+    /// Records the map layer a marker was just placed on. Part of placing it, not an undo step of
+    /// its own: undoing the placement removes the marker, and redo brings it back with its layer.
+    pub fn tag_layer(&mut self, id: MarkerId, layer: Option<String>) {
+        if let Ok(m) = self.marker_mut(id)
+            && m.layer != layer
+        {
+            m.layer = layer;
+            self.revision += 1;
+        }
     }
 }
 
@@ -610,6 +788,149 @@ mod tests {
         );
         assert_eq!(a.markers(), &before[..]);
         assert_eq!(a.next_victim_number(), 2);
+    }
+
+    #[test]
+    fn victim_status_and_persons_undo_and_refuse_features() {
+        let mut a = Annotations::new();
+        let v = victim(&mut a, 1.0);
+        assert_eq!(
+            a.get(v).unwrap().status,
+            None,
+            "not set until the operator says"
+        );
+        assert_eq!(a.get(v).unwrap().person_count(), 1);
+        a.apply(
+            Edit::SetVictimStatus {
+                id: v,
+                status: Some(VictimStatus::AliveUnresponsive),
+            },
+            t(1),
+        )
+        .unwrap();
+        a.apply(Edit::SetPersons { id: v, persons: 3 }, t(2))
+            .unwrap();
+        assert_eq!(a.get(v).unwrap().person_count(), 3);
+        assert_eq!(a.get(v).unwrap().edited, t(2));
+        assert!(a.undo());
+        assert_eq!(a.get(v).unwrap().person_count(), 1);
+        assert!(a.undo());
+        assert_eq!(a.get(v).unwrap().status, None);
+        assert!(a.redo());
+        assert_eq!(
+            a.get(v).unwrap().status,
+            Some(VictimStatus::AliveUnresponsive)
+        );
+        let f = a
+            .apply(
+                Edit::AddFeature {
+                    feature: FeatureKind::Gas,
+                    x: 0.0,
+                    y: 0.0,
+                    robot_id: None,
+                },
+                t(3),
+            )
+            .unwrap();
+        assert_eq!(
+            a.apply(
+                Edit::SetVictimStatus {
+                    id: f,
+                    status: Some(VictimStatus::Deceased)
+                },
+                t(4)
+            ),
+            Err(EditError::NotAVictim(f.0))
+        );
+        assert_eq!(
+            a.apply(Edit::SetPersons { id: v, persons: 0 }, t(4)),
+            Err(EditError::BadPersons(0))
+        );
+        assert_eq!(
+            a.apply(
+                Edit::SetPersons {
+                    id: v,
+                    persons: 5000
+                },
+                t(4)
+            ),
+            Err(EditError::BadPersons(5000))
+        );
+        assert_eq!(a.get(f).unwrap().person_count(), 0);
+        // The layer tag rides along with the placement: one undo removes the marker with it.
+        a.tag_layer(f, Some("onboard (epoch 2)".into()));
+        assert_eq!(
+            a.get(f).unwrap().layer.as_deref(),
+            Some("onboard (epoch 2)")
+        );
+        assert!(a.undo());
+        assert!(a.get(f).is_none());
+        assert!(a.redo());
+        assert_eq!(
+            a.get(f).unwrap().layer.as_deref(),
+            Some("onboard (epoch 2)")
+        );
+    }
+
+    #[test]
+    fn markers_written_before_status_and_kinds_existed_still_load() {
+        // Exactly what the station wrote before victim status, persons, layers and the new feature
+        // kinds (docs/FORMATS.md of that time).
+        let old = r#"{
+            "markers": [
+                {"id": 1, "kind": {"type": "victim", "number": 1}, "x": 1.5, "y": -2.0,
+                 "note": "conscious", "created": "2026-05-01T14:03:22Z",
+                 "edited": "2026-05-01T14:04:00Z", "robot_id": "sim1"},
+                {"id": 2, "kind": {"type": "feature", "feature": "hazard"}, "x": 3.0, "y": 1.0,
+                 "note": "", "created": "2026-05-01T14:05:00Z",
+                 "edited": "2026-05-01T14:05:00Z", "robot_id": null},
+                {"id": 3, "kind": {"type": "feature", "feature": {"other": "gas smell"}},
+                 "x": 0.0, "y": 0.0, "note": "", "created": "2026-05-01T14:06:00Z",
+                 "edited": "2026-05-01T14:06:00Z", "robot_id": null}
+            ],
+            "next_victim_number": 2,
+            "next_id": 4
+        }"#;
+        let mut a: Annotations = serde_json::from_str(old).unwrap();
+        assert!(a.validate_loaded().is_empty());
+        let v = &a.markers()[0];
+        assert_eq!(
+            (v.status, v.person_count(), v.layer.as_deref()),
+            (None, 1, None)
+        );
+        assert_eq!(a.markers()[1].feature(), Some(&FeatureKind::Hazard));
+        assert_eq!(
+            a.markers()[2].feature(),
+            Some(&FeatureKind::Other("gas smell".into()))
+        );
+        // New kinds and fields are written so JSON tools can read them.
+        let mut b = Annotations::new();
+        let e = b
+            .apply(
+                Edit::AddFeature {
+                    feature: FeatureKind::Entry,
+                    x: 0.0,
+                    y: 0.0,
+                    robot_id: None,
+                },
+                t(0),
+            )
+            .unwrap();
+        let w = victim(&mut b, 2.0);
+        b.apply(
+            Edit::SetVictimStatus {
+                id: w,
+                status: Some(VictimStatus::AliveResponsive),
+            },
+            t(1),
+        )
+        .unwrap();
+        let json: serde_json::Value = serde_json::to_value(&b).unwrap();
+        assert_eq!(json["markers"][0]["kind"]["feature"], "entry");
+        assert!(json["markers"][0].get("persons").is_none());
+        assert_eq!(json["markers"][1]["status"], "alive_responsive");
+        assert_eq!(json["markers"][1]["persons"], 1);
+        assert_eq!(b.get(e).unwrap().title(), "Entry / exit");
     }
 
     #[test]

@@ -60,6 +60,9 @@ pub enum SessionError {
 pub struct Mission {
     /// Mission name, e.g. "Yellow arena run 2".
     pub name: String,
+    /// The incident's identifier from incident command (e.g. "CA-2026-0412"), printed on every map
+    /// page (NWCG's STANDL: title with incident id).
+    pub incident_id: String,
     /// Operator's name.
     pub operator: String,
     /// When the mission started.

@@ -83,6 +83,9 @@ pub fn victims_ui(ui: &mut Ui, state: &mut AppState, mu: &mut MarkersUi, now: Da
                         created: now,
                         edited: now,
                         robot_id: None,
+                        status: None,
+                        persons: None,
+                        layer: None,
                     };
                     paint_icon(ui, rect, &icon);
                     let text = match (several_robots, robot) {
