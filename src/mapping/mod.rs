@@ -3,6 +3,7 @@
 //! May use: nothing else in the crate.
 
 pub mod camera;
+pub mod coverage;
 pub mod eval;
 pub mod geometry;
 pub mod grid;
@@ -10,6 +11,7 @@ pub mod mapper;
 pub mod occupancy;
 pub mod odometry;
 pub mod render;
+pub mod routes;
 pub mod scan;
 pub mod scanmatch;
 pub mod trajectory;
