@@ -8,10 +8,12 @@
 
 use chrono::{DateTime, Utc};
 
+use crate::mapping::coverage::{Coverage, SearchedArea, searched_area};
 use crate::mapping::geometry::Pose2;
 use crate::mapping::grid::{BeliefGrid, CellIndex, TILE_SHIFT, TILE_SIZE};
+use crate::mapping::routes::{NoRoute, Route, RouteConfig, plan_routes};
 use crate::mapping::trajectory::Trajectory;
-use crate::session::annotations::{FeatureKind, MarkerKind};
+use crate::session::annotations::{FeatureKind, MarkerId, MarkerKind, VictimStatus};
 use crate::session::{MapLayer, Mission, Session};
 
 use super::ExportError;
@@ -32,10 +34,12 @@ pub struct RobotTrack {
     pub path: Vec<Pose2>,
     /// Start (entry) pose, if known.
     pub start: Option<Pose2>,
+    /// First and last path timestamp (seconds: log time or the robot's clock).
+    pub time_range_s: Option<(f64, f64)>,
 }
 
 /// A victim marker as exported.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct VictimEntry {
     /// Victim number (as on the map).
     pub number: u32,
@@ -49,6 +53,58 @@ pub struct VictimEntry {
     pub note: String,
     /// Robot the operator was watching.
     pub robot_id: Option<String>,
+    /// Condition; `None` = not set.
+    pub status: Option<VictimStatus>,
+    /// Persons the marker stands for.
+    pub persons: u32,
+    /// The map layer it was placed on, if recorded.
+    pub layer: Option<String>,
+    /// The marker in the session (for the review before handover).
+    pub marker: Option<MarkerId>,
+}
+
+/// Where routes start: an entry/exit marker, or the reference robot's start.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RouteEntry {
+    /// How the briefing names it: `E` (the start) or the marker's label (`F3`).
+    pub label: String,
+    /// Map-frame position.
+    pub point_in_map: [f64; 2],
+}
+
+/// The route to one victim.
+#[derive(Clone, Debug, PartialEq)]
+pub struct VictimRoute {
+    /// Victim number.
+    pub number: u32,
+    /// The route, or why there is none.
+    pub outcome: Result<Route, NoRoute>,
+}
+
+impl VictimRoute {
+    /// "Victim 3: 14.2 m from the entry" / "Victim 3: no route through searched space".
+    pub fn describe(&self, entries: &[RouteEntry]) -> String {
+        match &self.outcome {
+            Ok(r) => {
+                let from = match entries.get(r.entry) {
+                    Some(e) if entries.len() > 1 || e.label != "E" => {
+                        format!("from entry {}", e.label)
+                    }
+                    _ => "from the entry".to_string(),
+                };
+                let standoff = if r.standoff_m > 0.05 {
+                    format!(" (route ends {:.1} m from the victim)", r.standoff_m)
+                } else {
+                    String::new()
+                };
+                format!(
+                    "Victim {}: {:.1} m {from}{standoff}",
+                    self.number, r.length_m
+                )
+            }
+            Err(why) => format!("Victim {}: {}", self.number, why.describe()),
+        }
+    }
 }
 
 /// A feature marker as exported, with the label printed next to it on the map (`F1`, `F2`, ...).
@@ -130,6 +186,22 @@ pub struct ExportModel {
     pub north_in_map: Option<f64>,
     /// When the export was made (title blocks, CSV header); passed in so outputs are reproducible.
     pub exported: DateTime<Utc>,
+    /// Where routes start (entry/exit markers, else the reference start).
+    pub route_entries: Vec<RouteEntry>,
+    /// One route per victim, in the order of `victims` (empty when there are no victims).
+    pub routes: Vec<VictimRoute>,
+    /// The settings the routes were planned with.
+    pub route_config: RouteConfig,
+    /// Why routes could not be planned at all, if so.
+    pub route_note: Option<String>,
+    /// Last-observed times of the map's squares, when scans were recorded.
+    pub coverage: Option<Coverage>,
+    /// Cells observed and the share of the bounding area.
+    pub searched: SearchedArea,
+    /// Time range of the data shown (path and scan timestamps, seconds: log time or robot clock).
+    pub data_time_s: Option<(f64, f64)>,
+    /// The layer drawn for each robot: `(robot id, layer name)`.
+    pub shown_layers: Vec<(String, String)>,
 }
 
 impl ExportModel {
@@ -145,6 +217,7 @@ impl ExportModel {
             .iter()
             .map(|l| (format!("{} (prior)", l.name), l))
             .collect();
+        let mut shown_layers = Vec::new();
         for robot in &session.robots {
             let chosen: Vec<&MapLayer> = match choice {
                 LayerChoice::Newest => robot.layers.last().into_iter().collect(),
@@ -156,6 +229,7 @@ impl ExportModel {
             };
             for l in chosen {
                 layers.push((format!("{} ({})", l.name, robot.id), l));
+                shown_layers.push((robot.id.clone(), l.name.clone()));
             }
         }
         let top = layers.iter().rev().map(|(_, l)| l).next();
@@ -186,6 +260,7 @@ impl ExportModel {
                 },
                 path: r.path.poses().iter().map(|p| p.pose).collect(),
                 start: r.start.or_else(|| r.path.start()),
+                time_range_s: path_times(&r.path),
             })
             .collect();
         let victims = session
@@ -200,6 +275,10 @@ impl ExportModel {
                     found: m.created,
                     note: m.note.clone(),
                     robot_id: m.robot_id.clone(),
+                    status: m.status,
+                    persons: m.person_count(),
+                    layer: m.layer.clone(),
+                    marker: Some(m.id),
                 }),
                 MarkerKind::Feature { .. } => None,
             })
@@ -222,7 +301,17 @@ impl ExportModel {
                 MarkerKind::Victim { .. } => None,
             })
             .collect();
-        Ok(Self {
+        let mut coverage: Option<Coverage> = None;
+        for rc in &session.coverage {
+            if let Ok((c, _)) = Coverage::from_snapshot(&rc.coverage) {
+                match &mut coverage {
+                    Some(all) => all.merge(&c),
+                    None => coverage = Some(c),
+                }
+            }
+        }
+        let searched = searched_area(&grid);
+        let mut model = Self {
             mission: session.mission.clone(),
             grid,
             max_belief,
@@ -236,7 +325,97 @@ impl ExportModel {
                 .filter(|d| d.is_finite())
                 .map(f64::to_radians),
             exported,
-        })
+            route_entries: Vec::new(),
+            routes: Vec::new(),
+            route_config: RouteConfig::default(),
+            route_note: None,
+            coverage,
+            searched,
+            data_time_s: None,
+            shown_layers,
+        };
+        model.data_time_s = model.data_time_range();
+        model.plan_routes(RouteConfig::default());
+        Ok(model)
+    }
+
+    /// Plans (again) the route to every victim with `config`: from every entry/exit marker, or
+    /// from the reference start when the operator set none. A failure to plan at all (settings,
+    /// a map too large) is kept in [`ExportModel::route_note`], never lost silently.
+    pub fn plan_routes(&mut self, config: RouteConfig) {
+        self.route_config = config;
+        let markers: Vec<RouteEntry> = self
+            .features
+            .iter()
+            .filter(|f| f.kind == FeatureKind::Entry)
+            .map(|f| RouteEntry {
+                label: f.label.clone(),
+                point_in_map: [f.x, f.y],
+            })
+            .collect();
+        self.route_entries = if markers.is_empty() {
+            match self.reference() {
+                Reference::Entry(p) => vec![RouteEntry {
+                    label: "E".into(),
+                    point_in_map: [p.x, p.y],
+                }],
+                Reference::MapOrigin => Vec::new(),
+            }
+        } else {
+            markers
+        };
+        self.route_note = None;
+        if self.victims.is_empty() {
+            self.routes.clear();
+            return;
+        }
+        let entries: Vec<[f64; 2]> = self.route_entries.iter().map(|e| e.point_in_map).collect();
+        let targets: Vec<[f64; 2]> = self.victims.iter().map(|v| [v.x, v.y]).collect();
+        match plan_routes(&self.grid, &entries, &targets, &config) {
+            Ok(plan) => {
+                self.routes = self
+                    .victims
+                    .iter()
+                    .zip(plan.routes)
+                    .map(|(v, outcome)| VictimRoute {
+                        number: v.number,
+                        outcome,
+                    })
+                    .collect();
+            }
+            Err(e) => {
+                tracing::warn!("routes not planned: {e}");
+                self.route_note = Some(format!("Routes were not planned: {e}"));
+                self.routes.clear();
+            }
+        }
+    }
+
+    /// The route to a victim, by number.
+    pub fn route_of(&self, number: u32) -> Option<&VictimRoute> {
+        self.routes.iter().find(|r| r.number == number)
+    }
+
+    /// First and last timestamp of the data shown: robot paths and coverage.
+    pub fn data_time_range(&self) -> Option<(f64, f64)> {
+        let mut range: Option<(f64, f64)> = None;
+        let mut add = |t: f64| {
+            if t.is_finite() {
+                range = Some(match range {
+                    None => (t, t),
+                    Some((a, b)) => (a.min(t), b.max(t)),
+                });
+            }
+        };
+        for (a, b) in self.robots.iter().filter_map(|r| r.time_range_s) {
+            add(a);
+            add(b);
+        }
+        if let Some((a, b)) = self.coverage.as_ref().and_then(Coverage::time_range) {
+            add(a);
+            add(b);
+        }
+        range
     }
 
     /// The model of a headless mapping run (`rescue-station map LOG`): one robot, its path, no
@@ -253,7 +432,7 @@ impl ExportModel {
             started: None,
             ..Mission::default()
         };
-        Self {
+        let mut model = Self {
             mission,
             grid,
             max_belief: max_belief.max(1),
@@ -263,12 +442,32 @@ impl ExportModel {
                 name: name.to_string(),
                 path: path.poses().iter().map(|p| p.pose).collect(),
                 start: path.start(),
+                time_range_s: path_times(path),
             }],
             victims: Vec::new(),
             features: Vec::new(),
             north_in_map: None,
             exported,
-        }
+            route_entries: Vec::new(),
+            routes: Vec::new(),
+            route_config: RouteConfig::default(),
+            route_note: None,
+            coverage: None,
+            searched: SearchedArea::default(),
+            data_time_s: None,
+            shown_layers: vec![(name.to_string(), format!("fallback mapper ({name})"))],
+        };
+        model.searched = searched_area(&model.grid);
+        model.data_time_s = model.data_time_range();
+        model.plan_routes(RouteConfig::default());
+        model
+    }
+
+    /// Adds the coverage of the run's scans (data time range and the coverage page follow).
+    pub fn with_coverage(mut self, coverage: Option<Coverage>) -> Self {
+        self.coverage = coverage.filter(|c| !c.is_empty());
+        self.data_time_s = self.data_time_range();
+        self
     }
 
     /// What positions are measured from: the first robot (in session order) with a known start.
@@ -331,6 +530,13 @@ impl ExportModel {
         }
         b
     }
+}
+
+/// First and last timestamp of a path.
+fn path_times(path: &Trajectory) -> Option<(f64, f64)> {
+    let first = path.poses().first()?.timestamp;
+    let last = path.poses().last()?.timestamp;
+    (first.is_finite() && last.is_finite()).then_some((first.min(last), first.max(last)))
 }
 
 /// A nav2 map (YAML + image) as a prior layer to show under the live map, e.g. a floor plan:

@@ -107,6 +107,7 @@ mod tests {
             found: t,
             note: "conscious, leg trapped\nunder table".into(),
             robot_id: None,
+            ..VictimEntry::default()
         });
         m.victims.push(VictimEntry {
             number: 3,
@@ -115,6 +116,7 @@ mod tests {
             found: t,
             note: String::new(),
             robot_id: None,
+            ..VictimEntry::default()
         });
         let csv = victims_csv(&m);
         let expected = "\"victims\"\n\"1.0\"\n\"Team \"\"Blue\"\"\"\n\"2025-10-09\"\n\"08:53:20\"\n\"Final 1\"\n\nid,time,name,x,y,z\n\

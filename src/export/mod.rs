@@ -16,6 +16,8 @@ pub mod nav2;
 pub mod pdf;
 pub mod png;
 pub mod raster;
+pub mod review;
+pub mod symbols;
 
 use std::path::{Path, PathBuf};
 use std::str::FromStr;

@@ -194,6 +194,19 @@ impl Coverage {
         }
     }
 
+    /// Takes in another coverage (another robot's, or a restored copy): the newer time wins per
+    /// square.
+    pub fn merge(&mut self, other: &Coverage) {
+        for (&sq, &t) in &other.last_seen {
+            self.stamp(sq, t);
+        }
+        self.scans += other.scans;
+        self.latest = match (self.latest, other.latest) {
+            (Some(a), Some(b)) => Some(a.max(b)),
+            (a, b) => a.or(b),
+        };
+    }
+
     /// Timestamp of the newest scan fed (the "now" ages are measured from).
     pub fn latest_time(&self) -> Option<f64> {
         self.latest

@@ -15,6 +15,7 @@ use base64::Engine;
 use chrono::{DateTime, Utc};
 use serde::{Deserialize, Serialize};
 
+use crate::mapping::coverage::CoverageSnapshot;
 use crate::mapping::geometry::Pose2;
 use crate::mapping::grid::{BeliefGrid, GridDelta, TILE_CELLS, TileData, TileIndex};
 use crate::mapping::trajectory::Trajectory;
@@ -148,6 +149,19 @@ pub struct Session {
     /// Prior maps under every robot's map.
     #[serde(default)]
     pub base_layers: Vec<MapLayer>,
+    /// What each robot's scans observed, and when (the "last observed" overlay and the PDF's
+    /// coverage page). Absent in files written before it existed.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub coverage: Vec<RobotCoverage>,
+}
+
+/// The coverage of one robot's scans, in its map frame.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RobotCoverage {
+    /// The robot (`robots[].id`).
+    pub robot_id: String,
+    /// Last-observed time per metre square.
+    pub coverage: CoverageSnapshot,
 }
 
 impl Default for Session {
@@ -159,6 +173,7 @@ impl Default for Session {
             annotations: Annotations::default(),
             robots: Vec::new(),
             base_layers: Vec::new(),
+            coverage: Vec::new(),
         }
     }
 }
@@ -240,6 +255,22 @@ impl Session {
             keep_decodable_layers(&mut robot.layers, &place, &mut warnings);
         }
         keep_decodable_layers(&mut session.base_layers, "base_layers", &mut warnings);
+        session.coverage.retain(|rc| {
+            match crate::mapping::coverage::Coverage::from_snapshot(&rc.coverage) {
+                Ok((_, 0)) => true,
+                Ok((_, dropped)) => {
+                    warnings.push(format!(
+                        "coverage of {}: {dropped} squares with a bad time were left out",
+                        rc.robot_id
+                    ));
+                    true
+                }
+                Err(e) => {
+                    warnings.push(format!("coverage of {}: {e}; dropped", rc.robot_id));
+                    false
+                }
+            }
+        });
         Ok(Loaded { session, warnings })
     }
 }
