@@ -368,10 +368,18 @@ fn squeeze(s: &str) -> String {
 fn write_pdf(m: &ExportModel, paper: Paper, dir: &Path, name: &str) -> PathBuf {
     let path = dir.join(name);
     let mut last = 0.0f32;
-    pdf::write_pdf(m, &pdf::PdfOptions { paper }, &path, &mut |f| {
-        assert!(f >= last - 1e-6, "progress never goes back");
-        last = f;
-    })
+    pdf::write_pdf(
+        m,
+        &pdf::PdfOptions {
+            paper,
+            ..Default::default()
+        },
+        &path,
+        &mut |f| {
+            assert!(f >= last - 1e-6, "progress never goes back");
+            last = f;
+        },
+    )
     .unwrap();
     assert!((last - 1.0).abs() < 1e-6);
     path

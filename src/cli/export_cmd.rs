@@ -10,6 +10,7 @@ use clap::Args;
 
 use super::flags::ExportFlags;
 use crate::export::briefing::{DEFAULT_MAX_BELIEF, prior_layer_from_nav2};
+use crate::export::review::review;
 use crate::export::{ExportModel, ExportTargets, LayerChoice, export_all};
 use crate::session::Session;
 
@@ -38,6 +39,11 @@ pub struct ExportArgs {
     /// Draw a nav2 map (e.g. a floor plan) under the live map, as a prior layer; repeatable.
     #[arg(long = "prior", value_name = "MAP.yaml")]
     pub priors: Vec<PathBuf>,
+    /// Fail (and write nothing) when the review before handover finds anything: victims without
+    /// status, on occupied or unknown cells or without a route, empty mission fields, markers on
+    /// a layer that is not shown.
+    #[arg(long)]
+    pub strict: bool,
 }
 
 fn parse_layer(s: &str) -> anyhow::Result<(String, usize)> {
@@ -60,12 +66,18 @@ pub fn run(args: &ExportArgs) -> anyhow::Result<()> {
         victims_csv: args.export.victims_csv.clone(),
         paper: args.export.paper,
         pixels_per_cell: args.pixels_per_cell,
+        routes_csv: args.export.routes_csv.clone(),
+        coverage_page: args.export.coverage_page,
     };
     if targets.is_empty() {
         bail!(
-            "nothing to export: give at least one of --pdf, --png, --geotiff, --map-yaml, --victims-csv"
+            "nothing to export: give at least one of --pdf, --png, --geotiff, --map-yaml, --victims-csv, --routes-csv"
         );
     }
+    let route_config = args.export.route_config();
+    route_config
+        .validate()
+        .context("--route-clearance is out of range")?;
     let mut loaded = Session::load(&args.session).context("cannot load the session")?;
     for w in &loaded.warnings {
         tracing::warn!("{}: {w}", args.session.display());
@@ -87,7 +99,42 @@ pub fn run(args: &ExportArgs) -> anyhow::Result<()> {
     };
     let mut model = ExportModel::from_session(&loaded.session, &choice, chrono::Utc::now())
         .with_context(|| format!("cannot use the map of {}", args.session.display()))?;
-    model.north_in_map = args.export.north_deg.map(f64::to_radians);
+    // The flag overrides the session's Mission details; without it the session's north stands.
+    if let Some(deg) = args.export.north_deg {
+        model.north_in_map = Some(deg.to_radians());
+    }
+    if route_config != model.route_config {
+        model.plan_routes(route_config);
+    }
+    let items = review(
+        &loaded.session.mission,
+        loaded.session.annotations.markers(),
+        &model,
+    );
+    for item in &items {
+        tracing::warn!("needs a look: {}", item.message);
+    }
+    if !items.is_empty() {
+        if args.strict {
+            bail!(
+                "the review before handover found {} item{} to look at (listed above); nothing was exported (--strict)",
+                items.len(),
+                if items.len() == 1 { "" } else { "s" }
+            );
+        }
+        tracing::warn!(
+            "the review before handover found {} item{} to look at; exporting anyway (--strict refuses)",
+            items.len(),
+            if items.len() == 1 { "" } else { "s" }
+        );
+    }
+    for line in model
+        .routes
+        .iter()
+        .map(|r| r.describe(&model.route_entries))
+    {
+        tracing::info!("{line}");
+    }
     run_exports(&model, &targets)
 }
 

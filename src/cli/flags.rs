@@ -67,10 +67,23 @@ pub struct MapOutputs {
     /// The rescue-team exports (PDF, GeoTIFF, victims CSV, paper, north).
     #[command(flatten)]
     pub export: ExportFlags,
+    /// Write the session this run built (map layer, path, coverage, mission) as a session file, to
+    /// annotate and export without the window (`rescue-station export`).
+    #[arg(long, value_name = "OUT.json")]
+    pub session_out: Option<PathBuf>,
+    /// Mission details for the exports and the session: the incident's id.
+    #[arg(long, value_name = "ID")]
+    pub incident_id: Option<String>,
+    /// Mission details: the mission's name (default "Map of LOG").
+    #[arg(long, value_name = "NAME")]
+    pub mission_name: Option<String>,
+    /// Mission details: the operator who prepared the map.
+    #[arg(long, value_name = "NAME")]
+    pub operator: Option<String>,
 }
 
 /// Export outputs shared by `map` and `export` (besides `--png`, `--pixels-per-cell`, `--map-yaml`).
-#[derive(Debug, Clone, Args, Default)]
+#[derive(Debug, Clone, Args)]
 pub struct ExportFlags {
     /// Write the PDF briefing: map page at a stated scale, then victim and feature tables.
     #[arg(long, value_name = "OUT.pdf")]
@@ -89,6 +102,41 @@ pub struct ExportFlags {
     /// a compass reference is known (the exports then draw a north arrow).
     #[arg(long, value_name = "DEG", allow_negative_numbers = true)]
     pub north_deg: Option<f64>,
+    /// Write the route to each victim as CSV: `victim,reachable,length_m`.
+    #[arg(long, value_name = "OUT.csv")]
+    pub routes_csv: Option<PathBuf>,
+    /// Routes keep at least this distance (m) from occupied cells (Euclidean, cell centres).
+    #[arg(long, value_name = "M", default_value_t = crate::mapping::routes::DEFAULT_CLEARANCE_M, allow_negative_numbers = true)]
+    pub route_clearance: f64,
+    /// Add the searched-area page to the PDF: each metre square coloured by how long ago a beam
+    /// last touched it.
+    #[arg(long)]
+    pub coverage_page: bool,
+}
+
+impl Default for ExportFlags {
+    fn default() -> Self {
+        Self {
+            pdf: None,
+            geotiff: None,
+            victims_csv: None,
+            paper: crate::export::Paper::default(),
+            north_deg: None,
+            routes_csv: None,
+            route_clearance: crate::mapping::routes::DEFAULT_CLEARANCE_M,
+            coverage_page: false,
+        }
+    }
+}
+
+impl ExportFlags {
+    /// The route planner settings these flags give.
+    pub fn route_config(&self) -> crate::mapping::routes::RouteConfig {
+        crate::mapping::routes::RouteConfig {
+            clearance_m: self.route_clearance,
+            ..crate::mapping::routes::RouteConfig::default()
+        }
+    }
 }
 
 impl MapOutputs {
@@ -102,6 +150,8 @@ impl MapOutputs {
             victims_csv: self.export.victims_csv.clone(),
             paper: self.export.paper,
             pixels_per_cell: self.pixels_per_cell,
+            routes_csv: self.export.routes_csv.clone(),
+            coverage_page: self.export.coverage_page,
         }
     }
 }

@@ -8,9 +8,10 @@ use serde::Serialize;
 
 use super::flags::MapArgs;
 use super::interrupt::wait_until;
-use super::outputs::write_grid_outputs;
+use super::outputs::{write_grid_outputs, write_outputs_with_coverage};
 use crate::link::station::{FallbackPolicy, LayerKind, StationConfig};
 use crate::link::{HealthSummary, LinkConfig, StationLink};
+use crate::mapping::coverage::Coverage;
 use crate::mapping::grid::GridCensus;
 use crate::mapping::mapper::Mapper;
 use crate::mapping::trajectory::Trajectory;
@@ -221,9 +222,11 @@ pub fn map_recording(args: &MapArgs, path: &Path) -> anyhow::Result<()> {
         );
     }
     let mut traj = Trajectory::new();
+    let mut coverage = Coverage::new(mapper.config().reliable_distance);
     for s in &rec.scans {
         mapper.insert_scan(s);
         traj.push(s.timestamp, s.sensor_pose_in_map);
+        coverage.add_scan(s);
     }
     let grid = mapper.grid();
     let census = grid.census();
@@ -255,13 +258,12 @@ pub fn map_recording(args: &MapArgs, path: &Path) -> anyhow::Result<()> {
         || path.display().to_string(),
         |n| n.to_string_lossy().into_owned(),
     );
-    write_grid_outputs(
-        grid,
-        mapper.config().max_belief,
+    write_outputs_with_coverage(
+        &mapper,
         &traj,
         &stats,
         &args.outputs,
         &name,
-        None,
+        Some(&coverage),
     )
 }

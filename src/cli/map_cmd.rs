@@ -7,8 +7,9 @@ use anyhow::Context;
 use serde::Serialize;
 
 use super::flags::MapArgs;
-use super::outputs::write_outputs;
+use super::outputs::write_outputs_with_coverage;
 use crate::logs::{LogEvent, LogOptions, LogReader};
+use crate::mapping::coverage::Coverage;
 use crate::mapping::scanmatch::{CorrectedMapper, PoseCorrection, ScanMatchConfig};
 use crate::mapping::trajectory::Trajectory;
 
@@ -103,6 +104,7 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
         .with_context(|| format!("cannot open log {}", log.display()))?;
     let progress = progress_bar(reader.total_bytes().unwrap_or(0));
     let mut path = Trajectory::new();
+    let mut coverage = Coverage::new(config.reliable_distance);
     let mut insert_time = Duration::ZERO;
     let mut n = 0u64;
     while let Some(event) = reader.next() {
@@ -112,6 +114,7 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
             let outcome = mapper.insert_scan(&scan);
             insert_time += t.elapsed();
             path.push(scan.timestamp, outcome.pose);
+            coverage.add_scan_at(&scan, outcome.pose);
             n += 1;
             if let Some(p) = progress.as_ref().filter(|_| n.is_multiple_of(64)) {
                 p.set_position(reader.bytes_read());
@@ -174,7 +177,14 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
         || log.display().to_string(),
         |n| n.to_string_lossy().into_owned(),
     );
-    write_outputs(&mapper, &path, &stats, &args.outputs, &name)
+    write_outputs_with_coverage(
+        &mapper,
+        &path,
+        &stats,
+        &args.outputs,
+        &name,
+        Some(&coverage),
+    )
 }
 
 /// Reads a `--scan-match-config` file.

@@ -1,13 +1,15 @@
-//! The files a mapping run writes (exports of the run's map, `--stats-json`), shared by `map` on
-//! logs, recordings, the live link and ROS 2 robots.
+//! The files a mapping run writes (exports of the run's map, `--stats-json`, `--session-out`),
+//! shared by `map` on logs, recordings, the live link and ROS 2 robots.
 
 use anyhow::Context;
 use serde::Serialize;
 
 use super::flags::MapOutputs;
 use crate::export::ExportModel;
+use crate::mapping::coverage::Coverage;
 use crate::mapping::mapper::Mapper;
 use crate::mapping::trajectory::Trajectory;
+use crate::session::{EncodedGrid, LayerSource, MapLayer, RobotCoverage, RobotRecord, Session};
 
 /// Writes the requested outputs of a mapping run.
 pub fn write_outputs(
@@ -17,14 +19,30 @@ pub fn write_outputs(
     outputs: &MapOutputs,
     name: &str,
 ) -> anyhow::Result<()> {
-    write_grid_outputs(
-        mapper.grid(),
-        mapper.config().max_belief,
-        path,
+    write_outputs_with_coverage(mapper, path, stats, outputs, name, None)
+}
+
+/// [`write_outputs`] with the coverage of the run's scans (the PDF's searched-area page, the
+/// session's last-observed times).
+pub fn write_outputs_with_coverage(
+    mapper: &Mapper,
+    path: &Trajectory,
+    stats: &impl Serialize,
+    outputs: &MapOutputs,
+    name: &str,
+    coverage: Option<&Coverage>,
+) -> anyhow::Result<()> {
+    write_run(
+        Run {
+            grid: mapper.grid(),
+            max_belief: mapper.config().max_belief,
+            path,
+            name,
+            layer: None,
+            coverage,
+        },
         stats,
         outputs,
-        name,
-        None,
     )
 }
 
@@ -39,16 +57,76 @@ pub fn write_grid_outputs(
     name: &str,
     layer: Option<&str>,
 ) -> anyhow::Result<()> {
+    write_run(
+        Run {
+            grid,
+            max_belief,
+            path,
+            name,
+            layer,
+            coverage: None,
+        },
+        stats,
+        outputs,
+    )
+}
+
+/// What a mapping run produced.
+struct Run<'a> {
+    grid: &'a crate::mapping::grid::BeliefGrid,
+    max_belief: i16,
+    path: &'a Trajectory,
+    /// The log or robot, naming the robot and the layer.
+    name: &'a str,
+    /// The layer's name when it is not the fallback mapper's.
+    layer: Option<&'a str>,
+    coverage: Option<&'a Coverage>,
+}
+
+fn write_run(run: Run<'_>, stats: &impl Serialize, outputs: &MapOutputs) -> anyhow::Result<()> {
     let targets = outputs.targets();
-    if !targets.is_empty() {
+    let route_config = outputs.export.route_config();
+    route_config
+        .validate()
+        .context("--route-clearance is out of range")?;
+    let wanted = !targets.is_empty() || outputs.session_out.is_some();
+    if wanted {
         // The same exports as `export SESSION`, from a model of this run (one robot, no markers).
-        let mut model =
-            ExportModel::from_map_run(grid.clone(), max_belief, path, name, chrono::Utc::now());
+        let mut model = ExportModel::from_map_run(
+            run.grid.clone(),
+            run.max_belief,
+            run.path,
+            run.name,
+            chrono::Utc::now(),
+        )
+        .with_coverage(run.coverage.cloned());
         model.north_in_map = outputs.export.north_deg.map(f64::to_radians);
-        if let Some(layer) = layer {
+        if let Some(layer) = run.layer {
             model.layer_names = vec![layer.to_string()];
+            model.shown_layers = vec![(run.name.to_string(), layer.to_string())];
         }
-        super::export_cmd::run_exports(&model, &targets)?;
+        if let Some(id) = &outputs.incident_id {
+            model.mission.incident_id = id.clone();
+        }
+        if let Some(n) = &outputs.mission_name {
+            model.mission.name = n.clone();
+        }
+        if let Some(o) = &outputs.operator {
+            model.mission.operator = o.clone();
+        }
+        if route_config != model.route_config {
+            model.plan_routes(route_config);
+        }
+        if let Some(out) = &outputs.session_out {
+            let session = run_session(&run, &model);
+            session
+                .save(out)
+                .with_context(|| format!("cannot write the session {}", out.display()))?;
+            tracing::info!("wrote {}", out.display());
+        }
+        if !targets.is_empty() {
+            super::export_cmd::run_exports(&model, &targets)?;
+        }
     }
     if let Some(js) = &outputs.stats_json {
         let text = serde_json::to_string_pretty(stats)?;
@@ -56,4 +134,48 @@ pub fn write_grid_outputs(
             .with_context(|| format!("cannot write {}", js.display()))?;
     }
     Ok(())
+}
+
+/// The session of a headless run: its mission, one robot with the run's map, path, start and
+/// coverage, no markers yet (a person or a tool adds them; `export` reads it back).
+fn run_session(run: &Run<'_>, model: &ExportModel) -> Session {
+    let id = match run.layer {
+        None => format!("log:{}", run.name),
+        Some(_) => run.name.to_string(),
+    };
+    let (layer_name, source) = match run.layer {
+        None => (
+            "fallback (log)".to_string(),
+            LayerSource::Log {
+                path: run.name.to_string(),
+            },
+        ),
+        Some(l) => (l.to_string(), LayerSource::Fallback),
+    };
+    Session {
+        mission: model.mission.clone(),
+        robots: vec![RobotRecord {
+            id: id.clone(),
+            name: run.name.to_string(),
+            simulated: false,
+            layers: vec![MapLayer {
+                name: layer_name,
+                source,
+                max_belief: run.max_belief.max(1),
+                grid: EncodedGrid::encode(run.grid),
+            }],
+            path: run.path.clone(),
+            start: run.path.start(),
+        }],
+        coverage: run
+            .coverage
+            .filter(|c| !c.is_empty())
+            .map(|c| RobotCoverage {
+                robot_id: id,
+                coverage: c.snapshot(),
+            })
+            .into_iter()
+            .collect(),
+        ..Session::default()
+    }
 }

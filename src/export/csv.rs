@@ -80,6 +80,35 @@ pub fn write_victims_csv(model: &ExportModel, path: &Path) -> Result<(), ExportE
     write_file(path, victims_csv(model).as_bytes())
 }
 
+/// The routes CSV: `victim,reachable,length_m`, one row per victim by number; `reachable` is
+/// `true` or `false`, `length_m` the route's length in metres (2 decimals), empty without a route.
+/// Fails when the routes could not be planned at all (a row saying "false" would be a lie).
+pub fn routes_csv(model: &ExportModel) -> Result<String, ExportError> {
+    if let Some(note) = &model.route_note {
+        return Err(ExportError::Invalid(note.clone()));
+    }
+    let mut out = String::from("victim,reachable,length_m\n");
+    for v in &model.victims {
+        let route = model
+            .route_of(v.number)
+            .and_then(|r| r.outcome.as_ref().ok());
+        match route {
+            Some(r) => {
+                let _ = writeln!(out, "{},true,{:.2}", v.number, r.length_m);
+            }
+            None => {
+                let _ = writeln!(out, "{},false,", v.number);
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// Writes [`routes_csv`].
+pub fn write_routes_csv(model: &ExportModel, path: &Path) -> Result<(), ExportError> {
+    write_file(path, routes_csv(model)?.as_bytes())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

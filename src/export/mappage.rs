@@ -12,10 +12,14 @@ use super::briefing::{ExportModel, Reference};
 use super::canvas::{Canvas, Rect, Shape};
 use super::fonts::{Fonts, Weight};
 use super::raster::{RasterView, render_beliefs};
+use super::symbols::{
+    AGE_COLORS, AGE_LABELS, ROUTE_COLOR, age_class, feature_symbol, outline_at, status_badge,
+};
+use crate::mapping::coverage::Square;
 use crate::mapping::geometry::Pose2;
 use crate::mapping::grid::CellIndex;
 use crate::mapping::render::{self, ColorScheme, Rgb};
-use crate::session::annotations::FeatureKind;
+use crate::session::annotations::{FeatureKind, VictimStatus};
 
 /// Victim marker fill.
 pub const VICTIM_FILL: Rgb = [255, 255, 255];
@@ -46,10 +50,12 @@ pub const GREY_TEXT: Rgb = [70, 70, 70];
 pub const VICTIM_RADIUS: f32 = 8.5;
 /// Feature marker half-size in `u`.
 pub const FEATURE_RADIUS: f32 = 6.5;
-/// Height of the title block in `u`.
-pub const TITLE_H: f32 = 50.0;
-/// Height of the legend band in `u`.
-pub const LEGEND_H: f32 = 78.0;
+/// Height of the title block in `u` (four lines: title and incident, prepared by and when, the
+/// data's time range, the map's cells and searched area: NWCG's STANDL).
+pub const TITLE_H: f32 = 62.0;
+/// Height of the legend band in `u` (colour key, drawn items, scale, orientation; then a strip of
+/// the feature symbols and victim statuses on the map).
+pub const LEGEND_H: f32 = 104.0;
 /// Narrowest page the legend fits, in `u`.
 pub const MIN_PAGE_W: f32 = 560.0;
 
@@ -105,6 +111,19 @@ pub struct MapPage {
     pub page_label: Option<String>,
     /// Raster output: put grid lines on whole pixels (crisp, and never across a cell's centre).
     pub snap_to_pixels: bool,
+    /// What the page shows.
+    pub kind: PageKind,
+}
+
+/// The kinds of map page.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum PageKind {
+    /// The briefing's map: beliefs, paths, routes, markers.
+    #[default]
+    Briefing,
+    /// The searched area: the map greyed, each metre square coloured by when a beam last touched
+    /// it, paths and victims for orientation.
+    Coverage,
 }
 
 /// Largest side of the belief raster of a page; beyond it cells are sampled (a printed page shows
@@ -146,6 +165,76 @@ pub fn belief_raster(model: &ExportModel, map: &MapPlacement) -> (RgbImage, Rect
     let (left, top) = map.to_canvas(f64::from(lo.i) * r, f64::from(hi.j + 1) * r);
     let (right, bottom) = map.to_canvas(f64::from(hi.i + 1) * r, f64::from(lo.j) * r);
     (img, Rect::new(left, top, right - left, bottom - top))
+}
+
+/// The coverage page's raster: the belief raster in grey, each observed metre square tinted with
+/// the colour of its age class.
+pub fn coverage_raster(model: &ExportModel, map: &MapPlacement) -> (RgbImage, Rect) {
+    let (mut img, rect) = belief_raster(model, map);
+    let (w, h) = img.dimensions();
+    if w == 0 || h == 0 {
+        return (img, rect);
+    }
+    let sx = f64::from(rect.w) / f64::from(w);
+    let sy = f64::from(rect.h) / f64::from(h);
+    for (px, py, p) in img.enumerate_pixels_mut() {
+        let grey = ((u16::from(p.0[0]) * 3 + u16::from(p.0[1]) * 5 + u16::from(p.0[2]) * 2) / 10)
+            .min(255) as u8;
+        // Dim the map so the age colours stand out, keep walls lighter than free space.
+        let base = 40 + grey / 2;
+        let (cx, cy) = (
+            rect.x + ((f64::from(px) + 0.5) * sx) as f32,
+            rect.y + ((f64::from(py) + 0.5) * sy) as f32,
+        );
+        let (x, y) = map.to_map(cx, cy);
+        let tint = model
+            .coverage
+            .as_ref()
+            .and_then(|c| Square::containing(x, y).and_then(|sq| c.age_s(sq)))
+            .and_then(|age| AGE_COLORS.get(age_class(age)).copied());
+        p.0 = match tint {
+            Some(c) => [
+                ((u16::from(c[0]) * 3 + u16::from(base) * 2) / 5) as u8,
+                ((u16::from(c[1]) * 3 + u16::from(base) * 2) / 5) as u8,
+                ((u16::from(c[2]) * 3 + u16::from(base) * 2) / 5) as u8,
+            ],
+            None => [base, base, base],
+        };
+    }
+    (img, rect)
+}
+
+/// "2026-05-01 14:03:22–14:37:10 UTC" for the data's time range, or the robot clock's seconds when
+/// the timestamps are not calendar times (a log that counts from zero).
+pub fn format_data_time(range: Option<(f64, f64)>) -> String {
+    let Some((a, b)) = range else {
+        return "not recorded".into();
+    };
+    // Unix times between 2000 and 2100: the clock of a robot or a logging PC.
+    let calendar = |t: f64| (946_684_800.0..4_102_444_800.0).contains(&t);
+    let to_utc = |t: f64| chrono::DateTime::from_timestamp(t.floor() as i64, 0);
+    if calendar(a)
+        && calendar(b)
+        && let (Some(ta), Some(tb)) = (to_utc(a), to_utc(b))
+    {
+        return if ta.date_naive() == tb.date_naive() {
+            format!(
+                "{}–{} UTC",
+                ta.format("%Y-%m-%d %H:%M:%S"),
+                tb.format("%H:%M:%S")
+            )
+        } else {
+            format!(
+                "{} UTC to {} UTC",
+                ta.format("%Y-%m-%d %H:%M:%S"),
+                tb.format("%Y-%m-%d %H:%M:%S")
+            )
+        };
+    }
+    format!(
+        "robot clock {a:.1} s to {b:.1} s ({:.0} s of data)",
+        (b - a).max(0.0)
+    )
 }
 
 /// Grid spacing (m): 1 m unless the squares would be under `min_units` canvas units wide.
@@ -228,6 +317,55 @@ pub fn entry_arrow(cx: f32, cy: f32, theta: f64, t: f32) -> Shape {
     Shape::polygon(&canvas)
 }
 
+/// Draws a victim marker (white disc, magenta ring, bold number), its status badge (upper right:
+/// `L` green alive and responsive, `L` orange alive and unresponsive, `D` deceased, `?` unknown;
+/// none while not set) and, for several persons, `×N` (lower right).
+#[allow(clippy::too_many_arguments)]
+pub fn victim_marker_with_status(
+    c: &mut dyn Canvas,
+    fonts: &Fonts,
+    (cx, cy): (f32, f32),
+    r: f32,
+    number: u32,
+    status: Option<VictimStatus>,
+    persons: u32,
+) {
+    victim_marker(c, fonts, cx, cy, r, number);
+    if let Some((letter, colour)) = status_badge(status) {
+        let (bx, by, br) = (cx + 0.85 * r, cy - 0.85 * r, 0.48 * r);
+        c.fill(&Shape::circle(bx, by, br * 1.18), WHITE);
+        c.fill(&Shape::circle(bx, by, br), colour);
+        let size = br * 1.35;
+        let cap = fonts.cap_height(Weight::Bold, size);
+        text_centred(
+            c,
+            fonts,
+            (bx, by + cap / 2.0),
+            size,
+            Weight::Bold,
+            letter,
+            WHITE,
+        );
+    }
+    if persons > 1 {
+        let label = format!("×{persons}");
+        let size = 0.75 * r;
+        let w = fonts.width(Weight::Bold, size, &label);
+        let cap = fonts.cap_height(Weight::Bold, size);
+        let (x, base) = (cx + 0.7 * r, cy + 0.9 * r + cap / 2.0);
+        c.fill(
+            &Shape::rect(Rect::new(
+                x - 0.12 * r,
+                base - cap - 0.12 * r,
+                w + 0.24 * r,
+                cap + 0.24 * r,
+            )),
+            WHITE,
+        );
+        c.text(x, base, size, Weight::Bold, &label, BLACK);
+    }
+}
+
 /// Draws a victim marker (white disc, magenta ring, bold number).
 pub fn victim_marker(c: &mut dyn Canvas, fonts: &Fonts, cx: f32, cy: f32, r: f32, number: u32) {
     c.fill(&Shape::circle(cx, cy, r), VICTIM_RING);
@@ -250,7 +388,8 @@ pub fn victim_marker(c: &mut dyn Canvas, fonts: &Fonts, cx: f32, cy: f32, r: f32
     );
 }
 
-/// Draws a feature marker: an orange diamond for hazards, a cyan square otherwise, with its label.
+/// Draws a feature marker: its kind's symbol ([`super::symbols`]) outlined in black, with its
+/// label inside.
 pub fn feature_marker(
     c: &mut dyn Canvas,
     fonts: &Fonts,
@@ -260,36 +399,123 @@ pub fn feature_marker(
     label: &str,
     u: f32,
 ) {
-    let (outer, inner, fill) = match kind {
-        FeatureKind::Hazard => (
-            Shape::diamond(cx, cy, r * 1.25),
-            Shape::diamond(cx, cy, r * 1.25 - 0.8 * u),
-            HAZARD_FILL,
-        ),
-        _ => (
-            Shape::rect(Rect::new(cx - r, cy - r, 2.0 * r, 2.0 * r)),
-            Shape::rect(Rect::new(
-                cx - r + 0.8 * u,
-                cy - r + 0.8 * u,
-                2.0 * r - 1.6 * u,
-                2.0 * r - 1.6 * u,
-            )),
-            FEATURE_FILL,
-        ),
-    };
-    c.fill(&outer, BLACK);
-    c.fill(&inner, fill);
+    let sym = feature_symbol(kind);
+    c.fill(&Shape::polygon(&outline_at(&sym, (cx, cy), r, 0.0)), BLACK);
+    c.fill(
+        &Shape::polygon(&outline_at(&sym, (cx, cy), r, 0.8 * u)),
+        sym.fill,
+    );
+    if label.is_empty() {
+        return;
+    }
     let size = if label.len() <= 2 { r * 0.8 } else { r * 0.62 };
     let cap = fonts.cap_height(Weight::Bold, size);
+    let (lx, ly) = (cx + sym.label_at.0 * r, cy + sym.label_at.1 * r);
     text_centred(
         c,
         fonts,
-        (cx, cy + cap / 2.0),
+        (lx, ly + cap / 2.0),
         size,
         Weight::Bold,
         label,
-        BLACK,
+        sym.ink,
     );
+}
+
+/// Splits a polyline into dashes of `on` canvas units separated by gaps of `off`.
+pub fn dashes(points: &[(f32, f32)], on: f32, off: f32) -> Vec<Vec<(f32, f32)>> {
+    let mut out: Vec<Vec<(f32, f32)>> = Vec::new();
+    let mut cur: Vec<(f32, f32)> = Vec::new();
+    let (mut drawing, mut left) = (true, on);
+    for w in points.windows(2) {
+        let (a, b) = (w[0], w[1]);
+        let len = (b.0 - a.0).hypot(b.1 - a.1);
+        if !(len.is_finite() && len > 0.0) {
+            continue;
+        }
+        let mut pos = 0.0f32;
+        if drawing && cur.is_empty() {
+            cur.push(a);
+        }
+        while len - pos > left {
+            pos += left;
+            let f = pos / len;
+            let p = (a.0 + (b.0 - a.0) * f, a.1 + (b.1 - a.1) * f);
+            if drawing {
+                cur.push(p);
+                out.push(std::mem::take(&mut cur));
+            } else {
+                cur.push(p);
+            }
+            drawing = !drawing;
+            left = if drawing { on } else { off };
+        }
+        left -= len - pos;
+        if drawing {
+            cur.push(b);
+        } else {
+            cur.clear();
+        }
+    }
+    if cur.len() > 1 {
+        out.push(cur);
+    }
+    out
+}
+
+/// The point halfway along a polyline.
+fn halfway(points: &[(f32, f32)]) -> Option<(f32, f32)> {
+    let seg = |w: &[(f32, f32)]| (w[1].0 - w[0].0).hypot(w[1].1 - w[0].1);
+    let total: f32 = points.windows(2).map(seg).sum();
+    let mut left = total / 2.0;
+    for w in points.windows(2) {
+        let l = seg(w);
+        if l >= left && l > 0.0 {
+            let f = left / l;
+            return Some((
+                w[0].0 + (w[1].0 - w[0].0) * f,
+                w[0].1 + (w[1].1 - w[0].1) * f,
+            ));
+        }
+        left -= l;
+    }
+    points.first().copied()
+}
+
+/// Draws the routes to the victims: dashed yellow over a black casing, each labelled with the
+/// victim's number and its length halfway along.
+fn draw_routes(c: &mut dyn Canvas, fonts: &Fonts, model: &ExportModel, map: &MapPlacement, u: f32) {
+    for vr in &model.routes {
+        let Ok(route) = &vr.outcome else { continue };
+        let pts: Vec<(f32, f32)> = route
+            .points_in_map
+            .iter()
+            .map(|p| map.to_canvas(p[0], p[1]))
+            .collect();
+        if pts.len() < 2 {
+            continue;
+        }
+        c.stroke(&Shape::polyline(&pts), 3.4 * u, BLACK);
+        for dash in dashes(&pts, 5.0 * u, 3.0 * u) {
+            c.stroke(&Shape::polyline(&dash), 1.9 * u, ROUTE_COLOR);
+        }
+        if let Some((hx, hy)) = halfway(&pts) {
+            let label = format!("{}: {:.1} m", vr.number, route.length_m);
+            let size = 6.0 * u;
+            let w = fonts.width(Weight::Bold, size, &label);
+            let cap = fonts.cap_height(Weight::Bold, size);
+            let (x, base) = (hx + 3.0 * u, hy - 3.0 * u);
+            let bg = Rect::new(
+                x - 1.2 * u,
+                base - cap - 1.2 * u,
+                w + 2.4 * u,
+                cap + 2.4 * u,
+            );
+            c.fill(&Shape::rect(bg), ROUTE_COLOR);
+            c.stroke(&Shape::rect(bg), 0.5 * u, BLACK);
+            c.text(x, base, size, Weight::Bold, &label, BLACK);
+        }
+    }
 }
 
 /// Draws the whole map page.
@@ -311,36 +537,53 @@ pub fn draw_map_page(
     progress(1.0);
 }
 
+/// "not recorded" for an empty field, so the page says it is missing rather than hiding it.
+fn or_missing(s: &str) -> &str {
+    let t = s.trim();
+    if t.is_empty() { "not recorded" } else { t }
+}
+
 fn draw_title_block(c: &mut dyn Canvas, fonts: &Fonts, model: &ExportModel, page: &MapPage) {
     let u = page.u;
     let x = page.page.x + 20.0 * u;
     let w = page.page.w - 40.0 * u;
     let top = page.page.y + 8.0 * u;
-    let right_w = 150.0 * u;
+    let right_w = 170.0 * u;
+    let m = &model.mission;
+    let heading = match page.kind {
+        PageKind::Briefing => "Rescue map",
+        PageKind::Coverage => "Searched area",
+    };
     let title = fit_line(
         fonts,
         Weight::Bold,
         15.0 * u,
-        &format!("Rescue map: {}", model.title()),
+        &format!("{heading}: {}", model.title()),
         w - right_w,
     );
     c.text(x, top + 15.0 * u, 15.0 * u, Weight::Bold, &title, BLACK);
+    let incident = format!("Incident {}", or_missing(&m.incident_id));
+    let incident = fit_line(fonts, Weight::Bold, 10.0 * u, &incident, right_w - 10.0 * u);
+    let iw = fonts.width(Weight::Bold, 10.0 * u, &incident);
+    c.text(
+        x + w - iw,
+        top + 15.0 * u,
+        10.0 * u,
+        Weight::Bold,
+        &incident,
+        BLACK,
+    );
     let robots: Vec<&str> = model.robots.iter().map(|r| r.name.as_str()).collect();
-    let m = &model.mission;
     let line2 = format!(
-        "Robot{}: {}   ·   Operator: {}   ·   Mission start: {}",
+        "Prepared by {}   ·   Prepared {}   ·   Robot{}: {}",
+        or_missing(&m.operator),
+        format_time(model.exported),
         if robots.len() == 1 { "" } else { "s" },
         if robots.is_empty() {
             "none".to_string()
         } else {
             robots.join(", ")
         },
-        if m.operator.trim().is_empty() {
-            "not recorded"
-        } else {
-            m.operator.trim()
-        },
-        m.started.map_or("not recorded".to_string(), format_time),
     );
     c.text(
         x,
@@ -351,33 +594,57 @@ fn draw_title_block(c: &mut dyn Canvas, fonts: &Fonts, model: &ExportModel, page
         BLACK,
     );
     let line3 = format!(
-        "Exported {}   ·   map {} m cells ({})",
-        format_time(model.exported),
+        "Data shown: {}   ·   Mission start: {}",
+        format_data_time(model.data_time_s),
+        m.started.map_or("not recorded".to_string(), format_time),
+    );
+    c.text(
+        x,
+        top + 39.0 * u,
+        8.0 * u,
+        Weight::Regular,
+        &fit_line(fonts, Weight::Regular, 8.0 * u, &line3, w - right_w),
+        BLACK,
+    );
+    let sa = &model.searched;
+    let line4 = format!(
+        "Map: {} m cells ({})   ·   Searched: {:.0} m² observed, {:.0} % of the map's bounding area",
         model.grid.resolution(),
         if model.layer_names.is_empty() {
             "no map layer".to_string()
         } else {
             model.layer_names.join(" under ")
         },
+        sa.observed_m2,
+        sa.fraction * 100.0,
     );
     c.text(
         x,
-        top + 38.0 * u,
+        top + 49.0 * u,
         7.0 * u,
         Weight::Regular,
-        &fit_line(fonts, Weight::Regular, 7.0 * u, &line3, w - right_w),
+        &fit_line(fonts, Weight::Regular, 7.0 * u, &line4, w - 60.0 * u),
         GREY_TEXT,
     );
-    let counts = format!(
-        "Victims: {}   Features: {}",
-        model.victims.len(),
-        model.features.len()
-    );
-    let cw = fonts.width(Weight::Bold, 10.0 * u, &counts);
+    let persons: u32 = model.victims.iter().map(|v| v.persons).sum();
+    let counts = if persons as usize == model.victims.len() {
+        format!(
+            "Victims: {}   Features: {}",
+            model.victims.len(),
+            model.features.len()
+        )
+    } else {
+        format!(
+            "Victims: {} ({persons} persons)   Features: {}",
+            model.victims.len(),
+            model.features.len()
+        )
+    };
+    let cw = fonts.width(Weight::Bold, 8.5 * u, &counts);
     c.text(
         x + w - cw,
-        top + 15.0 * u,
-        10.0 * u,
+        top + 28.0 * u,
+        8.5 * u,
         Weight::Bold,
         &counts,
         BLACK,
@@ -386,7 +653,7 @@ fn draw_title_block(c: &mut dyn Canvas, fonts: &Fonts, model: &ExportModel, page
         let lw = fonts.width(Weight::Regular, 8.0 * u, label);
         c.text(
             x + w - lw,
-            top + 28.0 * u,
+            top + 39.0 * u,
             8.0 * u,
             Weight::Regular,
             label,
@@ -409,7 +676,10 @@ fn draw_map_area(
         &Shape::rect(map.rect),
         ColorScheme::Seed.color(0, model.max_belief),
     );
-    let (img, rect) = belief_raster(model, map);
+    let (img, rect) = match page.kind {
+        PageKind::Briefing => belief_raster(model, map),
+        PageKind::Coverage => coverage_raster(model, map),
+    };
     progress(0.4);
     c.image(&img, rect);
     drop(img);
@@ -506,6 +776,9 @@ fn draw_map_area(
             );
         }
     }
+    if page.kind == PageKind::Briefing {
+        draw_routes(c, fonts, model, map, u);
+    }
     let r = VICTIM_RADIUS * u;
     for f in &model.features {
         let (cx, cy) = map.to_canvas(f.x, f.y);
@@ -513,7 +786,7 @@ fn draw_map_area(
     }
     for v in &model.victims {
         let (cx, cy) = map.to_canvas(v.x, v.y);
-        victim_marker(c, fonts, cx, cy, r, v.number);
+        victim_marker_with_status(c, fonts, (cx, cy), r, v.number, v.status, v.persons);
     }
     c.pop_clip();
 }
@@ -574,104 +847,95 @@ fn draw_legend(c: &mut dyn Canvas, fonts: &Fonts, model: &ExportModel, page: &Ma
     let row = 14.0 * u;
     let col_w = 122.0 * u;
     let sw = Rect::new(0.0, 0.0, 14.0 * u, 9.0 * u);
-    // Column 1: map colours.
-    let max = model.max_belief;
-    let swatches: [(Rgb, &str); 3] = [
-        (ColorScheme::Seed.color(-max, max), "Free (green)"),
-        (ColorScheme::Seed.color(max, max), "Occupied / wall (red)"),
-        (ColorScheme::Seed.color(0, max), "Unknown (black)"),
-    ];
-    for (k, (col, label)) in swatches.iter().enumerate() {
-        let y = top + k as f32 * row;
-        let r = Rect::new(x, y, sw.w, sw.h);
-        c.fill(&Shape::rect(r), *col);
+    let swatch = |c: &mut dyn Canvas, (sx, sy): (f32, f32), col: Rgb, label: &str| {
+        let r = Rect::new(sx, sy, sw.w, sw.h);
+        c.fill(&Shape::rect(r), col);
         c.stroke(&Shape::rect(r), 0.5 * u, BLACK);
         c.text(
-            x + sw.w + 4.0 * u,
-            y + 7.5 * u,
+            sx + sw.w + 4.0 * u,
+            sy + 7.5 * u,
             size,
             Weight::Regular,
             label,
             BLACK,
         );
-    }
-    c.text(
-        x,
-        top + 3.0 * row + 6.0 * u,
-        6.2 * u,
-        Weight::Regular,
-        "Brighter = more certain",
-        GREY_TEXT,
-    );
-    // Column 2: drawn items.
-    let x2 = x + col_w;
-    let cy = |k: usize| top + k as f32 * row + sw.h / 2.0;
-    let path_label = if model.robots.len() > 1 {
-        "Robot paths (colour per robot)"
-    } else {
-        "Robot path"
     };
-    c.fill(
-        &Shape::rect(Rect::new(x2 - 2.0 * u, top - 2.0 * u, 20.0 * u, 4.0 * row)),
-        BLACK,
-    );
-    c.stroke(
-        &Shape::polyline(&[(x2 + 1.0 * u, cy(0)), (x2 + 15.0 * u, cy(0))]),
-        1.6 * u,
-        PATH_COLORS[0],
-    );
-    c.text(
-        x2 + 22.0 * u,
-        cy(0) + 2.6 * u,
-        size,
-        Weight::Regular,
-        path_label,
-        BLACK,
-    );
-    c.fill(&entry_arrow(x2 + 7.0 * u, cy(1), 0.0, 8.0 * u), ENTRY_FILL);
-    c.text(
-        x2 + 22.0 * u,
-        cy(1) + 2.6 * u,
-        size,
-        Weight::Regular,
-        "Entry E (arrow = start heading)",
-        BLACK,
-    );
-    victim_marker(c, fonts, x2 + 8.0 * u, cy(2), 5.5 * u, 1);
-    c.text(
-        x2 + 22.0 * u,
-        cy(2) + 2.6 * u,
-        size,
-        Weight::Regular,
-        "Victim and its number",
-        BLACK,
-    );
-    feature_marker(
-        c,
-        fonts,
-        (x2 + 4.0 * u, cy(3)),
-        4.5 * u,
-        &FeatureKind::Hazard,
-        "F",
-        u,
-    );
-    feature_marker(
-        c,
-        fonts,
-        (x2 + 13.0 * u, cy(3)),
-        4.0 * u,
-        &FeatureKind::Stairs,
-        "F",
-        u,
-    );
-    c.text(
-        x2 + 22.0 * u,
-        cy(3) + 2.6 * u,
-        size,
-        Weight::Regular,
-        "Hazard / other feature (F-number)",
-        BLACK,
-    );
+    let x2 = x + col_w;
+    match page.kind {
+        PageKind::Briefing => {
+            // Column 1: map colours.
+            let max = model.max_belief;
+            let swatches: [(Rgb, &str); 3] = [
+                (ColorScheme::Seed.color(-max, max), "Free (green)"),
+                (ColorScheme::Seed.color(max, max), "Occupied / wall (red)"),
+                (ColorScheme::Seed.color(0, max), "Unknown (black)"),
+            ];
+            for (k, (col, label)) in swatches.iter().enumerate() {
+                swatch(c, (x, top + k as f32 * row), *col, label);
+            }
+            c.text(
+                x,
+                top + 3.0 * row + 6.0 * u,
+                6.2 * u,
+                Weight::Regular,
+                "Brighter = more certain",
+                GREY_TEXT,
+            );
+            // Column 2: drawn items.
+            draw_legend_items(c, fonts, model, (x2, top), row, sw.h, u);
+        }
+        PageKind::Coverage => {
+            // Columns 1 and 2: the age classes, then what was searched.
+            for (k, (col, label)) in AGE_COLORS.iter().zip(AGE_LABELS).enumerate() {
+                let (cx, cy) = if k < 3 {
+                    (x, top + k as f32 * row)
+                } else {
+                    (x2, top + (k - 3) as f32 * row)
+                };
+                swatch(c, (cx, cy), *col, label);
+            }
+            swatch(c, (x2, top + 2.0 * row), [90, 90, 90], "never observed");
+            let as_of = match model.coverage.as_ref().and_then(|c| c.latest_time()) {
+                Some(t) => format!(
+                    "Last observed: age at the end of the data ({})",
+                    format_data_time(Some((t, t)))
+                        .split('–')
+                        .next()
+                        .unwrap_or("")
+                ),
+                None => "Last observed: no scans were recorded with this map".to_string(),
+            };
+            let sa = &model.searched;
+            for (k, line) in [
+                as_of,
+                format!(
+                    "Observed: {} cells, {:.0} m², {:.0} % of the map's bounding area",
+                    sa.observed_cells,
+                    sa.observed_m2,
+                    sa.fraction * 100.0
+                ),
+            ]
+            .iter()
+            .enumerate()
+            {
+                c.text(
+                    x,
+                    top + 3.0 * row + 6.0 * u + k as f32 * 8.5 * u,
+                    6.2 * u,
+                    Weight::Regular,
+                    &fit_line(
+                        fonts,
+                        Weight::Regular,
+                        6.2 * u,
+                        line,
+                        2.0 * col_w + 30.0 * u,
+                    ),
+                    GREY_TEXT,
+                );
+            }
+        }
+    }
+    draw_symbol_strip(c, fonts, model, page, top + 4.0 * row + 12.0 * u);
     // Column 3: scale bar, statements.
     let x3 = x2 + 158.0 * u;
     let bar_metres = [0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0]
@@ -764,6 +1028,156 @@ fn draw_legend(c: &mut dyn Canvas, fonts: &Fonts, model: &ExportModel, page: &Ma
     let ox = page.page.right() - 40.0 * u;
     let oy = top + 30.0 * u;
     draw_orientation(c, fonts, ox, oy, u, model.north_in_map);
+}
+
+/// Column 2 of the briefing legend: path, route, entry, victim.
+fn draw_legend_items(
+    c: &mut dyn Canvas,
+    fonts: &Fonts,
+    model: &ExportModel,
+    (x2, top): (f32, f32),
+    row: f32,
+    swatch_h: f32,
+    u: f32,
+) {
+    let size = 7.2 * u;
+    let cy = |k: usize| top + k as f32 * row + swatch_h / 2.0;
+    let path_label = if model.robots.len() > 1 {
+        "Robot paths (colour per robot)"
+    } else {
+        "Robot path"
+    };
+    c.fill(
+        &Shape::rect(Rect::new(x2 - 2.0 * u, top - 2.0 * u, 20.0 * u, 4.0 * row)),
+        BLACK,
+    );
+    c.stroke(
+        &Shape::polyline(&[(x2 + 1.0 * u, cy(0)), (x2 + 15.0 * u, cy(0))]),
+        1.6 * u,
+        PATH_COLORS[0],
+    );
+    let route = [(x2 + 1.0 * u, cy(1)), (x2 + 15.0 * u, cy(1))];
+    for dash in dashes(&route, 5.0 * u, 3.0 * u) {
+        c.stroke(&Shape::polyline(&dash), 1.9 * u, ROUTE_COLOR);
+    }
+    c.fill(&entry_arrow(x2 + 7.0 * u, cy(2), 0.0, 8.0 * u), ENTRY_FILL);
+    victim_marker(c, fonts, x2 + 8.0 * u, cy(3), 5.5 * u, 1);
+    let entry_label = match model.route_entries.first() {
+        Some(e) if e.label != "E" => "Entry E (start); routes from the entry markers",
+        _ => "Entry E (arrow = start heading)",
+    };
+    for (k, label) in [
+        path_label,
+        "Route to victim n, its length (searched space)",
+        entry_label,
+        "Victim and its number (badge: status)",
+    ]
+    .iter()
+    .enumerate()
+    {
+        c.text(
+            x2 + 22.0 * u,
+            cy(k) + 2.6 * u,
+            size,
+            Weight::Regular,
+            label,
+            BLACK,
+        );
+    }
+}
+
+/// The strip under the legend: the symbol of every feature kind on the map, then the victim
+/// status badges. Flows over two lines at most.
+fn draw_symbol_strip(
+    c: &mut dyn Canvas,
+    fonts: &Fonts,
+    model: &ExportModel,
+    page: &MapPage,
+    y: f32,
+) {
+    let u = page.u;
+    let x0 = page.page.x + 20.0 * u;
+    let right = page.page.right() - 20.0 * u;
+    let size = 6.6 * u;
+    let line_h = 11.0 * u;
+    let mut kinds: Vec<FeatureKind> = Vec::new();
+    for f in &model.features {
+        let k = match &f.kind {
+            FeatureKind::Other(_) => FeatureKind::Other(String::new()),
+            k => k.clone(),
+        };
+        if !kinds.contains(&k) {
+            kinds.push(k);
+        }
+    }
+    kinds.sort_by_key(|k| {
+        super::symbols::legend_kinds()
+            .iter()
+            .position(|l| l == k)
+            .unwrap_or(usize::MAX)
+    });
+    enum Item {
+        Feature(FeatureKind),
+        Status(VictimStatus),
+        Text(&'static str),
+    }
+    let mut items: Vec<Item> = Vec::new();
+    if !kinds.is_empty() {
+        items.push(Item::Text("Features:"));
+        items.extend(kinds.into_iter().map(Item::Feature));
+    }
+    if !model.victims.is_empty() {
+        items.push(Item::Text("Victim status:"));
+        items.extend(VictimStatus::ALL.into_iter().map(Item::Status));
+        items.push(Item::Text("(no badge: not set)"));
+    }
+    let (mut cx, mut line) = (x0, 0);
+    for item in items {
+        let label = match &item {
+            Item::Feature(FeatureKind::Other(_)) => "Other (labelled)".to_string(),
+            Item::Feature(k) => k.label().to_string(),
+            Item::Status(s) => s.label().to_string(),
+            Item::Text(t) => (*t).to_string(),
+        };
+        let bold = matches!(item, Item::Text(t) if t.ends_with(':'));
+        let weight = if bold { Weight::Bold } else { Weight::Regular };
+        let icon = if matches!(item, Item::Text(_)) {
+            0.0
+        } else {
+            11.0 * u
+        };
+        let w = icon + fonts.width(weight, size, &label) + 8.0 * u;
+        if cx + w > right && cx > x0 {
+            line += 1;
+            cx = x0;
+            if line > 1 {
+                break;
+            }
+        }
+        let base = y + line as f32 * line_h;
+        let mid = base - 2.4 * u;
+        match &item {
+            Item::Feature(k) => feature_marker(c, fonts, (cx + 4.5 * u, mid), 3.6 * u, k, "", u),
+            Item::Status(st) => {
+                if let Some((letter, colour)) = status_badge(Some(*st)) {
+                    c.fill(&Shape::circle(cx + 4.5 * u, mid, 4.0 * u), colour);
+                    let cap = fonts.cap_height(Weight::Bold, 5.6 * u);
+                    text_centred(
+                        c,
+                        fonts,
+                        (cx + 4.5 * u, mid + cap / 2.0),
+                        5.6 * u,
+                        Weight::Bold,
+                        letter,
+                        WHITE,
+                    );
+                }
+            }
+            Item::Text(_) => {}
+        }
+        c.text(cx + icon, base, size, weight, &label, BLACK);
+        cx += w;
+    }
 }
 
 /// An arrow from `(ox, oy)` towards map-frame `angle` (CCW from +x), labelled at its tip.

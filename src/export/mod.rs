@@ -138,6 +138,10 @@ pub struct ExportTargets {
     pub paper: Paper,
     /// Pixels per map cell for the PNG and GeoTIFF (defaults: see each exporter).
     pub pixels_per_cell: Option<u32>,
+    /// Routes CSV (`victim,reachable,length_m`).
+    pub routes_csv: Option<PathBuf>,
+    /// Add the searched-area page to the PDF.
+    pub coverage_page: bool,
 }
 
 impl ExportTargets {
@@ -148,6 +152,7 @@ impl ExportTargets {
             && self.geotiff.is_none()
             && self.map_yaml.is_none()
             && self.victims_csv.is_none()
+            && self.routes_csv.is_none()
     }
 }
 
@@ -164,6 +169,7 @@ pub fn export_all(
         targets.geotiff.is_some(),
         targets.map_yaml.is_some(),
         targets.victims_csv.is_some(),
+        targets.routes_csv.is_some(),
     ]
     .iter()
     .filter(|&&b| b)
@@ -177,6 +183,7 @@ pub fn export_all(
     if let Some(path) = &targets.pdf {
         let opts = pdf::PdfOptions {
             paper: targets.paper,
+            coverage_page: targets.coverage_page,
         };
         pdf::write_pdf(model, &opts, path, &mut |f| step(done, f, progress))?;
         written.push(path.clone());
@@ -206,6 +213,12 @@ pub fn export_all(
     }
     if let Some(path) = &targets.victims_csv {
         csv::write_victims_csv(model, path)?;
+        written.push(path.clone());
+        done += 1.0;
+        step(done, 0.0, progress);
+    }
+    if let Some(path) = &targets.routes_csv {
+        csv::write_routes_csv(model, path)?;
         written.push(path.clone());
         done += 1.0;
         step(done, 0.0, progress);

@@ -37,6 +37,8 @@ use crate::mapping::render::Rgb;
 pub struct PdfOptions {
     /// Paper size.
     pub paper: Paper,
+    /// Add the searched-area page (last-observed ages) after the map page.
+    pub coverage_page: bool,
 }
 
 /// One PDF point in metres (1/72 in).
@@ -98,6 +100,7 @@ pub fn map_page_layout(model: &ExportModel, paper: Paper) -> (MapPage, u64) {
         scale_statement: format!("Scale 1:{n} on {} · print at actual size", paper.label()),
         page_label: None,
         snap_to_pixels: false,
+        kind: mappage::PageKind::Briefing,
     };
     (page, n)
 }
@@ -279,6 +282,8 @@ impl Row {
 enum Block {
     Heading(String),
     Text(String),
+    /// One line of a list, no extra space after it.
+    Line(String),
     Header(usize),
     /// Table, row, first line, line count.
     Row(usize, usize, usize, usize),
@@ -358,10 +363,20 @@ fn build_tables(fonts: &Fonts, model: &ExportModel, text_w: f32) -> [Table; 2] {
             .iter()
             .map(|v| {
                 let (dx, dy) = model.from_reference(v.x, v.y);
-                let note = if v.note.trim().is_empty() {
-                    "—".to_string()
+                // Condition and head count first: what the team reads before the note.
+                let condition = match v.status {
+                    Some(s) => s.label().to_string(),
+                    None => "status not set".to_string(),
+                };
+                let persons = if v.persons > 1 {
+                    format!(" · {} persons", v.persons)
                 } else {
-                    v.note.clone()
+                    String::new()
+                };
+                let note = if v.note.trim().is_empty() {
+                    format!("[{condition}{persons}]")
+                } else {
+                    format!("[{condition}{persons}] {}", v.note)
                 };
                 Row {
                     cells: vec![
@@ -452,6 +467,40 @@ fn plan_pages(tables: &[Table; 2], model: &ExportModel, page_h: f32) -> Vec<Vec<
         (((bottom - top - 26.0 - header_h - 2.0 * PAD) / LEADING).floor() as usize).max(3);
     let mut pages: Vec<Vec<Block>> = vec![Vec::new()];
     let mut y = top;
+    if !model.victims.is_empty() {
+        let mut lines: Vec<String> = model
+            .routes
+            .iter()
+            .map(|r| r.describe(&model.route_entries))
+            .collect();
+        if let Some(note) = &model.route_note {
+            lines.push(note.clone());
+        }
+        lines.push(format!(
+            "Through searched free space only, at least {} m from anything occupied (Euclidean, cell centres); unknown space is never entered.",
+            model.route_config.clearance_m
+        ));
+        if let Some(p) = pages.last_mut() {
+            p.push(Block::Heading(format!(
+                "Routes to the victims ({})",
+                model.routes.len()
+            )));
+        }
+        y += 26.0;
+        for line in lines {
+            if y + LEADING > bottom {
+                pages.push(vec![Block::Heading(
+                    "Routes to the victims, continued".into(),
+                )]);
+                y = top + 26.0;
+            }
+            if let Some(p) = pages.last_mut() {
+                p.push(Block::Line(line));
+            }
+            y += LEADING;
+        }
+        y += 14.0;
+    }
     let headings = [
         (
             format!("Victims ({})", model.victims.len()),
@@ -530,7 +579,8 @@ pub fn pdf_bytes(
     let text_w = pw - 2.0 * MARGIN;
     let tables = build_tables(fonts, model, text_w);
     let pages = plan_pages(&tables, model, ph);
-    let total = pages.len() + 1;
+    let map_pages = if opts.coverage_page { 2 } else { 1 };
+    let total = pages.len() + map_pages;
     let mut doc = Document::new();
     let exported = model.exported;
     let created = DateTime::new(exported.year().clamp(0, 9999) as u16)
@@ -554,7 +604,7 @@ pub fn pdf_bytes(
     let settings = PageSettings::from_wh(layout.page.w, layout.page.h)
         .ok_or_else(|| ExportError::Pdf("bad page size".into()))?;
     {
-        let mut page = doc.start_page_with(settings);
+        let mut page = doc.start_page_with(settings.clone());
         let mut surface = page.surface();
         let mut canvas = PdfCanvas {
             surface: &mut surface,
@@ -562,7 +612,24 @@ pub fn pdf_bytes(
             bold: bold.clone(),
         };
         draw_map_page(&mut canvas, fonts, model, &layout, &mut |f| {
-            progress(f * 0.5)
+            progress(f * 0.5 / map_pages as f32)
+        });
+        surface.finish();
+        page.finish();
+    }
+    if opts.coverage_page {
+        let mut cov = layout.clone();
+        cov.kind = mappage::PageKind::Coverage;
+        cov.page_label = Some(format!("Page 2 of {total}"));
+        let mut page = doc.start_page_with(settings.clone());
+        let mut surface = page.surface();
+        let mut canvas = PdfCanvas {
+            surface: &mut surface,
+            regular: regular.clone(),
+            bold: bold.clone(),
+        };
+        draw_map_page(&mut canvas, fonts, model, &cov, &mut |f| {
+            progress(0.25 + f * 0.25)
         });
         surface.finish();
         page.finish();
@@ -585,7 +652,7 @@ pub fn pdf_bytes(
             &tables,
             blocks,
             (pw, ph),
-            k + 2,
+            k + 1 + map_pages,
             total,
         );
         surface.finish();
@@ -636,6 +703,11 @@ fn draw_table_page(
             Block::Text(t) => {
                 c.text(x, y + BODY, BODY, Weight::Regular, t, mappage::BLACK);
                 y += LEADING + 14.0;
+            }
+            Block::Line(t) => {
+                let t = fit_line(fonts, Weight::Regular, BODY, t, text_w);
+                c.text(x, y + BODY, BODY, Weight::Regular, &t, mappage::BLACK);
+                y += LEADING;
             }
             Block::Header(t) => {
                 let Some(table) = tables.get(*t) else {

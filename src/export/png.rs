@@ -107,6 +107,7 @@ pub fn layout(model: &ExportModel, opts: &PngOptions) -> Result<MapPage, ExportE
         ),
         page_label: None,
         snap_to_pixels: true,
+        kind: super::mappage::PageKind::Briefing,
     })
 }
 

@@ -10,6 +10,7 @@ use std::sync::mpsc::{self, Receiver, TryRecvError};
 use chrono::{DateTime, Utc};
 
 use crate::export::{ExportModel, ExportTargets, LayerChoice, Paper, export_all};
+use crate::mapping::routes::RouteConfig;
 use crate::session::Session;
 
 /// What the export dialog asks for.
@@ -29,6 +30,12 @@ pub struct ExportRequest {
     pub nav2: bool,
     /// Paper of the PDF.
     pub paper: Paper,
+    /// The PDF's searched-area page.
+    pub coverage_page: bool,
+    /// Routes CSV (`<base>_routes.csv`).
+    pub routes_csv: bool,
+    /// Clearance the routes keep, metres.
+    pub route_clearance_m: f64,
 }
 
 impl ExportRequest {
@@ -42,6 +49,9 @@ impl ExportRequest {
             geotiff: true,
             nav2: false,
             paper: Paper::A4,
+            coverage_page: true,
+            routes_csv: true,
+            route_clearance_m: crate::mapping::routes::DEFAULT_CLEARANCE_M,
         }
     }
 
@@ -59,6 +69,10 @@ impl ExportRequest {
             victims_csv: None,
             paper: self.paper,
             pixels_per_cell: None,
+            routes_csv: self
+                .routes_csv
+                .then(|| self.dir.join(format!("{base}_routes.csv"))),
+            coverage_page: self.coverage_page,
         };
         if t.is_empty() {
             return Err("choose at least one output".into());
@@ -101,6 +115,17 @@ impl ExportJob {
         targets: ExportTargets,
         exported: DateTime<Utc>,
     ) -> Self {
+        Self::start_with_routes(session, choice, targets, exported, RouteConfig::default())
+    }
+
+    /// [`ExportJob::start`] with the routes planned with `routes` (clearance).
+    pub fn start_with_routes(
+        session: impl FnOnce() -> Session + Send + 'static,
+        choice: LayerChoice,
+        targets: ExportTargets,
+        exported: DateTime<Utc>,
+        routes: RouteConfig,
+    ) -> Self {
         let progress = Arc::new(AtomicU32::new(0));
         let (tx, rx) = mpsc::channel();
         let dir = targets
@@ -116,7 +141,10 @@ impl ExportJob {
             .name("export".into())
             .spawn(move || {
                 let result = ExportModel::from_session(&session(), &choice, exported)
-                    .and_then(|model| {
+                    .and_then(|mut model| {
+                        if model.route_config != routes {
+                            model.plan_routes(routes);
+                        }
                         export_all(&model, &targets, &mut |f| {
                             p.store(f.clamp(0.0, 1.0).to_bits(), Ordering::Relaxed);
                         })
