@@ -11,11 +11,12 @@ use std::process::Command;
 use chrono::{DateTime, Utc};
 use image::RgbImage;
 use rescue_station::export::briefing::ExportModel;
+use rescue_station::export::symbols::ROUTE_COLOR;
 use rescue_station::export::{ExportTargets, LayerChoice, Paper, geotiff, nav2, pdf, png};
 use rescue_station::mapping::geometry::Pose2;
 use rescue_station::mapping::grid::{BeliefGrid, CellIndex};
 use rescue_station::mapping::trajectory::Trajectory;
-use rescue_station::session::annotations::{Edit, FeatureKind};
+use rescue_station::session::annotations::{Edit, FeatureKind, VictimStatus};
 use rescue_station::session::{EncodedGrid, LayerSource, MapLayer, Mission, RobotRecord, Session};
 
 /// A pillar believed half occupied: seed red at half intensity.
@@ -661,6 +662,49 @@ fn map_command_has_the_same_exports() {
         csv.ends_with("id,time,name,x,y,z\n"),
         "no victims in a mapping run: {csv}"
     );
+    // `--session-out`: the run's session, with the mission details given, exports again.
+    let session = dir.path().join("run.json");
+    let out = station()
+        .arg("map")
+        .arg(&log)
+        .arg("--session-out")
+        .arg(&session)
+        .arg("--routes-csv")
+        .arg(dir.path().join("r.csv"))
+        .args(["--incident-id", "INC-7", "--operator", "Bo Lind"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(
+        std::fs::read_to_string(dir.path().join("r.csv")).unwrap(),
+        "victim,reachable,length_m\n"
+    );
+    let loaded = Session::load(&session).unwrap().session;
+    assert_eq!(loaded.mission.incident_id, "INC-7");
+    assert_eq!(loaded.mission.operator, "Bo Lind");
+    assert_eq!(loaded.robots.len(), 1);
+    assert_eq!(loaded.robots[0].path.len(), 20);
+    assert!(!loaded.coverage.is_empty(), "the run's coverage is kept");
+    let pdf = dir.path().join("again.pdf");
+    let out = station()
+        .arg("export")
+        .arg(&session)
+        .arg("--pdf")
+        .arg(&pdf)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = squeeze(&pdf_text(&pdf));
+    assert!(text.contains("IncidentINC-7"), "{text}");
+    assert!(text.contains("PreparedbyBoLind"), "{text}");
 }
 
 #[test]
@@ -682,4 +726,213 @@ fn export_all_reports_progress_and_the_files() {
     );
     assert_eq!(seen.last().copied(), Some(1.0));
     assert!(seen.iter().any(|&f| f > 0.1 && f < 0.9));
+}
+
+/// A corridor 12 m × 3 m at 0.25 m, walled, cut in two by a wall at x = 7.5 m: the robot started at
+/// (1.125, 1.375); victim 1 is 5 m straight along the corridor from it, victim 2 lies beyond the
+/// wall (seen through a gap in the map, but no route reaches it).
+fn corridor_session() -> Session {
+    let mut g = BeliefGrid::new(0.25).unwrap();
+    let v = g.begin_change();
+    for j in 0..12 {
+        for i in 0..48 {
+            let wall = i == 0 || j == 0 || i == 47 || j == 11 || i == 30;
+            g.set_in_batch(CellIndex::new(i, j), if wall { 250 } else { -250 }, v);
+        }
+    }
+    let mut path = Trajectory::new();
+    for k in 0..10 {
+        path.push(
+            f64::from(k),
+            Pose2::new(1.125 + 0.2 * f64::from(k), 1.375, 0.0),
+        );
+    }
+    let mut s = Session {
+        mission: Mission {
+            name: "Corridor drill".into(),
+            incident_id: "INC-2026-0415".into(),
+            operator: "Ana Duarte".into(),
+            started: Some(t(0)),
+            ..Mission::default()
+        },
+        ..Session::default()
+    };
+    s.robots.push(RobotRecord {
+        id: "sim1".into(),
+        name: "Scout".into(),
+        simulated: true,
+        layers: vec![MapLayer {
+            name: "onboard".into(),
+            source: LayerSource::Onboard { epoch: 1 },
+            max_belief: 250,
+            grid: EncodedGrid::encode(&g),
+        }],
+        path,
+        start: Some(Pose2::new(1.125, 1.375, 0.0)),
+    });
+    for (k, (x, y)) in [(6.125, 1.375), (10.125, 1.375)].into_iter().enumerate() {
+        let id = s
+            .annotations
+            .apply(
+                Edit::AddVictim {
+                    x,
+                    y,
+                    robot_id: Some("sim1".into()),
+                },
+                t(60 + k as i64),
+            )
+            .unwrap();
+        if k == 0 {
+            s.annotations
+                .apply(
+                    Edit::SetVictimStatus {
+                        id,
+                        status: Some(VictimStatus::AliveResponsive),
+                    },
+                    t(70),
+                )
+                .unwrap();
+        }
+    }
+    s
+}
+
+fn is_route_yellow(p: [u8; 3]) -> bool {
+    let [r, g, b] = ROUTE_COLOR;
+    p[0].abs_diff(r) < 40 && p[1].abs_diff(g) < 40 && p[2].abs_diff(b) < 60
+}
+
+#[test]
+fn routes_are_planned_drawn_listed_and_written_as_csv() {
+    let m = ExportModel::from_session(&corridor_session(), &LayerChoice::Newest, t(3600)).unwrap();
+    // Known answer: 20 straight cells from the start to victim 1; victim 2 is walled off.
+    let r1 = m.route_of(1).unwrap().outcome.as_ref().unwrap();
+    assert!((r1.length_m - 5.0).abs() < 1e-9, "{}", r1.length_m);
+    assert!(m.route_of(2).unwrap().outcome.is_err());
+    let dir = tempfile::tempdir().unwrap();
+    // PNG: the dashed yellow route lies along the corridor's centre line, not elsewhere.
+    let path = dir.path().join("routes.png");
+    let page = png::write_png(
+        &m,
+        &png::PngOptions {
+            pixels_per_cell: Some(8),
+        },
+        &path,
+        &mut |_| {},
+    )
+    .unwrap();
+    let img = image::open(&path).unwrap().to_rgb8();
+    let yellow_along = |y: f64| {
+        (0..400)
+            .map(|k| 1.6 + 3.8 * f64::from(k) / 400.0)
+            .filter(|&x| {
+                let (cx, cy) = page.map.to_canvas(x, y);
+                is_route_yellow(img.get_pixel(cx as u32, cy as u32).0)
+            })
+            .count()
+    };
+    let on = yellow_along(1.375);
+    assert!(on > 150, "dashes cover over a third of the route: {on}");
+    assert_eq!(yellow_along(2.375), 0, "no route 1 m off the centre line");
+    // Beyond the partition (towards victim 2) nothing is drawn.
+    let (cx, cy) = page.map.to_canvas(8.5, 1.375);
+    assert!(!is_route_yellow(img.get_pixel(cx as u32, cy as u32).0));
+    // PDF: the STANDL fields and the route list.
+    let pdf_path = write_pdf(&m, Paper::A4, dir.path(), "routes.pdf");
+    keep(&[&path, &pdf_path]);
+    let text = squeeze(&pdf_text(&pdf_path));
+    for want in [
+        "Incident INC-2026-0415",
+        "Prepared by Ana Duarte",
+        "Prepared 2026-05-28 21:26 UTC",
+        "Data shown: robot clock 0.0 s to 9.0 s",
+        "Scale 1:",
+        "Routes to the victims (2)",
+        "Victim 1: 5.0 m from the entry",
+        "Victim 2: no route through searched space",
+        "at least 0.3 m from anything occupied",
+        "never through unknown space.",
+        "[alive, responsive]",
+        "[status not set]",
+    ] {
+        assert!(
+            text.contains(&squeeze(want)),
+            "{want:?} missing from:\n{text}"
+        );
+    }
+    // CSV.
+    let csv = rescue_station::export::csv::routes_csv(&m).unwrap();
+    assert_eq!(csv, "victim,reachable,length_m\n1,true,5.00\n2,false,\n");
+}
+
+#[test]
+fn export_prints_the_review_writes_routes_csv_and_strict_refuses() {
+    let dir = tempfile::tempdir().unwrap();
+    let session = dir.path().join("corridor.json");
+    corridor_session().save(&session).unwrap();
+    let csv = dir.path().join("routes.csv");
+    let pdf = dir.path().join("brief.pdf");
+    let out = station()
+        .arg("export")
+        .arg(&session)
+        .arg("--routes-csv")
+        .arg(&csv)
+        .arg("--pdf")
+        .arg(&pdf)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert_eq!(
+        std::fs::read_to_string(&csv).unwrap(),
+        "victim,reachable,length_m\n1,true,5.00\n2,false,\n"
+    );
+    for want in [
+        "Victim 2 has no status",
+        "Victim 2: no route through searched space",
+        "found 2 items to look at",
+    ] {
+        assert!(stderr.contains(want), "{want:?} missing from:\n{stderr}");
+    }
+    assert!(!stderr.contains("Victim 1 has no status"), "{stderr}");
+    assert!(pdf_text(&pdf).contains("INC-2026-0415"));
+    // A wider clearance closes the corridor (1.5 m from both walls): nothing reachable.
+    let out = station()
+        .arg("export")
+        .arg(&session)
+        .arg("--routes-csv")
+        .arg(&csv)
+        .args(["--route-clearance", "1.5"])
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    assert_eq!(
+        std::fs::read_to_string(&csv).unwrap(),
+        "victim,reachable,length_m\n1,false,\n2,false,\n"
+    );
+    // --strict: the same review fails the export and writes nothing.
+    let strict_csv = dir.path().join("strict.csv");
+    let out = station()
+        .arg("export")
+        .arg(&session)
+        .arg("--routes-csv")
+        .arg(&strict_csv)
+        .arg("--strict")
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(stderr.contains("--strict"), "{stderr}");
+    assert!(!strict_csv.exists());
+    // Absurd clearance: a clear error naming the flag.
+    let out = station()
+        .arg("export")
+        .arg(&session)
+        .arg("--routes-csv")
+        .arg(&csv)
+        .args(["--route-clearance", "-1"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--route-clearance"));
 }

@@ -477,7 +477,7 @@ fn plan_pages(tables: &[Table; 2], model: &ExportModel, page_h: f32) -> Vec<Vec<
             lines.push(note.clone());
         }
         lines.push(format!(
-            "Through searched free space only, at least {} m from anything occupied (Euclidean, cell centres); unknown space is never entered.",
+            "Through searched free space only, at least {} m from anything occupied (cell centres), never through unknown space.",
             model.route_config.clearance_m
         ));
         if let Some(p) = pages.last_mut() {
