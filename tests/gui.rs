@@ -745,3 +745,81 @@ fn disconnecting_a_link_keeps_its_robots_maps_and_stops_driving() {
     assert!(!status.enabled);
     assert_eq!(status.blocked, Some(Blocked::NoCommandLink));
 }
+
+#[test]
+fn the_export_dialog_reviews_before_handover_and_shows_an_item_on_the_map() {
+    let mut a = app(None);
+    a.state.mission.name = "Yellow arena".into();
+    a.state.mission.operator = "Ana Duarte".into();
+    let mut h = harness(a);
+    drop_victim(&mut h);
+    h.key_press(Key::Escape);
+    h.run();
+    let victim = h.state().state.annotations().victims()[0].clone();
+    h.state_mut().state.view.center_on([-20.0, -20.0]);
+    h.get_by_label("File").click();
+    h.run();
+    h.get_by_label("Export…  (PDF, PNG, GeoTIFF)").click();
+    h.run();
+    h.get_by_label(rescue_station::ui::session_ui::REVIEW_HEADING);
+    assert!(
+        h.query_by_label_contains("the incident id is empty")
+            .is_some(),
+        "the empty incident id is listed"
+    );
+    assert!(h.query_by_label_contains("the operator is empty").is_none());
+    // Fill the field, check again: that item goes, the victim's stays.
+    h.state_mut().state.mission.incident_id = "INC-1".into();
+    h.get_by_label("Check again").click();
+    h.run();
+    assert!(
+        h.query_by_label_contains("the incident id is empty")
+            .is_none()
+    );
+    assert_eq!(
+        h.state()
+            .export_review()
+            .iter()
+            .filter(|i| i.marker == Some(victim.id)
+                && i.kind == rescue_station::export::review::ReviewKind::VictimWithoutStatus)
+            .count(),
+        1,
+        "{:?}",
+        h.state().export_review()
+    );
+    h.get_by_label_contains("Victim 1 has no status").click();
+    h.run();
+    let c = h.state().state.view.center_in_map;
+    assert!(
+        (c[0] - victim.x).abs() < 1e-9 && (c[1] - victim.y).abs() < 1e-9,
+        "centred on the victim: {c:?}"
+    );
+    assert!(h.query_by_label("Export for the rescue team").is_none());
+}
+
+#[test]
+fn the_routes_toggle_plans_routes_in_the_background_as_victims_appear() {
+    let mut h = harness(app(None));
+    h.state_mut()
+        .state
+        .drop_victim_at([5.0, 3.0], chrono::Utc::now())
+        .unwrap();
+    h.run();
+    assert!(h.state().state.routes.is_empty(), "hidden: nothing planned");
+    h.get_by_label("View").click();
+    h.run();
+    h.get_by_label(rescue_station::ui::session_ui::ROUTES_TOGGLE_LABEL)
+        .click();
+    h.run();
+    assert!(h.state().state.show_routes);
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    while h.state().state.routes.is_empty() {
+        assert!(std::time::Instant::now() < deadline, "no route planned");
+        h.step();
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let r = h.state().state.routes[0].clone();
+    assert_eq!(r.number, 1);
+    // From the start (0, 3) straight along the room: 5 m, give or take the cells' centres.
+    assert!((4.9..=5.3).contains(&r.length_m), "{}", r.length_m);
+}

@@ -330,6 +330,10 @@ pub struct AppState {
     pub show_rays: bool,
     /// Draw the 1 m grid.
     pub show_grid: bool,
+    /// Draw the routes to the victims (planned by [`crate::station::route_worker::RouteWorker`]).
+    pub show_routes: bool,
+    /// The routes of the shown layer, as last planned.
+    pub routes: Vec<crate::station::route_worker::ShownRoute>,
     /// Map point under the pointer, for the status bar.
     pub cursor_in_map: Option<[f64; 2]>,
     /// The map viewport of the last frame (for fit and centre without a frame at hand).
@@ -373,6 +377,8 @@ impl AppState {
             scheme: ColorScheme::Seed,
             show_rays: false,
             show_grid: true,
+            show_routes: false,
+            routes: Vec::new(),
             cursor_in_map: None,
             last_viewport: None,
             fit_pending: false,

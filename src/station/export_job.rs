@@ -239,7 +239,13 @@ mod tests {
             .iter()
             .map(|p| p.file_name().unwrap().to_string_lossy().into_owned())
             .collect();
-        for want in ["Run_1.pdf", "Run_1.png", "Run_1.yaml", "Run_1.pgm"] {
+        for want in [
+            "Run_1.pdf",
+            "Run_1.png",
+            "Run_1.yaml",
+            "Run_1.pgm",
+            "Run_1_routes.csv",
+        ] {
             assert!(
                 names.iter().any(|n| n == want),
                 "{want} missing from {names:?}"
@@ -255,6 +261,14 @@ mod tests {
                 .starts_with(b"%PDF")
         );
         assert!(image::open(dir.path().join("Run_1.png")).is_ok());
+        // Start and victim lie 1 m apart just off the one free row (both within reach of it, each
+        // between two equally near cells): a route along the row of 3 or 4 cells.
+        let csv = std::fs::read_to_string(dir.path().join("Run_1_routes.csv")).unwrap();
+        let length: f64 = csv
+            .strip_prefix("victim,reachable,length_m\n1,true,")
+            .and_then(|l| l.trim_end().parse().ok())
+            .unwrap_or_else(|| panic!("{csv}"));
+        assert!((0.74..=1.01).contains(&length), "{csv}");
 
         let bad = ExportRequest::new(dir.path().join("nope"), "x");
         assert!(bad.targets().unwrap_err().contains("not a folder"));
@@ -263,6 +277,7 @@ mod tests {
             png: false,
             geotiff: false,
             nav2: false,
+            routes_csv: false,
             ..ExportRequest::new(dir.path().to_path_buf(), "x")
         };
         assert!(none.targets().is_err());

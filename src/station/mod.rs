@@ -10,6 +10,7 @@ pub mod export_job;
 pub mod live;
 pub mod replay;
 pub mod ros2_live;
+pub mod route_worker;
 pub mod source;
 pub mod teleop;
 pub mod view;

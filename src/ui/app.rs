@@ -67,6 +67,9 @@ pub struct StationApp {
     frame_ms: f64,
     mapper_config: MapperConfig,
     export_dialog: Option<crate::station::export_job::ExportRequest>,
+    /// The review before handover, as of the export dialog's opening (or "Check again").
+    export_review: Vec<crate::export::review::ReviewItem>,
+    routes: crate::station::route_worker::RouteWorker,
     export_job: Option<crate::station::export_job::ExportJob>,
     connect_dialog: Option<(crate::station::connect::ConnectRequest, Option<String>)>,
     camera: crate::ui::camera::CameraUi,
@@ -108,6 +111,8 @@ impl StationApp {
             frame_ms: 0.0,
             mapper_config: config.mapper,
             export_dialog: None,
+            export_review: Vec::new(),
+            routes: crate::station::route_worker::RouteWorker::new(),
             export_job: None,
             connect_dialog: None,
             camera: crate::ui::camera::CameraUi::default(),
@@ -436,6 +441,24 @@ impl StationApp {
                     dir,
                     &self.state.mission.name,
                 ));
+                self.export_review = self.review_before_handover();
+            }
+            SessionAction::Recheck => {
+                self.export_review = self.review_before_handover();
+            }
+            SessionAction::ShowReviewItem(item) => {
+                match (item.marker, item.point_in_map) {
+                    (Some(id), _) if self.state.annotations().get(id).is_some() => {
+                        self.state.center_on_marker(id);
+                    }
+                    (_, Some(p)) => {
+                        self.state.follow = false;
+                        self.state.view.center_on(p);
+                    }
+                    _ => {}
+                }
+                // The dialog steps aside so the operator sees the spot; Export reopens it.
+                self.export_dialog = None;
             }
             SessionAction::ChooseExportFolder => {
                 if let Some(req) = &mut self.export_dialog
@@ -465,21 +488,55 @@ impl StationApp {
             return Err("an export is already running".into());
         }
         let targets = req.targets()?;
-        let choice = crate::export::LayerChoice::Shown(
+        let choice = self.shown_layers();
+        self.export_job = Some(crate::station::export_job::ExportJob::start_with_routes(
+            session_snapshot(&self.state, true),
+            choice,
+            targets,
+            Utc::now(),
+            crate::mapping::routes::RouteConfig {
+                clearance_m: req.route_clearance_m,
+                ..Default::default()
+            },
+        ));
+        Ok(())
+    }
+
+    /// Which layer of each robot an export draws: the one shown now.
+    fn shown_layers(&self) -> crate::export::LayerChoice {
+        crate::export::LayerChoice::Shown(
             self.state
                 .robots
                 .iter()
                 .filter(|r| !r.layers.is_empty())
                 .map(|r| (r.id.clone(), r.shown_layer.min(r.layers.len() - 1)))
                 .collect(),
-        );
-        self.export_job = Some(crate::station::export_job::ExportJob::start(
-            session_snapshot(&self.state, true),
-            choice,
-            targets,
-            Utc::now(),
-        ));
-        Ok(())
+        )
+    }
+
+    /// The review before handover of the session as it would be exported now (routes planned
+    /// on the shown layers). An unusable map is itself an item.
+    pub fn review_before_handover(&self) -> Vec<crate::export::review::ReviewItem> {
+        let session = session_snapshot(&self.state, true)();
+        match crate::export::ExportModel::from_session(&session, &self.shown_layers(), Utc::now()) {
+            Ok(model) => crate::export::review::review(
+                &session.mission,
+                session.annotations.markers(),
+                &model,
+            ),
+            Err(e) => vec![crate::export::review::ReviewItem {
+                kind: crate::export::review::ReviewKind::RoutesNotPlanned,
+                message: format!("the map cannot be exported: {e}"),
+                marker: None,
+                point_in_map: None,
+                robot_id: None,
+            }],
+        }
+    }
+
+    /// The review items the export dialog shows.
+    pub fn export_review(&self) -> &[crate::export::review::ReviewItem] {
+        &self.export_review
     }
 
     /// The export in progress: fraction done.
@@ -815,9 +872,14 @@ impl StationApp {
         self.drive(&ctx, drive_keys);
 
         self.poll_export();
+        self.routes.update(&mut self.state, Instant::now());
         if let Some(req) = &mut self.export_dialog {
-            let (a, close) =
-                crate::ui::session_ui::export_dialog_ui(&ctx, req, self.export_job.is_some());
+            let (a, close) = crate::ui::session_ui::export_dialog_ui(
+                &ctx,
+                req,
+                &self.export_review,
+                self.export_job.is_some(),
+            );
             actions.extend(a);
             if close {
                 self.export_dialog = None;
@@ -849,7 +911,7 @@ impl StationApp {
         // Anything the frame changed is autosaved now, not one frame later.
         self.autosave_if_needed();
 
-        if busy || self.export_job.is_some() {
+        if busy || self.export_job.is_some() || self.routes.busy() {
             ctx.request_repaint();
         } else {
             // Ages and clocks in the panels move on even when nothing else does.

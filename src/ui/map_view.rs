@@ -259,6 +259,7 @@ fn paint_map(
         );
     }
 
+    super::overlays::paint_overlays(painter, state, &view, viewport);
     for m in state.visible_markers() {
         let at = match mv.drag {
             Some(d) if d.id == m.id => d.point_in_map,

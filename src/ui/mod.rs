@@ -8,6 +8,7 @@ pub mod camera;
 pub mod connect_ui;
 pub mod map_view;
 pub mod markers;
+pub mod overlays;
 pub mod replay;
 pub mod robots;
 pub mod session_ui;

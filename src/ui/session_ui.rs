@@ -42,7 +42,14 @@ pub enum SessionAction {
     ChooseExportFolder,
     /// Run this export.
     Export(crate::station::export_job::ExportRequest),
+    /// Run the review before handover again.
+    Recheck,
+    /// Show this review item on the map (centre on its marker or its point).
+    ShowReviewItem(crate::export::review::ReviewItem),
 }
+
+/// Label of the View menu's routes toggle.
+pub const ROUTES_TOGGLE_LABEL: &str = "Routes to victims";
 
 /// Label of the File menu's Connect entry.
 pub const CONNECT_MENU_LABEL: &str = "Connect to robot…";
@@ -126,6 +133,7 @@ pub fn menu_bar_ui(
             ui.checkbox(&mut state.follow, "Follow robot  (T)");
             ui.checkbox(&mut state.show_rays, "Scan rays  (R)");
             ui.checkbox(&mut state.show_grid, "1 m grid  (G)");
+            ui.checkbox(&mut state.show_routes, ROUTES_TOGGLE_LABEL);
             ui.separator();
             ui.label("Colours");
             for s in [ColorScheme::Seed, ColorScheme::Robocup] {
@@ -151,6 +159,12 @@ pub fn mission_ui(ctx: &egui::Context, state: &mut AppState, open: &mut bool) {
                 let l = ui.label("Mission");
                 changed |= ui
                     .add(TextEdit::singleline(&mut state.mission.name).desired_width(320.0))
+                    .labelled_by(l.id)
+                    .changed();
+                ui.end_row();
+                let l = ui.label("Incident id");
+                changed |= ui
+                    .add(TextEdit::singleline(&mut state.mission.incident_id).desired_width(320.0))
                     .labelled_by(l.id)
                     .changed();
                 ui.end_row();
@@ -284,10 +298,15 @@ pub fn quit_prompt_ui(ctx: &egui::Context) -> Option<SessionAction> {
 /// Label of the button that starts an export.
 pub const EXPORT_LABEL: &str = "Export";
 
-/// The export dialog: which files, where, paper. `busy` disables Export while one runs.
+/// Heading of the review list in the export dialog.
+pub const REVIEW_HEADING: &str = "Review before handover";
+
+/// The export dialog: which files, where, paper, and the review before handover (each item a
+/// button that shows it on the map). `busy` disables Export while one runs.
 pub fn export_dialog_ui(
     ctx: &egui::Context,
     request: &mut crate::station::export_job::ExportRequest,
+    review: &[crate::export::review::ReviewItem],
     busy: bool,
 ) -> (Option<SessionAction>, bool) {
     let mut action = None;
@@ -305,6 +324,11 @@ pub fn export_dialog_ui(
             "RoboCup GeoTIFF with world file and victims CSV",
         );
         ui.checkbox(&mut request.nav2, "nav2 map (YAML + PGM)");
+        ui.checkbox(&mut request.routes_csv, "Routes to the victims (CSV)");
+        ui.checkbox(
+            &mut request.coverage_page,
+            "Searched-area page in the PDF (last observed)",
+        );
         ui.horizontal(|ui| {
             ui.label("Paper");
             for p in [crate::export::Paper::A4, crate::export::Paper::Letter] {
@@ -338,6 +362,33 @@ pub fn export_dialog_ui(
             RichText::new("The map of each robot is drawn as shown now (its selected layer).")
                 .color(Color32::from_gray(170)),
         );
+        ui.separator();
+        ui.horizontal(|ui| {
+            ui.strong(REVIEW_HEADING);
+            if ui.button("Check again").clicked() {
+                action = Some(SessionAction::Recheck);
+            }
+        });
+        if review.is_empty() {
+            ui.label("Nothing to look at: every victim has a status and a route.");
+        } else {
+            egui::ScrollArea::vertical()
+                .max_height(180.0)
+                .show(ui, |ui| {
+                    for item in review {
+                        let clickable = item.marker.is_some() || item.point_in_map.is_some();
+                        let text = RichText::new(format!("⚠ {}", item.message))
+                            .color(Color32::from_rgb(240, 190, 60));
+                        if clickable {
+                            if ui.link(text).on_hover_text("Show it on the map").clicked() {
+                                action = Some(SessionAction::ShowReviewItem(item.clone()));
+                            }
+                        } else {
+                            ui.label(text);
+                        }
+                    }
+                });
+        }
         ui.horizontal(|ui| {
             if ui
                 .add_enabled(
