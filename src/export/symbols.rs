@@ -166,7 +166,7 @@ mod tests {
             let sa = feature_symbol(ka);
             assert!(
                 convex(sa.outline),
-                "{ka:?} outline is convex (egui fills convex polygons)"
+                "{ka:?} outline is convex (the map view fills convex polygons only)"
             );
             for kb in kinds.iter().skip(a + 1) {
                 let sb = feature_symbol(kb);

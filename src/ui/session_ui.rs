@@ -377,7 +377,7 @@ pub fn export_dialog_ui(
                 .show(ui, |ui| {
                     for item in review {
                         let clickable = item.marker.is_some() || item.point_in_map.is_some();
-                        let text = RichText::new(format!("⚠ {}", item.message))
+                        let text = RichText::new(item.message.as_str())
                             .color(Color32::from_rgb(240, 190, 60));
                         if clickable {
                             if ui.link(text).on_hover_text("Show it on the map").clicked() {
