@@ -15,6 +15,7 @@ use base64::Engine;
 use chrono::{DateTime, Utc};
 use serde::{Deserialize, Serialize};
 
+use crate::mapping::coverage::CoverageSnapshot;
 use crate::mapping::geometry::Pose2;
 use crate::mapping::grid::{BeliefGrid, GridDelta, TILE_CELLS, TileData, TileIndex};
 use crate::mapping::trajectory::Trajectory;
@@ -60,6 +61,9 @@ pub enum SessionError {
 pub struct Mission {
     /// Mission name, e.g. "Yellow arena run 2".
     pub name: String,
+    /// The incident's identifier from incident command (e.g. "CA-2026-0412"), printed on every map
+    /// page (NWCG's STANDL: title with incident id).
+    pub incident_id: String,
     /// Operator's name.
     pub operator: String,
     /// When the mission started.
@@ -145,6 +149,19 @@ pub struct Session {
     /// Prior maps under every robot's map.
     #[serde(default)]
     pub base_layers: Vec<MapLayer>,
+    /// What each robot's scans observed, and when (the "last observed" overlay and the PDF's
+    /// coverage page). Absent in files written before it existed.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub coverage: Vec<RobotCoverage>,
+}
+
+/// The coverage of one robot's scans, in its map frame.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RobotCoverage {
+    /// The robot (`robots[].id`).
+    pub robot_id: String,
+    /// Last-observed time per metre square.
+    pub coverage: CoverageSnapshot,
 }
 
 impl Default for Session {
@@ -156,6 +173,7 @@ impl Default for Session {
             annotations: Annotations::default(),
             robots: Vec::new(),
             base_layers: Vec::new(),
+            coverage: Vec::new(),
         }
     }
 }
@@ -237,6 +255,22 @@ impl Session {
             keep_decodable_layers(&mut robot.layers, &place, &mut warnings);
         }
         keep_decodable_layers(&mut session.base_layers, "base_layers", &mut warnings);
+        session.coverage.retain(|rc| {
+            match crate::mapping::coverage::Coverage::from_snapshot(&rc.coverage) {
+                Ok((_, 0)) => true,
+                Ok((_, dropped)) => {
+                    warnings.push(format!(
+                        "coverage of {}: {dropped} squares with a bad time were left out",
+                        rc.robot_id
+                    ));
+                    true
+                }
+                Err(e) => {
+                    warnings.push(format!("coverage of {}: {e}; dropped", rc.robot_id));
+                    false
+                }
+            }
+        });
         Ok(Loaded { session, warnings })
     }
 }

@@ -16,6 +16,7 @@ pub mod live;
 pub mod recorder;
 pub mod replay;
 pub mod ros2_live;
+pub mod route_worker;
 pub mod source;
 pub mod teleop;
 pub mod view;

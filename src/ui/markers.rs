@@ -108,6 +108,9 @@ pub fn victims_ui(
                         edited: now,
                         robot_id: None,
                         evidence: None,
+                        status: None,
+                        persons: None,
+                        layer: None,
                     };
                     paint_icon(ui, rect, &icon);
                     let text = match (several_robots, robot) {
