@@ -118,6 +118,9 @@ pub struct LinkFlags {
     /// Zenoh config file (JSON5) to start from: TLS, user/password, access control.
     #[arg(long, value_name = "FILE")]
     pub zenoh_config: Option<PathBuf>,
+    /// Mission keys: mutual TLS and access control.
+    #[command(flatten)]
+    pub keys: super::keys_cmd::KeysFlags,
 }
 
 impl LinkFlags {
@@ -126,13 +129,27 @@ impl LinkFlags {
         !(self.connect.is_empty() && self.listen.is_empty() && self.zenoh_config.is_none())
     }
 
-    /// The endpoints.
+    /// The endpoints, without mission keys (ROS 2 sessions: `--keys` is refused there).
     pub fn endpoints(&self) -> Endpoints {
         Endpoints {
             connect: self.connect.clone(),
             listen: self.listen.clone(),
             config_file: self.zenoh_config.clone(),
+            keys: None,
         }
+    }
+
+    /// The endpoints of a station (`map --connect`, `record`), with its mission keys.
+    pub fn station_endpoints(&self) -> anyhow::Result<Endpoints> {
+        Ok(self.endpoints().with_keys(self.keys.station()?))
+    }
+
+    /// Refuses `--keys` where it does not apply (ROS 2 robots, log files).
+    pub fn refuse_keys(&self, why: &str) -> anyhow::Result<()> {
+        if self.keys.keys.is_some() {
+            anyhow::bail!("--keys secures the Rescue Station link; {why}");
+        }
+        Ok(())
     }
 }
 

@@ -45,7 +45,7 @@ pub fn map_live(args: &MapArgs) -> anyhow::Result<()> {
     let mapper = args.mapper.config();
     mapper.validate().context("invalid mapper settings")?;
     let link = StationLink::start(LinkConfig {
-        endpoints: args.link.endpoints(),
+        endpoints: args.link.station_endpoints()?,
         robot: args.robot.clone(),
         station: StationConfig {
             fallback: if args.fallback {

@@ -81,8 +81,17 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
                 log.display()
             )
         }
-        Some(log) => log,
-        None if args.ros2.ros2 => return super::ros2_cmd::map_live(args),
+        Some(log) => {
+            args.link
+                .refuse_keys("a log or recording file is read from disk, not over a link")?;
+            log
+        }
+        None if args.ros2.ros2 => {
+            args.link.refuse_keys(
+                "a ROS 2 robot's session is secured by its own Zenoh config (--zenoh-config FILE)",
+            )?;
+            return super::ros2_cmd::map_live(args);
+        }
         None => return super::live::map_live(args),
     };
     if super::live::is_mcap(log) {

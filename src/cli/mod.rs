@@ -6,6 +6,7 @@ mod eval_cmd;
 mod export_cmd;
 mod flags;
 mod interrupt;
+mod keys_cmd;
 mod live;
 mod map_cmd;
 mod outputs;
@@ -44,6 +45,9 @@ pub enum Command {
     /// Export a saved session for the rescue team: PDF briefing, annotated PNG, RoboCup GeoTIFF,
     /// nav2 map, victims CSV.
     Export(export_cmd::ExportArgs),
+    /// Mission keys: a certificate authority per mission and a certificate per robot and station,
+    /// for `--keys DIR` (mutual TLS and access control on the link).
+    Keys(keys_cmd::KeysArgs),
     /// Score a trajectory against benchmark relations (Kümmerle et al. 2009): mean ± std of the
     /// translational and rotational errors.
     EvalRelations(eval_cmd::EvalArgs),
@@ -58,6 +62,7 @@ pub fn main() -> ExitCode {
         Some(Command::Sim(args)) => sim_cmd::run(&args),
         Some(Command::Record(args)) => record_cmd::run(&args),
         Some(Command::Export(args)) => export_cmd::run(&args),
+        Some(Command::Keys(args)) => keys_cmd::run(&args),
         Some(Command::EvalRelations(args)) => eval_cmd::run(&args),
         None => station_cmd::run_station(&cli.station),
     };

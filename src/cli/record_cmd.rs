@@ -18,6 +18,9 @@ pub fn run(args: &RecordArgs) -> anyhow::Result<()> {
         bail!("record needs --connect ENDPOINT or --listen ENDPOINT (or --zenoh-config FILE)");
     }
     if args.ros2.ros2 {
+        args.link.refuse_keys(
+            "a ROS 2 robot's session is secured by its own Zenoh config (--zenoh-config FILE)",
+        )?;
         return super::ros2_cmd::record(args);
     }
     let mut recorder = McapRecorder::create(&args.out)
@@ -25,7 +28,7 @@ pub fn run(args: &RecordArgs) -> anyhow::Result<()> {
     // A station that maps nothing: it still asks for snapshots and paths on join and after gaps, so
     // the recording can be replayed from any point the station could.
     let link = StationLink::start(LinkConfig {
-        endpoints: args.link.endpoints(),
+        endpoints: args.link.station_endpoints()?,
         robot: args.robot.clone(),
         station: StationConfig {
             fallback: FallbackPolicy::Never,

@@ -68,13 +68,17 @@ pub fn run(args: &SimArgs) -> anyhow::Result<()> {
         Some(p) => Arena::load(p).with_context(|| format!("cannot load arena {}", p.display()))?,
         None => Arena::yellow(),
     };
+    let keys = args.link.keys.robot(&args.robot_id)?;
     let mut endpoints = args.link.endpoints();
     if endpoints.connect.is_empty()
         && endpoints.listen.is_empty()
         && endpoints.config_file.is_none()
     {
-        endpoints.listen.push("tcp/127.0.0.1:7447".into());
+        // With keys the default listener is TLS as well: plaintext is refused then.
+        let proto = if keys.is_some() { "tls" } else { "tcp" };
+        endpoints.listen.push(format!("{proto}/127.0.0.1:7447"));
     }
+    let endpoints = endpoints.with_keys(keys);
     if !(args.deadman.is_finite() && args.deadman > 0.0 && args.deadman <= 60.0) {
         anyhow::bail!("--deadman must be in (0, 60] seconds, got {}", args.deadman);
     }

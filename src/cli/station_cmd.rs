@@ -31,6 +31,10 @@ pub struct StationArgs {
     /// Start from this Zenoh configuration file (JSON5).
     #[arg(long, value_name = "FILE")]
     pub zenoh_config: Option<PathBuf>,
+    /// Mission keys (`--keys DIR --identity station-NAME`): mutual TLS and access control, also
+    /// for robots reached from File > Connect.
+    #[command(flatten)]
+    pub keys: super::keys_cmd::KeysFlags,
     /// Open a saved session (.json), a Carmen / DP-SLAM log or an MCAP link recording (logs and
     /// recordings are replayed through the fallback mapper).
     #[arg(long, value_name = "FILE")]
@@ -118,7 +122,17 @@ impl StationArgs {
             connect: self.connect.clone(),
             listen: self.listen.clone(),
             config_file: self.zenoh_config.clone(),
+            keys: None,
         };
+        if self.keys.keys.is_some() && (self.ros2.ros2 || !link_given) {
+            anyhow::bail!(if self.ros2.ros2 {
+                "--keys secures the Rescue Station link; a ROS 2 robot's session is secured by its \
+                 own Zenoh config (--zenoh-config FILE)"
+            } else {
+                "--keys needs a link: give --connect tls/HOST:PORT or --listen tls/ADDR:PORT (the \
+                 built-in simulated robot runs on loopback and needs no keys)"
+            });
+        }
         if self.ros2.ros2 {
             let endpoints = if link_given {
                 endpoints
@@ -153,7 +167,7 @@ impl StationArgs {
             )));
         }
         Ok(if link_given {
-            LiveChoice::Link(endpoints)
+            LiveChoice::Link(endpoints.with_keys(self.keys.station()?))
         } else if self.open.is_some() {
             LiveChoice::None
         } else {

@@ -8,8 +8,10 @@
 
 pub mod command;
 pub mod health;
+pub mod keys;
 pub mod protocol;
 mod robot;
+pub mod secure;
 pub mod station;
 mod station_link;
 pub mod zenoh_cfg;
@@ -18,6 +20,7 @@ pub use command::{CommandInbox, CommandStats, NativeCommandSink, ReceivedCommand
 pub use health::{HealthSummary, LinkHealth, StreamHealth};
 pub use protocol::{MapUpdate, RobotInfo, SensorInfo, Stream};
 pub use robot::{RobotLink, RobotLinkStats};
+pub use secure::MissionKeys;
 pub use station::{
     EventKind, FallbackPolicy, Layer, LayerId, LayerKind, RobotState, StationConfig, StationEvent,
     StationState,
@@ -45,6 +48,9 @@ pub enum LinkError {
     /// A thread could not be started.
     #[error("cannot start the link thread: {0}")]
     Thread(std::io::Error),
+    /// The mission keys (`--keys DIR --identity NAME`) cannot be used.
+    #[error(transparent)]
+    Keys(#[from] keys::KeysError),
 }
 
 impl LinkError {

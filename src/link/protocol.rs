@@ -25,6 +25,29 @@ pub const KEY_PREFIX: &str = "rescue";
 pub const MAX_ROBOT_ID_LEN: usize = 64;
 /// Most tiles one map message may carry (≈ 0.17 km² at 5 cm cells); bounds the decoded size.
 pub const MAX_TILES_PER_MESSAGE: usize = 16_384;
+/// Largest map message (`map/delta`, a `map/snapshot` reply). A whole tile run-length encodes to
+/// 16 KiB at worst but a mapped one to 1-3 KiB, so this carries a building-scale map (4000 × 4000
+/// cells: 3969 tiles) with room to spare, while one hostile frame cannot make a receiver buffer
+/// a quarter of a gigabyte.
+pub const MAX_MAP_FRAME_BYTES: usize = 64 * 1024 * 1024;
+/// Largest camera frame the link is sized for (a JPEG on `rescue/<id>/camera`).
+pub const MAX_CAMERA_FRAME_BYTES: usize = 256 * 1024;
+/// Largest payload of any stream, which Zenoh's own maximum message size is set to on every
+/// link session (its default, 1 GiB, would let a peer make us reassemble far more than the
+/// protocol ever accepts): the largest per-stream limit of [`Stream::max_frame_bytes`] or a
+/// camera frame, plus room for Zenoh's own framing.
+pub const MAX_MESSAGE_BYTES: usize = {
+    let mut max = MAX_CAMERA_FRAME_BYTES;
+    let mut k = 0;
+    while k < Stream::ALL.len() {
+        let m = Stream::ALL[k].max_frame_bytes();
+        if m > max {
+            max = m;
+        }
+        k += 1;
+    }
+    max + 64 * 1024
+};
 /// Most beams one scan may carry.
 pub const MAX_BEAMS: usize = 8_192;
 /// Most poses a path reply may carry (≈ 90 h at 3 Hz).
@@ -96,13 +119,10 @@ impl Stream {
     }
 
     /// Largest payload accepted on this stream, checked before decoding.
-    pub fn max_frame_bytes(self) -> usize {
+    pub const fn max_frame_bytes(self) -> usize {
         match self {
             Stream::Info => 16 * 1024,
-            // A whole tile run-length encodes to at most 4 bytes per cell, plus its header.
-            Stream::MapDelta | Stream::MapSnapshot => {
-                1 + 64 + MAX_TILES_PER_MESSAGE * (4 * TILE_CELLS + 32)
-            }
+            Stream::MapDelta | Stream::MapSnapshot => MAX_MAP_FRAME_BYTES,
             Stream::Pose | Stream::Odom => 256,
             Stream::Path => 64 + MAX_PATH_POSES * 40,
             Stream::Scan => 256 + MAX_BEAMS * 5,

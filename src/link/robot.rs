@@ -14,7 +14,7 @@ use zenoh::qos::{CongestionControl, Priority, Reliability};
 
 use super::LinkError;
 use super::protocol::{self, MapUpdate, OdomMsg, PoseMsg, RobotInfo, ScanMsg, Stream, key};
-use super::zenoh_cfg::{Endpoints, zenoh_config};
+use super::zenoh_cfg::{Endpoints, link_config};
 use crate::mapping::geometry::Pose2;
 use crate::mapping::grid::BeliefGrid;
 use crate::mapping::scan::{LaserScan, OdometryReading};
@@ -111,7 +111,7 @@ impl RobotLink {
         let id = info.robot_id.clone();
         let epoch = info.epoch;
         let info_bytes = protocol::encode(&info)?;
-        let config = zenoh_config(endpoints)?;
+        let (config, _mission) = link_config(endpoints)?;
         let session = zenoh::open(config)
             .wait()
             .map_err(|e| LinkError::zenoh("open the session", e))?;

@@ -14,7 +14,7 @@ use zenoh::sample::SampleKind;
 use super::LinkError;
 use super::protocol::{self, KEY_PREFIX, Stream};
 use super::station::{Action, QueryId, StationConfig, StationEvent, StationState};
-use super::zenoh_cfg::{Endpoints, zenoh_config};
+use super::zenoh_cfg::{Endpoints, link_config};
 
 /// How a station link is set up.
 #[derive(Clone, Debug, Default)]
@@ -132,7 +132,7 @@ impl StationLink {
         if let Some(id) = &config.robot {
             protocol::validate_robot_id(id)?;
         }
-        let zconfig = zenoh_config(&config.endpoints)?;
+        let (zconfig, _mission) = link_config(&config.endpoints)?;
         let session = zenoh::open(zconfig)
             .wait()
             .map_err(|e| LinkError::zenoh("open the session", e))?;
