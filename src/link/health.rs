@@ -28,8 +28,8 @@ pub struct StreamHealth {
 impl StreamHealth {
     /// Counts one message of `bytes` bytes arriving at `now`.
     pub fn record(&mut self, now: Instant, bytes: usize) {
-        self.messages += 1;
-        self.bytes += bytes as u64;
+        self.messages = self.messages.saturating_add(1);
+        self.bytes = self.bytes.saturating_add(bytes as u64);
         self.last_at = Some(now);
         self.recent.push_back((now, bytes));
         while let Some(&(t, _)) = self.recent.front() {
@@ -86,6 +86,80 @@ pub struct LinkHealth {
     pub dropped_overload: u64,
     /// The last problem, for the UI.
     pub last_error: Option<String>,
+    /// Messages refused by the defences that hold with or without keys.
+    pub refused: Refusals,
+    /// Set while two robots (two Zenoh sessions) answer for this robot id.
+    pub conflict: Option<IdConflict>,
+    /// Times the robot's clock jumped forward and the station followed it.
+    pub clock_jumps: u64,
+}
+
+/// Messages refused and counted rather than trusted, per reason (each counter saturates).
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize)]
+pub struct Refusals {
+    /// A new epoch (or different info) that the robot's own `info` answer did not confirm: one
+    /// stray message cannot detach a robot.
+    pub unconfirmed_epoch: u64,
+    /// Pose, scan, odometry or path stamps far in the future of the robot's clock.
+    pub future_stamps: u64,
+    /// Map updates or scans that would grow the robot's map beyond its cap (tiles or extent).
+    pub map_cap: u64,
+    /// Map deltas with more tiles than one message may carry.
+    pub tiles_per_message: u64,
+    /// Messages dropped because this robot already had too many bytes queued.
+    pub queue_bytes: u64,
+    /// Query replies on another key than the one asked.
+    pub wrong_reply_key: u64,
+    /// Map data ignored while two robots claim this id with the same epoch.
+    pub conflicting: u64,
+}
+
+impl Refusals {
+    /// All of them.
+    pub fn total(&self) -> u64 {
+        [
+            self.unconfirmed_epoch,
+            self.future_stamps,
+            self.map_cap,
+            self.tiles_per_message,
+            self.queue_bytes,
+            self.wrong_reply_key,
+            self.conflicting,
+        ]
+        .iter()
+        .fold(0u64, |a, b| a.saturating_add(*b))
+    }
+}
+
+/// Two (or more) Zenoh sessions answered the station's `info` query for one robot id.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize)]
+pub struct IdConflict {
+    /// How many answered.
+    pub claimants: usize,
+    /// The epochs they announced, sorted.
+    pub epochs: Vec<u64>,
+}
+
+impl IdConflict {
+    /// True when two claimants share an epoch: their map messages cannot be told apart.
+    pub fn indistinguishable(&self) -> bool {
+        self.epochs.len() < self.claimants
+    }
+
+    /// For the operator.
+    pub fn describe(&self) -> String {
+        let epochs: Vec<String> = self.epochs.iter().map(u64::to_string).collect();
+        format!(
+            "{} robots claim this id (epochs {})",
+            self.claimants,
+            epochs.join(", ")
+        )
+    }
+}
+
+/// Adds one, saturating (counters fed by the network never wrap or panic).
+pub fn bump(counter: &mut u64) {
+    *counter = counter.saturating_add(1);
 }
 
 impl LinkHealth {
@@ -119,6 +193,9 @@ impl LinkHealth {
             decode_errors: self.decode_errors,
             dropped_overload: self.dropped_overload,
             last_error: self.last_error.clone(),
+            refused: self.refused.clone(),
+            conflict: self.conflict.clone(),
+            clock_jumps: self.clock_jumps,
             streams: self
                 .streams
                 .iter()
@@ -180,6 +257,12 @@ pub struct HealthSummary {
     pub dropped_overload: u64,
     /// Last problem.
     pub last_error: Option<String>,
+    /// Messages refused by the link defences, per reason.
+    pub refused: Refusals,
+    /// Two robots claiming this id, if so.
+    pub conflict: Option<IdConflict>,
+    /// Clock jumps followed.
+    pub clock_jumps: u64,
     /// Per stream, by key suffix.
     pub streams: BTreeMap<String, StreamSummary>,
 }

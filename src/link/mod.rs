@@ -6,6 +6,7 @@
 //! channel. One station worker thread decodes, applies and issues queries, holding the
 //! `Mutex<StationState>` only while applying; a GUI locks the same mutex to read.
 
+pub mod clock;
 pub mod command;
 pub mod health;
 pub mod keys;

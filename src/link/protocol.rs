@@ -30,6 +30,9 @@ pub const MAX_TILES_PER_MESSAGE: usize = 16_384;
 /// cells: 3969 tiles) with room to spare, while one hostile frame cannot make a receiver buffer
 /// a quarter of a gigabyte.
 pub const MAX_MAP_FRAME_BYTES: usize = 64 * 1024 * 1024;
+/// Highest map version accepted: a robot publishing ten deltas a second would need almost a
+/// million years to get there, and counting on from it can never overflow.
+pub const MAX_MAP_VERSION: u64 = 1 << 48;
 /// Largest camera frame the link is sized for (a JPEG on `rescue/<id>/camera`).
 pub const MAX_CAMERA_FRAME_BYTES: usize = 256 * 1024;
 /// Largest payload of any stream, which Zenoh's own maximum message size is set to on every
@@ -709,6 +712,15 @@ impl WireMessage for MapUpdate {
                 format!(
                     "version {} is below base_version {}",
                     self.version, self.base_version
+                ),
+            ));
+        }
+        if self.version > MAX_MAP_VERSION {
+            return Err(invalid(
+                "version",
+                format!(
+                    "version {} is beyond {MAX_MAP_VERSION} (no mapper gets there)",
+                    self.version
                 ),
             ));
         }

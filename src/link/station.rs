@@ -25,11 +25,12 @@
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
-use super::health::LinkHealth;
+use super::clock::{ClockConfig, ClockGuard, Verdict};
+use super::health::{IdConflict, LinkHealth, bump};
 use super::protocol::{
     self, MapUpdate, OdomMsg, PathMsg, PoseMsg, ProtocolError, RobotInfo, ScanMsg, Stream,
 };
-use crate::mapping::grid::BeliefGrid;
+use crate::mapping::grid::{BeliefGrid, TILE_SIZE, TileIndex};
 use crate::mapping::mapper::{Mapper, MapperConfig};
 use crate::mapping::scan::LaserScan;
 use crate::mapping::scanmatch::{CorrectedMapper, PoseCorrection, ScanMatchConfig};
@@ -67,6 +68,25 @@ pub struct StationConfig {
     pub resync_buffer_limit: usize,
     /// Consecutive stale deltas that make the station suspect a map reset and resync.
     pub stale_resync_threshold: u32,
+    /// Most robots one link keeps; messages of further ids are refused and counted.
+    pub max_robots: usize,
+    /// Most map tiles one robot may hold over all its layers (64 × 64 cells, 8 KiB each: the
+    /// default is 128 MiB, about 4 km² at 25 cm or 0.17 km² at 5 cm).
+    pub max_tiles_per_robot: usize,
+    /// Most tiles one `map/delta` may carry (a scan touches a few dozen; snapshots are bounded by
+    /// the per-robot cap instead).
+    pub max_tiles_per_delta: usize,
+    /// Widest extent of one layer, in tiles along x or y (1024 tiles: 65 536 cells, 3.3 km at
+    /// 5 cm), so two far-apart tiles cannot make a map no export can draw.
+    pub max_extent_tiles: i64,
+    /// Payload bytes one robot may have waiting in the station's inbox.
+    pub max_queued_bytes_per_robot: usize,
+    /// Payload bytes all robots together may have waiting.
+    pub max_queued_bytes: usize,
+    /// Stamps far in the future of a robot's clock: allowance and confirmation of clock changes.
+    pub clock: ClockConfig,
+    /// After a map-cap refusal, how long the station stops asking that robot for snapshots.
+    pub cap_backoff: Duration,
 }
 
 impl Default for StationConfig {
@@ -79,7 +99,63 @@ impl Default for StationConfig {
             pending_scan_limit: 64,
             resync_buffer_limit: 256,
             stale_resync_threshold: 3,
+            max_robots: 64,
+            max_tiles_per_robot: 16_384,
+            max_tiles_per_delta: 2_048,
+            max_extent_tiles: 1_024,
+            max_queued_bytes_per_robot: 2 * protocol::MAX_MAP_FRAME_BYTES,
+            max_queued_bytes: 4 * protocol::MAX_MAP_FRAME_BYTES,
+            clock: ClockConfig::default(),
+            cap_backoff: Duration::from_secs(30),
         }
+    }
+}
+
+/// Why a map update was not applied.
+#[derive(Clone, Debug, PartialEq)]
+enum ApplyError {
+    /// It does not fit the layer (a patch on another version, other resolution...).
+    Invalid(String),
+    /// It would grow the robot's map beyond its cap.
+    Capped(String),
+}
+
+impl From<String> for ApplyError {
+    fn from(s: String) -> Self {
+        ApplyError::Invalid(s)
+    }
+}
+
+/// Tile-index bounding box of a layer, for the extent cap.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct TileBox {
+    min: (i32, i32),
+    max: (i32, i32),
+}
+
+impl TileBox {
+    fn at(tx: i32, ty: i32) -> Self {
+        Self {
+            min: (tx, ty),
+            max: (tx, ty),
+        }
+    }
+
+    fn with(b: Option<Self>, tx: i32, ty: i32) -> Self {
+        match b {
+            None => Self::at(tx, ty),
+            Some(b) => Self {
+                min: (b.min.0.min(tx), b.min.1.min(ty)),
+                max: (b.max.0.max(tx), b.max.1.max(ty)),
+            },
+        }
+    }
+
+    /// Tiles along the longer side.
+    fn span(&self) -> i64 {
+        let w = i64::from(self.max.0) - i64::from(self.min.0) + 1;
+        let h = i64::from(self.max.1) - i64::from(self.min.1) + 1;
+        w.max(h)
     }
 }
 
@@ -182,6 +258,11 @@ pub enum EventKind {
     },
     /// Info received.
     Info,
+    /// Several robots claim this id (`claimants` > 1), or the conflict ended (1).
+    Conflict {
+        /// How many answered.
+        claimants: usize,
+    },
 }
 
 /// Onboard mirror or fallback mapper output.
@@ -208,6 +289,7 @@ pub struct Layer {
     name: String,
     live: bool,
     grid: LayerGrid,
+    tiles: Option<TileBox>,
 }
 
 impl Layer {
@@ -319,12 +401,20 @@ pub struct RobotState {
     last_scan: Option<ScanMsg>,
     last_odom: Option<OdomMsg>,
     first_seen: Instant,
+    clock: ClockGuard,
+    /// A new epoch seen in messages, waiting for the robot's own info to confirm it.
+    candidate_epoch: Option<u64>,
+    /// When the latest info query went out, and the answers so far (replier, info).
+    info_asked_at: Option<Instant>,
+    info_answers: Vec<(Option<String>, RobotInfo)>,
+    /// After a map-cap refusal: no snapshot queries until then.
+    capped_until: Option<Instant>,
     /// Link health numbers.
     pub health: LinkHealth,
 }
 
 impl RobotState {
-    fn new(id: &str, now: Instant) -> Self {
+    fn new(id: &str, now: Instant, clock: ClockConfig) -> Self {
         Self {
             id: id.to_string(),
             info: None,
@@ -341,8 +431,39 @@ impl RobotState {
             last_scan: None,
             last_odom: None,
             first_seen: now,
+            clock: ClockGuard::new(clock),
+            candidate_epoch: None,
+            info_asked_at: None,
+            info_answers: Vec::new(),
+            capped_until: None,
             health: LinkHealth::default(),
         }
+    }
+
+    /// Two robots claim this id, if so.
+    pub fn conflict(&self) -> Option<&IdConflict> {
+        self.health.conflict.as_ref()
+    }
+
+    /// A new epoch seen but not (yet) confirmed by the robot's own info.
+    pub fn unconfirmed_epoch(&self) -> Option<u64> {
+        self.candidate_epoch
+    }
+
+    fn tile_count(&self) -> usize {
+        self.layers.iter().map(|l| l.grid().tile_count()).sum()
+    }
+
+    fn capped(&self, now: Instant) -> bool {
+        self.capped_until.is_some_and(|t| now < t)
+    }
+
+    /// Map data of two claimants with one epoch cannot be told apart: none of it is used.
+    fn frozen(&self) -> bool {
+        self.health
+            .conflict
+            .as_ref()
+            .is_some_and(IdConflict::indistinguishable)
     }
 
     /// The robot id.
@@ -451,10 +572,6 @@ impl RobotState {
         }
     }
 
-    fn is_old_epoch(&self, epoch: u64) -> bool {
-        self.epochs.contains(&epoch) && self.current_epoch() != Some(epoch)
-    }
-
     fn run_number(&self, epoch: u64) -> usize {
         self.epochs
             .iter()
@@ -484,6 +601,35 @@ impl RobotState {
     }
 }
 
+/// The robot id inside an info must be the key's.
+fn check_info_id(robot: &str, info: &RobotInfo) -> Result<(), ProtocolError> {
+    if info.robot_id == robot {
+        return Ok(());
+    }
+    Err(ProtocolError::Invalid {
+        field: "robot_id",
+        what: format!(
+            "{:?} does not match the key's robot {robot:?}",
+            info.robot_id
+        ),
+    })
+}
+
+/// The distinct claimants among info answers: by Zenoh session when known, else by content.
+fn claimants(answers: &[(Option<String>, RobotInfo)]) -> Vec<&RobotInfo> {
+    let mut seen: Vec<(&Option<String>, &RobotInfo)> = Vec::new();
+    for (replier, info) in answers {
+        let same = seen.iter().any(|(r, i)| match (replier, r) {
+            (Some(a), Some(b)) => a == b,
+            _ => *i == info,
+        });
+        if !same {
+            seen.push((replier, info));
+        }
+    }
+    seen.into_iter().map(|(_, i)| i).collect()
+}
+
 /// Appends a pose if it is newer than the path's last one (pose and scan streams may both carry it).
 fn push_newer(
     path: &mut Trajectory,
@@ -510,6 +656,39 @@ pub struct StationState {
     revision: u64,
     events: Vec<StationEvent>,
     unattributed_errors: u64,
+    robots_refused: u64,
+    refused_ids: std::collections::BTreeSet<String>,
+}
+
+/// How many refused robot ids are remembered for the operator.
+const REFUSED_IDS_KEPT: usize = 16;
+
+/// After this long, a single answer to an info query is taken as the only one (a dead peer that
+/// never answers must not hold a restarted robot up until the query times out).
+const INFO_GRACE: Duration = Duration::from_millis(500);
+
+/// Outcome of checking a message's epoch.
+enum Gate {
+    /// The current epoch: use it.
+    Current,
+    /// An ended epoch: ignore it.
+    Old,
+    /// Refused (not confirmed yet); these queries confirm it.
+    Refused(Vec<Action>),
+    /// Adopted now (the robot's first epoch); these queries follow.
+    Adopted(Vec<Action>),
+}
+
+/// A decoded message (or reply, with its query).
+enum Decoded {
+    Delta(MapUpdate),
+    Snapshot(QueryId, MapUpdate),
+    Pose(PoseMsg),
+    Path(QueryId, PathMsg),
+    Scan(ScanMsg),
+    Odom(OdomMsg),
+    Info(RobotInfo),
+    InfoAnswer(QueryId, Option<String>, RobotInfo),
 }
 
 impl StationState {
@@ -523,7 +702,42 @@ impl StationState {
             revision: 0,
             events: Vec::new(),
             unattributed_errors: 0,
+            robots_refused: 0,
+            refused_ids: Default::default(),
         }
+    }
+
+    /// Messages refused because the link already had [`StationConfig::max_robots`] robots.
+    pub fn robots_refused(&self) -> u64 {
+        self.robots_refused
+    }
+
+    /// Some of the robot ids refused for that reason.
+    pub fn refused_ids(&self) -> impl Iterator<Item = &str> {
+        self.refused_ids.iter().map(String::as_str)
+    }
+
+    /// True when `id` is known or may still be added (the robots cap); counts a refusal if not.
+    fn admit(&mut self, id: &str, now: Instant) -> bool {
+        if self.robots.contains_key(id) {
+            return true;
+        }
+        if self.robots.len() >= self.config.max_robots {
+            if self.robots_refused == 0 {
+                tracing::warn!(
+                    "refusing robot {id:?}: this link already has {} robots (further refusals are counted)",
+                    self.config.max_robots
+                );
+            }
+            bump(&mut self.robots_refused);
+            if self.refused_ids.len() < REFUSED_IDS_KEPT {
+                self.refused_ids.insert(id.to_string());
+            }
+            self.revision = self.revision.wrapping_add(1);
+            return false;
+        }
+        self.robot_mut(id, now);
+        true
     }
 
     /// The configuration.
@@ -558,7 +772,7 @@ impl StationState {
                 "ignoring link message on unknown key {key:?} (further ones are counted)"
             );
         }
-        self.unattributed_errors += 1;
+        bump(&mut self.unattributed_errors);
     }
 
     /// Takes the events produced since the last call.
@@ -573,12 +787,12 @@ impl StationState {
 
     fn query_id(&mut self) -> QueryId {
         let q = self.next_query_id;
-        self.next_query_id += 1;
+        self.next_query_id = self.next_query_id.wrapping_add(1);
         q
     }
 
     fn emit(&mut self, now: Instant, robot: &str, kind: EventKind) {
-        self.revision += 1;
+        self.revision = self.revision.wrapping_add(1);
         self.events.push(StationEvent {
             at: now,
             robot: robot.to_string(),
@@ -587,18 +801,19 @@ impl StationState {
     }
 
     fn robot_mut(&mut self, id: &str, now: Instant) -> &mut RobotState {
+        let clock = self.config.clock;
         self.robots
             .entry(id.to_string())
-            .or_insert_with(|| RobotState::new(id, now))
+            .or_insert_with(|| RobotState::new(id, now, clock))
     }
 
     /// Counts a decode error: logged the first time per robot and stream, counted always.
     fn decode_error(&mut self, robot: &str, stream: Stream, err: &ProtocolError, now: Instant) {
         let r = self.robot_mut(robot, now);
         let h = r.health.stream_mut(stream);
-        h.decode_errors += 1;
+        bump(&mut h.decode_errors);
         let first = h.decode_errors == 1;
-        r.health.decode_errors += 1;
+        bump(&mut r.health.decode_errors);
         let text = format!("rescue/{robot}/{}: {err}", stream.suffix());
         if first {
             tracing::warn!(
@@ -608,24 +823,27 @@ impl StationState {
             tracing::debug!("{text}");
         }
         r.health.last_error = Some(text);
-        self.revision += 1;
+        self.revision = self.revision.wrapping_add(1);
     }
 
     /// A robot's liveliness token appeared or vanished.
     pub fn on_presence(&mut self, robot: &str, present: bool, now: Instant) -> Vec<Action> {
+        if !self.admit(robot, now) {
+            return Vec::new();
+        }
         let r = self.robot_mut(robot, now);
         if r.health.present == present {
             return Vec::new();
         }
         r.health.present = present;
-        r.health.presence_changes += 1;
+        bump(&mut r.health.presence_changes);
         self.emit(now, robot, EventKind::Presence { present });
         if !present {
             return Vec::new();
         }
         // Appeared (first contact, late join or reconnect): fetch what it has; any state we hold may
         // be behind.
-        let mut actions = self.query_info_and_path(robot);
+        let mut actions = self.query_info_and_path(robot, now);
         let onboard = self.robots.get(robot).and_then(|r| r.onboard);
         if onboard != Some(false) {
             actions.extend(self.start_resync(robot, ResyncReason::Join, now, Vec::new()));
@@ -633,22 +851,129 @@ impl StationState {
         actions
     }
 
-    fn query_info_and_path(&mut self, robot: &str) -> Vec<Action> {
-        let (qi, qp) = (self.query_id(), self.query_id());
+    fn query_info_and_path(&mut self, robot: &str, now: Instant) -> Vec<Action> {
+        let mut actions = self.query_info(robot, now);
+        let qp = self.query_id();
         if let Some(r) = self.robots.get_mut(robot) {
-            r.info_query = Some(qi);
             r.path_query = Some(qp);
         }
-        vec![
-            Action::QueryInfo {
-                robot: robot.to_string(),
-                query: qi,
-            },
-            Action::QueryPath {
-                robot: robot.to_string(),
-                query: qp,
-            },
-        ]
+        actions.push(Action::QueryPath {
+            robot: robot.to_string(),
+            query: qp,
+        });
+        actions
+    }
+
+    /// Asks the robot who it is. Every answer is collected ([`StationState::on_query_done`]
+    /// decides): one answer confirms an epoch, two from different sessions are a conflict.
+    fn query_info(&mut self, robot: &str, now: Instant) -> Vec<Action> {
+        let qi = self.query_id();
+        let Some(r) = self.robots.get_mut(robot) else {
+            return Vec::new();
+        };
+        r.info_query = Some(qi);
+        r.info_asked_at = Some(now);
+        r.info_answers.clear();
+        vec![Action::QueryInfo {
+            robot: robot.to_string(),
+            query: qi,
+        }]
+    }
+
+    /// Checks a message's epoch. A robot's first epoch is adopted from any message (a robot is
+    /// often heard before its info); a *new* epoch while one is current only after the robot's
+    /// own info answer confirms it, so one stray message cannot detach a robot.
+    fn gate(&mut self, robot: &str, epoch: u64, now: Instant) -> Gate {
+        let Some(r) = self.robots.get_mut(robot) else {
+            return Gate::Refused(Vec::new());
+        };
+        if r.current_epoch() == Some(epoch) {
+            return Gate::Current;
+        }
+        if r.epochs.contains(&epoch) {
+            return Gate::Old;
+        }
+        if r.current_epoch().is_none() {
+            let (_, actions) = self.note_epoch(robot, epoch);
+            return Gate::Adopted(actions);
+        }
+        bump(&mut r.health.refused.unconfirmed_epoch);
+        if r.candidate_epoch != Some(epoch) {
+            tracing::info!(
+                "robot {robot}: a message of epoch {epoch} (current {:?}); asking the robot before \
+                 switching (messages of unconfirmed epochs are counted, not used)",
+                r.current_epoch()
+            );
+            r.candidate_epoch = Some(epoch);
+        }
+        Gate::Refused(self.confirm(robot, now))
+    }
+
+    /// An info query to settle an unconfirmed epoch or info, unless one went out lately.
+    fn confirm(&mut self, robot: &str, now: Instant) -> Vec<Action> {
+        let retry = self.config.snapshot_retry;
+        // At most one question per retry period, however many strays arrive.
+        let recent = self.robots.get(robot).is_some_and(|r| {
+            r.info_asked_at
+                .is_some_and(|t| now.saturating_duration_since(t) < retry)
+        });
+        if recent {
+            Vec::new()
+        } else {
+            self.query_info(robot, now)
+        }
+    }
+
+    /// True when `stamp` (robot clock) is usable: not far in the future of the robot's clock.
+    /// A refusal is counted; a rewind of the clock (the newest stamp was an outlier) drops the
+    /// current path's poses stamped after it.
+    fn stamp_ok(&mut self, robot: &str, stamp: f64, what: &str, now: Instant) -> bool {
+        let Some(r) = self.robots.get_mut(robot) else {
+            return false;
+        };
+        let allowance = r.clock.max_ahead_s();
+        match r.clock.check(stamp, now) {
+            Verdict::Accept => true,
+            Verdict::Jumped { by_s } => {
+                tracing::warn!("robot {robot}: its clock jumped {by_s:.1} s forward; following it");
+                r.health.clock_jumps = r.clock.jumps.saturating_add(r.clock.rewinds);
+                true
+            }
+            Verdict::Rewound { to } => {
+                tracing::warn!(
+                    "robot {robot}: its stamps are steadily behind the newest one; that one was an \
+                     outlier (or the clock was set back): following the clock at {to:.3}"
+                );
+                r.health.clock_jumps = r.clock.jumps.saturating_add(r.clock.rewinds);
+                let limit = to + allowance;
+                if let Some(e) = r.current_epoch()
+                    && let Some(t) = r.tracks.iter_mut().find(|t| t.epoch == e)
+                {
+                    let kept: Trajectory = t
+                        .path
+                        .poses()
+                        .iter()
+                        .filter(|p| p.timestamp <= limit)
+                        .copied()
+                        .collect();
+                    t.path = kept;
+                }
+                self.emit(now, robot, EventKind::PathUpdated);
+                true
+            }
+            Verdict::Refuse { ahead_s } => {
+                bump(&mut r.health.refused.future_stamps);
+                let text = format!(
+                    "rescue/{robot}/{what}: stamp {stamp} is {ahead_s:.1} s beyond the robot's clock \
+                     (+{allowance} s allowed); refused"
+                );
+                if r.health.refused.future_stamps == 1 {
+                    tracing::warn!("{text} (further ones are only counted)");
+                }
+                r.health.last_error = Some(text);
+                false
+            }
+        }
     }
 
     fn start_resync(
@@ -675,7 +1000,7 @@ impl StationState {
             buffered,
         };
         r.consecutive_stale = 0;
-        r.health.resyncs += 1;
+        bump(&mut r.health.resyncs);
         tracing::debug!("robot {robot}: resync ({reason:?})");
         self.emit(now, robot, EventKind::ResyncStarted(reason));
         vec![Action::QuerySnapshot {
@@ -684,7 +1009,8 @@ impl StationState {
         }]
     }
 
-    /// Repeats unanswered snapshot queries; call it a few times a second.
+    /// Repeats unanswered snapshot queries, settles info answers, re-checks conflicts; call it a
+    /// few times a second.
     pub fn tick(&mut self, now: Instant) -> Vec<Action> {
         let retry = self.config.snapshot_retry;
         let due: Vec<String> = self
@@ -700,6 +1026,7 @@ impl StationState {
                         .any(|a| a < Duration::from_secs(5));
                     now.saturating_duration_since(*requested_at) >= retry
                         && (r.health.present || recently_heard)
+                        && !r.capped(now)
                 }
                 _ => false,
             })
@@ -726,6 +1053,37 @@ impl StationState {
             }
             actions.push(Action::QuerySnapshot { robot: id, query });
         }
+        // One answer for a while: decide without waiting for a dead peer's timeout.
+        let settle: Vec<(String, QueryId)> = self
+            .robots
+            .values()
+            .filter_map(|r| {
+                let q = r.info_query?;
+                let old = r
+                    .info_asked_at
+                    .is_some_and(|t| now.saturating_duration_since(t) >= INFO_GRACE);
+                (old && !r.info_answers.is_empty()).then(|| (r.id.clone(), q))
+            })
+            .collect();
+        for (id, q) in settle {
+            actions.extend(self.on_query_done(&id, Stream::Info, q, now));
+        }
+        // While two robots claim an id (or an epoch waits for confirmation), keep asking: the
+        // conflict ends when only one answers.
+        let recheck: Vec<String> = self
+            .robots
+            .values()
+            .filter(|r| {
+                (r.health.conflict.is_some() || r.candidate_epoch.is_some())
+                    && r.health.present
+                    && r.info_asked_at
+                        .is_none_or(|t| now.saturating_duration_since(t) >= 2 * retry)
+            })
+            .map(|r| r.id.clone())
+            .collect();
+        for id in recheck {
+            actions.extend(self.query_info(&id, now));
+        }
         actions
     }
 
@@ -742,30 +1100,66 @@ impl StationState {
             // station's state (and must not make a robot appear).
             return Vec::new();
         }
+        let decoded = match stream {
+            Stream::MapDelta => protocol::decode(stream, payload).map(Decoded::Delta),
+            Stream::Pose => protocol::decode(stream, payload).map(Decoded::Pose),
+            Stream::Scan => protocol::decode(stream, payload).map(Decoded::Scan),
+            Stream::Odom => protocol::decode(stream, payload).map(Decoded::Odom),
+            Stream::Info => protocol::decode(stream, payload).map(Decoded::Info),
+            Stream::MapSnapshot | Stream::Path | Stream::Alive | Stream::CmdVel => {
+                Err(ProtocolError::Invalid {
+                    field: "key",
+                    what: format!("{} is not published, only queried", stream.suffix()),
+                })
+            }
+        };
+        self.deliver(robot, stream, payload.len(), decoded, now)
+    }
+
+    /// Health counts, then the decoded message's rule; garbage about a robot never heard of is
+    /// counted as unattributed and creates no robot.
+    fn deliver(
+        &mut self,
+        robot: &str,
+        stream: Stream,
+        len: usize,
+        decoded: Result<Decoded, ProtocolError>,
+        now: Instant,
+    ) -> Vec<Action> {
+        if !self.robots.contains_key(robot) {
+            if let Err(e) = &decoded {
+                if self.unattributed_errors == 0 {
+                    tracing::warn!(
+                        "ignoring an undecodable message about unknown robot {robot:?} on {}: {e} \
+                         (further ones are counted)",
+                        stream.suffix()
+                    );
+                }
+                bump(&mut self.unattributed_errors);
+                return Vec::new();
+            }
+            if !self.admit(robot, now) {
+                return Vec::new();
+            }
+        }
         self.robot_mut(robot, now)
             .health
             .stream_mut(stream)
-            .record(now, payload.len());
-        self.revision += 1;
-        let result =
-            match stream {
-                Stream::MapDelta => protocol::decode::<MapUpdate>(stream, payload)
-                    .map(|u| self.on_delta(robot, u, now)),
-                Stream::Pose => protocol::decode::<PoseMsg>(stream, payload)
-                    .map(|p| self.on_pose(robot, p, now)),
-                Stream::Scan => protocol::decode::<ScanMsg>(stream, payload)
-                    .map(|s| self.on_scan(robot, s, now)),
-                Stream::Odom => protocol::decode::<OdomMsg>(stream, payload)
-                    .map(|o| self.on_odom(robot, o, now)),
-                Stream::Info => protocol::decode::<RobotInfo>(stream, payload)
-                    .and_then(|i| self.on_info(robot, i, now)),
-                Stream::MapSnapshot | Stream::Path | Stream::Alive | Stream::CmdVel => {
-                    Err(ProtocolError::Invalid {
-                        field: "key",
-                        what: format!("{} is not published, only queried", stream.suffix()),
-                    })
-                }
-            };
+            .record(now, len);
+        self.revision = self.revision.wrapping_add(1);
+        let result = match decoded {
+            Ok(Decoded::Delta(u)) => Ok(self.on_delta(robot, u, now)),
+            Ok(Decoded::Snapshot(q, u)) => Ok(self.on_snapshot(robot, q, u, now)),
+            Ok(Decoded::Pose(p)) => Ok(self.on_pose(robot, p, now)),
+            Ok(Decoded::Path(q, p)) => Ok(self.on_path(robot, q, p, now)),
+            Ok(Decoded::Scan(s)) => Ok(self.on_scan(robot, s, now)),
+            Ok(Decoded::Odom(o)) => Ok(self.on_odom(robot, o, now)),
+            Ok(Decoded::Info(i)) => self.on_info(robot, i, now),
+            Ok(Decoded::InfoAnswer(q, replier, i)) => {
+                self.on_info_answer(robot, q, replier, i, now)
+            }
+            Err(e) => Err(e),
+        };
         match result {
             Ok(actions) => actions,
             Err(e) => {
@@ -784,31 +1178,72 @@ impl StationState {
         payload: &[u8],
         now: Instant,
     ) -> Vec<Action> {
-        self.robot_mut(robot, now)
-            .health
-            .stream_mut(stream)
-            .record(now, payload.len());
-        self.revision += 1;
-        let result = match stream {
-            Stream::MapSnapshot => protocol::decode::<MapUpdate>(stream, payload)
-                .map(|u| self.on_snapshot(robot, query, u, now)),
-            Stream::Path => protocol::decode::<PathMsg>(stream, payload)
-                .map(|p| self.on_path(robot, query, p, now)),
-            // Info replies and publications carry the same thing.
-            Stream::Info => protocol::decode::<RobotInfo>(stream, payload)
-                .and_then(|i| self.on_info(robot, i, now)),
+        self.on_reply_from(robot, stream, query, None, payload, now)
+    }
+
+    /// A reply to one of our queries from the Zenoh session `replier` (when known): two
+    /// different repliers answering for one robot are two robots claiming its id.
+    pub fn on_reply_from(
+        &mut self,
+        robot: &str,
+        stream: Stream,
+        query: QueryId,
+        replier: Option<String>,
+        payload: &[u8],
+        now: Instant,
+    ) -> Vec<Action> {
+        let decoded = match stream {
+            Stream::MapSnapshot => {
+                protocol::decode(stream, payload).map(|u| Decoded::Snapshot(query, u))
+            }
+            Stream::Path => protocol::decode(stream, payload).map(|p| Decoded::Path(query, p)),
+            Stream::Info => {
+                protocol::decode(stream, payload).map(|i| Decoded::InfoAnswer(query, replier, i))
+            }
             _ => Err(ProtocolError::Invalid {
                 field: "key",
                 what: format!("{} is not a queryable", stream.suffix()),
             }),
         };
-        match result {
-            Ok(actions) => actions,
-            Err(e) => {
-                self.decode_error(robot, stream, &e, now);
-                Vec::new()
-            }
+        self.deliver(robot, stream, payload.len(), decoded, now)
+    }
+
+    /// Counts a reply that came back on another key than the one asked (a peer answering for a
+    /// robot it is not).
+    pub fn on_wrong_reply_key(&mut self, robot: &str, asked: &str, got: &str, now: Instant) {
+        if !self.robots.contains_key(robot) {
+            return;
         }
+        let r = self.robot_mut(robot, now);
+        bump(&mut r.health.refused.wrong_reply_key);
+        let text = format!("a reply to {asked} came on {got}: refused");
+        if r.health.refused.wrong_reply_key == 1 {
+            tracing::warn!("robot {robot}: {text} (further ones are counted)");
+        }
+        r.health.last_error = Some(text);
+        self.revision = self.revision.wrapping_add(1);
+    }
+
+    /// The query `query` on `stream` is over: every answer is in (or it timed out).
+    pub fn on_query_done(
+        &mut self,
+        robot: &str,
+        stream: Stream,
+        query: QueryId,
+        now: Instant,
+    ) -> Vec<Action> {
+        if stream != Stream::Info {
+            return Vec::new();
+        }
+        let Some(r) = self.robots.get_mut(robot) else {
+            return Vec::new();
+        };
+        if r.info_query != Some(query) {
+            return Vec::new();
+        }
+        r.info_query = None;
+        let answers = std::mem::take(&mut r.info_answers);
+        self.decide_info(robot, answers, now)
     }
 
     /// Registers an epoch; a new one becomes current (earlier layers stop being live).
@@ -821,6 +1256,9 @@ impl StationState {
         }
         let previous = r.current_epoch();
         r.epochs.push(epoch);
+        if r.candidate_epoch == Some(epoch) {
+            r.candidate_epoch = None;
+        }
         for l in &mut r.layers {
             l.live = false;
         }
@@ -834,7 +1272,14 @@ impl StationState {
         }
         let mut actions = Vec::new();
         if previous.is_some() {
-            actions = self.query_info_and_path(robot);
+            let qp = self.query_id();
+            if let Some(r) = self.robots.get_mut(robot) {
+                r.path_query = Some(qp);
+            }
+            actions.push(Action::QueryPath {
+                robot: robot.to_string(),
+                query: qp,
+            });
         }
         (true, actions)
     }
@@ -849,7 +1294,7 @@ impl StationState {
         now: Instant,
     ) -> LayerId {
         let id = self.next_layer_id;
-        self.next_layer_id += 1;
+        self.next_layer_id = self.next_layer_id.wrapping_add(1);
         if let Some(r) = self.robots.get_mut(robot) {
             let run = r.run_number(epoch);
             let what = match kind {
@@ -863,6 +1308,7 @@ impl StationState {
                 name: format!("{what}, run {run}{suffix}"),
                 live: true,
                 grid,
+                tiles: None,
             });
         }
         self.emit(now, robot, EventKind::LayerAdded { layer: id });
@@ -905,23 +1351,145 @@ impl StationState {
         }
     }
 
-    /// A decoded `info` (for transports other than this crate's Zenoh keys, e.g. a ROS 2 bridge).
+    /// A published `info` (or one decoded by another transport, e.g. a ROS 2 bridge). The first
+    /// info of a robot is taken as it is; one that changes what the station knows (another epoch,
+    /// another name or mapper) is only a reason to ask the robot itself.
     pub fn on_info(
         &mut self,
         robot: &str,
         info: RobotInfo,
         now: Instant,
     ) -> Result<Vec<Action>, ProtocolError> {
-        self.robot_mut(robot, now);
-        if info.robot_id != robot {
-            return Err(ProtocolError::Invalid {
-                field: "robot_id",
-                what: format!(
-                    "{:?} does not match the key's robot {robot:?}",
-                    info.robot_id
-                ),
+        if !self.admit(robot, now) {
+            return Ok(Vec::new());
+        }
+        check_info_id(robot, &info)?;
+        let Some(r) = self.robots.get_mut(robot) else {
+            return Ok(Vec::new());
+        };
+        if r.info.as_ref() == Some(&info) {
+            return Ok(Vec::new());
+        }
+        let first = r.info.is_none()
+            && r.current_epoch().is_none_or(|e| e == info.epoch)
+            && r.health.conflict.is_none();
+        if first {
+            return Ok(self.apply_info(robot, info, now));
+        }
+        if r.current_epoch() != Some(info.epoch) && !r.epochs.contains(&info.epoch) {
+            return Ok(match self.gate(robot, info.epoch, now) {
+                Gate::Refused(a) | Gate::Adopted(a) => a,
+                Gate::Current | Gate::Old => Vec::new(),
             });
         }
+        bump(&mut r.health.refused.unconfirmed_epoch);
+        Ok(self.confirm(robot, now))
+    }
+
+    /// One answer to our info query `query`, from the Zenoh session `replier` when known.
+    fn on_info_answer(
+        &mut self,
+        robot: &str,
+        query: QueryId,
+        replier: Option<String>,
+        info: RobotInfo,
+        now: Instant,
+    ) -> Result<Vec<Action>, ProtocolError> {
+        check_info_id(robot, &info)?;
+        let Some(r) = self.robots.get_mut(robot) else {
+            return Ok(Vec::new());
+        };
+        if r.info_query != Some(query) {
+            tracing::debug!("robot {robot}: ignoring an answer to an old info query");
+            return Ok(Vec::new());
+        }
+        r.info_answers.push((replier, info));
+        // A second claimant is a conflict at once; one answer waits for the query to end.
+        if claimants(&r.info_answers).len() > 1 {
+            let answers = std::mem::take(&mut r.info_answers);
+            r.info_query = None;
+            return Ok(self.decide_info(robot, answers, now));
+        }
+        Ok(Vec::new())
+    }
+
+    /// Settles an info query: one claimant confirms its info (and its epoch, if the robot's token
+    /// is there); two or more are a conflict, shown and not followed.
+    fn decide_info(
+        &mut self,
+        robot: &str,
+        answers: Vec<(Option<String>, RobotInfo)>,
+        now: Instant,
+    ) -> Vec<Action> {
+        let distinct = claimants(&answers);
+        let Some(r) = self.robots.get_mut(robot) else {
+            return Vec::new();
+        };
+        match distinct.as_slice() {
+            [] => Vec::new(),
+            [info] => {
+                let info = (*info).clone();
+                if let Some(c) = r.health.conflict.take() {
+                    tracing::info!(
+                        "robot {robot}: conflict over ({}); one robot answers now",
+                        c.describe()
+                    );
+                    self.emit(now, robot, EventKind::Conflict { claimants: 1 });
+                }
+                let Some(r) = self.robots.get_mut(robot) else {
+                    return Vec::new();
+                };
+                let epoch = info.epoch;
+                let known = r.epochs.contains(&epoch);
+                if known && r.current_epoch() != Some(epoch) {
+                    // It says it is in an epoch that ended: nothing to follow.
+                    return Vec::new();
+                }
+                if !known && r.current_epoch().is_some() && !r.health.present {
+                    // A new epoch needs the robot's liveliness token too: wait for it.
+                    r.candidate_epoch = Some(epoch);
+                    return Vec::new();
+                }
+                if r.candidate_epoch.is_some_and(|c| c != epoch) {
+                    tracing::info!(
+                        "robot {robot}: its own info says epoch {epoch}; messages of epoch {:?} were strays",
+                        r.candidate_epoch
+                    );
+                    r.candidate_epoch = None;
+                }
+                self.apply_info(robot, info, now)
+            }
+            many => {
+                let mut epochs: Vec<u64> = many.iter().map(|i| i.epoch).collect();
+                epochs.sort_unstable();
+                epochs.dedup();
+                let conflict = IdConflict {
+                    claimants: many.len(),
+                    epochs,
+                };
+                if r.health.conflict.as_ref() != Some(&conflict) {
+                    tracing::warn!(
+                        "robot {robot}: CONFLICT, {}; keeping what the station had, not switching \
+                         between them (give each robot its own --robot-id)",
+                        conflict.describe()
+                    );
+                    r.health.last_error = Some(format!("conflict: {}", conflict.describe()));
+                    r.health.conflict = Some(conflict);
+                    self.emit(
+                        now,
+                        robot,
+                        EventKind::Conflict {
+                            claimants: many.len(),
+                        },
+                    );
+                }
+                Vec::new()
+            }
+        }
+    }
+
+    /// Takes `info` as the robot's own: its epoch becomes current if new.
+    fn apply_info(&mut self, robot: &str, info: RobotInfo, now: Instant) -> Vec<Action> {
         let epoch = info.epoch;
         let onboard = info.onboard_mapper;
         let (_, mut actions) = self.note_epoch(robot, epoch);
@@ -944,7 +1512,45 @@ impl StationState {
                 Vec::new(),
             ));
         }
-        Ok(actions)
+        actions
+    }
+
+    /// Refuses an update that would grow the robot's map beyond its caps: its tiles over all
+    /// layers, or the extent of the layer at `index` (a new one when `None`).
+    fn cap_check(&self, robot: &str, index: Option<usize>, u: &MapUpdate) -> Result<(), String> {
+        let Some(r) = self.robots.get(robot) else {
+            return Ok(());
+        };
+        let layer = index.and_then(|k| r.layers.get(k));
+        let fresh = u
+            .tiles
+            .iter()
+            .filter(|t| {
+                layer.is_none_or(|l| l.grid().tile(TileIndex { tx: t.tx, ty: t.ty }).is_none())
+            })
+            .count();
+        let total = r.tile_count().saturating_add(fresh);
+        if total > self.config.max_tiles_per_robot {
+            return Err(format!(
+                "{total} tiles would exceed the robot's cap of {} (64 × 64 cells each)",
+                self.config.max_tiles_per_robot
+            ));
+        }
+        let mut b = layer.and_then(|l| l.tiles);
+        for t in &u.tiles {
+            b = Some(TileBox::with(b, t.tx, t.ty));
+        }
+        if let Some(b) = b
+            && b.span() > self.config.max_extent_tiles
+        {
+            return Err(format!(
+                "the map would span {} tiles ({} cells), more than the cap of {} tiles",
+                b.span(),
+                b.span().saturating_mul(i64::from(TILE_SIZE)),
+                self.config.max_extent_tiles
+            ));
+        }
+        Ok(())
     }
 
     fn apply_to_mirror(
@@ -953,18 +1559,24 @@ impl StationState {
         index: usize,
         u: &MapUpdate,
         now: Instant,
-    ) -> Result<u64, String> {
+    ) -> Result<u64, ApplyError> {
+        self.cap_check(robot, Some(index), u)
+            .map_err(ApplyError::Capped)?;
         let Some(r) = self.robots.get_mut(robot) else {
-            return Err("unknown robot".into());
+            return Err("unknown robot".to_string().into());
         };
         let Some(layer) = r.layers.get_mut(index) else {
-            return Err("unknown layer".into());
+            return Err("unknown layer".to_string().into());
         };
         let LayerGrid::Mirror { grid, max_belief } = &mut layer.grid else {
-            return Err("not a mirror".into());
+            return Err("not a mirror".to_string().into());
         };
-        u.apply_to(grid).map_err(|e| e.to_string())?;
+        u.apply_to(grid)
+            .map_err(|e| ApplyError::Invalid(e.to_string()))?;
         *max_belief = u.max_belief;
+        for t in &u.tiles {
+            layer.tiles = Some(TileBox::with(layer.tiles, t.tx, t.ty));
+        }
         let (id, version) = (layer.id, grid.version());
         self.emit(
             now,
@@ -985,8 +1597,9 @@ impl StationState {
         u: &MapUpdate,
         suffix: &str,
         now: Instant,
-    ) -> Result<usize, String> {
-        let grid = BeliefGrid::new(u.resolution).map_err(|e| e.to_string())?;
+    ) -> Result<usize, ApplyError> {
+        self.cap_check(robot, None, u).map_err(ApplyError::Capped)?;
+        let grid = BeliefGrid::new(u.resolution).map_err(|e| ApplyError::Invalid(e.to_string()))?;
         self.new_layer(
             robot,
             LayerKind::Onboard,
@@ -1006,50 +1619,113 @@ impl StationState {
         Ok(index)
     }
 
+    /// Counts a failed application: a capped map backs off (no snapshot queries for a while, so
+    /// a flood cannot make the station fetch huge maps over and over); anything else is a bad
+    /// message. Returns true for the latter (the mirror may need a resync).
+    fn apply_failed(&mut self, robot: &str, e: ApplyError, now: Instant) -> bool {
+        match e {
+            ApplyError::Invalid(what) => {
+                self.count_apply_error(robot, &what, now);
+                true
+            }
+            ApplyError::Capped(what) => {
+                let backoff = self.config.cap_backoff;
+                let r = self.robot_mut(robot, now);
+                bump(&mut r.health.refused.map_cap);
+                if r.health.refused.map_cap == 1 {
+                    tracing::warn!(
+                        "robot {robot}: map update refused: {what} (further refusals are counted)"
+                    );
+                }
+                r.health.last_error = Some(format!("map update refused: {what}"));
+                r.capped_until = Some(now + backoff);
+                if matches!(r.sync, SyncState::Resync { .. }) {
+                    r.sync = SyncState::Idle;
+                }
+                false
+            }
+        }
+    }
+
     /// A decoded, validated `map/delta`.
     pub fn on_delta(&mut self, robot: &str, u: MapUpdate, now: Instant) -> Vec<Action> {
-        self.robot_mut(robot, now);
-        self.decide_onboard(robot, true, now);
+        if !self.admit(robot, now) {
+            return Vec::new();
+        }
+        let max_tiles = self.config.max_tiles_per_delta;
         let Some(r) = self.robots.get_mut(robot) else {
             return Vec::new();
         };
-        if r.is_old_epoch(u.epoch) {
-            r.health.stale_deltas += 1;
-            return Vec::new();
-        }
-        if let SyncState::Resync { buffered, .. } = &mut r.sync {
-            if buffered.len() < self.config.resync_buffer_limit {
-                buffered.push(u);
+        if u.tiles.len() > max_tiles {
+            bump(&mut r.health.refused.tiles_per_message);
+            let text = format!(
+                "rescue/{robot}/map/delta: {} tiles in one delta, at most {max_tiles}; refused",
+                u.tiles.len()
+            );
+            if r.health.refused.tiles_per_message == 1 {
+                tracing::warn!("{text} (further ones are counted)");
             }
+            r.health.last_error = Some(text);
             return Vec::new();
         }
-        let (new_epoch, mut actions) = self.note_epoch(robot, u.epoch);
+        if r.frozen() {
+            bump(&mut r.health.refused.conflicting);
+            return Vec::new();
+        }
+        let mut actions = match self.gate(robot, u.epoch, now) {
+            Gate::Current => Vec::new(),
+            Gate::Adopted(a) => a,
+            Gate::Old => {
+                if let Some(r) = self.robots.get_mut(robot) {
+                    bump(&mut r.health.stale_deltas);
+                }
+                return Vec::new();
+            }
+            Gate::Refused(a) => return a,
+        };
+        self.decide_onboard(robot, true, now);
+        let stale_threshold = self.config.stale_resync_threshold;
+        let buffer_limit = self.config.resync_buffer_limit;
         let Some(r) = self.robots.get_mut(robot) else {
             return actions;
         };
+        if let SyncState::Resync { buffered, .. } = &mut r.sync {
+            if buffered.len() < buffer_limit {
+                buffered.push(u);
+            }
+            return actions;
+        }
+        let capped = r.capped(now);
         match r.mirror_index(u.epoch) {
             Some(k) => {
                 let have = r.layers[k].version();
                 if u.base_version == have {
                     r.consecutive_stale = 0;
                     r.sync = SyncState::Synced;
-                    r.health.deltas_applied += 1;
-                    if let Err(e) = self.apply_to_mirror(robot, k, &u, now) {
-                        self.count_apply_error(robot, &e, now);
-                        actions.extend(self.start_resync(
-                            robot,
-                            ResyncReason::Gap {
-                                expected: have,
-                                got: u.base_version,
-                            },
-                            now,
-                            Vec::new(),
-                        ));
+                    match self.apply_to_mirror(robot, k, &u, now) {
+                        Ok(_) => {
+                            if let Some(r) = self.robots.get_mut(robot) {
+                                bump(&mut r.health.deltas_applied);
+                            }
+                        }
+                        Err(e) => {
+                            if self.apply_failed(robot, e, now) {
+                                actions.extend(self.start_resync(
+                                    robot,
+                                    ResyncReason::Gap {
+                                        expected: have,
+                                        got: u.base_version,
+                                    },
+                                    now,
+                                    Vec::new(),
+                                ));
+                            }
+                        }
                     }
                 } else if u.version <= have {
-                    r.health.stale_deltas += 1;
-                    r.consecutive_stale += 1;
-                    if r.consecutive_stale >= self.config.stale_resync_threshold {
+                    bump(&mut r.health.stale_deltas);
+                    r.consecutive_stale = r.consecutive_stale.saturating_add(1);
+                    if r.consecutive_stale >= stale_threshold && !capped {
                         actions.extend(self.start_resync(
                             robot,
                             ResyncReason::StaleDeltas,
@@ -1057,6 +1733,9 @@ impl StationState {
                             Vec::new(),
                         ));
                     }
+                } else if capped {
+                    // The map is at its cap: no resync (its snapshot would be refused too).
+                    bump(&mut r.health.refused.map_cap);
                 } else if u.base_version == 0 {
                     // A whole map from an empty grid, newer than ours, in the same epoch: the
                     // robot started its map over without a new epoch. Keep ours, start a new
@@ -1069,9 +1748,9 @@ impl StationState {
                     r.layers[k].name.push_str(" (before reset)");
                     r.sync = SyncState::Synced;
                     r.consecutive_stale = 0;
-                    r.health.deltas_applied += 1;
+                    bump(&mut r.health.deltas_applied);
                     if let Err(e) = self.mirror_from(robot, &u, " (after reset)", now) {
-                        self.count_apply_error(robot, &e, now);
+                        self.apply_failed(robot, e, now);
                     }
                 } else {
                     let reason = ResyncReason::Gap {
@@ -1084,13 +1763,20 @@ impl StationState {
             None if u.base_version == 0 => {
                 // The robot's first delta starts from an empty grid: it is a snapshot already.
                 r.sync = SyncState::Synced;
-                r.health.deltas_applied += 1;
-                if let Err(e) = self.mirror_from(robot, &u, "", now) {
-                    self.count_apply_error(robot, &e, now);
+                match self.mirror_from(robot, &u, "", now) {
+                    Ok(_) => {
+                        if let Some(r) = self.robots.get_mut(robot) {
+                            bump(&mut r.health.deltas_applied);
+                        }
+                    }
+                    Err(e) => {
+                        self.apply_failed(robot, e, now);
+                    }
                 }
             }
+            None if capped => bump(&mut r.health.refused.map_cap),
             None => {
-                let reason = if new_epoch {
+                let reason = if r.epochs.len() > 1 {
                     ResyncReason::NewEpoch { epoch: u.epoch }
                 } else {
                     ResyncReason::Join
@@ -1117,32 +1803,43 @@ impl StationState {
         u: MapUpdate,
         now: Instant,
     ) -> Vec<Action> {
-        self.robot_mut(robot, now);
+        if !self.admit(robot, now) {
+            return Vec::new();
+        }
         let Some(r) = self.robots.get_mut(robot) else {
             return Vec::new();
         };
-        let buffered = match &mut r.sync {
-            SyncState::Resync {
-                query: q, buffered, ..
-            } if *q == query => std::mem::take(buffered),
-            _ => {
-                // An answer to a query we no longer wait for: the mirror has moved on.
-                tracing::debug!("robot {robot}: ignoring a snapshot reply to an old query");
-                return Vec::new();
-            }
-        };
-        if r.is_old_epoch(u.epoch) {
-            tracing::warn!(
-                "robot {robot}: snapshot of ended epoch {} ignored; still waiting",
-                u.epoch
-            );
-            if let SyncState::Resync { buffered: b, .. } = &mut r.sync {
-                *b = buffered;
-            }
+        let waiting = matches!(&r.sync, SyncState::Resync { query: q, .. } if *q == query);
+        if !waiting {
+            // An answer to a query we no longer wait for: the mirror has moved on.
+            tracing::debug!("robot {robot}: ignoring a snapshot reply to an old query");
             return Vec::new();
         }
+        if r.frozen() {
+            bump(&mut r.health.refused.conflicting);
+            return Vec::new();
+        }
+        let mut actions = match self.gate(robot, u.epoch, now) {
+            Gate::Current => Vec::new(),
+            Gate::Adopted(a) => a,
+            Gate::Old => {
+                tracing::warn!(
+                    "robot {robot}: snapshot of ended epoch {} ignored; still waiting",
+                    u.epoch
+                );
+                return Vec::new();
+            }
+            // Not confirmed: keep waiting (the query is repeated); the info answer decides.
+            Gate::Refused(a) => return a,
+        };
+        let Some(r) = self.robots.get_mut(robot) else {
+            return actions;
+        };
+        let buffered = match &mut r.sync {
+            SyncState::Resync { buffered, .. } => std::mem::take(buffered),
+            _ => Vec::new(),
+        };
         self.decide_onboard(robot, true, now);
-        let (_, mut actions) = self.note_epoch(robot, u.epoch);
         let Some(r) = self.robots.get_mut(robot) else {
             return actions;
         };
@@ -1168,7 +1865,7 @@ impl StationState {
         let index = match index {
             Ok(k) => k,
             Err(e) => {
-                self.count_apply_error(robot, &e, now);
+                self.apply_failed(robot, e, now);
                 if let Some(r) = self.robots.get_mut(robot) {
                     r.sync = SyncState::Idle;
                 }
@@ -1177,7 +1874,8 @@ impl StationState {
         };
         if let Some(r) = self.robots.get_mut(robot) {
             r.sync = SyncState::Synced;
-            r.health.snapshots_applied += 1;
+            r.capped_until = None;
+            bump(&mut r.health.snapshots_applied);
         }
         self.emit(now, robot, EventKind::Resynced { version: u.version });
         // Replay the deltas that arrived while the query was out.
@@ -1196,11 +1894,16 @@ impl StationState {
                 continue;
             }
             if d.base_version == have {
-                if let Err(e) = self.apply_to_mirror(robot, index, &d, now) {
-                    self.count_apply_error(robot, &e, now);
-                }
-                if let Some(r) = self.robots.get_mut(robot) {
-                    r.health.deltas_applied += 1;
+                match self.apply_to_mirror(robot, index, &d, now) {
+                    Ok(_) => {
+                        if let Some(r) = self.robots.get_mut(robot) {
+                            bump(&mut r.health.deltas_applied);
+                        }
+                    }
+                    Err(e) => {
+                        self.apply_failed(robot, e, now);
+                        break;
+                    }
                 }
             } else {
                 let reason = ResyncReason::Gap {
@@ -1216,14 +1919,18 @@ impl StationState {
 
     /// A decoded, validated `pose`.
     pub fn on_pose(&mut self, robot: &str, p: PoseMsg, now: Instant) -> Vec<Action> {
-        self.robot_mut(robot, now);
-        let Some(r) = self.robots.get(robot) else {
-            return Vec::new();
-        };
-        if r.is_old_epoch(p.epoch) {
+        if !self.admit(robot, now) {
             return Vec::new();
         }
-        let (_, actions) = self.note_epoch(robot, p.epoch);
+        let actions = match self.gate(robot, p.epoch, now) {
+            Gate::Current => Vec::new(),
+            Gate::Adopted(a) => a,
+            Gate::Old => return Vec::new(),
+            Gate::Refused(a) => return a,
+        };
+        if !self.stamp_ok(robot, p.timestamp, "pose", now) {
+            return actions;
+        }
         let Some(r) = self.robots.get_mut(robot) else {
             return actions;
         };
@@ -1243,7 +1950,9 @@ impl StationState {
         p: PathMsg,
         now: Instant,
     ) -> Vec<Action> {
-        self.robot_mut(robot, now);
+        if !self.admit(robot, now) {
+            return Vec::new();
+        }
         let Some(r) = self.robots.get_mut(robot) else {
             return Vec::new();
         };
@@ -1251,23 +1960,47 @@ impl StationState {
             return Vec::new();
         }
         r.path_query = None;
-        if r.is_old_epoch(p.epoch) {
-            return Vec::new();
+        let actions = match self.gate(robot, p.epoch, now) {
+            Gate::Current => Vec::new(),
+            Gate::Adopted(a) => a,
+            Gate::Old | Gate::Refused(_) => return Vec::new(),
+        };
+        // Poses far in the future of the robot's clock are dropped (counted), the rest kept.
+        let mut poses = p.poses;
+        if let Some(last) = poses.last().map(|q| q.timestamp)
+            && self
+                .robots
+                .get(robot)
+                .is_some_and(|r| r.clock.limit(now).is_none())
+        {
+            // Nothing heard yet: the reply sets the clock.
+            self.stamp_ok(robot, last, "path", now);
         }
-        let (_, actions) = self.note_epoch(robot, p.epoch);
         let Some(r) = self.robots.get_mut(robot) else {
             return actions;
         };
+        if let Some(limit) = r.clock.limit(now) {
+            let before = poses.len();
+            poses.retain(|q| q.timestamp <= limit);
+            let dropped = (before - poses.len()) as u64;
+            if dropped > 0 {
+                r.health.refused.future_stamps =
+                    r.health.refused.future_stamps.saturating_add(dropped);
+                r.health.last_error = Some(format!(
+                    "rescue/{robot}/path: {dropped} poses stamped beyond the robot's clock; refused"
+                ));
+            }
+        }
         let t = r.track_mut(p.epoch);
         // The reply is the robot's whole path up to some instant; keep what we received after it.
-        let last = p.poses.last().map(|q| q.timestamp);
-        let mut merged: Trajectory = p.poses.iter().copied().collect();
+        let last = poses.last().map(|q| q.timestamp);
+        let mut merged: Trajectory = poses.iter().copied().collect();
         for q in t.path.poses() {
             if last.is_none_or(|l| q.timestamp > l) {
                 merged.push(q.timestamp, q.pose);
             }
         }
-        if !p.poses.is_empty() {
+        if !poses.is_empty() {
             t.pose_seen = true;
         }
         t.path = merged;
@@ -1277,20 +2010,37 @@ impl StationState {
 
     /// A decoded, validated `odom`.
     pub fn on_odom(&mut self, robot: &str, o: OdomMsg, now: Instant) -> Vec<Action> {
-        self.robot_mut(robot, now).last_odom = Some(o);
-        Vec::new()
+        if !self.admit(robot, now) {
+            return Vec::new();
+        }
+        let actions = match self.gate(robot, o.epoch, now) {
+            Gate::Current => Vec::new(),
+            Gate::Adopted(a) => a,
+            Gate::Old => return Vec::new(),
+            Gate::Refused(a) => return a,
+        };
+        if self.stamp_ok(robot, o.reading.timestamp, "odom", now)
+            && let Some(r) = self.robots.get_mut(robot)
+        {
+            r.last_odom = Some(o);
+        }
+        actions
     }
 
     /// A decoded, validated `scan`.
     pub fn on_scan(&mut self, robot: &str, s: ScanMsg, now: Instant) -> Vec<Action> {
-        self.robot_mut(robot, now);
-        let Some(r) = self.robots.get(robot) else {
-            return Vec::new();
-        };
-        if r.is_old_epoch(s.epoch) {
+        if !self.admit(robot, now) {
             return Vec::new();
         }
-        let (_, actions) = self.note_epoch(robot, s.epoch);
+        let actions = match self.gate(robot, s.epoch, now) {
+            Gate::Current => Vec::new(),
+            Gate::Adopted(a) => a,
+            Gate::Old => return Vec::new(),
+            Gate::Refused(a) => return a,
+        };
+        if !self.stamp_ok(robot, s.timestamp, "scan", now) {
+            return actions;
+        }
         let policy = self.config.fallback;
         let limit = self.config.pending_scan_limit;
         let Some(r) = self.robots.get_mut(robot) else {
@@ -1337,6 +2087,55 @@ impl StationState {
                 .iter()
                 .rposition(|l| l.live && l.kind == LayerKind::Fallback && l.epoch == s.epoch)
         });
+        // The tiles this scan may touch: around the sensor, out to the mapper's reliable range.
+        let cell = s.sensor_pose_in_map;
+        let reach = (config.reliable_distance / (config.resolution * f64::from(TILE_SIZE)))
+            .ceil()
+            .clamp(0.0, 1024.0) as i32
+            + 1;
+        let (cx, cy) = (
+            (cell.x / (config.resolution * f64::from(TILE_SIZE))).floor(),
+            (cell.y / (config.resolution * f64::from(TILE_SIZE))).floor(),
+        );
+        let lim =
+            f64::from(crate::mapping::grid::MAX_CELL_INDEX >> crate::mapping::grid::TILE_SHIFT);
+        if !(cx.abs() < lim && cy.abs() < lim) {
+            // Out of the grid's range: the mapper would drop it anyway.
+            return;
+        }
+        let (tx, ty) = (cx as i32, cy as i32);
+        let existing = index.and_then(|k| self.robots.get(robot).and_then(|r| r.layers.get(k)));
+        let b = TileBox::with(
+            Some(TileBox::with(
+                existing.and_then(|l| l.tiles),
+                tx - reach,
+                ty - reach,
+            )),
+            tx + reach,
+            ty + reach,
+        );
+        let full = self
+            .robots
+            .get(robot)
+            .is_some_and(|r| r.tile_count() >= self.config.max_tiles_per_robot);
+        if full || b.span() > self.config.max_extent_tiles {
+            let what = if full {
+                format!(
+                    "the robot's maps hold {} tiles already",
+                    self.config.max_tiles_per_robot
+                )
+            } else {
+                format!(
+                    "a scan at ({:.0}, {:.0}) m would make the map span {} tiles (cap {})",
+                    cell.x,
+                    cell.y,
+                    b.span(),
+                    self.config.max_extent_tiles
+                )
+            };
+            self.apply_failed(robot, ApplyError::Capped(what), now);
+            return;
+        }
         let index = match index {
             Some(k) => k,
             None => {
@@ -1373,6 +2172,7 @@ impl StationState {
             return;
         };
         mapper.insert_scan(&scan);
+        layer.tiles = Some(b);
         let (id, version) = (layer.id, mapper.grid().version());
         self.emit(
             now,
@@ -1388,13 +2188,32 @@ impl StationState {
 
     /// Counts a message the link had to drop because the station fell behind.
     pub fn on_overload_drop(&mut self, robot: &str, now: Instant) {
+        if !self.robots.contains_key(robot) {
+            bump(&mut self.unattributed_errors);
+            return;
+        }
         let r = self.robot_mut(robot, now);
         if r.health.dropped_overload == 0 {
             tracing::warn!(
                 "robot {robot}: station cannot keep up, dropping link messages (counted)"
             );
         }
-        r.health.dropped_overload += 1;
+        bump(&mut r.health.dropped_overload);
+    }
+
+    /// Counts a message the link dropped because this robot already had too many bytes queued.
+    pub fn on_queue_full(&mut self, robot: &str, n: u64, now: Instant) {
+        if !self.robots.contains_key(robot) {
+            self.unattributed_errors = self.unattributed_errors.saturating_add(n);
+            return;
+        }
+        let r = self.robot_mut(robot, now);
+        if r.health.refused.queue_bytes == 0 {
+            tracing::warn!(
+                "robot {robot}: too many bytes queued for the station, dropping its messages (counted)"
+            );
+        }
+        r.health.refused.queue_bytes = r.health.refused.queue_bytes.saturating_add(n);
     }
 
     /// When the robot was first heard of.

@@ -61,9 +61,82 @@ enum Inbound {
     Message {
         raw: RawMessage,
         query: Option<QueryId>,
+        /// The Zenoh session that answered, for replies.
+        replier: Option<String>,
         at: Instant,
     },
     UnknownKey(String),
+    /// A query is over: every reply is in, or it timed out.
+    QueryDone {
+        robot: String,
+        stream: Stream,
+        query: QueryId,
+    },
+    /// A reply came on another key than the one asked.
+    WrongKey {
+        robot: String,
+        asked: String,
+        got: String,
+    },
+}
+
+/// Payload bytes waiting in the inbox, per robot and in all, against the station's caps: a flood
+/// of large messages is refused at the door instead of filling memory.
+#[derive(Debug, Default)]
+struct Queued {
+    total: usize,
+    per_robot: BTreeMap<String, usize>,
+    refused: BTreeMap<String, u64>,
+    max_per_robot: usize,
+    max_total: usize,
+}
+
+impl Queued {
+    /// Reserves room for `len` bytes of `robot`; false (and counted) when over a cap.
+    fn reserve(&mut self, robot: &str, len: usize) -> bool {
+        let mine = self.per_robot.get(robot).copied().unwrap_or(0);
+        if mine.saturating_add(len) > self.max_per_robot
+            || self.total.saturating_add(len) > self.max_total
+        {
+            let n = self.refused.entry(robot.to_string()).or_default();
+            *n = n.saturating_add(1);
+            return false;
+        }
+        self.total = self.total.saturating_add(len);
+        *self.per_robot.entry(robot.to_string()).or_default() += len;
+        true
+    }
+
+    fn release(&mut self, robot: &str, len: usize) {
+        self.total = self.total.saturating_sub(len);
+        if let Some(n) = self.per_robot.get_mut(robot) {
+            *n = n.saturating_sub(len);
+            if *n == 0 {
+                self.per_robot.remove(robot);
+            }
+        }
+    }
+}
+
+type QueueBudget = Arc<Mutex<Queued>>;
+
+/// Sends [`Inbound::QueryDone`] when the query's reply callback is dropped (Zenoh drops it once
+/// the query is over).
+struct DoneGuard {
+    tx: SyncSender<Inbound>,
+    robot: String,
+    stream: Stream,
+    query: QueryId,
+}
+
+impl Drop for DoneGuard {
+    fn drop(&mut self) {
+        let _ = self.tx.try_send(Inbound::QueryDone {
+            robot: std::mem::take(&mut self.robot),
+            stream: self.stream,
+            query: self.query,
+        });
+    }
 }
 
 const INBOX: usize = 4096;
@@ -98,17 +171,40 @@ impl std::fmt::Debug for StationLink {
 /// Drops on a full inbox are counted per robot here and handed to the state by the worker.
 type DropCounts = Arc<Mutex<BTreeMap<String, u64>>>;
 
-fn deliver(tx: &SyncSender<Inbound>, drops: &DropCounts, item: Inbound) {
-    match tx.try_send(item) {
-        Ok(()) | Err(TrySendError::Disconnected(_)) => {}
-        Err(TrySendError::Full(Inbound::Message { raw, .. })) => {
-            *lock(drops).entry(raw.robot).or_default() += 1;
+fn deliver(tx: &SyncSender<Inbound>, drops: &DropCounts, budget: &QueueBudget, item: Inbound) {
+    let reserved = match &item {
+        Inbound::Message { raw, .. } => {
+            let len = raw.payload.len();
+            if !lock(budget).reserve(&raw.robot, len) {
+                return;
+            }
+            Some((raw.robot.clone(), len))
         }
-        Err(TrySendError::Full(Inbound::UnknownKey(_))) => {}
+        _ => None,
+    };
+    match tx.try_send(item) {
+        Ok(()) => {}
+        Err(TrySendError::Disconnected(_)) => {}
+        Err(TrySendError::Full(Inbound::Message { raw, .. })) => {
+            let mut d = lock(drops);
+            let n = d.entry(raw.robot).or_default();
+            *n = n.saturating_add(1);
+            drop(d);
+            if let Some((robot, len)) = reserved {
+                lock(budget).release(&robot, len);
+            }
+        }
+        Err(TrySendError::Full(_)) => {}
     }
 }
 
-fn inbound(key: &str, kind: RawKind, payload: Vec<u8>, query: Option<QueryId>) -> Inbound {
+fn inbound(
+    key: &str,
+    kind: RawKind,
+    payload: Vec<u8>,
+    query: Option<QueryId>,
+    replier: Option<String>,
+) -> Inbound {
     match protocol::parse_key(key) {
         Some((robot, stream)) => Inbound::Message {
             raw: RawMessage {
@@ -120,6 +216,7 @@ fn inbound(key: &str, kind: RawKind, payload: Vec<u8>, query: Option<QueryId>) -
                 received: SystemTime::now(),
             },
             query,
+            replier,
             at: Instant::now(),
         },
         None => Inbound::UnknownKey(key.to_string()),
@@ -138,11 +235,16 @@ impl StationLink {
             .map_err(|e| LinkError::zenoh("open the session", e))?;
         let (tx, rx) = mpsc::sync_channel::<Inbound>(INBOX);
         let drops: DropCounts = Arc::default();
+        let budget: QueueBudget = Arc::new(Mutex::new(Queued {
+            max_per_robot: config.station.max_queued_bytes_per_robot,
+            max_total: config.station.max_queued_bytes,
+            ..Queued::default()
+        }));
         let robot_chunk = config.robot.clone().unwrap_or_else(|| "*".into());
 
         let mut subscribers = Vec::new();
         let data_key = format!("{KEY_PREFIX}/{robot_chunk}/**");
-        let (t, d) = (tx.clone(), drops.clone());
+        let (t, d, b) = (tx.clone(), drops.clone(), budget.clone());
         subscribers.push(
             session
                 .declare_subscriber(data_key.clone())
@@ -151,14 +253,21 @@ impl StationLink {
                     deliver(
                         &t,
                         &d,
-                        inbound(sample.key_expr().as_str(), RawKind::Sample, payload, None),
+                        &b,
+                        inbound(
+                            sample.key_expr().as_str(),
+                            RawKind::Sample,
+                            payload,
+                            None,
+                            None,
+                        ),
                     );
                 })
                 .wait()
                 .map_err(|e| LinkError::zenoh(format!("subscribe to {data_key}"), e))?,
         );
         let alive_key = protocol::key(&robot_chunk, Stream::Alive);
-        let (t, d) = (tx.clone(), drops.clone());
+        let (t, d, b) = (tx.clone(), drops.clone(), budget.clone());
         subscribers.push(
             session
                 .liveliness()
@@ -172,7 +281,8 @@ impl StationLink {
                     deliver(
                         &t,
                         &d,
-                        inbound(sample.key_expr().as_str(), kind, Vec::new(), None),
+                        &b,
+                        inbound(sample.key_expr().as_str(), kind, Vec::new(), None, None),
                     );
                 })
                 .wait()
@@ -189,6 +299,7 @@ impl StationLink {
             rx,
             tx,
             drops,
+            budget,
             stop: stop.clone(),
             listeners: listeners.clone(),
             taps: taps.clone(),
@@ -278,6 +389,7 @@ struct Worker {
     rx: Receiver<Inbound>,
     tx: SyncSender<Inbound>,
     drops: DropCounts,
+    budget: QueueBudget,
     stop: Arc<AtomicBool>,
     listeners: Listeners<StationEvent>,
     taps: Listeners<RawMessage>,
@@ -307,9 +419,12 @@ impl Worker {
                 }
                 let now = Instant::now();
                 for (robot, n) in std::mem::take(&mut *lock(&self.drops)) {
-                    for _ in 0..n {
+                    for _ in 0..n.min(1_000) {
                         st.on_overload_drop(&robot, now);
                     }
+                }
+                for (robot, n) in std::mem::take(&mut lock(&self.budget).refused) {
+                    st.on_queue_full(&robot, n, now);
                 }
                 if now.saturating_duration_since(last_tick) >= TICK {
                     last_tick = now;
@@ -332,7 +447,22 @@ impl Worker {
                 st.on_unknown_key(&k);
                 Vec::new()
             }
-            Inbound::Message { raw, query, at } => {
+            Inbound::QueryDone {
+                robot,
+                stream,
+                query,
+            } => st.on_query_done(&robot, stream, query, Instant::now()),
+            Inbound::WrongKey { robot, asked, got } => {
+                st.on_wrong_reply_key(&robot, &asked, &got, Instant::now());
+                Vec::new()
+            }
+            Inbound::Message {
+                raw,
+                query,
+                replier,
+                at,
+            } => {
+                lock(&self.budget).release(&raw.robot, raw.payload.len());
                 if !lock(&self.taps).is_empty() {
                     broadcast(&self.taps, &raw);
                 }
@@ -340,7 +470,7 @@ impl Worker {
                     (RawKind::PresenceUp, _) => st.on_presence(&raw.robot, true, at),
                     (RawKind::PresenceDown, _) => st.on_presence(&raw.robot, false, at),
                     (RawKind::Reply, Some(q)) => {
-                        st.on_reply(&raw.robot, raw.stream, q, &raw.payload, at)
+                        st.on_reply_from(&raw.robot, raw.stream, q, replier, &raw.payload, at)
                     }
                     _ => st.on_sample(&raw.robot, raw.stream, &raw.payload, at),
                 }
@@ -355,29 +485,54 @@ impl Worker {
             Action::QueryInfo { robot, query } => (robot, Stream::Info, query),
         };
         let key = protocol::key(&robot, stream);
-        let (tx, drops) = (self.tx.clone(), self.drops.clone());
-        let result = self
-            .session
-            .get(key.clone())
-            .timeout(QUERY_TIMEOUT)
+        let (tx, drops, budget) = (self.tx.clone(), self.drops.clone(), self.budget.clone());
+        let done = DoneGuard {
+            tx: self.tx.clone(),
+            robot: robot.clone(),
+            stream,
+            query,
+        };
+        let mut get = self.session.get(key.clone()).timeout(QUERY_TIMEOUT);
+        if stream == Stream::Info {
+            // Every answer, unconsolidated: two sessions answering for one robot id are two
+            // robots claiming it, which the station must see rather than flap between.
+            get = get
+                .target(zenoh::query::QueryTarget::All)
+                .consolidation(zenoh::query::ConsolidationMode::None);
+        }
+        let result = get
             .callback({
                 let key = key.clone();
-                move |reply| match reply.result() {
-                    Ok(sample) => {
-                        // Attributed by the key we asked on, whatever key the replier used.
-                        let payload = sample.payload().to_bytes().into_owned();
-                        deliver(
-                            &tx,
-                            &drops,
-                            inbound(&key, RawKind::Reply, payload, Some(query)),
-                        );
-                    }
-                    Err(e) => {
-                        tracing::debug!(
-                            "query {query} on {robot}/{}: error reply {:?}",
-                            stream.suffix(),
-                            e.payload().to_bytes()
-                        );
+                move |reply| {
+                    let _done = &done;
+                    match reply.result() {
+                        Ok(sample) => {
+                            // Only on the key asked: a peer answering with another robot's key
+                            // does not get to speak for it.
+                            if sample.key_expr().as_str() != key {
+                                let _ = tx.try_send(Inbound::WrongKey {
+                                    robot: robot.clone(),
+                                    asked: key.clone(),
+                                    got: sample.key_expr().as_str().chars().take(200).collect(),
+                                });
+                                return;
+                            }
+                            let payload = sample.payload().to_bytes().into_owned();
+                            let replier = reply.replier_id().map(|id| id.zid().to_string());
+                            deliver(
+                                &tx,
+                                &drops,
+                                &budget,
+                                inbound(&key, RawKind::Reply, payload, Some(query), replier),
+                            );
+                        }
+                        Err(e) => {
+                            tracing::debug!(
+                                "query {query} on {robot}/{}: error reply {:?}",
+                                stream.suffix(),
+                                e.payload().to_bytes()
+                            );
+                        }
                     }
                 }
             })

@@ -239,6 +239,8 @@ pub struct TopicHealth {
     pub type_mismatch: Option<String>,
     /// Last error, for the operator.
     pub last_error: Option<String>,
+    /// Transforms or odometry stamped far in the future of the robot's clock: refused.
+    pub future_stamps: u64,
     #[serde(skip)]
     last_at: Option<Instant>,
     #[serde(skip)]
@@ -292,6 +294,9 @@ pub struct Ros2Robot {
     bad_tokens: u64,
     events: Vec<Ros2Event>,
     revision: u64,
+    /// The robot's clock as `/tf` and odometry stamps show it: one sample stamped far ahead must
+    /// not prune the transform history (`crate::link::clock`).
+    clock: crate::link::clock::ClockGuard,
 }
 
 /// Errors building the state.
@@ -334,6 +339,7 @@ impl Ros2Robot {
             topics,
             health,
             publishers: BTreeSet::new(),
+            clock: crate::link::clock::ClockGuard::default(),
             tf: TfBuffer::new(),
             pending: VecDeque::new(),
             path: Trajectory::new(),
@@ -494,7 +500,7 @@ impl Ros2Robot {
     fn error(&mut self, role: Role, what: String) {
         tracing::debug!("{}: {what}", self.topic(role));
         if let Some(h) = self.health.get_mut(&role) {
-            h.decode_errors += 1;
+            h.decode_errors = h.decode_errors.saturating_add(1);
             h.last_error = Some(what);
         }
         self.revision += 1;
@@ -563,15 +569,16 @@ impl Ros2Robot {
     /// Health numbers of one message: count, bytes, age, sequence gaps.
     fn account(&mut self, role: Role, payload: &[u8], attachment: Option<&[u8]>, now: Instant) {
         if let Some(h) = self.health.get_mut(&role) {
-            h.messages += 1;
-            h.bytes += payload.len() as u64;
+            h.messages = h.messages.saturating_add(1);
+            h.bytes = h.bytes.saturating_add(payload.len() as u64);
             h.last_at = Some(now);
             if let Some(a) = attachment.and_then(keys::Attachment::parse)
                 && let Some(prev) = h.last_seq.insert(a.gid, a.sequence_number)
             {
+                // Hostile sequence numbers (i64::MIN, then i64::MAX) must not overflow the count.
                 let gap = a.sequence_number.saturating_sub(prev);
                 if gap > 1 {
-                    h.lost += (gap - 1) as u64;
+                    h.lost = h.lost.saturating_add(gap.unsigned_abs() - 1);
                 }
             }
         }
@@ -595,11 +602,19 @@ impl Ros2Robot {
                 }
             }),
             Role::Odom => msgs::decode::<msgs::Odometry>(payload).map(|o| {
+                if !self.stamp_ok(role, o.header.stamp.as_secs_f64(), now) {
+                    return;
+                }
                 if self.tf.insert_odometry(&o) == super::tf::Insert::Rejected {
                     self.error(role, "odometry pose is not finite".into());
                 }
             }),
-            Role::Tf | Role::TfStatic => msgs::decode::<msgs::TfMessage>(payload).map(|m| {
+            Role::Tf | Role::TfStatic => msgs::decode::<msgs::TfMessage>(payload).map(|mut m| {
+                if role == Role::Tf {
+                    // Static transforms hold for all time, whatever their stamp.
+                    m.transforms
+                        .retain(|t| self.stamp_ok(role, t.header.stamp.as_secs_f64(), now));
+                }
                 let rejected = self.tf.insert_message(&m, role == Role::TfStatic);
                 if rejected > 0 {
                     self.error(
@@ -635,6 +650,40 @@ impl Ros2Robot {
             Role::Path => msgs::decode::<msgs::Path>(payload).map(|p| {
                 self.robot_path = Some(trajectory_from_path(&p));
             }),
+        }
+    }
+
+    /// True when a dynamic transform's stamp is not far in the future of the robot's clock;
+    /// refusals are counted on the topic. A rewind (the newest stamp was an outlier) drops the
+    /// samples it left in the tree.
+    fn stamp_ok(&mut self, role: Role, stamp: f64, now: Instant) -> bool {
+        use crate::link::clock::Verdict;
+        let allowance = self.clock.max_ahead_s();
+        match self.clock.check(stamp, now) {
+            Verdict::Accept | Verdict::Jumped { .. } => true,
+            Verdict::Rewound { to } => {
+                tracing::warn!(
+                    "{}: stamps are steadily behind the newest one; it was an outlier, dropping what came with it",
+                    self.topic(role)
+                );
+                self.tf.forget_after(to + allowance);
+                true
+            }
+            Verdict::Refuse { ahead_s } => {
+                let topic = self.topic(role).to_string();
+                if let Some(h) = self.health.get_mut(&role) {
+                    h.future_stamps = h.future_stamps.saturating_add(1);
+                    if h.future_stamps == 1 {
+                        tracing::warn!(
+                            "{topic}: refused a stamp {ahead_s:.1} s beyond the robot's clock (further ones are counted)"
+                        );
+                    }
+                    h.last_error = Some(format!(
+                        "stamp {stamp} is {ahead_s:.1} s beyond the robot's clock: refused"
+                    ));
+                }
+                false
+            }
         }
     }
 
@@ -770,6 +819,49 @@ mod tests {
         r.tick(t0 + Duration::from_secs(1));
         assert_eq!(r.scan_counters().no_transform, 1);
         assert_eq!(r.pending_scans(), 0);
+    }
+
+    fn tf(t: f64, x: f64) -> Vec<u8> {
+        let mut ts = msgs::TransformStamped {
+            header: Header {
+                stamp: Time::from_secs_f64(t),
+                frame_id: "odom".into(),
+            },
+            child_frame_id: "base_link".into(),
+            ..msgs::TransformStamped::default()
+        };
+        ts.transform.translation.x = x;
+        ts.transform.rotation.w = 1.0;
+        msgs::encode(&msgs::TfMessage {
+            transforms: vec![ts],
+        })
+        .unwrap()
+    }
+
+    #[test]
+    fn one_tf_sample_stamped_far_ahead_does_not_prune_the_robots_transforms() {
+        let mut r = robot();
+        let t0 = Instant::now();
+        let at = |k: u32| t0 + Duration::from_millis(100 * u64::from(k));
+        let stamp = |k: u32| 1000.0 + 0.1 * f64::from(k);
+        for k in 0..20 {
+            r.on_sample(Role::Tf, &tf(stamp(k), f64::from(k) * 0.1), None, at(k));
+        }
+        // One sample from a year ahead: before, it became the newest and pruned everything older
+        // than it minus 10 s, so no scan could be placed again.
+        r.on_sample(Role::Tf, &tf(stamp(20) + 3.2e7, 9.0), None, at(20));
+        for k in 21..40 {
+            r.on_sample(Role::Tf, &tf(stamp(k), f64::from(k) * 0.1), None, at(k));
+        }
+        r.on_sample(Role::Scan, &scan(stamp(35)), None, at(40));
+        r.tick(at(41));
+        assert_eq!(r.scan_counters().inserted, 1, "{:?}", r.scan_counters());
+        let p = r.path().last().unwrap();
+        assert!(
+            (p.x - 3.5).abs() < 1e-6,
+            "placed on the true transform: {p:?}"
+        );
+        assert_eq!(r.health()[&Role::Tf].future_stamps, 1);
     }
 
     #[test]

@@ -286,6 +286,15 @@ impl TfBuffer {
         Insert::Stored
     }
 
+    /// Drops every dynamic sample stamped after `stamp` (what an outlier stamp left behind).
+    pub fn forget_after(&mut self, stamp: f64) {
+        for e in self.edges.values_mut() {
+            if !e.is_static {
+                e.history.retain(|(s, _)| *s <= stamp);
+            }
+        }
+    }
+
     /// Adds every transform of a `TFMessage`; returns how many were refused.
     pub fn insert_message(&mut self, msg: &msgs::TfMessage, is_static: bool) -> usize {
         let mut rejected = 0;

@@ -1,7 +1,7 @@
 //! The resync rules, without a network.
 
 use super::*;
-use crate::link::protocol::{SensorInfo, encode};
+use crate::link::protocol::{SensorInfo, TileCells, WireTile, encode};
 use crate::mapping::geometry::Pose2;
 use crate::mapping::grid::CellIndex;
 use crate::mapping::trajectory::TimedPose;
@@ -28,13 +28,14 @@ impl FakeRobot {
     fn step(&mut self) -> Vec<u8> {
         self.k += 1;
         let v = self.grid.begin_change();
+        // Spread out, but within one building (the station caps a map's extent).
         self.grid.set_in_batch(
-            CellIndex::new(self.k * 7, -self.k),
+            CellIndex::new((self.k * 7) % 30_000, -self.k),
             -10 * (self.k as i16 % 20),
             v,
         );
         self.grid
-            .set_in_batch(CellIndex::new(self.k * 50, 3), 40, v);
+            .set_in_batch(CellIndex::new((self.k * 50) % 30_000, 3), 40, v);
         let d = self.grid.changes_since(self.published);
         self.published = self.grid.version();
         encode(&MapUpdate::from_delta(self.epoch, 250, &d)).unwrap()
@@ -182,6 +183,34 @@ fn a_first_delta_overtaken_by_the_snapshot_is_stale_not_a_reset() {
     assert_eq!(mirror(&st, "r").first_difference(&robot.grid), None);
 }
 
+fn info_query(actions: &[Action]) -> Option<QueryId> {
+    actions.iter().find_map(|a| match a {
+        Action::QueryInfo { query, .. } => Some(*query),
+        _ => None,
+    })
+}
+
+/// The robot answers the station's info query (one Zenoh session, `replier`).
+fn answer_info(
+    st: &mut StationState,
+    id: &str,
+    q: QueryId,
+    replier: &str,
+    epoch: u64,
+) -> Vec<Action> {
+    let now = Instant::now();
+    let mut a = st.on_reply_from(
+        id,
+        Stream::Info,
+        q,
+        Some(replier.into()),
+        &info(id, epoch, true),
+        now,
+    );
+    a.extend(st.on_query_done(id, Stream::Info, q, now));
+    a
+}
+
 #[test]
 fn a_new_epoch_keeps_the_old_map_as_a_layer() {
     let now = Instant::now();
@@ -190,11 +219,21 @@ fn a_new_epoch_keeps_the_old_map_as_a_layer() {
     for _ in 0..5 {
         st.on_sample("r", Stream::MapDelta, &run1.step(), now);
     }
-    // Restart: fresh map, new epoch. The station joins mid-run (first delta lost).
+    // Restart: fresh map, new epoch; its token appears, its info says the new epoch. The station
+    // joins mid-run (first delta lost).
     let mut run2 = FakeRobot::new(200);
     run2.step();
-    let a = st.on_sample("r", Stream::MapDelta, &run2.step(), now);
-    let q = snapshot_query(&a).expect("new epoch → snapshot");
+    let a = st.on_presence("r", true, now);
+    let qi = info_query(&a).expect("presence asks who it is");
+    let q = snapshot_query(&a).expect("presence resyncs");
+    // Its deltas may come first: not used until its own info confirms the epoch.
+    assert!(
+        st.on_sample("r", Stream::MapDelta, &run2.step(), now)
+            .is_empty()
+    );
+    assert_eq!(st.robot("r").unwrap().current_epoch(), Some(100));
+    answer_info(&mut st, "r", qi, "session-2", 200);
+    assert_eq!(st.robot("r").unwrap().current_epoch(), Some(200));
     st.on_reply("r", Stream::MapSnapshot, q, &run2.snapshot(), now);
     let r = st.robot("r").unwrap();
     assert_eq!(r.layers().len(), 2);
@@ -493,4 +532,335 @@ fn decoded_messages_from_another_transport_feed_the_same_rules() {
             .first_difference(&robot.grid),
         None
     );
+}
+
+// The defences that hold without keys. Each of these failed on the code before them.
+
+/// A robot mapping in epoch 100, with its token and info: what an attacker tries to detach.
+fn established(st: &mut StationState, robot: &mut FakeRobot, now: Instant) {
+    let a = st.on_presence("r", true, now);
+    let qi = info_query(&a).unwrap();
+    let qs = snapshot_query(&a).unwrap();
+    answer_info(st, "r", qi, "robot-session", robot.epoch);
+    st.on_reply("r", Stream::MapSnapshot, qs, &robot.snapshot(), now);
+    for _ in 0..3 {
+        st.on_sample("r", Stream::MapDelta, &robot.step(), now);
+    }
+    assert_eq!(mirror(st, "r").first_difference(&robot.grid), None);
+}
+
+#[test]
+fn one_stray_message_of_a_new_epoch_cannot_detach_a_robot() {
+    let now = Instant::now();
+    let mut st = StationState::new(StationConfig::default());
+    let mut robot = FakeRobot::new(100);
+    established(&mut st, &mut robot, now);
+    // One pose, one scan, one delta and one info, each claiming a new epoch.
+    let stray_pose = encode(&PoseMsg {
+        epoch: 999,
+        timestamp: 1.0,
+        sensor_pose_in_map: Pose2::new(50.0, 50.0, 0.0),
+    })
+    .unwrap();
+    let mut impostor = FakeRobot::new(999);
+    let later = now + Duration::from_secs(5);
+    let mut asked = Vec::new();
+    for (stream, bytes) in [
+        (Stream::Pose, stray_pose),
+        (Stream::Scan, scan(999, 0, 50.0)),
+        (Stream::MapDelta, impostor.step()),
+        (Stream::Info, info("r", 999, true)),
+    ] {
+        asked.extend(st.on_sample("r", stream, &bytes, later));
+    }
+    let r = st.robot("r").unwrap();
+    assert_eq!(
+        r.current_epoch(),
+        Some(100),
+        "the stray epoch was not adopted"
+    );
+    assert_eq!(r.unconfirmed_epoch(), Some(999));
+    assert_eq!(r.health.refused.unconfirmed_epoch, 4);
+    // The station asks the robot; its own answer says epoch 100: the strays were strays.
+    let qi = info_query(&asked).expect("an unconfirmed epoch asks the robot");
+    answer_info(&mut st, "r", qi, "robot-session", 100);
+    assert_eq!(st.robot("r").unwrap().unconfirmed_epoch(), None);
+    // The robot goes on mapping, unaffected.
+    for _ in 0..5 {
+        assert!(
+            st.on_sample("r", Stream::MapDelta, &robot.step(), later)
+                .is_empty()
+        );
+    }
+    let r = st.robot("r").unwrap();
+    assert_eq!(r.layers().len(), 1);
+    assert!(r.current_layer(LayerKind::Onboard).unwrap().is_live());
+    assert_eq!(mirror(&st, "r").first_difference(&robot.grid), None);
+    assert_eq!(r.health.resyncs, 1, "only the join");
+    assert!(
+        r.current_path()
+            .is_none_or(|p| p.poses().iter().all(|q| q.pose.x < 10.0))
+    );
+}
+
+#[test]
+fn two_robots_claiming_one_id_are_a_conflict_not_a_flapping_map() {
+    let now = Instant::now();
+    let mut st = StationState::new(StationConfig::default());
+    let mut first = FakeRobot::new(100);
+    established(&mut st, &mut first, now);
+    // A second robot started with the same --robot-id (its own epoch) joins the link.
+    let mut second = FakeRobot::new(200);
+    second.k = 500;
+    let mut actions = Vec::new();
+    for _ in 0..4 {
+        actions.extend(st.on_sample("r", Stream::MapDelta, &second.step(), now));
+        actions.extend(st.on_sample("r", Stream::MapDelta, &first.step(), now));
+    }
+    let qi = info_query(&actions).expect("the unknown epoch asks who is there");
+    st.on_reply_from(
+        "r",
+        Stream::Info,
+        qi,
+        Some("s1".into()),
+        &info("r", 100, true),
+        now,
+    );
+    st.on_reply_from(
+        "r",
+        Stream::Info,
+        qi,
+        Some("s2".into()),
+        &info("r", 200, true),
+        now,
+    );
+    let r = st.robot("r").unwrap();
+    let c = r.conflict().expect("shown as a conflict");
+    assert_eq!((c.claimants, c.epochs.clone()), (2, vec![100, 200]));
+    // The map the station had goes on, cell for cell; nothing flips to the other robot.
+    for _ in 0..3 {
+        st.on_sample("r", Stream::MapDelta, &second.step(), now);
+        st.on_sample("r", Stream::MapDelta, &first.step(), now);
+    }
+    let r = st.robot("r").unwrap();
+    assert_eq!(r.current_epoch(), Some(100));
+    assert_eq!(r.layers().len(), 1);
+    assert_eq!(mirror(&st, "r").first_difference(&first.grid), None);
+    // The conflict ends when only one answers again.
+    let a = st.tick(now + Duration::from_secs(10));
+    let qi = info_query(&a).expect("a conflict is re-checked");
+    answer_info(&mut st, "r", qi, "s1", 100);
+    assert!(st.robot("r").unwrap().conflict().is_none());
+
+    // Two claimants in one epoch cannot be told apart: their map data is not used at all.
+    let mut st = StationState::new(StationConfig::default());
+    let mut a1 = FakeRobot::new(7);
+    established(&mut st, &mut a1, now);
+    let q = info_query(&st.tick(now + Duration::from_secs(60)))
+        .or_else(|| {
+            let a = st.on_sample(
+                "r",
+                Stream::Info,
+                &{
+                    let mut i: RobotInfo =
+                        protocol::decode(Stream::Info, &info("r", 7, true)).unwrap();
+                    i.name = "twin".into();
+                    encode(&i).unwrap()
+                },
+                now + Duration::from_secs(60),
+            );
+            info_query(&a)
+        })
+        .expect("a changed info asks");
+    st.on_reply_from(
+        "r",
+        Stream::Info,
+        q,
+        Some("s1".into()),
+        &info("r", 7, true),
+        now,
+    );
+    st.on_reply_from(
+        "r",
+        Stream::Info,
+        q,
+        Some("s2".into()),
+        &info("r", 7, true),
+        now,
+    );
+    assert!(
+        st.robot("r")
+            .unwrap()
+            .conflict()
+            .unwrap()
+            .indistinguishable()
+    );
+    let before = mirror(&st, "r").clone();
+    let mut a2 = FakeRobot::new(7);
+    a2.k = 900;
+    st.on_sample("r", Stream::MapDelta, &a2.step(), now);
+    st.on_sample("r", Stream::MapDelta, &a1.step(), now);
+    assert_eq!(mirror(&st, "r").first_difference(&before), None);
+    assert_eq!(st.robot("r").unwrap().health.refused.conflicting, 2);
+}
+
+#[test]
+fn poses_stamped_far_in_the_future_are_refused_not_trusted() {
+    let now = Instant::now();
+    let mut st = StationState::new(StationConfig::default());
+    let pose = |t: f64, x: f64| {
+        encode(&PoseMsg {
+            epoch: 3,
+            timestamp: t,
+            sensor_pose_in_map: Pose2::new(x, 0.0, 0.0),
+        })
+        .unwrap()
+    };
+    let t0 = 1.7e9;
+    for k in 0..5u32 {
+        st.on_sample(
+            "r",
+            Stream::Pose,
+            &pose(t0 + f64::from(k), f64::from(k)),
+            now + Duration::from_secs(k.into()),
+        );
+    }
+    // One pose from the year 2100.
+    st.on_sample(
+        "r",
+        Stream::Pose,
+        &pose(4.1e9, 99.0),
+        now + Duration::from_secs(5),
+    );
+    for k in 5..10u32 {
+        st.on_sample(
+            "r",
+            Stream::Pose,
+            &pose(t0 + f64::from(k), f64::from(k)),
+            now + Duration::from_secs(k.into()),
+        );
+    }
+    let r = st.robot("r").unwrap();
+    let xs: Vec<f64> = r
+        .current_path()
+        .unwrap()
+        .poses()
+        .iter()
+        .map(|p| p.pose.x)
+        .collect();
+    assert_eq!(
+        xs,
+        (0..10).map(f64::from).collect::<Vec<_>>(),
+        "the path goes on"
+    );
+    assert_eq!(r.health.refused.future_stamps, 1);
+    // The same goes for scans (which also feed a scans-only robot's path and map).
+    st.on_sample("s", Stream::Scan, &scan(4, 0, 0.0), now);
+    let mut far = ScanMsg {
+        timestamp: 1.0e12,
+        ..protocol::decode(Stream::Scan, &scan(4, 1, 0.1)).unwrap()
+    };
+    st.on_sample("s", Stream::Scan, &encode(&far).unwrap(), now);
+    far.timestamp = 1.0;
+    far.seq = 2;
+    st.on_sample("s", Stream::Scan, &encode(&far).unwrap(), now);
+    let s = st.robot("s").unwrap();
+    assert_eq!(s.current_path().unwrap().len(), 2);
+    assert_eq!(s.health.refused.future_stamps, 1);
+}
+
+#[test]
+fn a_tile_flood_is_refused_and_counted() {
+    let now = Instant::now();
+    let mut st = StationState::new(StationConfig::default());
+    let mut robot = FakeRobot::new(100);
+    established(&mut st, &mut robot, now);
+    let tiles_before = mirror(&st, "r").tile_count();
+    // One delta of 16 384 far-apart tiles, one cell each (a few bytes per tile on the wire,
+    // 8 KiB each once decoded: 128 MiB).
+    let base = robot.grid.version();
+    let flood = |n: usize, spacing: i32, base: u64| {
+        let tiles: Vec<WireTile> = (0..n)
+            .map(|k| {
+                let k = k as i32;
+                WireTile {
+                    tx: (k % 128) * spacing,
+                    ty: (k / 128) * spacing,
+                    version: base + 1,
+                    cells: TileCells::Patch(vec![0, 2]),
+                }
+            })
+            .collect();
+        MapUpdate {
+            epoch: 100,
+            base_version: base,
+            version: base + 1,
+            resolution: 0.25,
+            max_belief: 250,
+            tiles,
+        }
+    };
+    let bytes = encode(&flood(16_384, 1000, base)).unwrap();
+    assert!(bytes.len() < 200_000, "{} bytes", bytes.len());
+    st.on_sample("r", Stream::MapDelta, &bytes, now);
+    let r = st.robot("r").unwrap();
+    assert_eq!(r.health.refused.tiles_per_message, 1);
+    assert_eq!(mirror(&st, "r").tile_count(), tiles_before);
+    // Within the per-message cap but far apart: the extent cap.
+    st.on_sample(
+        "r",
+        Stream::MapDelta,
+        &encode(&flood(1000, 1000, base)).unwrap(),
+        now,
+    );
+    // Within both, repeated: the per-robot tile cap.
+    let mut st2 = StationState::new(StationConfig {
+        max_tiles_per_robot: 3000,
+        ..StationConfig::default()
+    });
+    let mut v = 0;
+    for round in 0..5 {
+        let mut u = flood(1000, 1, v);
+        for t in &mut u.tiles {
+            t.ty += round * 8;
+        }
+        st2.on_sample("q", Stream::MapDelta, &encode(&u).unwrap(), now);
+        v += 1;
+    }
+    let q = st2.robot("q").unwrap();
+    assert!(
+        q.current_layer(LayerKind::Onboard)
+            .unwrap()
+            .grid()
+            .tile_count()
+            <= 3000
+    );
+    assert!(q.health.refused.map_cap >= 1, "{:?}", q.health.refused);
+    let r = st.robot("r").unwrap();
+    assert_eq!(r.health.refused.map_cap, 1, "{:?}", r.health.refused);
+    assert_eq!(mirror(&st, "r").tile_count(), tiles_before);
+    // The robot itself maps on (after its resync).
+    for _ in 0..3 {
+        st.on_sample("r", Stream::MapDelta, &robot.step(), now);
+    }
+    assert!(st.robot("r").unwrap().health.decode_errors == 0);
+}
+
+#[test]
+fn garbage_about_unknown_robots_creates_none_and_the_number_of_robots_is_capped() {
+    let now = Instant::now();
+    let mut st = StationState::new(StationConfig {
+        max_robots: 3,
+        ..StationConfig::default()
+    });
+    for k in 0..50u8 {
+        st.on_sample("evil", Stream::Info, &[0xde, 0xad, k], now);
+    }
+    assert!(st.robot("evil").is_none());
+    assert_eq!(st.unattributed_errors(), 50);
+    for k in 0..10 {
+        st.on_sample(&format!("r{k}"), Stream::Scan, &scan(1, 0, 0.0), now);
+    }
+    assert_eq!(st.robots().len(), 3);
+    assert_eq!(st.robots_refused(), 7);
 }
