@@ -818,14 +818,12 @@ fn a_tile_flood_is_refused_and_counted() {
         max_tiles_per_robot: 3000,
         ..StationConfig::default()
     });
-    let mut v = 0;
     for round in 0..5 {
-        let mut u = flood(1000, 1, v);
+        let mut u = flood(1000, 1, round as u64);
         for t in &mut u.tiles {
             t.ty += round * 8;
         }
         st2.on_sample("q", Stream::MapDelta, &encode(&u).unwrap(), now);
-        v += 1;
     }
     let q = st2.robot("q").unwrap();
     assert!(
