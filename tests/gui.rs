@@ -745,3 +745,81 @@ fn disconnecting_a_link_keeps_its_robots_maps_and_stops_driving() {
     assert!(!status.enabled);
     assert_eq!(status.blocked, Some(Blocked::NoCommandLink));
 }
+
+#[test]
+fn a_plaintext_link_others_can_reach_shows_the_unsecured_link_badge() {
+    use rescue_station::link::zenoh_cfg::Endpoints;
+    use rescue_station::ui::app::LiveChoice;
+    let listening = |endpoint: &str| {
+        let mut h = harness(StationApp::new(AppConfig {
+            live: LiveChoice::Link(Endpoints::listen(endpoint)),
+            ..AppConfig::default()
+        }));
+        h.run_steps(3);
+        assert_eq!(h.state().sources.len(), 1, "the link started on {endpoint}");
+        h
+    };
+    // Every interface, no keys: anyone on the network can join.
+    let h = listening("tcp/0.0.0.0:0");
+    assert!(h.query_by_label("UNSECURED LINK").is_some(), "no badge");
+    assert!(h.query_by_label("SIMULATED").is_none());
+    drop(h);
+    // Loopback only: nobody else can reach it, no badge.
+    let h = listening("tcp/127.0.0.1:0");
+    assert!(h.query_by_label("UNSECURED LINK").is_none());
+    drop(h);
+    // The built-in simulated robot (loopback): SIMULATED, not UNSECURED.
+    let mut h = harness(StationApp::new(AppConfig {
+        live: LiveChoice::Simulated,
+        ..AppConfig::default()
+    }));
+    assert!(
+        common::wait_for(std::time::Duration::from_secs(30), || {
+            h.step();
+            h.query_all_by_label("SIMULATED").next().is_some()
+        }),
+        "no simulated robot"
+    );
+    assert!(h.query_by_label("UNSECURED LINK").is_none());
+}
+
+#[test]
+fn the_connect_dialog_uses_the_stations_mission_keys() {
+    use egui_kittest::kittest::NodeT;
+    let missing = std::env::temp_dir().join("rescue-no-such-mission-keys");
+    let mut a = StationApp::new(AppConfig {
+        keys: Some(rescue_station::link::MissionKeys::new(
+            &missing,
+            "station-base",
+        )),
+        ..AppConfig::default()
+    });
+    room_robot(&mut a.state);
+    let mut h = harness(a);
+    h.get_by_label("File").click();
+    h.run();
+    h.get_by_label("Connect to robot…").click();
+    h.run();
+    let use_keys = format!(
+        "Use the mission keys (station-base from {})",
+        missing.display()
+    );
+    h.get_by_label(&use_keys);
+    // The suggested endpoint is TLS, the only kind the keys allow.
+    h.get_by_label("Connect").click();
+    h.run();
+    // The keys were used: loading them is what failed, named in the dialog.
+    h.get_by_label("Connect to a robot");
+    let texts: Vec<String> = h
+        .query_all_by_label_contains("rescue-no-such-mission-keys")
+        .filter_map(|n| {
+            let n = n.accesskit_node();
+            n.label().or_else(|| n.value())
+        })
+        .collect();
+    assert!(
+        texts.iter().any(|t| *t != use_keys),
+        "the error names the keys directory: {texts:?}"
+    );
+    assert!(h.state().sources.is_empty());
+}

@@ -124,14 +124,11 @@ impl StationArgs {
             config_file: self.zenoh_config.clone(),
             keys: None,
         };
-        if self.keys.keys.is_some() && (self.ros2.ros2 || !link_given) {
-            anyhow::bail!(if self.ros2.ros2 {
+        if self.keys.keys.is_some() && self.ros2.ros2 {
+            anyhow::bail!(
                 "--keys secures the Rescue Station link; a ROS 2 robot's session is secured by its \
                  own Zenoh config (--zenoh-config FILE)"
-            } else {
-                "--keys needs a link: give --connect tls/HOST:PORT or --listen tls/ADDR:PORT (the \
-                 built-in simulated robot runs on loopback and needs no keys)"
-            });
+            );
         }
         if self.ros2.ros2 {
             let endpoints = if link_given {
@@ -168,7 +165,9 @@ impl StationArgs {
         }
         Ok(if link_given {
             LiveChoice::Link(endpoints.with_keys(self.keys.station()?))
-        } else if self.open.is_some() {
+        } else if self.open.is_some() || self.keys.keys.is_some() {
+            // With keys the operator means real robots: they are reached from File > Connect
+            // (with the keys), not the built-in simulated robot.
             LiveChoice::None
         } else {
             LiveChoice::Simulated
@@ -201,6 +200,7 @@ pub fn run_station(args: &StationArgs) -> anyhow::Result<()> {
         open: args.open.clone(),
         mapper: MapperConfig::default(),
         teleop: args.teleop()?,
+        keys: args.keys.station()?,
     };
     run(config)
         .map_err(|e| anyhow::anyhow!("{e}"))
@@ -233,6 +233,11 @@ mod tests {
             panic!("expected a link")
         };
         assert_eq!(e.connect, ["tcp/10.0.0.2:7447"]);
+        // Keys without a link: real robots come from File > Connect, no simulated robot.
+        assert!(matches!(
+            args(&["--keys", "/mission"]).live().unwrap(),
+            LiveChoice::None
+        ));
     }
 
     #[test]

@@ -517,8 +517,16 @@ fn verify_signed_by(cert_der: &[u8], ca_der: &[u8]) -> Result<(), String> {
         webpki::KeyUsage::client_auth(),
         webpki::KeyUsage::server_auth(),
     ] {
-        ee.verify_for_usage(&algs, std::slice::from_ref(&anchor), &[], now, usage, None, None)
-            .map_err(|e| e.to_string())?;
+        ee.verify_for_usage(
+            &algs,
+            std::slice::from_ref(&anchor),
+            &[],
+            now,
+            usage,
+            None,
+            None,
+        )
+        .map_err(|e| e.to_string())?;
     }
     Ok(())
 }

@@ -2,6 +2,7 @@
 //! dialog) and [`ConnectRequest`], the Connect dialog's fields with their validation. Plain state:
 //! the dialog in `ui::connect_ui` only edits a request and hands it back.
 
+use crate::link::MissionKeys;
 use crate::link::zenoh_cfg::Endpoints;
 use crate::mapping::mapper::MapperConfig;
 use crate::ros2::keys::{KeyFormat, Naming};
@@ -79,6 +80,10 @@ pub struct ConnectRequest {
     pub markers_topic: String,
     /// Teleoperation set-points as `TwistStamped` rather than `Twist`.
     pub cmd_vel_stamped: bool,
+    /// The station's mission keys, when it was started with them.
+    pub keys: Option<MissionKeys>,
+    /// Use [`ConnectRequest::keys`] for a Rescue Station robot (mutual TLS, access control).
+    pub use_keys: bool,
 }
 
 impl Default for ConnectRequest {
@@ -92,11 +97,31 @@ impl Default for ConnectRequest {
             publish_markers: true,
             markers_topic: DEFAULT_MARKERS_TOPIC.into(),
             cmd_vel_stamped: false,
+            keys: None,
+            use_keys: false,
         }
     }
 }
 
 impl ConnectRequest {
+    /// The dialog of a station started with `keys`: they are used by default, and the endpoint
+    /// suggested is TLS (the only kind mission keys allow).
+    pub fn with_keys(self, keys: Option<MissionKeys>) -> Self {
+        let Some(keys) = keys else {
+            return self;
+        };
+        let endpoint = match self.endpoint.split_once('/') {
+            Some(("tcp", rest)) => format!("tls/{rest}"),
+            _ => self.endpoint,
+        };
+        Self {
+            keys: Some(keys),
+            use_keys: true,
+            endpoint,
+            ..self
+        }
+    }
+
     /// What the fields ask for, or what is wrong with them (named for the operator).
     pub fn choice(&self) -> Result<LiveChoice, String> {
         let endpoint = self.endpoint.trim();
@@ -112,7 +137,14 @@ impl ConnectRequest {
             Endpoints::connect(endpoint)
         };
         if !self.kind.is_ros2() {
-            return Ok(LiveChoice::Link(endpoints));
+            let keys = self.keys.clone().filter(|_| self.use_keys);
+            if keys.is_some() && !endpoint.starts_with("tls/") {
+                return Err(format!(
+                    "Endpoint {endpoint:?}: mission keys need a tls/HOST:PORT endpoint (or untick \
+                     \"Use the mission keys\")"
+                ));
+            }
+            return Ok(LiveChoice::Link(endpoints.with_keys(keys)));
         }
         let domain: u32 = self
             .domain
@@ -156,6 +188,47 @@ impl ConnectRequest {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_station_with_mission_keys_connects_with_them_over_tls() {
+        let keys = MissionKeys::new("/mission", "station-base");
+        let r = ConnectRequest::default().with_keys(Some(keys.clone()));
+        assert!(r.use_keys);
+        assert!(r.endpoint.starts_with("tls/"), "{}", r.endpoint);
+        let LiveChoice::Link(e) = r.choice().unwrap() else {
+            panic!("expected the link")
+        };
+        assert_eq!(e.keys.as_ref(), Some(&keys));
+        assert_eq!(
+            e.security(),
+            crate::link::zenoh_cfg::LinkSecurity::MissionKeys
+        );
+        // Plaintext with keys is refused in the dialog, naming the field.
+        let plain = ConnectRequest {
+            endpoint: "tcp/10.0.0.2:7447".into(),
+            ..r.clone()
+        };
+        let err = plain.choice().unwrap_err();
+        assert!(err.starts_with("Endpoint") && err.contains("tls/"), "{err}");
+        // Unticked: a plain link (which the toolbar then shows as UNSECURED LINK).
+        let unticked = ConnectRequest {
+            use_keys: false,
+            ..plain
+        };
+        let LiveChoice::Link(e) = unticked.choice().unwrap() else {
+            panic!("expected the link")
+        };
+        assert!(e.keys.is_none());
+        assert_eq!(
+            e.security(),
+            crate::link::zenoh_cfg::LinkSecurity::Unsecured
+        );
+        // Without keys nothing changes.
+        assert_eq!(
+            ConnectRequest::default().with_keys(None),
+            ConnectRequest::default()
+        );
+    }
 
     #[test]
     fn the_rescue_link_needs_only_an_endpoint() {

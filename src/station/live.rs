@@ -38,6 +38,7 @@ pub struct LiveSource {
     link: StationLink,
     sim: Option<SimHandle>,
     endpoint: String,
+    security: crate::link::zenoh_cfg::LinkSecurity,
     events: std::sync::mpsc::Receiver<StationEvent>,
     layers: HashMap<(String, LayerId), usize>,
     revision: Option<u64>,
@@ -51,12 +52,13 @@ impl LiveSource {
     /// Connects to (or listens for) real robots.
     pub fn connect(endpoints: Endpoints, station: StationConfig) -> Result<Self, LiveError> {
         let endpoint = describe(&endpoints);
+        let security = endpoints.security();
         let link = StationLink::start(LinkConfig {
             endpoints,
             robot: None,
             station,
         })?;
-        Ok(Self::with(link, None, endpoint))
+        Ok(Self::with(link, None, endpoint, security))
     }
 
     /// Starts the built-in simulated robot listening on a free loopback port (the OS picks it) and
@@ -68,15 +70,23 @@ impl LiveSource {
             .first()
             .cloned()
             .unwrap_or_else(|| "loopback".into());
-        Ok(Self::with(link, Some(sim), endpoint))
+        // Its own process, loopback only: nobody else can reach it.
+        let security = crate::link::zenoh_cfg::LinkSecurity::Loopback;
+        Ok(Self::with(link, Some(sim), endpoint, security))
     }
 
-    fn with(link: StationLink, sim: Option<SimHandle>, endpoint: String) -> Self {
+    fn with(
+        link: StationLink,
+        sim: Option<SimHandle>,
+        endpoint: String,
+        security: crate::link::zenoh_cfg::LinkSecurity,
+    ) -> Self {
         let events = link.subscribe();
         Self {
             link,
             sim,
             endpoint,
+            security,
             events,
             layers: HashMap::new(),
             revision: None,
@@ -90,6 +100,11 @@ impl LiveSource {
     /// Where the link connects or listens, for the status bar.
     pub fn endpoint(&self) -> &str {
         &self.endpoint
+    }
+
+    /// How the link is protected (the UNSECURED LINK badge).
+    pub fn security(&self) -> crate::link::zenoh_cfg::LinkSecurity {
+        self.security
     }
 
     /// True when robot `robot_id` is (or was) on this link.

@@ -67,6 +67,7 @@ pub struct Ros2Live {
     markers: Option<MarkerPublisher>,
     robot_id: String,
     endpoint: String,
+    security: crate::link::zenoh_cfg::LinkSecurity,
     fallback_layer: Option<usize>,
     map_layer: Option<usize>,
     revision: Option<u64>,
@@ -105,6 +106,7 @@ impl Ros2Live {
             markers,
             robot_id,
             endpoint,
+            security: config.endpoints.security(),
             fallback_layer: None,
             map_layer: None,
             revision: None,
@@ -128,6 +130,11 @@ impl Ros2Live {
     /// Where the session connects, for the status bar.
     pub fn endpoint(&self) -> &str {
         &self.endpoint
+    }
+
+    /// How the session is protected (the UNSECURED LINK badge).
+    pub fn security(&self) -> crate::link::zenoh_cfg::LinkSecurity {
+        self.security
     }
 
     /// The topic the markers go to, if any.

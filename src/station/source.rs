@@ -43,6 +43,10 @@ pub enum SourceStatus {
         present: usize,
         /// Robots known.
         known: usize,
+        /// How the link is protected: [`LinkSecurity::Unsecured`] shows the UNSECURED LINK badge.
+        ///
+        /// [`LinkSecurity::Unsecured`]: crate::link::zenoh_cfg::LinkSecurity::Unsecured
+        security: crate::link::zenoh_cfg::LinkSecurity,
     },
 }
 
@@ -280,6 +284,7 @@ impl Source {
                     simulated: l.is_simulated(),
                     present,
                     known,
+                    security: l.security(),
                 }
             }
             Source::Ros2(r) => {
@@ -289,6 +294,7 @@ impl Source {
                     simulated: false,
                     present,
                     known,
+                    security: r.security(),
                 }
             }
         }

@@ -38,6 +38,9 @@ pub struct AppConfig {
     pub mapper: MapperConfig,
     /// Teleoperation limits and rate.
     pub teleop: TeleopConfig,
+    /// The station's mission keys (`--keys DIR --identity station-NAME`): offered in the Connect
+    /// dialog for Rescue Station robots.
+    pub keys: Option<crate::link::MissionKeys>,
 }
 
 /// Mapping work allowed per frame for replays: the rest of a 60 Hz frame stays free for drawing.
@@ -69,6 +72,7 @@ pub struct StationApp {
     export_dialog: Option<crate::station::export_job::ExportRequest>,
     export_job: Option<crate::station::export_job::ExportJob>,
     connect_dialog: Option<(crate::station::connect::ConnectRequest, Option<String>)>,
+    keys: Option<crate::link::MissionKeys>,
     camera: crate::ui::camera::CameraUi,
     station_config: StationConfig,
     teleop: Teleop,
@@ -112,6 +116,7 @@ impl StationApp {
             connect_dialog: None,
             camera: crate::ui::camera::CameraUi::default(),
             station_config: config.station.clone(),
+            keys: config.keys.clone(),
             teleop: Teleop::new(teleop_config),
             command_sink: None,
             teleop_pad: DriveInput::default(),
@@ -420,8 +425,9 @@ impl StationApp {
             SessionAction::CancelQuit => self.quit_prompt = false,
             SessionAction::Disconnect(k) => self.disconnect(k),
             SessionAction::ConnectDialog => {
-                self.connect_dialog =
-                    Some((crate::station::connect::ConnectRequest::default(), None));
+                let request =
+                    crate::station::connect::ConnectRequest::default().with_keys(self.keys.clone());
+                self.connect_dialog = Some((request, None));
             }
             SessionAction::ExportDialog => {
                 let dir = self

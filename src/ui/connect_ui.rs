@@ -50,6 +50,20 @@ pub fn connect_dialog_ui(
                     "Listen on it (the robot connects to the station)",
                 );
                 ui.end_row();
+                if !request.kind.is_ros2()
+                    && let Some(keys) = &request.keys
+                {
+                    let text = format!(
+                        "Use the mission keys ({} from {})",
+                        keys.identity,
+                        keys.dir.display()
+                    );
+                    ui.label("");
+                    ui.checkbox(&mut request.use_keys, text).on_hover_text(
+                        "Mutual TLS with the mission's certificates and access control",
+                    );
+                    ui.end_row();
+                }
                 if request.kind.is_ros2() {
                     let l = ui.label("Domain");
                     ui.add(TextEdit::singleline(&mut request.domain).desired_width(80.0))

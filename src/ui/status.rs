@@ -2,6 +2,7 @@
 
 use egui::{Color32, RichText, Ui};
 
+use crate::link::zenoh_cfg::LinkSecurity;
 use crate::station::app_state::{AppState, NoticeLevel, Tool};
 use crate::station::autosave::AutosaveStatus;
 use crate::station::source::SourceStatus;
@@ -82,9 +83,41 @@ pub fn toolbar_ui(ui: &mut Ui, state: &mut AppState, sources: &[SourceStatus]) -
             if state.robots.iter().any(|r| r.simulated) {
                 super::simulated_badge(ui);
             }
+            if let Some(exposed) = sources.iter().find_map(|s| match s {
+                SourceStatus::Live {
+                    endpoint,
+                    security: LinkSecurity::Unsecured,
+                    ..
+                } => Some(endpoint),
+                _ => None,
+            }) {
+                unsecured_badge(ui, exposed);
+            }
         });
     });
     actions
+}
+
+/// The UNSECURED LINK badge: a plaintext link that other machines can reach, where anyone can
+/// show the station a false map or drive its robots.
+fn unsecured_badge(ui: &mut Ui, endpoint: &str) {
+    egui::Frame::new()
+        .fill(Color32::from_rgb(190, 30, 30))
+        .corner_radius(4.0)
+        .inner_margin(egui::Margin::symmetric(8, 2))
+        .show(ui, |ui| {
+            ui.label(
+                RichText::new("UNSECURED LINK")
+                    .strong()
+                    .color(Color32::WHITE),
+            )
+        })
+        .inner
+        .on_hover_text(format!(
+            "{endpoint}: plaintext, no mission keys. Anyone who reaches it can show this station \
+             a false map or drive its robots. Start the station and every robot with mission \
+             keys (rescue-station keys --help, README \"Securing a mission\")."
+        ));
 }
 
 /// Link state, file, autosave, zoom, frame time; the latest notice.
@@ -113,6 +146,7 @@ pub fn status_ui(
                     simulated,
                     present,
                     known,
+                    ..
                 } => {
                     let who = if *simulated {
                         "simulated robot"
