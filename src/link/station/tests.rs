@@ -609,13 +609,15 @@ fn two_robots_claiming_one_id_are_a_conflict_not_a_flapping_map() {
     let mut st = StationState::new(StationConfig::default());
     let mut first = FakeRobot::new(100);
     established(&mut st, &mut first, now);
-    // A second robot started with the same --robot-id (its own epoch) joins the link.
+    // A second robot started with the same --robot-id (its own epoch) joins the link later (past
+    // the info-query rate limit of the first robot's join).
+    let join = now + Duration::from_secs(3);
     let mut second = FakeRobot::new(200);
     second.k = 500;
     let mut actions = Vec::new();
     for _ in 0..4 {
-        actions.extend(st.on_sample("r", Stream::MapDelta, &second.step(), now));
-        actions.extend(st.on_sample("r", Stream::MapDelta, &first.step(), now));
+        actions.extend(st.on_sample("r", Stream::MapDelta, &second.step(), join));
+        actions.extend(st.on_sample("r", Stream::MapDelta, &first.step(), join));
     }
     let qi = info_query(&actions).expect("the unknown epoch asks who is there");
     st.on_reply_from(
@@ -624,7 +626,7 @@ fn two_robots_claiming_one_id_are_a_conflict_not_a_flapping_map() {
         qi,
         Some("s1".into()),
         &info("r", 100, true),
-        now,
+        join,
     );
     st.on_reply_from(
         "r",
@@ -632,22 +634,22 @@ fn two_robots_claiming_one_id_are_a_conflict_not_a_flapping_map() {
         qi,
         Some("s2".into()),
         &info("r", 200, true),
-        now,
+        join,
     );
     let r = st.robot("r").unwrap();
     let c = r.conflict().expect("shown as a conflict");
     assert_eq!((c.claimants, c.epochs.clone()), (2, vec![100, 200]));
     // The map the station had goes on, cell for cell; nothing flips to the other robot.
     for _ in 0..3 {
-        st.on_sample("r", Stream::MapDelta, &second.step(), now);
-        st.on_sample("r", Stream::MapDelta, &first.step(), now);
+        st.on_sample("r", Stream::MapDelta, &second.step(), join);
+        st.on_sample("r", Stream::MapDelta, &first.step(), join);
     }
     let r = st.robot("r").unwrap();
     assert_eq!(r.current_epoch(), Some(100));
     assert_eq!(r.layers().len(), 1);
     assert_eq!(mirror(&st, "r").first_difference(&first.grid), None);
     // The conflict ends when only one answers again.
-    let a = st.tick(now + Duration::from_secs(10));
+    let a = st.tick(join + Duration::from_secs(10));
     let qi = info_query(&a).expect("a conflict is re-checked");
     answer_info(&mut st, "r", qi, "s1", 100);
     assert!(st.robot("r").unwrap().conflict().is_none());
