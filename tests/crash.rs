@@ -153,11 +153,14 @@ fn window_id(display: &str) -> Option<String> {
     text.lines().next().map(str::to_string)
 }
 
-fn victims_in(path: &Path) -> Vec<serde_json::Value> {
-    let Ok(text) = std::fs::read_to_string(path) else {
+/// The victims a restore would bring back from the data directory `data`: the base autosave with
+/// the annotation journal replayed onto it (the edit itself lands in the journal first).
+fn victims_in(data: &Path) -> Vec<serde_json::Value> {
+    use rescue_station::station::autosave::{AutosavePaths, load_annotations};
+    let Ok(loaded) = load_annotations(&AutosavePaths::in_dir(data)) else {
         return Vec::new();
     };
-    let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let v = serde_json::to_value(&loaded.session).unwrap();
     v["annotations"]["markers"]
         .as_array()
         .cloned()
@@ -270,12 +273,12 @@ fn a_victim_survives_sigkill_and_the_next_start_keeps_it_for_restore() {
         &mut first,
         &mut xvfb,
         &first_log,
-        || !victims_in(&autosave).is_empty(),
+        || !victims_in(&data).is_empty(),
     );
     // SIGKILL: no shutdown code runs.
     first.0.kill().unwrap();
     first.0.wait().unwrap();
-    let v = victims_in(&autosave);
+    let v = victims_in(&data);
     assert_eq!(v.len(), 1);
     assert_eq!(v[0]["kind"]["number"], 1);
     assert_eq!(v[0]["robot_id"], "sim");
@@ -294,7 +297,7 @@ fn a_victim_survives_sigkill_and_the_next_start_keeps_it_for_restore() {
     );
     std::thread::sleep(Duration::from_secs(3));
     assert_eq!(
-        victims_in(&autosave).len(),
+        victims_in(&data).len(),
         1,
         "the autosave is still there for the restore prompt"
     );
