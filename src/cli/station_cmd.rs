@@ -31,6 +31,10 @@ pub struct StationArgs {
     /// Start from this Zenoh configuration file (JSON5).
     #[arg(long, value_name = "FILE")]
     pub zenoh_config: Option<PathBuf>,
+    /// Mission keys (`--keys DIR --identity station-NAME`): mutual TLS and access control, also
+    /// for robots reached from File > Connect.
+    #[command(flatten)]
+    pub keys: super::keys_cmd::KeysFlags,
     /// Open a saved session (.json), a Carmen / DP-SLAM log or an MCAP link recording (logs and
     /// recordings are replayed through the fallback mapper).
     #[arg(long, value_name = "FILE")]
@@ -129,7 +133,14 @@ impl StationArgs {
             connect: self.connect.clone(),
             listen: self.listen.clone(),
             config_file: self.zenoh_config.clone(),
+            keys: None,
         };
+        if self.keys.keys.is_some() && self.ros2.ros2 {
+            anyhow::bail!(
+                "--keys secures the Rescue Station link; a ROS 2 robot's session is secured by its \
+                 own Zenoh config (--zenoh-config FILE)"
+            );
+        }
         if self.ros2.ros2 {
             let endpoints = if link_given {
                 endpoints
@@ -164,8 +175,10 @@ impl StationArgs {
             )));
         }
         Ok(if link_given {
-            LiveChoice::Link(endpoints)
-        } else if self.open.is_some() {
+            LiveChoice::Link(endpoints.with_keys(self.keys.station()?))
+        } else if self.open.is_some() || self.keys.keys.is_some() {
+            // With keys the operator means real robots: they are reached from File > Connect
+            // (with the keys), not the built-in simulated robot.
             LiveChoice::None
         } else {
             LiveChoice::Simulated
@@ -216,6 +229,7 @@ pub fn run_station(args: &StationArgs) -> anyhow::Result<()> {
         },
         sim: crate::sim::SimConfig::default(),
         record,
+        keys: args.keys.station()?,
     };
     run(config)
         .map_err(|e| anyhow::anyhow!("{e}"))
@@ -248,6 +262,11 @@ mod tests {
             panic!("expected a link")
         };
         assert_eq!(e.connect, ["tcp/10.0.0.2:7447"]);
+        // Keys without a link: real robots come from File > Connect, no simulated robot.
+        assert!(matches!(
+            args(&["--keys", "/mission"]).live().unwrap(),
+            LiveChoice::None
+        ));
     }
 
     #[test]

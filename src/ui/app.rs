@@ -47,6 +47,9 @@ pub struct AppConfig {
     pub record: Option<crate::station::recorder::RecorderConfig>,
     /// Gamepads: read real pads or not.
     pub gamepad: GamepadChoice,
+    /// The station's mission keys (`--keys DIR --identity station-NAME`): offered in the Connect
+    /// dialog for Rescue Station robots.
+    pub keys: Option<crate::link::MissionKeys>,
 }
 
 /// Whether the station reads real gamepads.
@@ -133,6 +136,7 @@ pub struct StationApp {
     routes: crate::station::route_worker::RouteWorker,
     export_job: Option<crate::station::export_job::ExportJob>,
     connect_dialog: Option<(crate::station::connect::ConnectRequest, Option<String>)>,
+    keys: Option<crate::link::MissionKeys>,
     camera: crate::ui::camera::CameraUi,
     station_config: StationConfig,
     teleop: Teleop,
@@ -218,6 +222,7 @@ impl StationApp {
             connect_dialog: None,
             camera: crate::ui::camera::CameraUi::default(),
             station_config: config.station.clone(),
+            keys: config.keys.clone(),
             teleop: Teleop::new(teleop_config),
             command_sink: None,
             teleop_pad: DriveInput::default(),
@@ -888,8 +893,9 @@ impl StationApp {
             SessionAction::CancelQuit => self.quit_prompt = false,
             SessionAction::Disconnect(k) => self.disconnect(k),
             SessionAction::ConnectDialog => {
-                self.connect_dialog =
-                    Some((crate::station::connect::ConnectRequest::default(), None));
+                let request =
+                    crate::station::connect::ConnectRequest::default().with_keys(self.keys.clone());
+                self.connect_dialog = Some((request, None));
             }
             SessionAction::ExportDialog => {
                 let dir = self
