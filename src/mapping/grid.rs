@@ -341,6 +341,35 @@ impl BeliefGrid {
         Some(&mut tile.cells)
     }
 
+    /// A writer for the change batch `version` that finds the tiles within `radius` cells of
+    /// `center` through a dense table instead of the hash map (see [`TileWindow`]). `slots` is
+    /// scratch space kept by the caller between batches.
+    pub fn window<'g>(
+        &'g mut self,
+        version: u64,
+        center: CellIndex,
+        radius: i32,
+        slots: &'g mut Vec<u32>,
+    ) -> TileWindow<'g> {
+        let r = radius.clamp(0, WINDOW_MAX_TILES / 2 * TILE_SIZE);
+        let lo = |c: i32| c.saturating_sub(r) >> TILE_SHIFT;
+        let hi = |c: i32| c.saturating_add(r) >> TILE_SHIFT;
+        let (tx0, ty0) = (lo(center.i), lo(center.j));
+        let w = (hi(center.i) - tx0 + 1) as u32;
+        let h = (hi(center.j) - ty0 + 1) as u32;
+        slots.clear();
+        slots.resize((w * h) as usize, NO_SLOT);
+        TileWindow {
+            grid: self,
+            version,
+            tx0,
+            ty0,
+            w,
+            h,
+            slots,
+        }
+    }
+
     /// Sets one cell inside a fresh change batch (tests, tools and imports; the mapper writes tiles
     /// directly). Returns false if the cell is outside the addressable range.
     pub fn set(&mut self, cell: CellIndex, belief: i16) -> bool {
@@ -440,6 +469,16 @@ impl BeliefGrid {
         let mut b: Option<(CellIndex, CellIndex)> = None;
         for tile in &self.tiles {
             let base = tile.index.min_cell();
+            // A tile inside the bounds found so far cannot move them: skip its cells (most tiles
+            // of a large map, which makes "fit to map" cheap at building scale).
+            if let Some((lo, hi)) = b
+                && base.i >= lo.i
+                && base.j >= lo.j
+                && base.i + TILE_MASK <= hi.i
+                && base.j + TILE_MASK <= hi.j
+            {
+                continue;
+            }
             for (off, &v) in tile.cells.iter().enumerate() {
                 if v == 0 {
                     continue;
@@ -505,9 +544,110 @@ impl BeliefGrid {
     }
 }
 
+/// Largest window side in tiles (a 65×65 table of 4-byte slots, 17 KB): 4096 cells, 200 m at 5 cm.
+const WINDOW_MAX_TILES: i32 = 64;
+const NO_SLOT: u32 = u32::MAX;
+
+/// The tiles around one point, for one change batch: what the mapper writes a scan through.
+///
+/// A scan's beams all start at the sensor and reach at most the reliable distance, so every tile
+/// they touch lies in a small square around it. The window keeps, for each tile of that square,
+/// its slot in the grid once the batch has touched it: a tile costs one hash look-up per scan
+/// instead of one per beam and tile crossing. The first touch goes through
+/// [`BeliefGrid::tile_cells_mut`], so tiles are allocated in the same order and stamped with the
+/// same version as without the window; tiles outside the square take that path every time.
+pub struct TileWindow<'g> {
+    grid: &'g mut BeliefGrid,
+    version: u64,
+    tx0: i32,
+    ty0: i32,
+    w: u32,
+    h: u32,
+    slots: &'g mut Vec<u32>,
+}
+
+impl TileWindow<'_> {
+    /// The cells of a tile, allocated and stamped with the batch's version on first touch;
+    /// `None` only for a tile outside the addressable range.
+    #[inline(always)]
+    pub fn cells_mut(&mut self, index: TileIndex) -> Option<&mut [i16; TILE_CELLS]> {
+        let k = self.slot_index(index);
+        let slot = k
+            .and_then(|k| self.slots.get(k).copied())
+            .unwrap_or(NO_SLOT) as usize;
+        if slot < self.grid.tiles.len() {
+            return self.grid.tiles.get_mut(slot).map(|t| &mut *t.cells);
+        }
+        self.first_touch(index, k)
+    }
+
+    #[inline(always)]
+    fn slot_index(&self, index: TileIndex) -> Option<usize> {
+        let u = index.tx.wrapping_sub(self.tx0) as u32;
+        let v = index.ty.wrapping_sub(self.ty0) as u32;
+        (u < self.w && v < self.h).then(|| (v * self.w + u) as usize)
+    }
+
+    #[cold]
+    #[inline(never)]
+    fn first_touch(
+        &mut self,
+        index: TileIndex,
+        k: Option<usize>,
+    ) -> Option<&mut [i16; TILE_CELLS]> {
+        self.grid.tile_cells_mut(index, self.version)?;
+        let slot = *self.grid.lookup.get(&index)?;
+        if let Some(entry) = k.and_then(|k| self.slots.get_mut(k)) {
+            *entry = u32::try_from(slot).unwrap_or(NO_SLOT);
+        }
+        self.grid.tiles.get_mut(slot).map(|t| &mut *t.cells)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_window_touches_tiles_like_the_grid_does() {
+        // Same cells, allocation order and stamps through the window (inside and outside its
+        // square) as through tile_cells_mut.
+        let touches = [
+            (0, 0),
+            (-3, 2),
+            (40, 40),
+            (0, 0),
+            (1, -1),
+            (-3, 2),
+            (-200, 5),
+        ];
+        let mut direct = BeliefGrid::new(0.05).unwrap();
+        let v = direct.begin_change();
+        for (k, &(tx, ty)) in touches.iter().enumerate() {
+            direct.tile_cells_mut(TileIndex { tx, ty }, v).unwrap()[k] += 1;
+        }
+        let mut windowed = BeliefGrid::new(0.05).unwrap();
+        let v = windowed.begin_change();
+        let mut slots = Vec::new();
+        let mut w = windowed.window(v, CellIndex::new(10, 10), 400, &mut slots);
+        for (k, &(tx, ty)) in touches.iter().enumerate() {
+            w.cells_mut(TileIndex { tx, ty }).unwrap()[k] += 1;
+        }
+        assert!(
+            w.cells_mut(TileIndex {
+                tx: i32::MAX,
+                ty: 0
+            })
+            .is_none()
+        );
+        let order = |g: &BeliefGrid| {
+            g.tiles()
+                .map(|t| (t.index(), t.version()))
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(order(&windowed), order(&direct));
+        assert_eq!(windowed.first_difference(&direct), None);
+    }
 
     #[test]
     fn transforms_follow_the_documented_convention() {

@@ -15,7 +15,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::mapping::geometry::Pose2;
 use crate::mapping::grid::{
-    BeliefGrid, CellIndex, GridError, MAX_CELL_INDEX, TILE_CELLS, TILE_SIZE,
+    BeliefGrid, CellIndex, GridError, MAX_CELL_INDEX, TILE_CELLS, TILE_SIZE, TileWindow,
 };
 use crate::mapping::scan::LaserScan;
 
@@ -146,6 +146,7 @@ pub struct Mapper {
     grid: BeliefGrid,
     stats: InsertStats,
     scans: u64,
+    scratch: InsertScratch,
 }
 
 impl Mapper {
@@ -157,6 +158,7 @@ impl Mapper {
             config,
             stats: InsertStats::default(),
             scans: 0,
+            scratch: InsertScratch::default(),
         })
     }
 
@@ -193,18 +195,71 @@ impl Mapper {
     /// Inserts a scan at a given sensor pose (e.g. one corrected by scan matching).
     pub fn insert_scan_at(&mut self, sensor_pose_in_map: &Pose2, scan: &LaserScan) -> InsertStats {
         self.scans += 1;
-        let s = insert_scan(&mut self.grid, &self.config, sensor_pose_in_map, scan);
+        let s = insert_scan_with(
+            &mut self.grid,
+            &self.config,
+            sensor_pose_in_map,
+            scan,
+            &mut self.scratch,
+        );
         self.stats.accumulate(&s);
         s
     }
 }
 
 /// Inserts one scan into `grid` with Algorithm 1 as one change batch. `config` must be valid.
+///
+/// [`Mapper`] keeps [`InsertScratch`] between scans (beam directions are reused while the heading
+/// stays the same); this function starts from empty scratch. Both give the same cells.
 pub fn insert_scan(
     grid: &mut BeliefGrid,
     config: &MapperConfig,
     sensor_pose_in_map: &Pose2,
     scan: &LaserScan,
+) -> InsertStats {
+    insert_scan_with(
+        grid,
+        config,
+        sensor_pose_in_map,
+        scan,
+        &mut InsertScratch::default(),
+    )
+}
+
+/// What a mapper keeps between scans to insert faster; it never changes a result.
+#[derive(Clone, Debug, Default)]
+pub struct InsertScratch {
+    /// `(theta, angle_min, angle_increment)` bits the directions were computed for.
+    directions_key: Option<(u64, u64, u64)>,
+    /// `(sin, cos)` of each beam's map-frame angle, filled on first use.
+    directions: Vec<Option<(f64, f64)>>,
+    /// The tile window's table.
+    slots: Vec<u32>,
+}
+
+impl InsertScratch {
+    /// Forgets the directions unless they were computed for this heading and beam geometry.
+    fn directions_for(&mut self, theta: f64, scan: &LaserScan) {
+        let key = (
+            theta.to_bits(),
+            scan.angle_min.to_bits(),
+            scan.angle_increment.to_bits(),
+        );
+        if self.directions_key != Some(key) || self.directions.len() != scan.ranges.len() {
+            self.directions.clear();
+            self.directions.resize(scan.ranges.len(), None);
+            self.directions_key = Some(key);
+        }
+    }
+}
+
+/// [`insert_scan`] with scratch kept by the caller.
+pub fn insert_scan_with(
+    grid: &mut BeliefGrid,
+    config: &MapperConfig,
+    sensor_pose_in_map: &Pose2,
+    scan: &LaserScan,
+    scratch: &mut InsertScratch,
 ) -> InsertStats {
     let mut stats = InsertStats::default();
     let inv_r = 1.0 / grid.resolution();
@@ -224,18 +279,82 @@ pub fn insert_scan(
         return stats;
     }
     let version = grid.begin_change();
-    for (k, &range) in scan.ranges.iter().enumerate() {
+    let start = BeamStart::new(x0, y0);
+    let theta = sensor_pose_in_map.theta;
+    scratch.directions_for(theta, scan);
+    let steps = Steps::of(config);
+    let InsertScratch {
+        directions, slots, ..
+    } = scratch;
+    // reach < 2^28 (validated config, checked pose), so the radius fits an i32.
+    let mut window = grid.window(version, start.cell, reach.ceil() as i32, slots);
+    for (k, (&range, direction)) in scan.ranges.iter().zip(directions.iter_mut()).enumerate() {
         let range = f64::from(range);
         // NaN fails every comparison, so it is discarded here too.
         if !(range > 0.0 && range < config.reliable_distance) {
             stats.beams_discarded += 1;
             continue;
         }
-        let angle = sensor_pose_in_map.theta + scan.beam_angle(k);
-        let (s, c) = angle.sin_cos();
+        let (s, c) = *direction.get_or_insert_with(|| (theta + scan.beam_angle(k)).sin_cos());
         let x1 = x0 + range * c * inv_r;
         let y1 = y0 + range * s * inv_r;
-        stats.cells_updated += trace_beam(grid, version, config, x0, y0, x1, y1);
+        stats.cells_updated += trace_beam(&mut window, &steps, &start, x1, y1);
+        stats.beams_used += 1;
+    }
+    stats
+}
+
+/// The plain version of [`insert_scan`]: beam by beam, cell by cell through
+/// [`for_each_crossed_cell`] and [`BeliefGrid::set_in_batch`]. It is the executable specification
+/// of Algorithm 1: the tests require the fast path to produce the same cells, tile order, tile
+/// stamps and counts as this, and the benchmark reports how much faster the fast path is.
+pub fn reference_insert_scan(
+    grid: &mut BeliefGrid,
+    config: &MapperConfig,
+    sensor_pose_in_map: &Pose2,
+    scan: &LaserScan,
+) -> InsertStats {
+    let mut stats = InsertStats::default();
+    let inv_r = 1.0 / grid.resolution();
+    let x0 = sensor_pose_in_map.x * inv_r;
+    let y0 = sensor_pose_in_map.y * inv_r;
+    let reach = config.reliable_distance * inv_r + 2.0;
+    let lim = f64::from(MAX_CELL_INDEX) - reach;
+    if !(sensor_pose_in_map.is_finite()
+        && x0.abs() < lim
+        && y0.abs() < lim
+        && scan.angle_min.is_finite()
+        && scan.angle_increment.is_finite())
+    {
+        stats.scans_rejected = 1;
+        stats.beams_discarded = scan.ranges.len() as u64;
+        return stats;
+    }
+    let version = grid.begin_change();
+    for (k, &range) in scan.ranges.iter().enumerate() {
+        let range = f64::from(range);
+        if !(range > 0.0 && range < config.reliable_distance) {
+            stats.beams_discarded += 1;
+            continue;
+        }
+        let (s, c) = (sensor_pose_in_map.theta + scan.beam_angle(k)).sin_cos();
+        let x1 = x0 + range * c * inv_r;
+        let y1 = y0 + range * s * inv_r;
+        let end = CellIndex::new(x1.floor() as i32, y1.floor() as i32);
+        let hit = grid
+            .get(end)
+            .saturating_add(config.increment)
+            .min(config.max_belief);
+        grid.set_in_batch(end, hit, version);
+        stats.cells_updated += 1;
+        for_each_crossed_cell(x0, y0, x1, y1, |cell| {
+            let miss = grid
+                .get(cell)
+                .saturating_sub(config.decrement)
+                .max(config.min_belief);
+            grid.set_in_batch(cell, miss, version);
+            stats.cells_updated += 1;
+        });
         stats.beams_used += 1;
     }
     stats
@@ -323,8 +442,7 @@ impl Walk {
         }
     }
 
-    /// The decision of [`Walk::step`] without moving `cell`: true for a step along x. The mapper
-    /// tracks the position itself, as an offset inside the current tile.
+    /// The decision of [`Walk::step`] without moving `cell`: true for a step along x.
     #[inline(always)]
     fn decide(&mut self) -> bool {
         let go_i = self.left_j == 0 || (self.err < 0.0 && self.left_i > 0);
@@ -339,69 +457,156 @@ impl Walk {
     }
 }
 
-/// Applies one beam; returns the number of cell updates. The tile table is consulted only when the
-/// walk crosses into another tile.
-#[inline]
-fn trace_beam(
-    grid: &mut BeliefGrid,
-    version: u64,
-    config: &MapperConfig,
+/// `floor(x)` for |x| < 2^51, bit for bit (an integer-valued f64, NaN for NaN). Adding and
+/// removing 1.5·2^52 rounds to an integer; one compare corrects to the floor. Baseline x86-64 has
+/// no rounding instruction, so `f64::floor` is a libm call, and a saturating `as` cast is longer.
+#[inline(always)]
+fn floor_small(x: f64) -> f64 {
+    const ROUND: f64 = 6_755_399_441_055_744.0;
+    let r = (x + ROUND) - ROUND;
+    if r > x { r - 1.0 } else { r }
+}
+
+/// The sensor end of every beam of a scan, computed once.
+struct BeamStart {
     x0: f64,
     y0: f64,
+    i0: f64,
+    j0: f64,
+    cell: CellIndex,
+}
+
+impl BeamStart {
+    fn new(x0: f64, y0: f64) -> Self {
+        let (i0, j0) = (floor_small(x0), floor_small(y0));
+        Self {
+            x0,
+            y0,
+            i0,
+            j0,
+            cell: CellIndex::new(i0 as i32, j0 as i32),
+        }
+    }
+}
+
+/// The belief steps, widened once for the inner loop.
+struct Steps {
+    max: i32,
+    min: i32,
+    inc: i32,
+    dec: i32,
+}
+
+impl Steps {
+    fn of(config: &MapperConfig) -> Self {
+        Self {
+            max: i32::from(config.max_belief),
+            min: i32::from(config.min_belief),
+            inc: i32::from(config.increment),
+            dec: i32::from(config.decrement),
+        }
+    }
+}
+
+/// Applies one beam from the scan's sensor cell to `(x1, y1)` (cell units); returns the number of
+/// cell updates.
+///
+/// The walk is the one of [`Walk`], decision for decision: `err` is the same f64 sequence and a
+/// step goes along x exactly when `err < 0` while both axes have steps left. It runs inside one
+/// tile at a time: each axis gets a cap, the steps left before the walk leaves the tile or the axis
+/// runs out, and the loop only breaks when a cap is used up. Once an axis has no steps left the
+/// rest of the beam is a straight line along the other one (the guard in [`Walk::step`]); setting
+/// `err` to ±∞ makes the same loop take that branch every time, so the tail needs no loop of its own.
+#[inline(never)]
+fn trace_beam(
+    window: &mut TileWindow<'_>,
+    steps: &Steps,
+    start: &BeamStart,
     x1: f64,
     y1: f64,
 ) -> u64 {
-    let mut walk = Walk::new(x0, y0, x1, y1);
-    let (max, min) = (config.max_belief, config.min_belief);
-    let (inc, dec) = (config.increment, config.decrement);
+    let BeamStart { x0, y0, i0, j0, .. } = *start;
+    let i1 = floor_small(x1);
+    let j1 = floor_small(y1);
+    let dx = x1 - x0;
+    let dy = y1 - y0;
+    let (di, fx) = if dx > 0.0 {
+        (1, i0 + 1.0 - x0)
+    } else {
+        (-1, x0 - i0)
+    };
+    let (dj, fy) = if dy > 0.0 {
+        (1, j0 + 1.0 - y0)
+    } else {
+        (-1, y0 - j0)
+    };
+    let adx = dx.abs();
+    let ady = dy.abs();
+    // As in Walk::new (a NaN end point gives 0 steps).
+    let mut left_i = (i1 - i0).abs() as u32;
+    let mut left_j = (j1 - j0).abs() as u32;
+    let mut err = fx * ady - fy * adx;
 
     // The end cell first, as the seed does.
-    let (end_tile, end_off) = walk.end.tile_and_offset();
-    if let Some(cells) = grid.tile_cells_mut(end_tile, version) {
+    let (end_tile, end_off) = CellIndex::new(i1 as i32, j1 as i32).tile_and_offset();
+    if let Some(cells) = window.cells_mut(end_tile) {
         let c = &mut cells[end_off & (TILE_CELLS - 1)];
-        *c = c.saturating_add(inc).min(max);
+        *c = (i32::from(*c) + steps.inc).min(steps.max) as i16;
     }
-
-    let n = walk.remaining;
+    let n = left_i + left_j;
     if n == 0 {
         return 1;
     }
-    // Position as a tile, the cell's local coordinates in it and its offset in the tile's array:
-    // a step is one add to the offset, and only leaving the tile costs a table look-up.
-    let (mut tile, o) = walk.cell.tile_and_offset();
-    let mut base = tile.min_cell();
-    let (mut li, mut lj) = (walk.cell.i - base.i, walk.cell.j - base.j);
-    let mut off = o as i32;
-    let (di, dj) = (walk.step_i, walk.step_j);
-    let Some(mut cells) = grid.tile_cells_mut(tile, version) else {
-        return 1;
-    };
-    for k in 0..n {
-        let c = &mut cells[(off as usize) & (TILE_CELLS - 1)];
-        *c = c.saturating_sub(dec).max(min);
-        if k + 1 == n {
-            break;
+    let (min, dec) = (steps.min, steps.dec);
+    let (mut ci, mut cj) = (start.cell.i, start.cell.j);
+    let dj_off = dj * TILE_SIZE;
+    let edge_i = if di > 0 { TILE_SIZE - 1 } else { 0 };
+    let edge_j = if dj > 0 { TILE_SIZE - 1 } else { 0 };
+    loop {
+        if left_i == 0 {
+            err = f64::INFINITY;
+        } else if left_j == 0 {
+            err = f64::NEG_INFINITY;
         }
-        if walk.decide() {
-            li += di;
-            off += di;
-        } else {
-            lj += dj;
-            off += dj * TILE_SIZE;
-        }
-        if (li as u32 | lj as u32) >= TILE_SIZE as u32 {
-            let cell = CellIndex::new(base.i + li, base.j + lj);
-            let (t, o) = cell.tile_and_offset();
-            tile = t;
-            base = tile.min_cell();
-            (li, lj, off) = (cell.i - base.i, cell.j - base.j, o as i32);
-            match grid.tile_cells_mut(tile, version) {
-                Some(c) => cells = c,
-                None => return u64::from(k) + 2,
+        let (tile, off) = CellIndex::new(ci, cj).tile_and_offset();
+        let Some(cells) = window.cells_mut(tile) else {
+            return u64::from(n - left_i - left_j) + 1;
+        };
+        let room_i = (edge_i - (ci & (TILE_SIZE - 1))).unsigned_abs() + 1;
+        let room_j = (edge_j - (cj & (TILE_SIZE - 1))).unsigned_abs() + 1;
+        // An exhausted axis is never stepped, so its cap (1) is never used up.
+        let cap_i = if left_i == 0 { 1 } else { left_i.min(room_i) };
+        let cap_j = if left_j == 0 { 1 } else { left_j.min(room_j) };
+        let (mut a, mut b) = (cap_i, cap_j);
+        let mut off = off as i32;
+        loop {
+            let c = &mut cells[(off as usize) & (TILE_CELLS - 1)];
+            *c = (i32::from(*c) - dec).max(min) as i16;
+            if err < 0.0 {
+                err += ady;
+                off += di;
+                a -= 1;
+                if a == 0 {
+                    break;
+                }
+            } else {
+                err -= adx;
+                off += dj_off;
+                b -= 1;
+                if b == 0 {
+                    break;
+                }
             }
         }
+        let (steps_i, steps_j) = (cap_i - a, cap_j - b);
+        left_i -= steps_i;
+        left_j -= steps_j;
+        ci += di * steps_i as i32;
+        cj += dj * steps_j as i32;
+        if left_i == 0 && left_j == 0 {
+            return u64::from(n) + 1;
+        }
     }
-    u64::from(n) + 1
 }
 
 #[cfg(test)]
@@ -643,6 +848,185 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// Tile order with stamps: the fast path must allocate and stamp exactly like the reference.
+    fn tile_stamps(g: &BeliefGrid) -> Vec<(crate::mapping::grid::TileIndex, u64)> {
+        g.tiles().map(|t| (t.index(), t.version())).collect()
+    }
+
+    /// Inserts `scans` with the fast path (one Mapper, scratch kept between scans, as in a run) and
+    /// with the reference, and requires the same grid, tile order, stamps and counts.
+    fn assert_same_as_reference(config: MapperConfig, scans: &[LaserScan]) {
+        let mut fast = Mapper::new(config).unwrap();
+        let mut plain = BeliefGrid::new(config.resolution).unwrap();
+        for scan in scans {
+            let a = fast.insert_scan(scan);
+            let b = reference_insert_scan(&mut plain, &config, &scan.sensor_pose_in_map, scan);
+            assert_eq!(a, b, "counts for scan at {:?}", scan.sensor_pose_in_map);
+        }
+        assert_eq!(fast.grid().first_difference(&plain), None);
+        assert_eq!(tile_stamps(fast.grid()), tile_stamps(&plain));
+        assert_eq!(fast.grid().version(), plain.version());
+    }
+
+    /// A coordinate that often sits exactly on a cell line, a cell centre or a tile edge.
+    fn coordinate(res: f64) -> impl Strategy<Value = f64> {
+        (
+            -3000i32..3000,
+            prop_oneof![Just(0.0), Just(0.5), Just(0.999_999), 0.0f64..1.0],
+            prop_oneof![Just(1i32), Just(64)],
+        )
+            .prop_map(move |(n, f, m)| (f64::from(n * m) + f) * res)
+    }
+
+    fn angle() -> impl Strategy<Value = f64> {
+        prop_oneof![
+            (-8i32..8).prop_map(|k| f64::from(k) * std::f64::consts::FRAC_PI_4),
+            -4.0f64..4.0,
+        ]
+    }
+
+    fn range(res: f64, reliable: f64) -> impl Strategy<Value = f32> {
+        prop_oneof![
+            4 => (0.0f64..reliable * 1.1).prop_map(|r| r as f32),
+            2 => (1u32..200).prop_map(move |k| (f64::from(k) * res) as f32),
+            1 => Just(reliable as f32),
+            1 => prop_oneof![Just(0.0f32), Just(-1.0), Just(f32::NAN), Just(f32::INFINITY)],
+        ]
+    }
+
+    fn tricky_case() -> impl Strategy<Value = (MapperConfig, Vec<LaserScan>)> {
+        (
+            prop_oneof![Just(0.05), Just(0.1), Just(0.25), Just(1.0 / 3.0)],
+            prop_oneof![Just(1.0), Just(3.0), Just(30.0)],
+            prop_oneof![Just((10i16, 10i16)), Just((1, 1)), Just((37, 5))],
+            prop_oneof![Just((250i16, -250i16)), Just((100, -30))],
+        )
+            .prop_flat_map(|(res, reliable, (increment, decrement), (max, min))| {
+                let config = MapperConfig {
+                    max_belief: max,
+                    min_belief: min,
+                    increment,
+                    decrement,
+                    reliable_distance: reliable,
+                    resolution: res,
+                };
+                let scan = (
+                    coordinate(res),
+                    coordinate(res),
+                    angle(),
+                    angle(),
+                    prop_oneof![
+                        Just(0.0),
+                        Just(std::f64::consts::FRAC_PI_4),
+                        Just(std::f64::consts::PI / 180.0),
+                        -0.1f64..0.1
+                    ],
+                    proptest::collection::vec(range(res, reliable), 1..40),
+                )
+                    .prop_map(
+                        |(x, y, theta, angle_min, angle_increment, ranges)| LaserScan {
+                            timestamp: 0.0,
+                            angle_min,
+                            angle_increment,
+                            ranges,
+                            sensor_pose_in_map: Pose2::new(x, y, theta),
+                            odom_pose: None,
+                        },
+                    );
+                (Just(config), proptest::collection::vec(scan, 1..5))
+            })
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(400))]
+
+        #[test]
+        fn fast_path_equals_the_reference((config, scans) in tricky_case()) {
+            assert_same_as_reference(config, &scans);
+        }
+
+        #[test]
+        fn floor_small_is_floor(x in prop_oneof![
+            -1e15f64..1e15,
+            (-1_000_000i64..1_000_000).prop_map(|k| k as f64),
+            (-1_000_000i64..1_000_000).prop_map(|k| k as f64 - 1e-9),
+            (-1_000_000i64..1_000_000).prop_map(|k| k as f64 + 0.5),
+        ]) {
+            prop_assert_eq!(floor_small(x), x.floor());
+        }
+    }
+
+    #[test]
+    fn floor_small_edge_values() {
+        for x in [
+            0.0,
+            -0.0,
+            0.5,
+            -0.5,
+            1.0 - f64::EPSILON,
+            -f64::MIN_POSITIVE,
+            2f64.powi(50) + 0.5,
+        ] {
+            assert_eq!(floor_small(x), x.floor(), "{x}");
+        }
+        assert!(floor_small(f64::NAN).is_nan());
+    }
+
+    #[test]
+    fn heading_cache_follows_the_heading() {
+        // Same heading twice (cached directions), then another heading and another beam geometry.
+        let config = MapperConfig {
+            resolution: 0.05,
+            reliable_distance: 30.0,
+            ..MapperConfig::default()
+        };
+        let scan = |x: f64, theta: f64, angle_min: f64, n: usize| LaserScan {
+            timestamp: 0.0,
+            angle_min,
+            angle_increment: 0.004,
+            ranges: (0..n).map(|k| 5.0 + (k % 7) as f32).collect(),
+            sensor_pose_in_map: Pose2::new(x, 1.0, theta),
+            odom_pose: None,
+        };
+        assert_same_as_reference(
+            config,
+            &[
+                scan(0.3, 0.5, -1.0, 300),
+                scan(0.8, 0.5, -1.0, 300),
+                scan(0.8, 0.5, -1.0, 200),
+                scan(0.8, 0.51, -1.0, 200),
+                scan(0.8, 0.51, -0.9, 200),
+            ],
+        );
+    }
+
+    #[test]
+    fn long_beams_far_from_the_origin_equal_the_reference() {
+        // 30 m beams at 5 cm over many tiles, far out in negative coordinates, in every direction.
+        let config = MapperConfig {
+            resolution: 0.05,
+            reliable_distance: 30.0,
+            ..MapperConfig::default()
+        };
+        let scans: Vec<LaserScan> = (0..6)
+            .map(|k| LaserScan {
+                timestamp: f64::from(k),
+                angle_min: -std::f64::consts::PI,
+                angle_increment: std::f64::consts::TAU / 1440.0,
+                ranges: (0..1440)
+                    .map(|b| 0.5 + ((b * 37 + k * 11) % 590) as f32 * 0.05)
+                    .collect(),
+                sensor_pose_in_map: Pose2::new(
+                    -5000.0 + 3.2 * f64::from(k),
+                    -7000.0,
+                    0.1 * f64::from(k),
+                ),
+                odom_pose: None,
+            })
+            .collect();
+        assert_same_as_reference(config, &scans);
     }
 
     #[test]
