@@ -9,6 +9,7 @@ pub mod grid;
 pub mod mapper;
 pub mod occupancy;
 pub mod odometry;
+pub mod pyramid;
 pub mod render;
 pub mod scan;
 pub mod scanmatch;

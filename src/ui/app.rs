@@ -762,6 +762,7 @@ impl StationApp {
                 autosave_status.as_ref(),
                 export_progress,
                 self.frame_ms,
+                &self.map.last_frame,
             );
         });
         egui::Panel::left("robots")

@@ -42,10 +42,34 @@ struct MarkerDrag {
 /// Counters of one frame of the map view.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct MapFrameStats {
-    /// Tiles uploaded this frame (all layers).
+    /// Tiles brought into the textures this frame (all layers).
     pub tiles_uploaded: usize,
+    /// Changed tiles still queued (all layers).
+    pub tiles_pending: usize,
+    /// Texels uploaded to the GPU this frame.
+    pub texels_uploaded: usize,
     /// Chunk textures drawn.
     pub chunks_drawn: usize,
+    /// Chunks built this frame.
+    pub chunks_built: usize,
+    /// Visible chunks still waiting to be built.
+    pub chunks_waiting: usize,
+    /// Pyramid level of the shown robot's layer.
+    pub level: u32,
+    /// GPU texture bytes held by the map (all cached layers).
+    pub texture_bytes: usize,
+}
+
+impl MapFrameStats {
+    fn add(&mut self, s: &super::tile_cache::TileCacheStats) {
+        self.tiles_uploaded += s.tiles_uploaded_last_sync;
+        self.tiles_pending += s.tiles_pending;
+        self.texels_uploaded += s.texels_uploaded_last_frame;
+        self.chunks_drawn += s.chunks_drawn;
+        self.chunks_built += s.chunks_built_last_paint;
+        self.chunks_waiting += s.chunks_waiting;
+        self.level = s.level;
+    }
 }
 
 fn rgb(c: render::Rgb) -> Color32 {
@@ -211,20 +235,24 @@ fn paint_map(
     let mut stats = MapFrameStats::default();
     for (k, layer) in state.base_layers.iter().enumerate() {
         let cache = mv.caches.get("", &format!("base-{k}-{}", layer.name));
-        stats.tiles_uploaded += cache.sync(ctx, layer, state.scheme);
-        cache.paint(painter, &view, viewport);
-        stats.chunks_drawn += cache.stats().chunks_drawn;
+        cache.sync(ctx, layer, state.scheme);
+        cache.paint(painter, layer, &view, viewport);
+        stats.add(&cache.stats());
     }
     let robot = state.robot();
     if let Some(r) = robot
         && let Some(layer) = r.shown()
     {
         let cache = mv.caches.get(&r.id, &layer.name);
-        stats.tiles_uploaded += cache.sync(ctx, layer, state.scheme);
-        cache.paint(painter, &view, viewport);
-        stats.chunks_drawn += cache.stats().chunks_drawn;
+        cache.sync(ctx, layer, state.scheme);
+        cache.paint(painter, layer, &view, viewport);
+        stats.add(&cache.stats());
     }
+    stats.texture_bytes = mv.caches.texture_bytes();
     mv.last_frame = stats;
+
+    // Overlays drawn over the map and under the robot, path and markers go here (in map
+    // coordinates through `view.screen_from_map`), after the belief layers above.
 
     if state.show_grid {
         paint_grid(painter, &view, viewport, state.scheme);

@@ -87,6 +87,23 @@ pub fn toolbar_ui(ui: &mut Ui, state: &mut AppState, sources: &[SourceStatus]) -
     actions
 }
 
+/// What the map view did in the last frame, for the frame time's tooltip.
+fn map_frame_text(map: &crate::ui::map_view::MapFrameStats) -> String {
+    let mut text = format!(
+        "map textures {:.1} MiB, detail level {} ({} cells per texel)",
+        map.texture_bytes as f64 / f64::from(1 << 20),
+        map.level,
+        1u64 << (2 * map.level),
+    );
+    if map.tiles_pending > 0 || map.chunks_waiting > 0 {
+        text.push_str(&format!(
+            "\nstill loading: {} tiles, {} chunks",
+            map.tiles_pending, map.chunks_waiting
+        ));
+    }
+    text
+}
+
 /// Link state, file, autosave, zoom, frame time; the latest notice.
 pub fn status_ui(
     ui: &mut Ui,
@@ -95,6 +112,7 @@ pub fn status_ui(
     autosave: Option<&AutosaveStatus>,
     export_progress: Option<f32>,
     frame_ms: f64,
+    map: &crate::ui::map_view::MapFrameStats,
 ) {
     ui.horizontal(|ui| {
         if sources.iter().all(|s| *s == SourceStatus::Idle) {
@@ -174,7 +192,8 @@ pub fn status_ui(
         ui.with_layout(egui::Layout::right_to_left(egui::Align::Center), |ui| {
             ui.label(
                 RichText::new(format!("frame {frame_ms:.1} ms")).color(Color32::from_gray(150)),
-            );
+            )
+            .on_hover_text(map_frame_text(map));
         });
     });
     if let Some(n) = state.notices.last().cloned() {
