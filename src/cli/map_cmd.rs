@@ -53,6 +53,14 @@ pub struct MapStats {
     pub scans_fell_back_diverged: u64,
     /// Matched scans re-anchored to the old map (loops closed).
     pub scans_relocalized: u64,
+    /// Known cells (free + occupied).
+    pub known_cells: u64,
+    /// Grid memory per known cell, bytes.
+    pub grid_bytes_per_known_cell: f64,
+    /// Bytes of this map as a layer of a session file (pretty JSON, run-length-encoded base64 tiles).
+    pub session_map_bytes: usize,
+    /// Session bytes per known cell.
+    pub session_bytes_per_known_cell: f64,
 }
 
 /// Runs `map`.
@@ -129,6 +137,13 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
     let mapper = mapper.into_mapper();
     let grid = mapper.grid();
     let census = grid.census();
+    // Encoding the map costs a fraction of a second at building scale: only for --stats-json.
+    let session_map_bytes = if args.outputs.stats_json.is_some() {
+        serde_json::to_string_pretty(&crate::session::EncodedGrid::encode(grid))
+            .map_or(0, |t| t.len())
+    } else {
+        0
+    };
     let st = mapper.stats();
     let stats = MapStats {
         scans: mapper.scans(),
@@ -150,6 +165,10 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
         scans_fell_back_few_returns: correction.fell_back_few_returns,
         scans_fell_back_diverged: correction.fell_back_diverged,
         scans_relocalized: correction.relocalized,
+        known_cells: census.free + census.occupied,
+        grid_bytes_per_known_cell: per_cell(grid.memory_bytes(), census.free + census.occupied),
+        session_map_bytes,
+        session_bytes_per_known_cell: per_cell(session_map_bytes, census.free + census.occupied),
     };
     if args.pose_correction == PoseCorrection::ScanMatch {
         tracing::info!(
@@ -175,6 +194,14 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
         |n| n.to_string_lossy().into_owned(),
     );
     write_outputs(&mapper, &path, &stats, &args.outputs, &name)
+}
+
+fn per_cell(bytes: usize, cells: u64) -> f64 {
+    if cells == 0 {
+        0.0
+    } else {
+        bytes as f64 / cells as f64
+    }
 }
 
 /// Reads a `--scan-match-config` file.

@@ -13,9 +13,8 @@ use std::path::PathBuf;
 use anyhow::Context;
 use clap::Args;
 
-use super::flags::Ros2Flags;
+use super::flags::{MapperFlags, Ros2Flags};
 use crate::link::zenoh_cfg::Endpoints;
-use crate::mapping::mapper::MapperConfig;
 use crate::ui::app::{AppConfig, LiveChoice, run};
 
 /// Flags of the station window (used when no subcommand is given).
@@ -48,6 +47,10 @@ pub struct StationArgs {
     /// The robot runs ROS 2 (see the ROS 2 flags: `--domain`, `--namespace`, topic names).
     #[command(flatten)]
     pub ros2: Ros2Flags,
+    /// The fallback mapper's numbers for replays and live robots (`--resolution 0.05` for a
+    /// building-scale map), as for `map`.
+    #[command(flatten)]
+    pub mapper: MapperFlags,
     /// With `--ros2`: publish the operator's victims and features as a latched
     /// `visualization_msgs/MarkerArray` on this topic.
     #[arg(long, value_name = "TOPIC", default_value = crate::station::ros2_live::DEFAULT_MARKERS_TOPIC)]
@@ -139,7 +142,7 @@ impl StationArgs {
             };
             let robot = crate::ros2::Ros2Config {
                 pose_correction: self.pose_correction,
-                ..self.ros2.config(MapperConfig::default())
+                ..self.ros2.config(self.mapper.config())
             };
             crate::ros2::Ros2Robot::new(robot.clone()).context("invalid ROS 2 settings")?;
             return Ok(LiveChoice::Ros2(Box::new(
@@ -171,7 +174,10 @@ pub fn run_station(args: &StationArgs) -> anyhow::Result<()> {
             crate::station::autosave::DATA_DIR_ENV
         );
     }
+    let mapper = args.mapper.config();
+    mapper.validate().context("invalid mapper settings")?;
     let station = crate::link::StationConfig {
+        fallback_mapper: mapper,
         fallback: if args.fallback {
             crate::link::FallbackPolicy::Always
         } else {
@@ -185,7 +191,7 @@ pub fn run_station(args: &StationArgs) -> anyhow::Result<()> {
         station,
         data_dir,
         open: args.open.clone(),
-        mapper: MapperConfig::default(),
+        mapper,
         teleop: args.teleop()?,
     };
     run(config)
