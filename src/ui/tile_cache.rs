@@ -596,7 +596,7 @@ fn background_level(bounds: (TileIndex, TileIndex)) -> u32 {
     let (lo, hi) = bounds;
     let span_cells = (i64::from(hi.tx - lo.tx).max(i64::from(hi.ty - lo.ty)) + 1) << TILE_SHIFT;
     (FIRST_STORED_LEVEL..=MAX_LEVEL)
-        .find(|&l| span_cells <= 2 * (CHUNK_TEXELS as i64) << l)
+        .find(|&l| span_cells <= (2 * CHUNK_TEXELS as i64) << l)
         .unwrap_or(MAX_LEVEL)
 }
 
@@ -861,6 +861,9 @@ mod tests {
         assert_eq!(b[255 * 256 + 255], -7);
     }
 
+    /// A sub-region upload: where in the texture, and the pixels.
+    type PartialUpload = ([usize; 2], std::sync::Arc<ColorImage>);
+
     /// Runs frames of one layer's cache through a real egui context, as the map view does.
     struct Harness {
         ctx: Context,
@@ -884,7 +887,7 @@ mod tests {
             cache: &mut TileCache,
             layer: &LiveLayer,
             view: &ViewTransform,
-        ) -> (Vec<([usize; 2], std::sync::Arc<ColorImage>)>, usize) {
+        ) -> (Vec<PartialUpload>, usize) {
             self.frame += 1;
             let size = egui::vec2(self.viewport.width() as f32, self.viewport.height() as f32);
             let input = egui::RawInput {
