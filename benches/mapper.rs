@@ -1,119 +1,140 @@
-//! Insertion speed of the fallback mapper.
+//! Insertion speed of the fallback mapper on whole logs: a cold grid, every scan once, as `map`
+//! does (no warm grid, no repeated scans).
 //!
-//! - `synthetic_1081x30m`: a 1081-beam, 270° scanner with ranges 20–29.9 m at 0.05 m cells (the
-//!   issue's target: ≥ 4e8 cells/s single-threaded). Throughput is reported in cells.
-//! - `csail_log`: the whole MIT CSAIL log (1988 scans × 361 beams) at 0.05 m, reliable 3 m and 30 m,
-//!   when ../shared/data is present.
+//! - `synthetic_2000x1081_30m`: the log of the side-by-side comparison with the C++ reference
+//!   (`../shared/bench`, `scripts/bench-vs-ref.sh`): 2000 scans × 1081 beams, 180°, 30 m, at 5 cm
+//!   cells (212 317 970 cell updates). Generated once into `target/bench-data/` with
+//!   `../shared/bench/gen_clf.py` (needs python3); skipped when that is not available.
+//! - `csail_0.05m_reliable{3,30}m`: the MIT CSAIL log at 5 cm, seed range and 30 m, when
+//!   `../shared/data` is present.
+//! - `*_reference`: the same log through `mapper::reference_insert_scan`, the plain cell-by-cell
+//!   implementation the fast path must equal (tests/mapper_exact.rs), for scale.
+//!
+//! Throughput is in cell updates (end cells + crossed cells). The ratio against the C++
+//! reference is `scripts/bench-vs-ref.sh`'s job (same log, same run).
+
+use std::path::{Path, PathBuf};
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
-use rescue_station::mapping::geometry::Pose2;
+use rescue_station::logs::{LogOptions, read_log};
 use rescue_station::mapping::grid::BeliefGrid;
-use rescue_station::mapping::mapper::{MapperConfig, insert_scan};
+use rescue_station::mapping::mapper::{Mapper, MapperConfig, reference_insert_scan};
 use rescue_station::mapping::scan::LaserScan;
 
-fn synthetic_scans() -> Vec<LaserScan> {
-    // Deterministic pseudo-random ranges so runs compare.
-    let mut state = 0x2545_F491_4F6C_DD1Du64;
-    let mut next = || {
-        state ^= state << 13;
-        state ^= state >> 7;
-        state ^= state << 17;
-        (state >> 11) as f64 / (1u64 << 53) as f64
-    };
-    (0..16)
-        .map(|k| LaserScan {
-            timestamp: k as f64,
-            angle_min: -135f64.to_radians(),
-            angle_increment: 270f64.to_radians() / 1080.0,
-            ranges: (0..1081).map(|_| (20.0 + 9.9 * next()) as f32).collect(),
-            sensor_pose_in_map: Pose2::new(0.3 * k as f64, 0.1 * k as f64, 0.05 * k as f64),
-            odom_pose: None,
-        })
-        .collect()
+/// `../shared` beside the checkout, or `$RESCUE_SHARED` (a git worktree elsewhere).
+fn shared() -> PathBuf {
+    std::env::var_os("RESCUE_SHARED")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared"))
 }
 
-fn bench_synthetic(c: &mut Criterion) {
-    let config = MapperConfig {
-        resolution: 0.05,
-        reliable_distance: 30.0,
-        ..MapperConfig::default()
-    };
-    let scans = synthetic_scans();
-    // Count the cells once, then measure.
-    let mut grid = BeliefGrid::new(config.resolution).unwrap();
-    let cells: u64 = scans
-        .iter()
-        .map(|s| insert_scan(&mut grid, &config, &s.sensor_pose_in_map, s).cells_updated)
-        .sum();
+/// The synthetic log of the comparison, generated on first use.
+fn synthetic_log() -> Result<PathBuf, String> {
+    let out_dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/bench-data");
+    let out = out_dir.join("synth-1081.clf");
+    if out.exists() {
+        return Ok(out);
+    }
+    let generator = shared().join("bench/gen_clf.py");
+    if !generator.exists() {
+        return Err(format!("{} not found", generator.display()));
+    }
+    std::fs::create_dir_all(&out_dir).map_err(|e| e.to_string())?;
+    let partial = out_dir.join("synth-1081.clf.part");
+    let status = std::process::Command::new("python3")
+        .arg(&generator)
+        .args(["--scans", "2000", "--beams", "1081", "--fov", "180"])
+        .args(["--max-range", "30", "-o"])
+        .arg(&partial)
+        .status()
+        .map_err(|e| format!("python3: {e}"))?;
+    if !status.success() {
+        return Err(format!("{} failed: {status}", generator.display()));
+    }
+    std::fs::rename(&partial, &out).map_err(|e| e.to_string())?;
+    Ok(out)
+}
+
+fn load(path: &Path) -> Result<Vec<LaserScan>, String> {
+    let log = read_log(path, LogOptions::default()).map_err(|e| e.to_string())?;
+    Ok(log.scans().cloned().collect())
+}
+
+fn whole_log(c: &mut Criterion, name: &str, scans: &[LaserScan], config: MapperConfig) {
+    // Count the cells once (a run of the mapper), then measure cold runs.
+    let mut m = Mapper::new(config).unwrap();
+    for s in scans {
+        m.insert_scan(s);
+    }
+    let cells = m.stats().cells_updated;
+    eprintln!(
+        "{name}: {} scans, {cells} cell updates, {} tiles, grid {:.1} MB",
+        scans.len(),
+        m.grid().tile_count(),
+        m.grid().memory_bytes() as f64 / 1e6
+    );
     let mut group = c.benchmark_group("mapper");
+    group.sample_size(10);
     group.throughput(Throughput::Elements(cells));
-    group.bench_function("synthetic_1081x30m_16scans_cells", |b| {
+    group.bench_function(name, |b| {
         b.iter(|| {
-            for s in &scans {
-                insert_scan(&mut grid, &config, &s.sensor_pose_in_map, s);
+            let mut m = Mapper::new(config).unwrap();
+            for s in scans {
+                m.insert_scan(s);
             }
+            m.into_grid()
         })
     });
-    group.throughput(Throughput::Elements(16 * 1081));
-    group.bench_function("synthetic_1081x30m_16scans_beams", |b| {
+    group.bench_function(format!("{name}_reference"), |b| {
         b.iter(|| {
-            for s in &scans {
-                insert_scan(&mut grid, &config, &s.sensor_pose_in_map, s);
+            let mut g = BeliefGrid::new(config.resolution).unwrap();
+            for s in scans {
+                reference_insert_scan(&mut g, &config, &s.sensor_pose_in_map, s);
             }
+            g
         })
     });
     group.finish();
 }
 
+fn bench_synthetic(c: &mut Criterion) {
+    let scans = match synthetic_log().and_then(|p| load(&p)) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("SKIPPED synthetic log: {e}");
+            return;
+        }
+    };
+    let config = MapperConfig {
+        resolution: 0.05,
+        reliable_distance: 30.0,
+        ..MapperConfig::default()
+    };
+    whole_log(c, "synthetic_2000x1081_30m", &scans, config);
+}
+
 fn bench_csail(c: &mut Criterion) {
-    let path = std::path::Path::new(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../shared/data/mit-csail/mit-csail.clf"
-    ));
-    let log =
-        match rescue_station::logs::read_log(path, rescue_station::logs::LogOptions::default()) {
-            Ok(log) => log,
-            Err(e) => {
-                eprintln!("SKIPPED csail_log: {e}");
-                return;
-            }
-        };
-    let scans: Vec<&LaserScan> = log.scans().collect();
-    let mut group = c.benchmark_group("mapper");
-    group.sample_size(20);
+    let path = shared().join("data/mit-csail/mit-csail.clf");
+    let scans = match load(&path) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("SKIPPED csail log: {e}");
+            return;
+        }
+    };
     for reliable in [3.0, 30.0] {
         let config = MapperConfig {
             resolution: 0.05,
             reliable_distance: reliable,
             ..MapperConfig::default()
         };
-        let mut grid = BeliefGrid::new(config.resolution).unwrap();
-        let cells: u64 = scans
-            .iter()
-            .map(|s| insert_scan(&mut grid, &config, &s.sensor_pose_in_map, s).cells_updated)
-            .sum();
-        group.throughput(Throughput::Elements(cells));
-        group.bench_function(format!("csail_log_0.05m_reliable{reliable}m_cells"), |b| {
-            b.iter(|| {
-                let mut grid = BeliefGrid::new(config.resolution).unwrap();
-                for s in &scans {
-                    insert_scan(&mut grid, &config, &s.sensor_pose_in_map, s);
-                }
-                grid
-            })
-        });
-        group.throughput(Throughput::Elements((scans.len() * 361) as u64));
-        group.bench_function(format!("csail_log_0.05m_reliable{reliable}m_beams"), |b| {
-            b.iter(|| {
-                let mut grid = BeliefGrid::new(config.resolution).unwrap();
-                for s in &scans {
-                    insert_scan(&mut grid, &config, &s.sensor_pose_in_map, s);
-                }
-                grid
-            })
-        });
+        whole_log(
+            c,
+            &format!("csail_0.05m_reliable{reliable}m"),
+            &scans,
+            config,
+        );
     }
-    group.finish();
 }
 
 criterion_group!(benches, bench_synthetic, bench_csail);
