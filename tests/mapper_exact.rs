@@ -2,7 +2,8 @@
 //! tile order, tile stamps and counts as `mapper::reference_insert_scan`, scan after scan, at the
 //! building-scale resolution (5 cm) with the seed's 3 m and with 30 m beams.
 //!
-//! Skips with a message when `../shared/data` is absent.
+//! Skips with a message when `../shared/data` is absent (`RESCUE_SHARED` names `../shared` when the
+//! checkout is not beside it, e.g. a git worktree).
 
 use std::path::PathBuf;
 
@@ -11,8 +12,10 @@ use rescue_station::mapping::grid::BeliefGrid;
 use rescue_station::mapping::mapper::{Mapper, MapperConfig, reference_insert_scan};
 
 fn shared(rel: &str) -> Option<PathBuf> {
-    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../shared/data")
+    let p = std::env::var_os("RESCUE_SHARED")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared"))
+        .join("data")
         .join(rel);
     if p.exists() {
         Some(p)
