@@ -10,6 +10,7 @@ pub mod grid;
 pub mod mapper;
 pub mod occupancy;
 pub mod odometry;
+pub mod pyramid;
 pub mod render;
 pub mod routes;
 pub mod scan;

@@ -1296,6 +1296,7 @@ impl StationApp {
                 recording.as_ref(),
                 export_progress,
                 self.frame_ms,
+                &self.map.last_frame,
             );
         });
         egui::Panel::left("robots")
