@@ -33,8 +33,6 @@ pub const MAX_MAP_FRAME_BYTES: usize = 64 * 1024 * 1024;
 /// Highest map version accepted: a robot publishing ten deltas a second would need almost a
 /// million years to get there, and counting on from it can never overflow.
 pub const MAX_MAP_VERSION: u64 = 1 << 48;
-/// Largest camera frame the link is sized for (a JPEG on `rescue/<id>/camera`).
-pub const MAX_CAMERA_FRAME_BYTES: usize = 256 * 1024;
 /// Largest payload of any stream, which Zenoh's own maximum message size is set to on every
 /// link session (its default, 1 GiB, would let a peer make us reassemble far more than the
 /// protocol ever accepts): the largest per-stream limit of [`Stream::max_frame_bytes`] or a

@@ -1190,12 +1190,14 @@ impl StationState {
             Stream::Scan => protocol::decode(stream, payload).map(Decoded::Scan),
             Stream::Odom => protocol::decode(stream, payload).map(Decoded::Odom),
             Stream::Info => protocol::decode(stream, payload).map(Decoded::Info),
-            Stream::MapSnapshot | Stream::Path | Stream::Alive | Stream::CmdVel | Stream::Camera => {
-                Err(ProtocolError::Invalid {
-                    field: "key",
-                    what: format!("{} is not published, only queried", stream.suffix()),
-                })
-            }
+            Stream::MapSnapshot
+            | Stream::Path
+            | Stream::Alive
+            | Stream::CmdVel
+            | Stream::Camera => Err(ProtocolError::Invalid {
+                field: "key",
+                what: format!("{} is not published, only queried", stream.suffix()),
+            }),
         };
         self.deliver(robot, stream, payload.len(), decoded, now)
     }
@@ -2117,7 +2119,9 @@ impl StationState {
         let Some(r) = self.robots.get_mut(robot) else {
             return Vec::new();
         };
-        if r.is_old_epoch(sample.msg.epoch) {
+        // Only the current run's frames: a camera frame never adopts an epoch (the robot's info
+        // confirms one), so a stray frame cannot detach the real robot.
+        if r.current_epoch() != Some(sample.msg.epoch) {
             return Vec::new();
         }
         match sample.pixels {

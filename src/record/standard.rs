@@ -411,7 +411,10 @@ impl StandardChannels {
                 r.grid_forced.insert(LayerKindKey::Onboard, true);
             }
             EventKind::PathUpdated => r.path_dirty = true,
-            EventKind::Presence { .. } | EventKind::ResyncStarted(_) | EventKind::Info => {}
+            EventKind::Presence { .. }
+            | EventKind::ResyncStarted(_)
+            | EventKind::Info
+            | EventKind::Conflict { .. } => {}
         }
     }
 
