@@ -450,7 +450,7 @@ fn fixed_point(nats: f64) -> i16 {
 }
 
 /// Solves the symmetric 3×3 system `h·x = g` by Cramer's rule; `None` when (nearly) singular.
-fn solve3(h: &[[f64; 3]; 3], g: &[f64; 3]) -> Option<[f64; 3]> {
+pub(crate) fn solve3(h: &[[f64; 3]; 3], g: &[f64; 3]) -> Option<[f64; 3]> {
     let det3 = |m: &[[f64; 3]; 3]| {
         m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
             - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])

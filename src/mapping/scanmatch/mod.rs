@@ -21,6 +21,8 @@
 //!
 //! Method, parameters and the figures on the benchmark logs: `docs/scan-matching.md`.
 
+pub mod closure;
+pub mod graph;
 pub mod grid;
 pub mod matcher;
 pub mod predict;
