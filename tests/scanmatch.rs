@@ -114,6 +114,13 @@ fn csail_scan_matching_stays_within_its_regression_bound() {
     );
 }
 
+/// `graph`'s bound on CSAIL's mean translational relation error, metres.
+const GRAPH_CSAIL_BOUND_M: f64 = 0.03;
+/// `graph`'s bounds on the drift-added Intel log (seed 1), metres: nearby and far-apart pairs.
+const INTEL_NEAR_BOUND_M: f64 = 0.1;
+/// See `INTEL_NEAR_BOUND_M`.
+const INTEL_FAR_BOUND_M: f64 = 0.5;
+
 fn station() -> Command {
     Command::new(env!("CARGO_BIN_EXE_rescue-station"))
 }
@@ -287,6 +294,14 @@ fn pose_correction_on_a_recording_is_refused_with_a_reason() {
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("log files only"), "{err}");
+    // `graph` is not offered live yet: the station refuses it before opening a window.
+    let out = station()
+        .args(["--pose-correction", "graph"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("log files only"), "{err}");
     // A misspelt mode names the accepted ones.
     let out = station()
         .args(["map", "x.clf", "--pose-correction", "scanmatch"])
@@ -355,4 +370,147 @@ fn the_replay_switch_runs_the_same_scan_matcher_under_the_frame_budget() {
         "the matcher corrected the odometry ({moved} m)"
     );
     assert_eq!(r.scans_fell_back(), matched.stats().fell_back());
+}
+
+/// `map --pose-correction graph` on CSAIL: the optimised trajectory in `--poses-out`, the counts in
+/// `--stats-json`, scored by `eval-relations`.
+#[test]
+fn graph_mode_on_csail_writes_the_optimised_trajectory_and_its_counts() {
+    let Some(dir) = csail() else { return };
+    let tmp = tempfile::tempdir().unwrap();
+    let (poses, stats) = (tmp.path().join("poses.txt"), tmp.path().join("stats.json"));
+    let out = station()
+        .arg("map")
+        .arg(dir.join("mit-csail.clf"))
+        .args(["--resolution", "0.05", "--pose-correction", "graph"])
+        .arg("--poses-out")
+        .arg(&poses)
+        .arg("--stats-json")
+        .arg(&stats)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&stats).unwrap()).unwrap();
+    eprintln!("{s}");
+    assert_eq!(s["pose_correction"], "graph");
+    assert_eq!(s["scans"], 1988);
+    let n = |k: &str| s[k].as_u64().unwrap_or_else(|| panic!("{k} missing: {s}"));
+    assert!(n("scans_matched") > 1900, "{s}");
+    assert_eq!(
+        n("scans_refused"),
+        n("scans_refused_disagreement") + n("scans_refused_score")
+    );
+    assert_eq!(
+        n("scans_fell_back"),
+        n("scans_refused") + n("scans_fell_back_few_returns") + n("scans_fell_back_diverged")
+    );
+    assert_eq!(
+        n("scans_matched") + n("scans_fell_back") + n("scans_rejected") + 1,
+        1988,
+        "every scan but the first is matched, fell back or rejected"
+    );
+    assert!(n("closure_searches") > 0, "{s}");
+    assert!(
+        n("closures_accepted") > 0,
+        "the log revisits its corridors: {s}"
+    );
+    let _ = n("closures_rejected");
+    assert!(n("optimizations") > 0 && n("graph_nodes") > 0, "{s}");
+
+    let text = std::fs::read_to_string(&poses).unwrap();
+    assert_eq!(parse_poses(&text, "poses.txt").unwrap().len(), 1988);
+    let (stdout, report) = eval_cli(
+        &poses,
+        &dir.join("mit-csail.relations"),
+        &tmp.path().join("a.json"),
+    );
+    assert!(stdout.contains("1172 used of 1172"), "{stdout}");
+    let mean = report["translation_m"]["mean"].as_f64().unwrap();
+    let rot = report["rotation_deg"]["mean"].as_f64().unwrap();
+    eprintln!("graph on CSAIL: {stdout}");
+    assert!(mean < GRAPH_CSAIL_BOUND_M, "{stdout}");
+    assert!(rot < 1.0, "{stdout}");
+}
+
+/// The drift-added Intel check end to end: `drift` writes the drifted log and the reference
+/// relations, `map --pose-correction graph` maps it, `eval-relations` scores it against the
+/// corrected poses, nearby and far-apart pairs, beside the drifted odometry's own score.
+#[test]
+fn graph_mode_removes_drift_added_to_the_corrected_intel_log() {
+    let intel = Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../shared/data/intel-research-lab/intel-corrected.log.gz"
+    ));
+    if !intel.is_file() {
+        eprintln!("SKIPPED: {} is absent", intel.display());
+        return;
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    let p = |n: &str| tmp.path().join(n);
+    let out = station()
+        .arg("drift")
+        .arg(intel)
+        .arg("--out")
+        .arg(p("drifted.clf"))
+        .arg("--near-relations")
+        .arg(p("near.relations"))
+        .arg("--far-relations")
+        .arg(p("far.relations"))
+        .args(["--seed", "1"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let score = |poses: &Path, rel: &str| {
+        let (stdout, report) = eval_cli(poses, &p(rel), &p("r.json"));
+        eprintln!("{} / {rel}: {stdout}", poses.display());
+        report["translation_m"]["mean"].as_f64().unwrap()
+    };
+    for mode in ["none", "graph"] {
+        let poses = p(&format!("{mode}.txt"));
+        let out = station()
+            .arg("map")
+            .arg(p("drifted.clf"))
+            .args(["--resolution", "0.05", "--pose-correction", mode])
+            .arg("--poses-out")
+            .arg(&poses)
+            .arg("--stats-json")
+            .arg(p(&format!("{mode}.json")))
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    let (odo_near, odo_far) = (
+        score(&p("none.txt"), "near.relations"),
+        score(&p("none.txt"), "far.relations"),
+    );
+    let (near, far) = (
+        score(&p("graph.txt"), "near.relations"),
+        score(&p("graph.txt"), "far.relations"),
+    );
+    eprintln!("{}", std::fs::read_to_string(p("graph.json")).unwrap());
+    assert!(
+        odo_far > 0.5,
+        "the drift is real: far-apart pairs {odo_far} m"
+    );
+    assert!(
+        near < INTEL_NEAR_BOUND_M && near < odo_near,
+        "nearby pairs {near} m (odometry {odo_near} m)"
+    );
+    assert!(
+        far < INTEL_FAR_BOUND_M && far < odo_far,
+        "far-apart pairs {far} m (odometry {odo_far} m)"
+    );
 }

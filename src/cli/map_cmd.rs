@@ -9,7 +9,9 @@ use serde::Serialize;
 use super::flags::MapArgs;
 use super::outputs::write_outputs;
 use crate::logs::{LogEvent, LogOptions, LogReader};
-use crate::mapping::scanmatch::{CorrectedMapper, PoseCorrection, ScanMatchConfig};
+use crate::mapping::scanmatch::{
+    CorrectedMapper, CorrectionStats, PoseCorrection, ScanMatchConfig,
+};
 use crate::mapping::trajectory::Trajectory;
 
 /// What `--stats-json` writes.
@@ -41,18 +43,103 @@ pub struct MapStats {
     pub grid_bytes: usize,
     /// Cell size in metres.
     pub resolution: f64,
-    /// Pose correction used (`none` or `scan-match`).
+    /// Pose correction used (`none`, `scan-match` or `graph`).
     pub pose_correction: PoseCorrection,
-    /// Scans aligned by the scan matcher.
+    /// What the pose correction did.
+    #[serde(flatten)]
+    pub correction: CorrectionReport,
+}
+
+/// The pose-correction counts of `--stats-json` (docs/scan-matching.md says what each means).
+#[derive(Debug, Default, Serialize)]
+pub struct CorrectionReport {
+    /// Scans aligned by the scan matcher (and accepted).
     pub scans_matched: u64,
-    /// Scans that fell back to the odometry prediction (too few returns or a rejected match).
+    /// Matches the matcher refused and replaced by the odometry prediction (`graph`: they
+    /// disagreed with the odometry beyond its expected error, or scored poorly; `scan-match`:
+    /// they moved farther from the prediction than allowed).
+    pub scans_refused: u64,
+    /// Of the refused, those that disagreed with the odometry (`graph`).
+    pub scans_refused_disagreement: u64,
+    /// Of the refused, those that scored poorly (`graph`).
+    pub scans_refused_score: u64,
+    /// Scans that fell back to the odometry prediction, for any reason (refused, too few returns).
     pub scans_fell_back: u64,
     /// Of those, scans with too few usable returns.
     pub scans_fell_back_few_returns: u64,
-    /// Of those, scans whose match was rejected (moved too far from the prediction).
+    /// Of those, scans whose match failed or moved too far from the prediction.
     pub scans_fell_back_diverged: u64,
-    /// Matched scans re-anchored to the old map (loops closed).
+    /// `scan-match`: matched scans re-anchored to the old map.
     pub scans_relocalized: u64,
+    /// `graph`: loop-closure searches run.
+    pub closure_searches: u64,
+    /// `graph`: loop closures accepted into the pose graph.
+    pub closures_accepted: u64,
+    /// `graph`: loop-closure matches rejected (unconfirmed, inconsistent, or outvoted by the
+    /// optimisation).
+    pub closures_rejected: u64,
+    /// `graph`: pose-graph optimisations.
+    pub optimizations: u64,
+    /// `graph`: nodes of the pose graph.
+    pub graph_nodes: u64,
+    /// `graph`: times the belief grid was redrawn from optimised poses.
+    pub grid_rebuilds: u64,
+}
+
+impl CorrectionReport {
+    /// The report of a run's counts in `mode`.
+    pub fn of(c: &CorrectionStats, mode: PoseCorrection) -> Self {
+        // The incremental matcher's only refusal is a match that moved too far.
+        let refused = match mode {
+            PoseCorrection::ScanMatch => c.fell_back_diverged,
+            _ => c.refused(),
+        };
+        Self {
+            scans_matched: c.matched,
+            scans_refused: refused,
+            scans_refused_disagreement: c.refused_disagreement,
+            scans_refused_score: c.refused_score,
+            scans_fell_back: c.fell_back(),
+            scans_fell_back_few_returns: c.fell_back_few_returns,
+            scans_fell_back_diverged: c.fell_back_diverged,
+            scans_relocalized: c.relocalized,
+            closure_searches: c.closure_searches,
+            closures_accepted: c.closures_accepted,
+            closures_rejected: c.closures_rejected,
+            optimizations: c.optimizations,
+            graph_nodes: c.graph_nodes,
+            grid_rebuilds: c.grid_rebuilds,
+        }
+    }
+}
+
+/// One line for the log: what the pose correction did.
+pub fn describe_correction(c: &CorrectionStats) -> String {
+    let mut s = format!(
+        "pose correction: {} matched, {} refused ({} disagreed with the odometry, {} scored poorly), \
+         {} fell back ({} too few returns, {} diverged)",
+        c.matched,
+        c.refused(),
+        c.refused_disagreement,
+        c.refused_score,
+        c.fell_back(),
+        c.fell_back_few_returns,
+        c.fell_back_diverged
+    );
+    if c.relocalized > 0 {
+        s += &format!(", {} re-anchored to the old map", c.relocalized);
+    }
+    if c.graph_nodes > 0 {
+        s += &format!(
+            "; pose graph: {} nodes, {} closure searches, {} closures accepted, {} rejected, {} optimisations",
+            c.graph_nodes,
+            c.closure_searches,
+            c.closures_accepted,
+            c.closures_rejected,
+            c.optimizations
+        );
+    }
+    s
 }
 
 /// Runs `map`.
@@ -89,10 +176,7 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
         return super::live::map_recording(args, log);
     }
     let config = args.mapper.config();
-    let match_config = match &args.scan_match_config {
-        Some(path) => read_scan_match_config(path)?,
-        None => ScanMatchConfig::default(),
-    };
+    let match_config = scan_match_config(args)?;
     let mut mapper = CorrectedMapper::new(config, args.pose_correction, match_config)
         .context("invalid mapper settings")?;
     let options = LogOptions {
@@ -121,6 +205,13 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
     if let Some(p) = progress {
         p.finish_and_clear();
     }
+    // `graph`: the last optimisation, then the map and the trajectory of the final poses.
+    let t = Instant::now();
+    mapper.finish();
+    insert_time += t.elapsed();
+    if let Some(optimised) = mapper.trajectory() {
+        path = optimised.into_iter().collect();
+    }
     let malformed = reader.stats().skipped_malformed;
     if malformed > 0 {
         tracing::warn!("skipped {malformed} malformed lines in {}", log.display());
@@ -145,21 +236,10 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
         grid_bytes: grid.memory_bytes(),
         resolution: grid.resolution(),
         pose_correction: args.pose_correction,
-        scans_matched: correction.matched,
-        scans_fell_back: correction.fell_back(),
-        scans_fell_back_few_returns: correction.fell_back_few_returns,
-        scans_fell_back_diverged: correction.fell_back_diverged,
-        scans_relocalized: correction.relocalized,
+        correction: CorrectionReport::of(&correction, args.pose_correction),
     };
-    if args.pose_correction == PoseCorrection::ScanMatch {
-        tracing::info!(
-            "scan matching: {} matched ({} re-anchored to the old map), {} fell back to odometry ({} too few returns, {} rejected)",
-            stats.scans_matched,
-            stats.scans_relocalized,
-            stats.scans_fell_back,
-            stats.scans_fell_back_few_returns,
-            stats.scans_fell_back_diverged
-        );
+    if args.pose_correction != PoseCorrection::None {
+        tracing::info!("{}", describe_correction(&correction));
     }
     write_trajectories(&path, args)?;
     tracing::info!(
@@ -177,8 +257,18 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
     write_outputs(&mapper, &path, &stats, &args.outputs, &name)
 }
 
+/// The matcher settings of `--scan-match-config`, or the defaults.
+pub fn scan_match_config(args: &MapArgs) -> anyhow::Result<ScanMatchConfig> {
+    let config = match &args.scan_match_config {
+        Some(path) => read_scan_match_config(path)?,
+        None => ScanMatchConfig::default(),
+    };
+    config.validate().context("invalid scan matcher settings")?;
+    Ok(config)
+}
+
 /// Reads a `--scan-match-config` file.
-fn read_scan_match_config(path: &std::path::Path) -> anyhow::Result<ScanMatchConfig> {
+pub fn read_scan_match_config(path: &std::path::Path) -> anyhow::Result<ScanMatchConfig> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("cannot read scan matcher settings {}", path.display()))?;
     serde_json::from_str(&text)
@@ -186,7 +276,7 @@ fn read_scan_match_config(path: &std::path::Path) -> anyhow::Result<ScanMatchCon
 }
 
 /// Writes `--poses-out` and `--trajectory-tum`.
-fn write_trajectories(path: &Trajectory, args: &MapArgs) -> anyhow::Result<()> {
+pub fn write_trajectories(path: &Trajectory, args: &MapArgs) -> anyhow::Result<()> {
     let outputs = [
         (
             &args.poses_out,

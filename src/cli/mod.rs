@@ -2,6 +2,7 @@
 //!
 //! Errors are reported here, once, with their context chain (`anyhow` at the edge).
 
+mod drift_cmd;
 mod eval_cmd;
 mod export_cmd;
 mod flags;
@@ -47,6 +48,9 @@ pub enum Command {
     /// Score a trajectory against benchmark relations (Kümmerle et al. 2009): mean ± std of the
     /// translational and rotational errors.
     EvalRelations(eval_cmd::EvalArgs),
+    /// Add seeded odometry drift to a corrected log, and write the reference relations that score
+    /// a pose-corrected run on it (docs/scan-matching.md).
+    Drift(Box<drift_cmd::DriftArgs>),
 }
 
 /// Entry point of the binary.
@@ -59,6 +63,7 @@ pub fn main() -> ExitCode {
         Some(Command::Record(args)) => record_cmd::run(&args),
         Some(Command::Export(args)) => export_cmd::run(&args),
         Some(Command::EvalRelations(args)) => eval_cmd::run(&args),
+        Some(Command::Drift(args)) => drift_cmd::run(&args),
         None => station_cmd::run_station(&cli.station),
     };
     match result {

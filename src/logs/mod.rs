@@ -34,6 +34,7 @@
 mod carmen;
 mod dpslam;
 pub mod poses;
+pub mod writer;
 
 use std::collections::BTreeMap;
 use std::fs::File;

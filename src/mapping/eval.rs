@@ -273,6 +273,20 @@ pub fn format_poses(poses: &[TimedPose]) -> String {
     s
 }
 
+/// The relations text (`t1 t2 dx dy dz droll dpitch dyaw` per line, as the benchmark files are),
+/// timestamps with 6 decimals, translations with 6, headings with 9.
+pub fn format_relations(relations: &[Relation]) -> String {
+    let mut s = String::from("# t1 t2 dx dy dz droll dpitch dyaw (s, m, rad)\n");
+    for r in relations {
+        let _ = writeln!(
+            s,
+            "{:.6} {:.6} {:.6} {:.6} 0 0 0 {:.9}",
+            r.t1, r.t2, r.delta.x, r.delta.y, r.delta.theta
+        );
+    }
+    s
+}
+
 /// The TUM trajectory text (`t x y z qx qy qz qw`, z = 0, rotation about +z), as read by evo and
 /// the TUM benchmark tools.
 pub fn format_tum(poses: &[TimedPose]) -> String {

@@ -3,6 +3,7 @@
 //! May use: nothing else in the crate.
 
 pub mod camera;
+pub mod drift;
 pub mod eval;
 pub mod geometry;
 pub mod grid;

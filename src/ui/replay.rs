@@ -48,7 +48,7 @@ pub fn replay_ui(ui: &mut Ui, replay: &mut Replay) {
         egui::ComboBox::from_label(POSE_CORRECTION_LABEL)
             .selected_text(mode.label())
             .show_ui(ui, |ui| {
-                for m in PoseCorrection::ALL {
+                for m in PoseCorrection::LIVE {
                     ui.selectable_value(&mut mode, m, m.label());
                 }
             });

@@ -37,6 +37,29 @@ pub struct MatchResult {
     pub iterations: usize,
 }
 
+/// The numbers of one match that may differ from scan to scan (the `graph` mode sizes them from
+/// the odometry's expected error of the step).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Tuning {
+    /// See [`ScanMatchConfig::translation_weight`].
+    pub translation_weight: f64,
+    /// See [`ScanMatchConfig::rotation_weight`].
+    pub rotation_weight: f64,
+    /// See [`ScanMatchConfig::search_translation`].
+    pub search_translation: f64,
+}
+
+impl Tuning {
+    /// The configured numbers.
+    pub fn of(config: &ScanMatchConfig) -> Self {
+        Self {
+            translation_weight: config.translation_weight,
+            rotation_weight: config.rotation_weight,
+            search_translation: config.search_translation,
+        }
+    }
+}
+
 /// The matcher: its multi-resolution occupancy map and the Gauss–Newton search.
 #[derive(Clone, Debug)]
 pub struct ScanMatcher {
@@ -113,6 +136,16 @@ impl ScanMatcher {
     /// towards that search result. `None` when no candidate is usable (non-finite, or outside the
     /// addressable grid).
     pub fn match_points(&self, points: &[(f64, f64)], candidates: &[Pose2]) -> Option<MatchResult> {
+        self.match_points_tuned(points, candidates, &Tuning::of(&self.config))
+    }
+
+    /// [`ScanMatcher::match_points`] with per-match numbers.
+    pub fn match_points_tuned(
+        &self,
+        points: &[(f64, f64)],
+        candidates: &[Pose2],
+        tuning: &Tuning,
+    ) -> Option<MatchResult> {
         let first = candidates.iter().find(|c| c.is_finite())?;
         if points.is_empty() {
             return None;
@@ -143,14 +176,14 @@ impl ScanMatcher {
                 let Some(window) = level.window(c.x, c.y, radius + 2.0 * level.resolution()) else {
                     continue;
                 };
-                let found = self.correlative_search(level, &window, &sparse, c);
+                let found = self.correlative_search(level, &window, &sparse, c, tuning);
                 if best.is_none_or(|b| found.0 > b.0) {
                     best = Some(found);
                 }
             }
             pose = best?.1;
         }
-        let (pose, iterations) = self.refine(points, &pose, self.levels.len())?;
+        let (pose, iterations) = self.refine(points, &pose, self.levels.len(), tuning)?;
         let finest = self.levels.first()?;
         let window = finest.window(
             pose.x,
@@ -175,7 +208,13 @@ impl ScanMatcher {
 
     /// Levenberg–Marquardt from `start`, regularised towards it, over the levels below `top`
     /// (coarsest first). Returns the pose and the number of steps tried.
-    fn refine(&self, points: &[(f64, f64)], start: &Pose2, top: usize) -> Option<(Pose2, usize)> {
+    fn refine(
+        &self,
+        points: &[(f64, f64)],
+        start: &Pose2,
+        top: usize,
+        tuning: &Tuning,
+    ) -> Option<(Pose2, usize)> {
         let radius = self.config.max_range + self.config.max_correction_m;
         let prediction = start;
         let mut pose = *start;
@@ -189,7 +228,8 @@ impl ScanMatcher {
             // Levenberg–Marquardt: plain Gauss–Newton on a bilinear surface overshoots and can
             // oscillate by a cell from side to side; a step is kept only if it lowers the cost.
             let mut lambda = 1e-2;
-            let mut current = self.normal_equations(level, &window, points, &pose, prediction);
+            let mut current =
+                self.normal_equations(level, &window, points, &pose, prediction, tuning);
             for _ in 0..self.config.iterations {
                 iterations += 1;
                 let (h, g, cost) = &current;
@@ -205,7 +245,8 @@ impl ScanMatcher {
                     pose.y + d[1],
                     normalize_angle(pose.theta + d[2]),
                 );
-                let next = self.normal_equations(level, &window, points, &candidate, prediction);
+                let next =
+                    self.normal_equations(level, &window, points, &candidate, prediction, tuning);
                 if next.2 < *cost {
                     pose = candidate;
                     current = next;
@@ -289,7 +330,8 @@ impl ScanMatcher {
         if best.0 < cfg.relocalize_min_score * n || best.0 < cfg.relocalize_gain * current {
             return None;
         }
-        self.refine(points, &best.1, top).map(|(p, _)| p)
+        self.refine(points, &best.1, top, &Tuning::of(cfg))
+            .map(|(p, _)| p)
     }
 
     /// Exhaustive search around the prediction on the coarsest level: headings within
@@ -306,11 +348,14 @@ impl ScanMatcher {
         window: &super::grid::Window,
         points: &[(f64, f64)],
         prediction: &Pose2,
+        tuning: &Tuning,
     ) -> (f64, Pose2) {
         let cfg = &self.config;
         let n_a = (cfg.search_angle / cfg.search_angle_step).floor() as i32;
         let t_step = 2.0 * cfg.resolution;
-        let n_t = (cfg.search_translation / t_step).floor() as i32;
+        let n_t = (tuning.search_translation / t_step)
+            .floor()
+            .clamp(0.0, 50.0) as i32;
         let inv = 1.0 / level.resolution();
         let mut best = (f64::NEG_INFINITY, *prediction);
         let mut rotated: Vec<(f64, f64)> = Vec::with_capacity(points.len());
@@ -353,6 +398,7 @@ impl ScanMatcher {
         points: &[(f64, f64)],
         pose: &Pose2,
         prediction: &Pose2,
+        tuning: &Tuning,
     ) -> ([[f64; 3]; 3], [f64; 3], f64) {
         let (s, c) = pose.theta.sin_cos();
         let mut h = [[0.0f64; 3]; 3];
@@ -374,8 +420,8 @@ impl ScanMatcher {
             }
         }
         let inv_n = 1.0 / points.len().max(1) as f64;
-        let wt2 = self.config.translation_weight * self.config.translation_weight;
-        let wr2 = self.config.rotation_weight * self.config.rotation_weight;
+        let wt2 = tuning.translation_weight * tuning.translation_weight;
+        let wr2 = tuning.rotation_weight * tuning.rotation_weight;
         for (row, ga) in h.iter_mut().zip(g.iter_mut()) {
             *ga *= inv_n;
             for hab in row.iter_mut() {

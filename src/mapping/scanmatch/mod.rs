@@ -22,13 +22,16 @@
 //! Method, parameters and the figures on the benchmark logs: `docs/scan-matching.md`.
 
 pub mod closure;
+pub mod frontend;
 pub mod graph;
 pub mod grid;
 pub mod matcher;
 pub mod predict;
+pub mod slam;
 
 use std::fmt;
 use std::str::FromStr;
+use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 
@@ -37,8 +40,10 @@ use crate::mapping::grid::BeliefGrid;
 use crate::mapping::mapper::{ConfigError, InsertStats, Mapper, MapperConfig};
 use crate::mapping::scan::LaserScan;
 
+use frontend::{LocalMaps, OdometryNoise};
 pub use matcher::{MatchResult, ScanMatcher};
 pub use predict::{Prediction, Predictor};
+use slam::GraphSlam;
 
 /// Which pose the mapper inserts a scan at.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -49,17 +54,31 @@ pub enum PoseCorrection {
     None,
     /// The odometry prediction corrected by scan-to-map matching.
     ScanMatch,
+    /// Scan-to-local-map matching that can refuse, as the nodes of a pose graph whose loop
+    /// closures are found, verified and optimised ([`slam`]); the belief grid is rebuilt from the
+    /// optimised poses.
+    Graph,
 }
 
 impl PoseCorrection {
     /// Every mode, in menu order (for the GUI's mapper settings).
-    pub const ALL: [PoseCorrection; 2] = [PoseCorrection::None, PoseCorrection::ScanMatch];
+    pub const ALL: [PoseCorrection; 3] = [
+        PoseCorrection::None,
+        PoseCorrection::ScanMatch,
+        PoseCorrection::Graph,
+    ];
+
+    /// The modes the station's live fallback mapper and the replay panel offer. `graph` runs on
+    /// log files (`map LOG`) only for now: live, its loop closures would redraw the whole map on
+    /// the thread that holds the station's state.
+    pub const LIVE: [PoseCorrection; 2] = [PoseCorrection::None, PoseCorrection::ScanMatch];
 
     /// The name used on the command line and in settings files.
     pub fn as_str(self) -> &'static str {
         match self {
             PoseCorrection::None => "none",
             PoseCorrection::ScanMatch => "scan-match",
+            PoseCorrection::Graph => "graph",
         }
     }
 
@@ -68,6 +87,7 @@ impl PoseCorrection {
         match self {
             PoseCorrection::None => "Odometry only",
             PoseCorrection::ScanMatch => "Scan matching",
+            PoseCorrection::Graph => "Scan matching + loop closing",
         }
     }
 }
@@ -80,7 +100,7 @@ impl fmt::Display for PoseCorrection {
 
 /// A pose-correction name that is not one of [`PoseCorrection::ALL`].
 #[derive(Debug, thiserror::Error, PartialEq, Eq)]
-#[error("unknown pose correction {0:?}: expected \"none\" or \"scan-match\"")]
+#[error("unknown pose correction {0:?}: expected \"none\", \"scan-match\" or \"graph\"")]
 pub struct UnknownPoseCorrection(pub String);
 
 impl FromStr for PoseCorrection {
@@ -180,6 +200,124 @@ pub struct ScanMatchConfig {
     pub relocalize_min_score: f64,
     /// It must also score at least this many times what the matched pose scores. Default 1.5.
     pub relocalize_gain: f64,
+
+    // --- `graph` mode: the front end (see [`frontend`]) ---
+    /// Scans per local map the front end matches against (two overlap; see [`frontend`]).
+    /// Default 100.
+    pub local_map_scans: u32,
+    /// A scan becomes a graph node once the sensor moved this far since the last node, metres (or
+    /// turned `node_min_angle`); scans in between are attached to the last node. Default 0.02.
+    pub node_min_distance: f64,
+    /// See `node_min_distance`, radians. Default 0.01.
+    pub node_min_angle: f64,
+    /// The odometry's expected translation error per step: this base (metres), plus
+    /// `odometry_sigma_per_m` per metre travelled and `odometry_sigma_per_rad` (metres) per radian
+    /// turned. Defaults 0.03, 0.2, 0.1 (generous: mit-csail.clf's odometry misjudges turns by
+    /// several degrees, and none of its matches is refused).
+    pub odometry_sigma_m: f64,
+    /// See `odometry_sigma_m`.
+    pub odometry_sigma_per_m: f64,
+    /// See `odometry_sigma_m`.
+    pub odometry_sigma_per_rad: f64,
+    /// The odometry's expected heading error per step: this base (radians), plus
+    /// `odometry_sigma_rad_per_rad` per radian turned and `odometry_sigma_rad_per_m` per metre.
+    /// Defaults 0.035 (2°), 0.3, 0.087 (5°/m).
+    pub odometry_sigma_rad: f64,
+    /// See `odometry_sigma_rad`.
+    pub odometry_sigma_rad_per_rad: f64,
+    /// See `odometry_sigma_rad`.
+    pub odometry_sigma_rad_per_m: f64,
+    /// A match farther than this many expected odometry errors from every candidate of the
+    /// prediction is refused (the prediction is used). Default 4.
+    pub refuse_beyond_sigmas: f64,
+    /// A match whose score (mean map probability under its end points) is below this is refused.
+    /// Default 0.1.
+    pub refuse_below_score: f64,
+    /// A match scoring below this fraction of the median score of the last 50 accepted matches is
+    /// refused. Default 0.5. (Scores depend on the map's density: on mit-csail.clf, 5 scans per
+    /// second, the median is 0.72 and the poorest 0.39; on the Intel corrected log, a scan every
+    /// 3 s, the median is 0.35.)
+    pub refuse_below_relative_score: f64,
+    /// After this many refusals in a row the local maps are started afresh from the prediction
+    /// (the old ones no longer overlap what the robot sees). Default 3.
+    pub refusals_before_reset: u32,
+    /// The translation search of a match spans this many expected odometry errors of the step
+    /// (at most `max_correction_m`), and the weights pulling it towards the prediction shrink as
+    /// that error grows (`translation_weight` and `rotation_weight` hold at the base errors
+    /// `odometry_sigma_m` and `odometry_sigma_rad`). Default 2; 0 keeps the fixed numbers.
+    pub search_sigmas: f64,
+    /// Standard deviation of a matched step's translation in the pose graph: this base (metres)
+    /// plus `matched_sigma_per_m` per metre of the step. Defaults 0.01, 0.02.
+    pub matched_sigma_m: f64,
+    /// See `matched_sigma_m`.
+    pub matched_sigma_per_m: f64,
+    /// Standard deviation of a matched step's heading: this base (radians) plus
+    /// `matched_sigma_rad_per_rad` per radian turned. Defaults 0.005, 0.02.
+    pub matched_sigma_rad: f64,
+    /// See `matched_sigma_rad`.
+    pub matched_sigma_rad_per_rad: f64,
+
+    // --- `graph` mode: loop closing (see [`slam`]) ---
+    /// A closure search runs every this many new nodes; 0 never. Default 5.
+    pub closure_every: u32,
+    /// Only nodes at least this much travel behind the newest one are searched, metres. Default 10.
+    pub closure_min_travel_m: f64,
+    /// Old nodes are searched when their estimate lies within the search window plus this far from
+    /// the newest one's, metres. Default 3.
+    pub closure_reach_m: f64,
+    /// Half-width of the translation window: this base (metres) plus `closure_window_per_m` per
+    /// metre travelled since the last accepted closure, at most `closure_window_max_m`. Defaults
+    /// 0.3, 0.05, 4.
+    pub closure_window_m: f64,
+    /// See `closure_window_m`.
+    pub closure_window_per_m: f64,
+    /// See `closure_window_m`.
+    pub closure_window_max_m: f64,
+    /// Half-width of the heading window: this base (radians) plus `closure_angle_per_m` per metre
+    /// since the last accepted closure, at most `closure_angle_max_rad`. Defaults 0.05, 0.005, 0.5.
+    pub closure_angle_rad: f64,
+    /// See `closure_angle_rad`.
+    pub closure_angle_per_m: f64,
+    /// See `closure_angle_rad`.
+    pub closure_angle_max_rad: f64,
+    /// Cell size of the likelihood field the search matches against, metres. Default 0.05.
+    pub closure_resolution: f64,
+    /// Width σ of that field around each old end point, metres. Default 0.05.
+    pub closure_field_sigma_m: f64,
+    /// End points farther than this are not used for loop closing, metres. Default 20.
+    pub closure_max_range: f64,
+    /// End points of the newest node the search scores (an even subsample; the refinement uses all).
+    /// Default 200.
+    pub closure_points: u32,
+    /// A closure match must score at least this (mean field value under its points). Default 0.5.
+    pub closure_min_score: f64,
+    /// Old nodes making one search's field, at most (the nearest of a chain). Default 30.
+    pub closure_nodes: u32,
+    /// Chains of old nodes (visits) searched per search, nearest first. Default 2.
+    pub closure_chains: u32,
+    /// A candidate not confirmed within this many searches is rejected. Default 6.
+    pub closure_pending: u32,
+    /// Two closures agree (or a closure agrees with the graph) when they differ by at most this,
+    /// metres, plus `closure_agree_per_m` per metre travelled between them. Defaults 0.1, 0.01.
+    pub closure_agree_m: f64,
+    /// See `closure_agree_m`.
+    pub closure_agree_per_m: f64,
+    /// The same for the heading: radians, plus `closure_agree_rad_per_m` per metre. Defaults 0.02,
+    /// 0.001.
+    pub closure_agree_rad: f64,
+    /// See `closure_agree_rad`.
+    pub closure_agree_rad_per_m: f64,
+    /// Standard deviation of a closure edge's translation, metres (along the directions its field
+    /// pins; weaker along a corridor). Default 0.03.
+    pub closure_sigma_m: f64,
+    /// Standard deviation of a closure edge's heading, radians. Default 0.01.
+    pub closure_sigma_rad: f64,
+    /// Width of the closures' Cauchy kernel, in standard deviations. Default 2.
+    pub closure_kernel: f64,
+    /// A closure whose χ² stays above this after optimisation is removed (rejected). Default 100.
+    pub closure_outlier_chi2: f64,
+    /// Largest number of Levenberg–Marquardt steps per optimisation. Default 20.
+    pub optimize_iterations: u32,
 }
 
 impl Default for ScanMatchConfig {
@@ -215,6 +353,50 @@ impl Default for ScanMatchConfig {
             relocalize_points: 100,
             relocalize_min_score: 0.6,
             relocalize_gain: 1.5,
+            local_map_scans: 100,
+            node_min_distance: 0.02,
+            node_min_angle: 0.01,
+            odometry_sigma_m: 0.03,
+            odometry_sigma_per_m: 0.2,
+            odometry_sigma_per_rad: 0.1,
+            odometry_sigma_rad: 0.035,
+            odometry_sigma_rad_per_rad: 0.3,
+            odometry_sigma_rad_per_m: 0.087,
+            refuse_beyond_sigmas: 4.0,
+            refuse_below_score: 0.1,
+            refuse_below_relative_score: 0.5,
+            refusals_before_reset: 3,
+            search_sigmas: 2.0,
+            matched_sigma_m: 0.01,
+            matched_sigma_per_m: 0.02,
+            matched_sigma_rad: 0.005,
+            matched_sigma_rad_per_rad: 0.02,
+            closure_every: 5,
+            closure_min_travel_m: 10.0,
+            closure_reach_m: 3.0,
+            closure_window_m: 0.3,
+            closure_window_per_m: 0.05,
+            closure_window_max_m: 4.0,
+            closure_angle_rad: 0.05,
+            closure_angle_per_m: 0.005,
+            closure_angle_max_rad: 0.5,
+            closure_resolution: 0.05,
+            closure_field_sigma_m: 0.05,
+            closure_max_range: 20.0,
+            closure_points: 200,
+            closure_min_score: 0.5,
+            closure_nodes: 30,
+            closure_chains: 2,
+            closure_pending: 6,
+            closure_agree_m: 0.1,
+            closure_agree_per_m: 0.01,
+            closure_agree_rad: 0.02,
+            closure_agree_rad_per_m: 0.001,
+            closure_sigma_m: 0.03,
+            closure_sigma_rad: 0.01,
+            closure_kernel: 2.0,
+            closure_outlier_chi2: 100.0,
+            optimize_iterations: 20,
         }
     }
 }
@@ -360,6 +542,133 @@ impl ScanMatchConfig {
         )?;
         let g = self.relocalize_gain;
         check("relocalize_gain", g, g >= 1.0, "≥ 1")?;
+        let n = self.local_map_scans;
+        check(
+            "local_map_scans",
+            f64::from(n),
+            (2..=100_000).contains(&n),
+            "2 to 100 000",
+        )?;
+        for (field, v) in [
+            ("node_min_distance", self.node_min_distance),
+            ("node_min_angle", self.node_min_angle),
+            ("odometry_sigma_per_m", self.odometry_sigma_per_m),
+            ("odometry_sigma_per_rad", self.odometry_sigma_per_rad),
+            (
+                "odometry_sigma_rad_per_rad",
+                self.odometry_sigma_rad_per_rad,
+            ),
+            ("odometry_sigma_rad_per_m", self.odometry_sigma_rad_per_m),
+            ("matched_sigma_per_m", self.matched_sigma_per_m),
+            ("matched_sigma_rad_per_rad", self.matched_sigma_rad_per_rad),
+            ("closure_min_travel_m", self.closure_min_travel_m),
+            ("closure_reach_m", self.closure_reach_m),
+            ("closure_window_per_m", self.closure_window_per_m),
+            ("closure_angle_per_m", self.closure_angle_per_m),
+            ("closure_agree_per_m", self.closure_agree_per_m),
+            ("closure_agree_rad_per_m", self.closure_agree_rad_per_m),
+        ] {
+            check(field, v, (0.0..=1e4).contains(&v), "0 to 10 000")?;
+        }
+        for (field, v) in [
+            ("odometry_sigma_m", self.odometry_sigma_m),
+            ("odometry_sigma_rad", self.odometry_sigma_rad),
+            ("matched_sigma_m", self.matched_sigma_m),
+            ("matched_sigma_rad", self.matched_sigma_rad),
+            ("closure_sigma_m", self.closure_sigma_m),
+            ("closure_sigma_rad", self.closure_sigma_rad),
+            ("closure_agree_m", self.closure_agree_m),
+            ("closure_agree_rad", self.closure_agree_rad),
+            ("refuse_beyond_sigmas", self.refuse_beyond_sigmas),
+            ("closure_kernel", self.closure_kernel),
+            ("closure_outlier_chi2", self.closure_outlier_chi2),
+        ] {
+            check(field, v, v > 1e-6 && v <= 1e6, "above 1e-6, at most 1e6")?;
+        }
+        let sc = self.refuse_below_score;
+        check(
+            "refuse_below_score",
+            sc,
+            (0.0..=1.0).contains(&sc),
+            "0 to 1",
+        )?;
+        let sc = self.refuse_below_relative_score;
+        check(
+            "refuse_below_relative_score",
+            sc,
+            (0.0..=1.0).contains(&sc),
+            "0 to 1",
+        )?;
+        let n = self.refusals_before_reset;
+        check("refusals_before_reset", f64::from(n), n >= 1, "≥ 1")?;
+        let ss = self.search_sigmas;
+        check("search_sigmas", ss, (0.0..=10.0).contains(&ss), "0 to 10")?;
+        let sc = self.closure_min_score;
+        check(
+            "closure_min_score",
+            sc,
+            sc > 0.0 && sc <= 1.0,
+            "above 0, at most 1",
+        )?;
+        let cr = self.closure_resolution;
+        check(
+            "closure_resolution",
+            cr,
+            (0.01..=1.0).contains(&cr),
+            "0.01 to 1 m",
+        )?;
+        let fs = self.closure_field_sigma_m;
+        check(
+            "closure_field_sigma_m",
+            fs,
+            fs >= 0.25 * cr && fs <= 10.0 * cr,
+            "0.25 to 10 closure cells",
+        )?;
+        let w = self.closure_window_m;
+        check("closure_window_m", w, w >= 0.0, "≥ 0 m")?;
+        let wm = self.closure_window_max_m;
+        check(
+            "closure_window_max_m",
+            wm,
+            wm >= w && wm / cr <= 2000.0,
+            "at least closure_window_m, at most 2000 closure cells",
+        )?;
+        let a = self.closure_angle_rad;
+        check(
+            "closure_angle_rad",
+            a,
+            (0.0..=std::f64::consts::PI).contains(&a),
+            "0 to π",
+        )?;
+        let am = self.closure_angle_max_rad;
+        check(
+            "closure_angle_max_rad",
+            am,
+            am >= a && am <= std::f64::consts::PI,
+            "closure_angle_rad to π",
+        )?;
+        let mr = self.closure_max_range;
+        check(
+            "closure_max_range",
+            mr,
+            mr > 0.0 && mr <= 200.0,
+            "above 0, at most 200 m",
+        )?;
+        for (field, v) in [
+            ("closure_points", self.closure_points),
+            ("closure_nodes", self.closure_nodes),
+            ("closure_chains", self.closure_chains),
+            ("closure_pending", self.closure_pending),
+            ("optimize_iterations", self.optimize_iterations),
+        ] {
+            check(
+                field,
+                f64::from(v),
+                (1..=100_000).contains(&v),
+                "1 to 100 000",
+            )?;
+        }
+        check("closure_every", f64::from(self.closure_every), true, "any")?;
         Ok(())
     }
 }
@@ -386,14 +695,36 @@ pub enum CorrectionKind {
     },
     /// The match went farther from the prediction than allowed, or did not converge: the prediction.
     Diverged,
+    /// `graph` mode: the match was refused by the guard (see [`frontend`]): the prediction.
+    Refused {
+        /// Why.
+        reason: Refusal,
+    },
     /// The scan's pose is not finite or out of range: not inserted (the mapper rejects it).
     Rejected,
+}
+
+/// Why the guard refused a match.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Refusal {
+    /// It disagrees with the odometry beyond the odometry's expected error, by this many σ.
+    Disagrees {
+        /// Distance from the nearest candidate, in its σ.
+        sigmas: f64,
+    },
+    /// Its score is below `refuse_below_score`.
+    PoorScore {
+        /// The score.
+        score: f64,
+    },
 }
 
 /// What inserting one scan did.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ScanOutcome {
-    /// The sensor pose the scan was inserted at (for the path and `--poses-out`).
+    /// The sensor pose the scan was inserted at (for the path and `--poses-out`). In `graph` mode
+    /// the estimate at insertion time: later optimisations move it (see
+    /// [`CorrectedMapper::trajectory`]).
     pub pose: Pose2,
     /// How that pose was obtained.
     pub kind: CorrectionKind,
@@ -416,45 +747,104 @@ pub struct CorrectionStats {
     pub rejected: u64,
     /// Matched scans then re-anchored to the old map (loops closed).
     pub relocalized: u64,
+    /// `graph`: matches refused because they disagreed with the odometry beyond its expected error.
+    #[serde(default)]
+    pub refused_disagreement: u64,
+    /// `graph`: matches refused for a poor score.
+    #[serde(default)]
+    pub refused_score: u64,
+    /// `graph`: loop-closure searches run.
+    #[serde(default)]
+    pub closure_searches: u64,
+    /// `graph`: loop closures accepted into the pose graph.
+    #[serde(default)]
+    pub closures_accepted: u64,
+    /// `graph`: loop-closure matches rejected (unconfirmed, inconsistent, or outvoted).
+    #[serde(default)]
+    pub closures_rejected: u64,
+    /// `graph`: pose-graph optimisations.
+    #[serde(default)]
+    pub optimizations: u64,
+    /// `graph`: nodes of the pose graph.
+    #[serde(default)]
+    pub graph_nodes: u64,
+    /// `graph`: times the belief grid was rebuilt from optimised poses.
+    #[serde(default)]
+    pub grid_rebuilds: u64,
 }
 
 impl CorrectionStats {
     /// Scans that fell back to the prediction, for any reason.
     pub fn fell_back(&self) -> u64 {
-        self.fell_back_few_returns + self.fell_back_diverged
+        self.fell_back_few_returns + self.fell_back_diverged + self.refused()
+    }
+
+    /// Matches refused, by the guard (`graph`) or for moving too far from the prediction.
+    pub fn refused(&self) -> u64 {
+        self.refused_disagreement + self.refused_score
     }
 }
 
+/// The `graph` mode's state: front end, back end and every scan (to rebuild the belief grid).
+#[derive(Clone, Debug)]
+struct GraphState {
+    local: LocalMaps,
+    slam: GraphSlam,
+    /// Every scan inserted, in order (the rebuild re-inserts them at their optimised poses).
+    scans: Vec<Arc<LaserScan>>,
+    /// Pose of the previous scan in the front end's frame.
+    previous_local: Option<Pose2>,
+    /// `slam.generation()` the belief grid was last built at.
+    grid_built_at: u64,
+}
+
 /// The fallback mapper with optional pose correction: owns the belief [`Mapper`], the prediction and
-/// (in [`PoseCorrection::ScanMatch`] mode) the [`ScanMatcher`].
+/// (in [`PoseCorrection::ScanMatch`] mode) the [`ScanMatcher`], or (in [`PoseCorrection::Graph`]
+/// mode) the local maps and the pose graph.
 #[derive(Clone, Debug)]
 pub struct CorrectedMapper {
     mapper: Mapper,
     mode: PoseCorrection,
     matcher: Option<ScanMatcher>,
+    graph: Option<Box<GraphState>>,
     predictor: Predictor,
     stats: CorrectionStats,
+    /// Bumped each time the belief grid is replaced by a rebuild.
+    grid_generation: u64,
 }
 
 impl CorrectedMapper {
     /// A mapper in the given mode; `match_config` is only used (and validated) for
-    /// [`PoseCorrection::ScanMatch`].
+    /// [`PoseCorrection::ScanMatch`] and [`PoseCorrection::Graph`].
     pub fn new(
         mapper_config: MapperConfig,
         mode: PoseCorrection,
         match_config: ScanMatchConfig,
     ) -> Result<Self, ScanMatchError> {
         let mapper = Mapper::new(mapper_config)?;
-        let matcher = match mode {
-            PoseCorrection::None => None,
-            PoseCorrection::ScanMatch => Some(ScanMatcher::new(match_config)?),
+        let (matcher, graph) = match mode {
+            PoseCorrection::None => (None, None),
+            PoseCorrection::ScanMatch => (Some(ScanMatcher::new(match_config)?), None),
+            PoseCorrection::Graph => {
+                match_config.validate()?;
+                let state = GraphState {
+                    local: LocalMaps::new(match_config)?,
+                    slam: GraphSlam::new(match_config),
+                    scans: Vec::new(),
+                    previous_local: None,
+                    grid_built_at: 0,
+                };
+                (None, Some(Box::new(state)))
+            }
         };
         Ok(Self {
             mapper,
             mode,
             matcher,
+            graph,
             predictor: Predictor::new(),
             stats: CorrectionStats::default(),
+            grid_generation: 0,
         })
     }
 
@@ -473,14 +863,23 @@ impl CorrectedMapper {
         self.mapper.grid()
     }
 
-    /// Takes the belief mapper out.
+    /// Takes the belief mapper out (in `graph` mode call [`CorrectedMapper::finish`] first for the
+    /// map of the optimised poses).
     pub fn into_mapper(self) -> Mapper {
         self.mapper
     }
 
-    /// The matcher, in scan-match mode.
+    /// The matcher: in scan-match mode the whole-map one, in graph mode the local map matched
+    /// against.
     pub fn matcher(&self) -> Option<&ScanMatcher> {
-        self.matcher.as_ref()
+        self.matcher
+            .as_ref()
+            .or_else(|| self.graph.as_ref().and_then(|g| g.local.matcher()))
+    }
+
+    /// The pose graph, in graph mode.
+    pub fn pose_graph(&self) -> Option<&graph::PoseGraph> {
+        self.graph.as_ref().map(|g| g.slam.graph())
     }
 
     /// Counts so far.
@@ -488,13 +887,96 @@ impl CorrectedMapper {
         &self.stats
     }
 
+    /// Bumped each time the belief grid was replaced by a rebuild from optimised poses: a consumer
+    /// that copies tiles by version must then start over.
+    pub fn grid_generation(&self) -> u64 {
+        self.grid_generation
+    }
+
+    /// The trajectory of the scans inserted so far as the mapper now believes it: in `graph` mode
+    /// the optimised poses (they move when loops close), otherwise `None` (the poses never change
+    /// after insertion: [`ScanOutcome::pose`] is final).
+    pub fn trajectory(&self) -> Option<Vec<crate::mapping::trajectory::TimedPose>> {
+        let g = self.graph.as_ref()?;
+        Some(
+            g.scans
+                .iter()
+                .enumerate()
+                .filter_map(|(k, s)| {
+                    Some(crate::mapping::trajectory::TimedPose {
+                        timestamp: s.timestamp,
+                        pose: g.slam.scan_pose(k)?,
+                    })
+                })
+                .collect(),
+        )
+    }
+
+    /// True when optimisations moved the poses since the belief grid was built (graph mode):
+    /// [`CorrectedMapper::rebuild`] would redraw it.
+    pub fn needs_rebuild(&self) -> bool {
+        self.graph
+            .as_ref()
+            .is_some_and(|g| g.slam.generation() != g.grid_built_at)
+    }
+
+    /// Rebuilds the belief grid from the optimised poses with the seed's Algorithm 1 (graph mode;
+    /// nothing otherwise). Every scan is inserted again, in order, into an empty grid whose version
+    /// starts above the old one's.
+    pub fn rebuild(&mut self) {
+        let Some(g) = self.graph.as_mut() else {
+            return;
+        };
+        let config = *self.mapper.config();
+        // The settings were validated when this mapper was made.
+        let Ok(mut fresh) = Mapper::new(config) else {
+            return;
+        };
+        for (k, scan) in g.scans.iter().enumerate() {
+            if let Some(pose) = g.slam.scan_pose(k) {
+                fresh.insert_scan_at(&pose, scan);
+            }
+        }
+        self.mapper = fresh;
+        g.grid_built_at = g.slam.generation();
+        self.grid_generation += 1;
+        self.stats.grid_rebuilds += 1;
+    }
+
+    /// Ends a run: in graph mode a last optimisation and, if poses moved, the rebuild. The map,
+    /// [`CorrectedMapper::trajectory`] and the stats are then final.
+    pub fn finish(&mut self) {
+        if let Some(g) = self.graph.as_mut() {
+            if g.slam.stats().closures_accepted > 0 {
+                g.slam.optimize();
+            }
+            self.sync_graph_stats();
+        }
+        if self.needs_rebuild() {
+            self.rebuild();
+        }
+    }
+
+    fn sync_graph_stats(&mut self) {
+        if let Some(g) = self.graph.as_ref() {
+            let s = g.slam.stats();
+            self.stats.closure_searches = s.closure_searches;
+            self.stats.closures_accepted = s.closures_accepted;
+            self.stats.closures_rejected = s.closures_rejected;
+            self.stats.optimizations = s.optimizations;
+            self.stats.graph_nodes = s.nodes;
+        }
+    }
+
     /// The initial guesses for a scan (see [`predict`]); the first is the odometry's.
     pub fn predict(&self, scan: &LaserScan) -> Prediction {
-        let (max_extrapolated, always_velocity) = self.matcher.as_ref().map_or((0, false), |m| {
-            (
-                m.config().max_extrapolated_scans,
-                m.config().velocity_hypothesis,
-            )
+        let config = self
+            .matcher
+            .as_ref()
+            .map(ScanMatcher::config)
+            .or_else(|| self.graph.as_ref().map(|g| g.slam.config()));
+        let (max_extrapolated, always_velocity) = config.map_or((0, false), |c| {
+            (c.max_extrapolated_scans, c.velocity_hypothesis)
         });
         self.predictor.predict(
             scan.timestamp,
@@ -509,6 +991,9 @@ impl CorrectedMapper {
         self.stats.scans += 1;
         let input = scan.sensor_pose_in_map;
         let prediction = self.predict(scan);
+        if self.graph.is_some() {
+            return self.insert_graph(scan, &prediction);
+        }
         let Some(matcher) = self.matcher.as_mut() else {
             let insert = self.mapper.insert_scan(scan);
             if insert.scans_rejected > 0 {
@@ -585,6 +1070,135 @@ impl CorrectedMapper {
             matcher.insert_points(&points, &pose);
         }
         self.predictor.accept(scan.timestamp, input, pose);
+        ScanOutcome { pose, kind, insert }
+    }
+
+    /// `graph` mode: front end (local maps, guard), back end (pose graph), belief grid.
+    fn insert_graph(&mut self, scan: &LaserScan, prediction: &Prediction) -> ScanOutcome {
+        let input = scan.sensor_pose_in_map;
+        let Some(g) = self.graph.as_mut() else {
+            return ScanOutcome {
+                pose: input,
+                kind: CorrectionKind::Rejected,
+                insert: InsertStats::default(),
+            };
+        };
+        // Out-of-range poses are the belief mapper's call, as in the other modes.
+        let absurd = !input.is_finite()
+            || self
+                .mapper
+                .grid()
+                .cell_from_world(input.x, input.y)
+                .is_none();
+        if absurd {
+            self.stats.rejected += 1;
+            let insert = self.mapper.insert_scan_at(&input, scan);
+            return ScanOutcome {
+                pose: input,
+                kind: CorrectionKind::Rejected,
+                insert,
+            };
+        }
+        let cfg = *g.slam.config();
+        let primary = prediction.primary();
+        let points = g.local.points_in_sensor(scan);
+        let previous = g.previous_local;
+        let step_noise = |from: Option<Pose2>, to: &Pose2| {
+            OdometryNoise::of(&from.map_or(Pose2::default(), |p| p.between(to)), &cfg)
+        };
+        let (local, kind) = match previous {
+            None => (primary, CorrectionKind::First),
+            Some(_) if points.len() < cfg.min_points as usize => (
+                primary,
+                CorrectionKind::TooFewReturns {
+                    returns: points.len(),
+                },
+            ),
+            Some(prev) => {
+                let tuning = frontend::tuning(&step_noise(Some(prev), &primary), &cfg);
+                match g
+                    .local
+                    .match_points(&points, &prediction.candidates, &tuning)
+                {
+                    None => (primary, CorrectionKind::Diverged),
+                    Some(m) => {
+                        let typical = g.local.typical_score();
+                        match frontend::judge(&m, &prediction.candidates, &prev, typical, &cfg) {
+                            frontend::Verdict::Accept { .. } => {
+                                g.local.accepted(m.score);
+                                (m.pose, CorrectionKind::Matched { score: m.score })
+                            }
+                            frontend::Verdict::Disagrees { sigmas } => (
+                                primary,
+                                CorrectionKind::Refused {
+                                    reason: Refusal::Disagrees { sigmas },
+                                },
+                            ),
+                            frontend::Verdict::PoorScore => (
+                                primary,
+                                CorrectionKind::Refused {
+                                    reason: Refusal::PoorScore { score: m.score },
+                                },
+                            ),
+                        }
+                    }
+                }
+            }
+        };
+        let step = match kind {
+            CorrectionKind::Matched { .. } => {
+                let d = previous.map_or(Pose2::default(), |p| p.between(&local));
+                slam::StepQuality {
+                    sigma_m: cfg.matched_sigma_m + cfg.matched_sigma_per_m * d.x.hypot(d.y),
+                    sigma_rad: cfg.matched_sigma_rad
+                        + cfg.matched_sigma_rad_per_rad * normalize_angle(d.theta).abs(),
+                    odometry: false,
+                }
+            }
+            _ => {
+                let n = step_noise(previous, &local);
+                slam::StepQuality {
+                    sigma_m: n.sigma_m,
+                    sigma_rad: n.sigma_rad,
+                    odometry: true,
+                }
+            }
+        };
+        match kind {
+            CorrectionKind::Matched { .. } => self.stats.matched += 1,
+            CorrectionKind::TooFewReturns { .. } => self.stats.fell_back_few_returns += 1,
+            CorrectionKind::Diverged => self.stats.fell_back_diverged += 1,
+            CorrectionKind::Refused {
+                reason: Refusal::Disagrees { .. },
+            } => self.stats.refused_disagreement += 1,
+            CorrectionKind::Refused {
+                reason: Refusal::PoorScore { .. },
+            } => self.stats.refused_score += 1,
+            _ => {}
+        }
+        // A refused or diverged match says the map and the scan disagree: keep it out of the map,
+        // unless the refusals go on (the map no longer overlaps the scans): then start afresh.
+        let keep_out = matches!(
+            kind,
+            CorrectionKind::Refused { .. } | CorrectionKind::Diverged
+        ) && !g.local.refused();
+        if !keep_out {
+            g.local.insert(&points, &local);
+        }
+        let generation = g.slam.generation();
+        let pose = g
+            .slam
+            .add_scan(local, step, frontend::closure_points(&points, &cfg));
+        g.previous_local = Some(local);
+        g.scans.push(Arc::new(scan.clone()));
+        self.predictor.accept(scan.timestamp, input, local);
+        let moved = g.slam.generation() != generation;
+        self.sync_graph_stats();
+        let insert = self.mapper.insert_scan_at(&pose, scan);
+        if !moved && let Some(g) = self.graph.as_mut() {
+            // Nothing moved: the grid is still the map of the current poses.
+            g.grid_built_at = g.slam.generation();
+        }
         ScanOutcome { pose, kind, insert }
     }
 }
@@ -826,6 +1440,136 @@ mod tests {
             stats.matched, 119,
             "every scan but the first is matched: {stats:?}"
         );
+    }
+
+    /// Two laps of the room's loop in graph mode, odometry over-turning by 1.5° and over-running by
+    /// 3 % a step.
+    fn graph_run() -> (Vec<Pose2>, Vec<Pose2>, CorrectedMapper) {
+        let mut mapper = CorrectedMapper::new(
+            mapper_config(),
+            PoseCorrection::Graph,
+            ScanMatchConfig::default(),
+        )
+        .unwrap();
+        let (mut truth_path, mut odo_path) = (Vec::new(), Vec::new());
+        let mut odo = Pose2::new(3.0, 4.5, -0.3);
+        let mut prev_truth: Option<Pose2> = None;
+        for k in 0..240 {
+            let a = std::f64::consts::TAU * f64::from(k) / 120.0;
+            let truth = Pose2::new(6.0 - 3.0 * a.cos(), 4.5 - 1.8 * a.sin(), -0.3 + a);
+            if let Some(p) = prev_truth {
+                let d = p.between(&truth);
+                odo = odo.compose(&Pose2::new(1.03 * d.x, 1.03 * d.y, d.theta + 0.026));
+            }
+            prev_truth = Some(truth);
+            mapper.insert_scan(&scan_from(&truth, odo, k, 0.2 * f64::from(k)));
+            truth_path.push(truth);
+            odo_path.push(odo);
+        }
+        mapper.finish();
+        (truth_path, odo_path, mapper)
+    }
+
+    #[test]
+    fn graph_mode_closes_the_loop_and_redraws_the_map_from_the_optimised_poses() {
+        let (truth, odo, mapper) = graph_run();
+        let stats = *mapper.stats();
+        let poses: Vec<Pose2> = mapper
+            .trajectory()
+            .unwrap()
+            .iter()
+            .map(|p| p.pose)
+            .collect();
+        assert_eq!(poses.len(), truth.len());
+        // Relative error between every pair of scans (the frame of the first scan is the
+        // odometry's, so absolute poses are compared through their relations to the first one).
+        let rel_err = |path: &[Pose2]| {
+            let mut worst = (0.0f64, 0.0f64);
+            for i in (0..truth.len()).step_by(7) {
+                for j in (i + 1..truth.len()).step_by(5) {
+                    let e = truth[i]
+                        .between(&truth[j])
+                        .between(&path[i].between(&path[j]));
+                    worst = (worst.0.max(e.x.hypot(e.y)), worst.1.max(e.theta.abs()));
+                }
+            }
+            worst
+        };
+        let (odo_t, odo_r) = rel_err(&odo);
+        let (g_t, g_r) = rel_err(&poses);
+        assert!(
+            odo_t > 1.0 && odo_r > 1.0,
+            "the odometry drifts: {odo_t} m, {odo_r} rad"
+        );
+        assert!(
+            g_t < 0.05 && g_r < 1.0f64.to_radians(),
+            "graph: {g_t} m, {} deg; {stats:?}",
+            g_r.to_degrees()
+        );
+        assert_eq!(stats.scans, 240);
+        assert!(stats.matched >= 230, "{stats:?}");
+        assert!(stats.graph_nodes > 100, "{stats:?}");
+        assert!(stats.closure_searches > 0, "{stats:?}");
+        assert!(
+            stats.closures_accepted > 0,
+            "the second lap closes loops: {stats:?}"
+        );
+        assert!(stats.optimizations > 0, "{stats:?}");
+        // The belief grid is the seed's mapper run at the final poses, scan for scan.
+        let mut expected = Mapper::new(mapper_config()).unwrap();
+        for (k, p) in poses.iter().enumerate() {
+            let a = std::f64::consts::TAU * k as f64 / 120.0;
+            let t = Pose2::new(6.0 - 3.0 * a.cos(), 4.5 - 1.8 * a.sin(), -0.3 + a);
+            let s = scan_from(&t, *p, k as u32, 0.2 * k as f64);
+            expected.insert_scan_at(p, &s);
+        }
+        assert_eq!(expected.grid().first_difference(mapper.grid()), None);
+        assert!(!mapper.needs_rebuild());
+    }
+
+    #[test]
+    fn the_guard_refuses_a_match_that_disagrees_with_the_odometry() {
+        let mut m = CorrectedMapper::new(
+            mapper_config(),
+            PoseCorrection::Graph,
+            ScanMatchConfig::default(),
+        )
+        .unwrap();
+        let mut last = Pose2::default();
+        for k in 0..10 {
+            let p = Pose2::new(5.0 + 0.1 * f64::from(k), 4.0, 0.2);
+            let o = m.insert_scan(&scan_from(&p, p, k, 0.2 * f64::from(k)));
+            assert!(
+                matches!(
+                    o.kind,
+                    CorrectionKind::First | CorrectionKind::Matched { .. }
+                ),
+                "{:?}",
+                o.kind
+            );
+            last = p;
+        }
+        // The odometry says 10 cm ahead; the scan was taken 1.2 m away and turned by 40°.
+        let claimed = Pose2::new(last.x + 0.1, last.y, last.theta);
+        let truth = Pose2::new(last.x - 0.8, last.y + 0.9, last.theta + 0.7);
+        let s = scan_from(&truth, claimed, 50, 2.0);
+        let prediction = m.predict(&s).primary();
+        let o = m.insert_scan(&s);
+        assert!(
+            matches!(o.kind, CorrectionKind::Refused { .. }),
+            "{:?}",
+            o.kind
+        );
+        // The pose comes back through the pose graph's frame: equal up to rounding.
+        let d = prediction.between(&o.pose);
+        assert!(
+            d.x.hypot(d.y) < 1e-9 && d.theta.abs() < 1e-9,
+            "a refused match keeps the odometry's pose: {:?} vs {prediction:?}",
+            o.pose
+        );
+        assert_eq!(m.stats().refused(), 1);
+        assert_eq!(m.stats().matched, 9);
+        assert!(m.stats().fell_back() >= 1);
     }
 
     #[test]

@@ -1,0 +1,574 @@
+//! The back end of `--pose-correction graph`: the incremental matcher's poses as nodes of a pose
+//! graph, loop closures searched for against older parts of the map, verified, and the graph
+//! optimised.
+//!
+//! - **Nodes**: one per scan the robot moved for (scans taken standing still are attached to the
+//!   previous node). Each keeps its pose in the front end's frame (`local`), its end points for
+//!   loop closing, and how far the robot had travelled when it was taken.
+//! - **Sequential edges**: between consecutive nodes, the front end's relative motion, with the
+//!   standard deviation of a matched step or, when the match was refused, of the odometry.
+//! - **Loop closures**: every `closure_every` nodes the newest node is matched against the older
+//!   nodes (at least `closure_min_travel_m` of travel behind it) that lie near its current estimate,
+//!   one chain of consecutive nodes at a time, with the branch-and-bound search of [`super::closure`]
+//!   in a window that grows with the distance travelled since the last accepted closure. A match is
+//!   a *candidate*; it becomes a closure edge (robust kernel) only once verified: its score clears
+//!   `closure_min_score`, and either it agrees with the map as it is (the implied correction is
+//!   within `closure_agree_*`: a revisit that confirms the map) or a second candidate found later
+//!   agrees with it around the cycle the two form (`closure_agree_*` again): one match in a
+//!   corridor or a repetitive room can be wrong, two independent ones that tell the same story
+//!   rarely are. Unconfirmed candidates expire after `closure_pending` searches (rejected).
+//! - **Optimisation**: after each accepted batch ([`super::graph`], sparse Levenberg–Marquardt with
+//!   a Cauchy kernel on closures). A closure whose error stays far beyond its expected size after
+//!   the optimisation is disowned by the rest of the graph: it is removed (rejected) and the graph
+//!   re-optimised.
+
+use std::sync::Arc;
+
+use crate::mapping::geometry::{Pose2, normalize_angle};
+
+use super::ScanMatchConfig;
+use super::closure::LikelihoodField;
+use super::graph::{Edge, EdgeKind, Kernel, OptimizeConfig, PoseGraph};
+
+/// Largest likelihood field built for one closure search (cells): 4000 × 4000 at 5 cm is 200 m.
+const MAX_FIELD_CELLS: usize = 16_000_000;
+
+/// One graph node.
+#[derive(Clone, Debug)]
+struct Node {
+    /// Pose in the front end's frame.
+    local: Pose2,
+    /// End points for loop closing, sensor frame.
+    points: Arc<[(f64, f64)]>,
+    /// Distance travelled (front end) when the node was made.
+    travel: f64,
+}
+
+/// A loop-closure match waiting for confirmation.
+#[derive(Clone, Copy, Debug)]
+struct Candidate {
+    query: usize,
+    anchor: usize,
+    /// Pose of `query` in the frame of `anchor`.
+    measurement: Pose2,
+    information: [[f64; 3]; 3],
+    /// Search number at which it was found.
+    found_at: u64,
+}
+
+/// Counts of the back end.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct GraphStats {
+    /// Graph nodes.
+    pub nodes: u64,
+    /// Closure searches run.
+    pub closure_searches: u64,
+    /// Closures that became edges (and stayed after optimisation).
+    pub closures_accepted: u64,
+    /// Closure matches refused: unconfirmed, inconsistent, or disowned by the optimisation.
+    pub closures_rejected: u64,
+    /// Optimisations run.
+    pub optimizations: u64,
+}
+
+/// The pose graph of one run, with the per-scan bookkeeping.
+#[derive(Clone, Debug)]
+pub struct GraphSlam {
+    config: ScanMatchConfig,
+    graph: PoseGraph,
+    nodes: Vec<Node>,
+    /// For each scan: its node, and its pose in that node's frame.
+    scans: Vec<(usize, Pose2)>,
+    /// Front-end travel at the last accepted closure (or the start).
+    travel_at_closure: f64,
+    /// Travel of the latest scan.
+    travel: f64,
+    last_local: Option<Pose2>,
+    nodes_since_search: u32,
+    pending: Vec<Candidate>,
+    /// Bumped whenever an optimisation moved the poses.
+    generation: u64,
+    stats: GraphStats,
+}
+
+/// How the front end placed a scan, for the sequential edge.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StepQuality {
+    /// Standard deviation of the step's translation, metres.
+    pub sigma_m: f64,
+    /// Standard deviation of its rotation, radians.
+    pub sigma_rad: f64,
+    /// True when the step is the odometry's (the match was refused or impossible).
+    pub odometry: bool,
+}
+
+impl GraphSlam {
+    /// An empty graph.
+    pub fn new(config: ScanMatchConfig) -> Self {
+        Self {
+            config,
+            graph: PoseGraph::new(),
+            nodes: Vec::new(),
+            scans: Vec::new(),
+            travel_at_closure: 0.0,
+            travel: 0.0,
+            last_local: None,
+            nodes_since_search: 0,
+            pending: Vec::new(),
+            generation: 0,
+            stats: GraphStats::default(),
+        }
+    }
+
+    /// The settings.
+    pub fn config(&self) -> &ScanMatchConfig {
+        &self.config
+    }
+
+    /// Counts so far.
+    pub fn stats(&self) -> &GraphStats {
+        &self.stats
+    }
+
+    /// The graph (nodes and edges).
+    pub fn graph(&self) -> &PoseGraph {
+        &self.graph
+    }
+
+    /// Bumped each time an optimisation moved the poses of earlier scans.
+    pub fn generation(&self) -> u64 {
+        self.generation
+    }
+
+    /// Number of scans added.
+    pub fn scans(&self) -> usize {
+        self.scans.len()
+    }
+
+    /// The current (optimised) pose of scan `k` in the map frame.
+    pub fn scan_pose(&self, k: usize) -> Option<Pose2> {
+        let &(node, offset) = self.scans.get(k)?;
+        Some(self.graph.pose(node)?.compose(&offset))
+    }
+
+    /// The current pose of every scan, in order.
+    pub fn scan_poses(&self) -> Vec<Pose2> {
+        (0..self.scans.len())
+            .filter_map(|k| self.scan_pose(k))
+            .collect()
+    }
+
+    /// Adds a scan placed by the front end at `local` (its frame) with the given step quality, with
+    /// its end points (sensor frame) for loop closing; may search for a loop closure and optimise.
+    /// Returns the scan's pose in the map frame.
+    pub fn add_scan(&mut self, local: Pose2, step: StepQuality, points: Vec<(f64, f64)>) -> Pose2 {
+        let Some(last_local) = self.last_local else {
+            // The first scan anchors the map frame where the front end put it.
+            self.last_local = Some(local);
+            self.push_node(local, local, points);
+            self.scans.push((0, Pose2::default()));
+            return local;
+        };
+        let d = last_local.between(&local);
+        self.travel += d.x.hypot(d.y);
+        self.last_local = Some(local);
+        let Some((node, node_local)) = self
+            .nodes
+            .len()
+            .checked_sub(1)
+            .and_then(|k| Some((k, self.nodes.get(k)?.local)))
+        else {
+            return local;
+        };
+        let since_node = node_local.between(&local);
+        let moved = since_node.x.hypot(since_node.y) >= self.config.node_min_distance
+            || since_node.theta.abs() >= self.config.node_min_angle;
+        let Some(node_pose) = self.graph.pose(node) else {
+            return local;
+        };
+        if !moved {
+            // Standing still: attached to the last node, no new variables.
+            self.scans.push((node, since_node));
+            return node_pose.compose(&since_node);
+        }
+        let pose = node_pose.compose(&since_node);
+        let new = self.push_node(local, pose, points);
+        let kind = if step.odometry {
+            EdgeKind::Odometry
+        } else {
+            EdgeKind::Matched
+        };
+        self.graph.add_edge(Edge::diagonal(
+            node,
+            new,
+            since_node,
+            step.sigma_m,
+            step.sigma_rad,
+            Kernel::Quadratic,
+            kind,
+        ));
+        self.scans.push((new, Pose2::default()));
+        self.nodes_since_search += 1;
+        if self.config.closure_every > 0 && self.nodes_since_search >= self.config.closure_every {
+            self.nodes_since_search = 0;
+            self.search_closure(new);
+        }
+        self.graph.pose(new).unwrap_or(pose)
+    }
+
+    fn push_node(&mut self, local: Pose2, pose: Pose2, points: Vec<(f64, f64)>) -> usize {
+        self.nodes.push(Node {
+            local,
+            points: points.into(),
+            travel: self.travel,
+        });
+        self.stats.nodes += 1;
+        self.graph.add_node(pose)
+    }
+
+    /// The search window for a node: grows with the travel since the last accepted closure.
+    fn window(&self, travel: f64) -> (f64, f64) {
+        let c = &self.config;
+        let since = (travel - self.travel_at_closure).max(0.0);
+        (
+            (c.closure_window_m + c.closure_window_per_m * since).min(c.closure_window_max_m),
+            (c.closure_angle_rad + c.closure_angle_per_m * since).min(c.closure_angle_max_rad),
+        )
+    }
+
+    /// Runs one closure search for `query`, then accepts, keeps pending or rejects.
+    fn search_closure(&mut self, query: usize) {
+        self.stats.closure_searches += 1;
+        let search = self.stats.closure_searches;
+        // Expire unconfirmed candidates.
+        let pending = self.config.closure_pending.max(1);
+        let before = self.pending.len();
+        self.pending
+            .retain(|c| search.saturating_sub(c.found_at) <= u64::from(pending));
+        self.stats.closures_rejected += (before - self.pending.len()) as u64;
+        let Some(candidate) = self.find_candidate(query, search) else {
+            return;
+        };
+        let agrees = |c: &Candidate, s: &Self| {
+            let (Some(a), Some(q)) = (s.graph.pose(c.anchor), s.graph.pose(c.query)) else {
+                return false;
+            };
+            let predicted = a.compose(&c.measurement);
+            s.small(&q.between(&predicted), c.query, c.query)
+        };
+        if agrees(&candidate, self) {
+            // A revisit that confirms the map as it is: take it, and the pending ones it agrees with.
+            let confirmed: Vec<Candidate> = std::mem::take(&mut self.pending)
+                .into_iter()
+                .filter_map(|p| {
+                    if self.cycle_consistent(&p, &candidate) {
+                        Some(p)
+                    } else {
+                        self.stats.closures_rejected += 1;
+                        None
+                    }
+                })
+                .collect();
+            self.accept(&[&confirmed[..], &[candidate]].concat());
+            return;
+        }
+        let partner = self
+            .pending
+            .iter()
+            .rposition(|p| self.cycle_consistent(p, &candidate));
+        match partner {
+            Some(k) => {
+                let p = self.pending.remove(k);
+                let others = std::mem::take(&mut self.pending);
+                // The ones that contradict the pair are dropped.
+                let mut batch = vec![p, candidate];
+                for o in others {
+                    if self.cycle_consistent(&o, &candidate) {
+                        batch.push(o);
+                    } else {
+                        self.stats.closures_rejected += 1;
+                    }
+                }
+                self.accept(&batch);
+            }
+            None => self.pending.push(candidate),
+        }
+    }
+
+    /// True when a correction `d` (of node `to` relative to what the graph says) is small enough to
+    /// agree with the graph: within `closure_agree_m` + `closure_agree_per_m` × the travel between
+    /// the nodes (and the same for the heading).
+    fn small(&self, d: &Pose2, from: usize, to: usize) -> bool {
+        let c = &self.config;
+        let travel = match (self.nodes.get(from), self.nodes.get(to)) {
+            (Some(a), Some(b)) => (b.travel - a.travel).abs(),
+            _ => 0.0,
+        };
+        d.x.hypot(d.y) <= c.closure_agree_m + c.closure_agree_per_m * travel
+            && normalize_angle(d.theta).abs()
+                <= c.closure_agree_rad + c.closure_agree_rad_per_m * travel
+    }
+
+    /// Two candidates tell the same story: going around the cycle anchor₁ → query₁ (closure 1) →
+    /// query₂ (front end) → anchor₂ (closure 2, backwards) → anchor₁ (old map) ends where it started.
+    fn cycle_consistent(&self, a: &Candidate, b: &Candidate) -> bool {
+        let pose = |n: usize| self.graph.pose(n);
+        let (Some(a1), Some(q1), Some(a2), Some(q2)) =
+            (pose(a.anchor), pose(a.query), pose(b.anchor), pose(b.query))
+        else {
+            return false;
+        };
+        let predicted = a2
+            .between(&a1)
+            .compose(&a.measurement)
+            .compose(&q1.between(&q2));
+        self.small(&predicted.between(&b.measurement), a.query, b.query)
+    }
+
+    /// Matches `query` against the old nodes near it; the best verified-by-score match.
+    fn find_candidate(&self, query: usize, search: u64) -> Option<Candidate> {
+        let c = &self.config;
+        let q = self.nodes.get(query)?;
+        let q_pose = self.graph.pose(query)?;
+        let (lin, ang) = self.window(q.travel);
+        let reach = lin + c.closure_reach_m;
+        // Old nodes near the query's estimate.
+        let near: Vec<(usize, f64)> = self
+            .nodes
+            .iter()
+            .enumerate()
+            .take(query)
+            .filter(|(_, n)| q.travel - n.travel >= c.closure_min_travel_m)
+            .filter_map(|(k, _)| {
+                let p = self.graph.pose(k)?;
+                let d = (p.x - q_pose.x).hypot(p.y - q_pose.y);
+                (d <= reach).then_some((k, d))
+            })
+            .collect();
+        if near.is_empty() {
+            return None;
+        }
+        // Chains of consecutive nodes (gaps of a few nodes allowed), nearest first.
+        let mut chains: Vec<Vec<(usize, f64)>> = Vec::new();
+        for &(k, d) in &near {
+            match chains.last_mut() {
+                Some(ch) if ch.last().is_some_and(|&(j, _)| k <= j + 3) => ch.push((k, d)),
+                _ => chains.push(vec![(k, d)]),
+            }
+        }
+        let nearest =
+            |ch: &Vec<(usize, f64)>| ch.iter().map(|&(_, d)| d).fold(f64::INFINITY, f64::min);
+        chains.sort_by(|a, b| nearest(a).total_cmp(&nearest(b)));
+        let query_points = subsample(&q.points, c.closure_points as usize);
+        if query_points.len() < c.min_points as usize {
+            return None;
+        }
+        let mut best: Option<(f64, Candidate)> = None;
+        for chain in chains.iter().take(c.closure_chains.max(1) as usize) {
+            // The nodes of the chain nearest the query, at most `closure_nodes`.
+            let mut members = chain.clone();
+            members.sort_by(|a, b| a.1.total_cmp(&b.1));
+            members.truncate(c.closure_nodes.max(1) as usize);
+            // Only the old points the query's can reach: the field stays a few hundred thousand
+            // cells whatever the extent of the old scans.
+            let half = c.closure_max_range + lin + 3.0 * c.closure_field_sigma_m;
+            let mut points_in_map = Vec::new();
+            for &(k, _) in &members {
+                let (Some(n), Some(p)) = (self.nodes.get(k), self.graph.pose(k)) else {
+                    continue;
+                };
+                points_in_map.extend(
+                    n.points
+                        .iter()
+                        .map(|&(x, y)| p.transform_point(x, y))
+                        .filter(|&(x, y)| {
+                            (x - q_pose.x).abs() <= half && (y - q_pose.y).abs() <= half
+                        }),
+                );
+            }
+            let depth =
+                ((2.0 * lin / c.closure_resolution).max(1.0).log2().ceil() as u32).clamp(1, 8);
+            let Some(field) = LikelihoodField::new(
+                &points_in_map,
+                c.closure_resolution,
+                c.closure_field_sigma_m,
+                depth,
+                MAX_FIELD_CELLS,
+            ) else {
+                continue;
+            };
+            let Some(m) = field.search(&query_points, &q_pose, lin, ang, c.closure_min_score)
+            else {
+                continue;
+            };
+            // Refined on every point, scored again.
+            let (pose, curvature) = field.refine(&q.points, &m.pose);
+            let score = field.score(&q.points, &pose);
+            if score < c.closure_min_score {
+                continue;
+            }
+            // The anchor: the chain node nearest the matched pose.
+            let anchor = members
+                .iter()
+                .filter_map(|&(k, _)| {
+                    let p = self.graph.pose(k)?;
+                    Some((k, (p.x - pose.x).hypot(p.y - pose.y)))
+                })
+                .min_by(|a, b| a.1.total_cmp(&b.1))?
+                .0;
+            let anchor_pose = self.graph.pose(anchor)?;
+            let candidate = Candidate {
+                query,
+                anchor,
+                measurement: anchor_pose.between(&pose),
+                information: closure_information(&curvature, &pose, c),
+                found_at: search,
+            };
+            if best.is_none_or(|(s, _)| score > s) {
+                best = Some((score, candidate));
+            }
+        }
+        best.map(|(_, c)| c)
+    }
+
+    /// Adds verified closures, optimises, and removes any the optimisation disowns.
+    fn accept(&mut self, batch: &[Candidate]) {
+        let delta = self.config.closure_kernel;
+        let mut added = 0u64;
+        for c in batch {
+            if self.graph.add_edge(Edge {
+                from: c.anchor,
+                to: c.query,
+                measurement: c.measurement,
+                information: c.information,
+                kernel: Kernel::Cauchy(delta),
+                kind: EdgeKind::Loop,
+            }) {
+                added += 1;
+            }
+        }
+        if added == 0 {
+            return;
+        }
+        self.optimize();
+        // Closures whose error stays far beyond the kernel are outvoted by the rest of the graph.
+        let limit = self.config.closure_outlier_chi2;
+        let outliers: Vec<Edge> = self
+            .graph
+            .edges()
+            .iter()
+            .filter(|e| e.kind == EdgeKind::Loop && self.graph.edge_chi2(e) > limit)
+            .copied()
+            .collect();
+        if !outliers.is_empty() {
+            self.graph
+                .retain_edges(|e| !(e.kind == EdgeKind::Loop && outliers.contains(e)));
+            self.stats.closures_rejected += outliers.len() as u64;
+            self.optimize();
+        }
+        let accepted = added.saturating_sub(
+            outliers
+                .iter()
+                .filter(|o| batch.iter().any(|c| c.query == o.to && c.anchor == o.from))
+                .count() as u64,
+        );
+        self.stats.closures_accepted += accepted;
+        if accepted > 0
+            && let Some(last) = self.nodes.last()
+        {
+            self.travel_at_closure = last.travel;
+        }
+    }
+
+    /// Optimises the whole graph.
+    pub fn optimize(&mut self) {
+        let config = OptimizeConfig {
+            max_iterations: self.config.optimize_iterations,
+            ..OptimizeConfig::default()
+        };
+        let report = self.graph.optimize(&config);
+        self.stats.optimizations += 1;
+        if report.final_cost < report.initial_cost {
+            self.generation += 1;
+        }
+    }
+}
+
+/// The information of a closure: `closure_sigma_*` in the directions the field pins, weaker along
+/// directions it hardly pins (a corridor), from the curvature's translation block.
+fn closure_information(
+    curvature: &[[f64; 3]; 3],
+    pose: &Pose2,
+    c: &ScanMatchConfig,
+) -> [[f64; 3]; 3] {
+    let it = 1.0 / (c.closure_sigma_m * c.closure_sigma_m);
+    let ir = 1.0 / (c.closure_sigma_rad * c.closure_sigma_rad);
+    // Translation block of the curvature (map frame), normalised by its largest eigenvalue.
+    let (a, b, d) = (curvature[0][0], curvature[0][1], curvature[1][1]);
+    let tr = a + d;
+    let disc = ((a - d) * (a - d) + 4.0 * b * b).sqrt();
+    let l_max = 0.5 * (tr + disc);
+    let info_map = if l_max > 0.0 && l_max.is_finite() {
+        // Each eigenvalue ratio is floored so that a corridor still constrains a little along it.
+        let l_min = 0.5 * (tr - disc);
+        let ratio = (l_min / l_max).clamp(0.01, 1.0);
+        // Eigenvector of l_max.
+        let (vx, vy) = if b.abs() > 1e-12 {
+            let v = (l_max - d, b);
+            let n = v.0.hypot(v.1);
+            (v.0 / n, v.1 / n)
+        } else if a >= d {
+            (1.0, 0.0)
+        } else {
+            (0.0, 1.0)
+        };
+        // it·(v vᵀ + ratio · w wᵀ), w ⊥ v.
+        let (wx, wy) = (-vy, vx);
+        [
+            [
+                it * (vx * vx + ratio * wx * wx),
+                it * (vx * vy + ratio * wx * wy),
+            ],
+            [
+                it * (vx * vy + ratio * wx * wy),
+                it * (vy * vy + ratio * wy * wy),
+            ],
+        ]
+    } else {
+        [[it * 0.01, 0.0], [0.0, it * 0.01]]
+    };
+    // The edge's error is in the frame of the measurement (anchor frame rotated by the measurement's
+    // heading, i.e. the query's frame): rotate the map-frame block by the query's heading.
+    let (s, co) = pose.theta.sin_cos();
+    // R = rotation map ← query; info_query = Rᵀ info_map R.
+    let r = [[co, -s], [s, co]];
+    let mut q = [[0.0; 2]; 2];
+    for i in 0..2 {
+        for j in 0..2 {
+            let mut acc = 0.0;
+            for k in 0..2 {
+                for l in 0..2 {
+                    acc += r[k][i] * info_map[k][l] * r[l][j];
+                }
+            }
+            q[i][j] = acc;
+        }
+    }
+    [
+        [q[0][0], q[0][1], 0.0],
+        [q[1][0], q[1][1], 0.0],
+        [0.0, 0.0, ir],
+    ]
+}
+
+/// An even subsample of at most `n` points.
+fn subsample(points: &[(f64, f64)], n: usize) -> Vec<(f64, f64)> {
+    let n = n.max(1);
+    if points.len() > n {
+        (0..n)
+            .filter_map(|k| points.get(k * points.len() / n).copied())
+            .collect()
+    } else {
+        points.to_vec()
+    }
+}
