@@ -56,7 +56,10 @@ impl LikelihoodField {
         depth: u32,
         max_cells: usize,
     ) -> Option<Self> {
-        if points_in_map.is_empty() || !(resolution > 0.0) || !(sigma_m > 0.0) {
+        if points_in_map.is_empty()
+            || !(resolution.is_finite() && resolution > 0.0)
+            || !(sigma_m.is_finite() && sigma_m > 0.0)
+        {
             return None;
         }
         let inv = 1.0 / resolution;
@@ -487,7 +490,8 @@ mod tests {
         ];
         let mut out = Vec::new();
         for ((x1, y1), (x2, y2)) in segs {
-            let len: f64 = ((x2 - x1) as f64).hypot(y2 - y1);
+            let (x1, x2): (f64, f64) = (x1, x2);
+            let len: f64 = (x2 - x1).hypot(y2 - y1);
             let n = (len / 0.02).ceil() as usize;
             for k in 0..=n {
                 let t = k as f64 / n as f64;

@@ -499,7 +499,7 @@ impl Symbolic {
         let mut lkk = vec![ZERO3; m];
         for k in 0..m {
             let c = chol3(d.get(k)?)?;
-            lkk[k] = c;
+            *lkk.get_mut(k)? = c;
             let (done, rest) = l.split_at_mut(k + 1);
             let col = done.get_mut(k)?;
             for b in col.iter_mut() {
@@ -636,8 +636,8 @@ fn chol3(a: &Mat3) -> Option<Mat3> {
     for i in 0..3 {
         for j in 0..=i {
             let mut s = a[i][j];
-            for k in 0..j {
-                s -= l[i][k] * l[j][k];
+            for (a, b) in l[i].iter().zip(&l[j]).take(j) {
+                s -= a * b;
             }
             if i == j {
                 if !(s > 0.0 && s.is_finite()) {

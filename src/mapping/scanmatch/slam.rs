@@ -260,13 +260,12 @@ impl GraphSlam {
             // A revisit that confirms the map as it is: take it, and the pending ones it agrees with.
             let confirmed: Vec<Candidate> = std::mem::take(&mut self.pending)
                 .into_iter()
-                .filter_map(|p| {
-                    if self.cycle_consistent(&p, &candidate) {
-                        Some(p)
-                    } else {
+                .filter(|p| {
+                    let ok = self.cycle_consistent(p, &candidate);
+                    if !ok {
                         self.stats.closures_rejected += 1;
-                        None
                     }
+                    ok
                 })
                 .collect();
             self.accept(&[&confirmed[..], &[candidate]].concat());
