@@ -4,6 +4,7 @@
 
 pub mod camera;
 pub mod coverage;
+pub mod drift;
 pub mod eval;
 pub mod geometry;
 pub mod grid;
