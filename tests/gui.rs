@@ -1018,3 +1018,31 @@ fn the_connect_dialog_uses_the_stations_mission_keys() {
     );
     assert!(h.state().sources.is_empty());
 }
+
+#[test]
+fn the_operator_sets_a_victims_status_and_it_can_be_undone() {
+    use rescue_station::session::annotations::VictimStatus;
+    use rescue_station::ui::markers::STATUS_NOT_SET;
+    let mut h = harness(app(None));
+    drop_victim(&mut h);
+    h.key_press(Key::Escape);
+    h.run();
+    let id = h.state().state.annotations().victims()[0].id;
+    h.state_mut().state.select(Some(id));
+    h.run();
+    // The editor of the selected victim: its status is not set yet, so the picker says so.
+    h.get_by_label(STATUS_NOT_SET).click();
+    h.run();
+    h.get_by_label(VictimStatus::AliveUnresponsive.label()).click();
+    h.run();
+    let m = h.state().state.annotations().get(id).unwrap().clone();
+    assert_eq!(m.status, Some(VictimStatus::AliveUnresponsive));
+    // One undo step.
+    assert!(h.state_mut().state.undo());
+    assert_eq!(h.state().state.annotations().get(id).unwrap().status, None);
+    // Persons: through the same state the editor's field uses; out of range is refused.
+    let now = chrono::Utc::now();
+    h.state_mut().state.set_persons(id, 3, now).unwrap();
+    assert_eq!(h.state().state.annotations().get(id).unwrap().person_count(), 3);
+    assert!(h.state_mut().state.set_persons(id, 0, now).is_err());
+}

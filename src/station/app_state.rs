@@ -12,7 +12,9 @@ use crate::mapping::grid::BeliefGrid;
 use crate::mapping::render::ColorScheme;
 use crate::mapping::scan::LaserScan;
 use crate::mapping::trajectory::Trajectory;
-use crate::session::annotations::{Annotations, Edit, EditError, FeatureKind, Marker, MarkerId};
+use crate::session::annotations::{
+    Annotations, Edit, EditError, FeatureKind, Marker, MarkerId, VictimStatus,
+};
 use crate::session::{EncodedGrid, LayerSource, Loaded, MapLayer, Mission, RobotRecord, Session};
 use crate::station::view::{MapBox, ScreenRect, ViewTransform};
 
@@ -715,6 +717,26 @@ impl AppState {
         now: DateTime<Utc>,
     ) -> Result<MarkerId, EditError> {
         self.edit(Edit::SetFeature { id, feature }, now)
+    }
+
+    /// Sets (or clears, `None`) a victim's condition.
+    pub fn set_victim_status(
+        &mut self,
+        id: MarkerId,
+        status: Option<VictimStatus>,
+        now: DateTime<Utc>,
+    ) -> Result<MarkerId, EditError> {
+        self.edit(Edit::SetVictimStatus { id, status }, now)
+    }
+
+    /// Sets how many persons a victim marker stands for.
+    pub fn set_persons(
+        &mut self,
+        id: MarkerId,
+        persons: u32,
+        now: DateTime<Utc>,
+    ) -> Result<MarkerId, EditError> {
+        self.edit(Edit::SetPersons { id, persons }, now)
     }
 
     /// Asks for confirmation before deleting a marker.

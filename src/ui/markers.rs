@@ -3,7 +3,9 @@
 use chrono::{DateTime, Utc};
 use egui::{Color32, RichText, ScrollArea, Sense, TextEdit, TextureHandle, Ui, Vec2};
 
-use crate::session::annotations::{Evidence, FeatureKind, MarkerId, MarkerKind, Picture};
+use crate::session::annotations::{
+    Evidence, FeatureKind, MAX_PERSONS, Marker, MarkerId, MarkerKind, Picture, VictimStatus,
+};
 use crate::station::app_state::{AppState, NoticeLevel};
 
 use super::map_view::paint_marker;
@@ -199,8 +201,9 @@ pub fn marker_editor_ui(
         action = Some(MarkerAction::ShowInRecording(id));
     }
 
-    if let MarkerKind::Feature { feature } = &m.kind {
-        feature_kind_ui(ui, state, mu, id, feature, now);
+    match &m.kind {
+        MarkerKind::Feature { feature } => feature_kind_ui(ui, state, mu, id, feature, now),
+        MarkerKind::Victim { .. } => victim_condition_ui(ui, state, &m, now),
     }
 
     let label = ui.label(NOTE_LABEL);
@@ -356,6 +359,46 @@ fn picture_ui(ui: &mut Ui, mu: &mut MarkersUi, id: MarkerId, p: &Picture) {
     }
 }
 
+/// Label of the victim's condition picker.
+pub const STATUS_LABEL: &str = "Status";
+/// Label of the victim's number of persons.
+pub const PERSONS_LABEL: &str = "Persons";
+/// What the status picker shows while the operator has not set one.
+pub const STATUS_NOT_SET: &str = "not set";
+
+/// A victim's condition and how many persons the marker stands for: what a rescuer needs first
+/// (the review before handover asks for the status when it is not set).
+fn victim_condition_ui(ui: &mut Ui, state: &mut AppState, m: &Marker, now: DateTime<Utc>) {
+    let id = m.id;
+    let mut status = m.status;
+    egui::ComboBox::from_label(STATUS_LABEL)
+        .selected_text(status.map_or(STATUS_NOT_SET, VictimStatus::label))
+        .show_ui(ui, |ui| {
+            ui.selectable_value(&mut status, None, STATUS_NOT_SET);
+            for s in VictimStatus::ALL {
+                ui.selectable_value(&mut status, Some(s), s.label());
+            }
+        });
+    if status != m.status
+        && let Err(e) = state.set_victim_status(id, status, now)
+    {
+        state.notify(NoticeLevel::Error, format!("status not changed: {e}"));
+    }
+    ui.horizontal(|ui| {
+        let label = ui.label(PERSONS_LABEL);
+        let mut persons = m.person_count();
+        let r = ui
+            .add(egui::DragValue::new(&mut persons).range(1..=MAX_PERSONS))
+            .labelled_by(label.id);
+        if r.changed()
+            && persons != m.person_count()
+            && let Err(e) = state.set_persons(id, persons, now)
+        {
+            state.notify(NoticeLevel::Error, format!("persons not changed: {e}"));
+        }
+    });
+}
+
 fn feature_kind_ui(
     ui: &mut Ui,
     state: &mut AppState,
@@ -407,7 +450,13 @@ pub fn feature_kind_combo(ui: &mut Ui, label: &str, kind: &mut FeatureKind) -> b
         .selected_text(kind.label().to_string())
         .show_ui(ui, |ui| {
             for k in [
+                FeatureKind::Entry,
                 FeatureKind::Hazard,
+                FeatureKind::Fire,
+                FeatureKind::Gas,
+                FeatureKind::Water,
+                FeatureKind::Electrical,
+                FeatureKind::Collapse,
                 FeatureKind::Stairs,
                 FeatureKind::Blocked,
             ] {
