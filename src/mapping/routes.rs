@@ -813,6 +813,50 @@ mod tests {
         }
     }
 
+    /// Two rooms split by a wall with two doors: `open` says which doors are open.
+    fn two_doors(open: [bool; 2], r: f64) -> BeliefGrid {
+        // j = 5 (near door, on the straight line) and j = 1 (far door); the wall is column 15.
+        let h = 11;
+        let rows: Vec<String> = (0..h)
+            .map(|row| {
+                let j = h - 1 - row;
+                (0..30)
+                    .map(|i| {
+                        let door = (j == 5 && open[0]) || (j == 1 && open[1]);
+                        if i == 15 && !door { '#' } else { '.' }
+                    })
+                    .collect()
+            })
+            .collect();
+        let rows: Vec<&str> = rows.iter().map(String::as_str).collect();
+        grid(&rows, r)
+    }
+
+    #[test]
+    fn a_door_that_closes_lengthens_the_route_then_cuts_it() {
+        let r = 0.25;
+        let cfg = RouteConfig {
+            clearance_m: 0.0,
+            ..RouteConfig::default()
+        };
+        let plan = |open| {
+            plan_routes(&two_doors(open, r), &[centre(2, 5, r)], &[centre(27, 5, r)], &cfg)
+                .unwrap()
+                .routes
+                .remove(0)
+        };
+        // Both doors open: straight through the near one, 25 cells.
+        let straight = plan([true, true]).unwrap().length_m;
+        assert!((straight - 25.0 * r).abs() < 1e-9, "{straight}");
+        // The near door closes: round by the far one. Entering a door is straight (corners are
+        // not cut): 17 straight + 8 diagonal steps.
+        let round = plan([false, true]).unwrap().length_m;
+        let expected = (17.0 + 8.0 * std::f64::consts::SQRT_2) * r;
+        assert!((round - expected).abs() <= r, "{round} vs {expected}");
+        // Both closed: the victim is behind a wall with no opening.
+        assert_eq!(plan([false, false]).unwrap_err(), NoRoute::Disconnected);
+    }
+
     #[test]
     fn straight_and_diagonal_lengths_are_exact() {
         let r = 0.25;
