@@ -1046,3 +1046,70 @@ fn the_operator_sets_a_victims_status_and_it_can_be_undone() {
     assert_eq!(h.state().state.annotations().get(id).unwrap().person_count(), 3);
     assert!(h.state_mut().state.set_persons(id, 0, now).is_err());
 }
+
+#[test]
+fn view_searched_area_tints_what_the_scans_touched_and_says_how_much() {
+    use rescue_station::mapping::geometry::Pose2;
+    use rescue_station::mapping::scan::LaserScan;
+    use rescue_station::ui::session_ui::COVERAGE_TOGGLE_LABEL;
+    let mut a = app(None);
+    let scan = |t: f64, x: f64| LaserScan {
+        timestamp: t,
+        angle_min: -0.5,
+        angle_increment: 0.5,
+        ranges: vec![2.0, 2.0, 2.0],
+        sensor_pose_in_map: Pose2::new(x, 2.0, 0.0),
+        odom_pose: None,
+    };
+    let r = a.state.robot_entry("sim1", "Test robot");
+    r.note_scan(scan(10.0, 1.0));
+    r.note_scan(scan(100.0, 5.0));
+    let searched = r.coverage.len();
+    assert!(searched >= 4, "{searched} squares");
+    // The square the robot stood in first was last seen 90 s before the newest scan.
+    let first = rescue_station::mapping::coverage::Square::containing(1.0, 2.0).unwrap();
+    assert_eq!(r.coverage.age_s(first), Some(90.0));
+
+    let mut h = harness(a);
+    h.get_by_label("View").click();
+    h.run();
+    h.get_by_label(COVERAGE_TOGGLE_LABEL).click();
+    h.run();
+    assert!(h.state().state.show_coverage);
+    let summary = h.state().state.searched_summary.clone().map(|(_, s)| s);
+    assert!(
+        summary.as_deref().is_some_and(|s| s.starts_with("Searched ") && s.contains(" % of")),
+        "{summary:?}"
+    );
+
+    // A replay seeking back starts the coverage over rather than showing negative ages.
+    let r = h.state_mut().state.robot_entry("sim1", "Test robot");
+    r.note_scan(scan(5.0, 1.0));
+    assert_eq!(r.coverage.scans(), 1);
+}
+
+#[test]
+fn the_searched_area_is_saved_with_the_session_and_comes_back() {
+    use rescue_station::mapping::geometry::Pose2;
+    use rescue_station::mapping::scan::LaserScan;
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("searched.json");
+    let mut a = app(None);
+    a.state.robot_entry("sim1", "Test robot").note_scan(LaserScan {
+        timestamp: 42.0,
+        angle_min: 0.0,
+        angle_increment: 0.1,
+        ranges: vec![2.5; 5],
+        sensor_pose_in_map: Pose2::new(1.0, 1.0, 0.0),
+        odom_pose: None,
+    });
+    let squares = a.state.robot().unwrap().coverage.len();
+    assert!(squares >= 3, "{squares}");
+    a.save_to(&path).unwrap();
+    let mut b = app(None);
+    let loaded = rescue_station::session::Session::load(&path).unwrap();
+    b.state.open_session(loaded, Some(path.clone()));
+    let back = &b.state.robot().unwrap().coverage;
+    assert_eq!(back.len(), squares);
+    assert_eq!(back.latest_time(), Some(42.0));
+}

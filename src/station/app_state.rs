@@ -167,6 +167,9 @@ pub struct RobotView {
     pub start: Option<Pose2>,
     /// The latest laser scan, for the rays overlay.
     pub latest_scan: Option<LaserScan>,
+    /// When each 1 m square was last touched by one of the scans the window saw (View → Searched
+    /// area); set through [`RobotView::note_scan`].
+    pub coverage: crate::mapping::coverage::Coverage,
     /// The newest camera frame, for robots that stream one (shared: frames are large).
     pub camera: Option<std::sync::Arc<crate::mapping::camera::CameraFrame>>,
     /// Link health; empty for logs and sessions.
@@ -191,11 +194,29 @@ impl RobotView {
             path: Trajectory::new(),
             start: None,
             latest_scan: None,
+            coverage: crate::mapping::coverage::Coverage::new(
+                crate::mapping::mapper::MapperConfig::default().reliable_distance,
+            ),
             camera: None,
             health: RobotHealth::default(),
             timeline: None,
             frame_of: None,
         }
+    }
+
+    /// Takes `scan` as the robot's latest (the rays overlay) and counts the squares its beams
+    /// touched as searched. A scan older than the coverage's newest means the timeline went back
+    /// (a replay seek, a restarted log): the coverage starts over, so ages stay true.
+    pub fn note_scan(&mut self, scan: LaserScan) {
+        if self
+            .coverage
+            .latest_time()
+            .is_some_and(|t| scan.timestamp + 1e-6 < t)
+        {
+            self.coverage.clear();
+        }
+        self.coverage.add_scan(&scan);
+        self.latest_scan = Some(scan);
     }
 
     /// Brings `path` in: appends the new poses of the same run, or replaces ours when the source's
@@ -355,6 +376,11 @@ pub struct AppState {
     pub show_grid: bool,
     /// Draw the routes to the victims (planned by [`crate::station::route_worker::RouteWorker`]).
     pub show_routes: bool,
+    /// Draw the searched area: each 1 m square coloured by how long ago a beam last touched it.
+    pub show_coverage: bool,
+    /// "Searched 412 m², 63 % of the map's bounding area", refreshed at most once a second
+    /// ([`AppState::refresh_searched`]).
+    pub searched_summary: Option<(std::time::Instant, String)>,
     /// The routes of the shown layer, as last planned.
     pub routes: Vec<crate::station::route_worker::ShownRoute>,
     /// Map point under the pointer, for the status bar.
@@ -401,6 +427,8 @@ impl AppState {
             show_rays: false,
             show_grid: true,
             show_routes: false,
+            show_coverage: false,
+            searched_summary: None,
             routes: Vec::new(),
             cursor_in_map: None,
             last_viewport: None,
@@ -739,6 +767,27 @@ impl AppState {
         self.edit(Edit::SetPersons { id, persons }, now)
     }
 
+    /// Recomputes the searched-area line of the shown layer when it is over a second old (a census
+    /// of the grid: too dear for every frame at building scale).
+    pub fn refresh_searched(&mut self, now: std::time::Instant) {
+        if self
+            .searched_summary
+            .as_ref()
+            .is_some_and(|(t, _)| now.saturating_duration_since(*t).as_secs_f64() < 1.0)
+        {
+            return;
+        }
+        let text = self.robot().and_then(|r| r.shown()).map(|l| {
+            let a = crate::mapping::coverage::searched_area(l.grid());
+            format!(
+                "Searched {:.0} m², {:.0} % of the map's bounding area",
+                a.observed_m2,
+                100.0 * a.fraction
+            )
+        });
+        self.searched_summary = text.map(|t| (now, t));
+    }
+
     /// Asks for confirmation before deleting a marker.
     pub fn request_delete(&mut self, id: MarkerId) {
         if self.annotations.get(id).is_some() {
@@ -885,6 +934,16 @@ impl AppState {
                 .iter()
                 .map(LiveLayer::to_map_layer)
                 .collect(),
+            // What the window's scans searched, for the briefing's coverage page.
+            coverage: self
+                .robots
+                .iter()
+                .filter(|r| !r.coverage.is_empty())
+                .map(|r| crate::session::RobotCoverage {
+                    robot_id: r.id.clone(),
+                    coverage: r.coverage.snapshot(),
+                })
+                .collect(),
             ..Session::default()
         }
     }
@@ -922,6 +981,15 @@ impl AppState {
             .iter()
             .map(|r| RobotView::from_record(r, &mut warnings))
             .collect();
+        for rc in &session.coverage {
+            // Load already dropped what does not decode; a robot of no record keeps none.
+            if let (Some(r), Ok((c, _))) = (
+                self.robots.iter_mut().find(|r| r.id == rc.robot_id),
+                crate::mapping::coverage::Coverage::from_snapshot(&rc.coverage),
+            ) {
+                r.coverage = c;
+            }
+        }
         self.base_layers = decode_layers(&session.base_layers, &mut warnings);
         self.robots_generation += 1;
         self.selected_robot = 0;

@@ -299,7 +299,7 @@ fn sync_robot(
         let seen = scan_seen.get(robot.id()).copied();
         if seen != Some((s.epoch, s.seq)) {
             scan_seen.insert(robot.id().to_string(), (s.epoch, s.seq));
-            view.latest_scan = Some(s.to_scan());
+            view.note_scan(s.to_scan());
         }
     }
 }

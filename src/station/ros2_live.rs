@@ -271,7 +271,7 @@ impl Ros2Live {
             && let Some(s) = robot.last_scan()
         {
             self.scans_seen = inserted;
-            view.latest_scan = Some(s.clone());
+            view.note_scan(s.clone());
         }
         // The robot's present on its own clock, for the evidence of markers dropped now (not
         // recorded by the flight recorder: no recording to go back to).

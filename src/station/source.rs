@@ -322,7 +322,19 @@ fn sync_robot(robot: &mut RobotView, replay: &Replay, restarted: bool, log_path:
     if robot.start.is_none() {
         robot.start = replay.log().scans.first().map(|s| s.sensor_pose_in_map);
     }
-    robot.latest_scan = replay.latest_scan().cloned();
+    // Each new scan counts as searched (at high replay speeds, the one shown per frame).
+    match replay.latest_scan() {
+        Some(s)
+            if robot
+                .latest_scan
+                .as_ref()
+                .is_none_or(|l| l.timestamp != s.timestamp) =>
+        {
+            robot.note_scan(s.clone());
+        }
+        Some(_) => {}
+        None => robot.latest_scan = None,
+    }
     robot.timeline = Some(crate::station::app_state::Timeline {
         time_s: replay.time_s(),
         offset_s: Some(replay.position_s()),

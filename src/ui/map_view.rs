@@ -95,6 +95,9 @@ pub fn map_view_ui(
     now: DateTime<Utc>,
 ) -> Response {
     let (rect, response) = ui.allocate_exact_size(ui.available_size(), Sense::click_and_drag());
+    if state.show_coverage {
+        state.refresh_searched(std::time::Instant::now());
+    }
     response.widget_info(|| egui::WidgetInfo::labeled(egui::Role::Canvas, true, MAP_LABEL));
     let viewport = screen_rect(rect);
     state.last_viewport = Some(viewport);

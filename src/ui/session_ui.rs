@@ -61,6 +61,8 @@ pub const RECENT_RECORDINGS_SHOWN: usize = 15;
 
 /// Label of the View menu's routes toggle.
 pub const ROUTES_TOGGLE_LABEL: &str = "Routes to victims";
+/// Label of the View menu's searched-area toggle.
+pub const COVERAGE_TOGGLE_LABEL: &str = "Searched area (last observed)";
 
 /// Label of the File menu's Connect entry.
 pub const CONNECT_MENU_LABEL: &str = "Connect to robot…";
@@ -165,6 +167,7 @@ pub fn menu_bar_ui(
             ui.checkbox(&mut state.show_rays, "Scan rays  (R)");
             ui.checkbox(&mut state.show_grid, "1 m grid  (G)");
             ui.checkbox(&mut state.show_routes, ROUTES_TOGGLE_LABEL);
+            ui.checkbox(&mut state.show_coverage, COVERAGE_TOGGLE_LABEL);
             ui.separator();
             ui.label("Colours");
             for s in [ColorScheme::Seed, ColorScheme::Robocup] {
