@@ -363,8 +363,16 @@ impl StandardChannels {
                     .get(&(msg.robot.clone(), msg.stream))
                     .copied()
                     .unwrap_or(0);
-                self.state
-                    .on_reply(robot, msg.stream, query, &msg.payload, now)
+                let mut actions = self
+                    .state
+                    .on_reply(robot, msg.stream, query, &msg.payload, now);
+                // A recording holds the replies, not when each query ended: a recorded info
+                // reply is taken as the whole answer (the live station waits for the query's end
+                // before it believes an info, to see a second claimant of the id).
+                if msg.stream == Stream::Info {
+                    actions.extend(self.state.on_query_done(robot, Stream::Info, query, now));
+                }
+                actions
             }
             RawKind::Sample => self.state.on_sample(robot, msg.stream, &msg.payload, now),
         };

@@ -7,6 +7,14 @@ use std::path::Path;
 /// Writes `bytes` to `path` atomically: a temporary file in the same directory, fsync, rename, then
 /// fsync of the directory (so the rename itself survives a power cut).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> io::Result<()> {
+    write_atomic_in_chunks(path, bytes, usize::MAX)
+}
+
+/// [`write_atomic`] that hands the data to the disk `chunk` bytes at a time (`fdatasync` after
+/// each). For a large file written beside a journal that must stay fast: on ext4 an fsync of the
+/// journal can wait for every dirty page of the filesystem, so the large file never holds more than
+/// one chunk of them.
+pub fn write_atomic_in_chunks(path: &Path, bytes: &[u8], chunk: usize) -> io::Result<()> {
     let dir = match path.parent() {
         Some(d) if !d.as_os_str().is_empty() => d,
         _ => Path::new("."),
@@ -21,7 +29,12 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> io::Result<()> {
     ));
     let result = (|| {
         let mut f = File::create(&tmp)?;
-        f.write_all(bytes)?;
+        for part in bytes.chunks(chunk.max(1)) {
+            f.write_all(part)?;
+            if part.len() < bytes.len() {
+                f.sync_data()?;
+            }
+        }
         f.sync_all()?;
         drop(f);
         fs::rename(&tmp, path)?;
@@ -50,5 +63,17 @@ mod tests {
         assert_eq!(fs::read(&p).unwrap(), b"second");
         assert_eq!(fs::read_dir(dir.path()).unwrap().count(), 1);
         assert!(write_atomic(&dir.path().join("missing/x"), b"x").is_err());
+    }
+
+    #[test]
+    fn chunked_writes_give_the_same_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("maps.json");
+        let bytes: Vec<u8> = (0..2500u32).map(|k| (k % 251) as u8).collect();
+        write_atomic_in_chunks(&p, &bytes, 1000).unwrap();
+        assert_eq!(fs::read(&p).unwrap(), bytes);
+        write_atomic_in_chunks(&p, b"", 1000).unwrap();
+        assert_eq!(fs::read(&p).unwrap(), b"");
+        assert_eq!(fs::read_dir(dir.path()).unwrap().count(), 1);
     }
 }

@@ -738,7 +738,9 @@ fn maps_writer(
             let text = snapshot().to_json();
             let path = paths.maps();
             let result = create_dir(&paths).and_then(|()| {
-                crate::session::fsutil::write_atomic(&path, text.as_bytes())
+                // In 1 MiB steps, so an annotation's journal fsync never waits behind a whole
+                // map's dirty pages.
+                crate::session::fsutil::write_atomic_in_chunks(&path, text.as_bytes(), 1 << 20)
                     .map_err(|e| format!("autosave to {}: {e}", path.display()))
             });
             set_status(&status, |s| s.maps_writing = false);
