@@ -1033,7 +1033,8 @@ fn the_operator_sets_a_victims_status_and_it_can_be_undone() {
     // The editor of the selected victim: its status is not set yet, so the picker says so.
     h.get_by_label(STATUS_NOT_SET).click();
     h.run();
-    h.get_by_label(VictimStatus::AliveUnresponsive.label()).click();
+    h.get_by_label(VictimStatus::AliveUnresponsive.label())
+        .click();
     h.run();
     let m = h.state().state.annotations().get(id).unwrap().clone();
     assert_eq!(m.status, Some(VictimStatus::AliveUnresponsive));
@@ -1043,7 +1044,15 @@ fn the_operator_sets_a_victims_status_and_it_can_be_undone() {
     // Persons: through the same state the editor's field uses; out of range is refused.
     let now = chrono::Utc::now();
     h.state_mut().state.set_persons(id, 3, now).unwrap();
-    assert_eq!(h.state().state.annotations().get(id).unwrap().person_count(), 3);
+    assert_eq!(
+        h.state()
+            .state
+            .annotations()
+            .get(id)
+            .unwrap()
+            .person_count(),
+        3
+    );
     assert!(h.state_mut().state.set_persons(id, 0, now).is_err());
 }
 
@@ -1078,7 +1087,9 @@ fn view_searched_area_tints_what_the_scans_touched_and_says_how_much() {
     assert!(h.state().state.show_coverage);
     let summary = h.state().state.searched_summary.clone().map(|(_, s)| s);
     assert!(
-        summary.as_deref().is_some_and(|s| s.starts_with("Searched ") && s.contains(" % of")),
+        summary
+            .as_deref()
+            .is_some_and(|s| s.starts_with("Searched ") && s.contains(" % of")),
         "{summary:?}"
     );
 
@@ -1095,14 +1106,16 @@ fn the_searched_area_is_saved_with_the_session_and_comes_back() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("searched.json");
     let mut a = app(None);
-    a.state.robot_entry("sim1", "Test robot").note_scan(LaserScan {
-        timestamp: 42.0,
-        angle_min: 0.0,
-        angle_increment: 0.1,
-        ranges: vec![2.5; 5],
-        sensor_pose_in_map: Pose2::new(1.0, 1.0, 0.0),
-        odom_pose: None,
-    });
+    a.state
+        .robot_entry("sim1", "Test robot")
+        .note_scan(LaserScan {
+            timestamp: 42.0,
+            angle_min: 0.0,
+            angle_increment: 0.1,
+            ranges: vec![2.5; 5],
+            sensor_pose_in_map: Pose2::new(1.0, 1.0, 0.0),
+            odom_pose: None,
+        });
     let squares = a.state.robot().unwrap().coverage.len();
     assert!(squares >= 3, "{squares}");
     a.save_to(&path).unwrap();

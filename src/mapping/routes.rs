@@ -840,10 +840,15 @@ mod tests {
             ..RouteConfig::default()
         };
         let plan = |open| {
-            plan_routes(&two_doors(open, r), &[centre(2, 5, r)], &[centre(27, 5, r)], &cfg)
-                .unwrap()
-                .routes
-                .remove(0)
+            plan_routes(
+                &two_doors(open, r),
+                &[centre(2, 5, r)],
+                &[centre(27, 5, r)],
+                &cfg,
+            )
+            .unwrap()
+            .routes
+            .remove(0)
         };
         // Both doors open: straight through the near one, 25 cells.
         let straight = plan([true, true]).unwrap().length_m;

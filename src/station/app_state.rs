@@ -778,7 +778,7 @@ impl AppState {
             return;
         }
         let text = self.robot().and_then(|r| r.shown()).map(|l| {
-            let a = crate::mapping::coverage::searched_area(l.grid());
+            let a = crate::mapping::coverage::searched_area(&l.grid);
             format!(
                 "Searched {:.0} m², {:.0} % of the map's bounding area",
                 a.observed_m2,

@@ -27,7 +27,12 @@ pub fn paint_overlays(
 
 /// The shown robot's searched squares, each tinted by how long ago a beam last touched it, with
 /// the searched-area line and the age legend in the corner.
-fn paint_coverage(painter: &Painter, state: &AppState, view: &ViewTransform, viewport: &ScreenRect) {
+fn paint_coverage(
+    painter: &Painter,
+    state: &AppState,
+    view: &ViewTransform,
+    viewport: &ScreenRect,
+) {
     let clip = painter.clip_rect();
     if let Some(robot) = state.robot() {
         for (sq, age) in robot.coverage.ages() {
@@ -50,7 +55,13 @@ fn paint_coverage(painter: &Painter, state: &AppState, view: &ViewTransform, vie
     }
     let mut at = clip.left_top() + egui::vec2(10.0, 10.0);
     if let Some((_, text)) = &state.searched_summary {
-        painter.text(at, Align2::LEFT_TOP, text, FontId::proportional(14.0), Color32::WHITE);
+        painter.text(
+            at,
+            Align2::LEFT_TOP,
+            text,
+            FontId::proportional(14.0),
+            Color32::WHITE,
+        );
         at.y += 20.0;
     }
     for (k, label) in AGE_LABELS.iter().enumerate() {
