@@ -1022,7 +1022,7 @@ fn the_connect_dialog_uses_the_stations_mission_keys() {
 #[test]
 fn the_operator_sets_a_victims_status_and_it_can_be_undone() {
     use rescue_station::session::annotations::VictimStatus;
-    use rescue_station::ui::markers::STATUS_NOT_SET;
+    use rescue_station::ui::markers::{STATUS_LABEL, STATUS_NOT_SET};
     let mut h = harness(app(None));
     drop_victim(&mut h);
     h.key_press(Key::Escape);
@@ -1031,8 +1031,12 @@ fn the_operator_sets_a_victims_status_and_it_can_be_undone() {
     h.state_mut().state.select(Some(id));
     h.run();
     // The editor of the selected victim: its status is not set yet, so the picker says so.
-    h.get_by_label(STATUS_NOT_SET).click();
+    assert_eq!(h.state().state.annotations().get(id).unwrap().status, None);
+    h.get_by_role_and_label(egui::accesskit::Role::ComboBox, STATUS_LABEL)
+        .click();
     h.run();
+    // The picker offers "not set" beside the four statuses.
+    assert!(h.query_by_label(STATUS_NOT_SET).is_some());
     h.get_by_label(VictimStatus::AliveUnresponsive.label())
         .click();
     h.run();
