@@ -1295,8 +1295,10 @@ impl StationApp {
                 autosave_status.as_ref(),
                 recording.as_ref(),
                 export_progress,
-                self.frame_ms,
-                &self.map.last_frame,
+                &crate::ui::status::FrameTiming {
+                    ms: self.frame_ms,
+                    map: &self.map.last_frame,
+                },
             );
         });
         egui::Panel::left("robots")

@@ -137,6 +137,14 @@ fn map_frame_text(map: &crate::ui::map_view::MapFrameStats) -> String {
     text
 }
 
+/// How long the last frame took, and what the map view did in it.
+pub struct FrameTiming<'a> {
+    /// CPU time of the last frame, ms.
+    pub ms: f64,
+    /// The map view's textures and level.
+    pub map: &'a crate::ui::map_view::MapFrameStats,
+}
+
 /// Link state, file, autosave, zoom, frame time; the latest notice.
 pub fn status_ui(
     ui: &mut Ui,
@@ -145,9 +153,9 @@ pub fn status_ui(
     autosave: Option<&AutosaveStatus>,
     recording: Option<&(String, bool)>,
     export_progress: Option<f32>,
-    frame_ms: f64,
-    map: &crate::ui::map_view::MapFrameStats,
+    frame: &FrameTiming<'_>,
 ) {
+    let (frame_ms, map) = (frame.ms, frame.map);
     ui.horizontal(|ui| {
         if sources.iter().all(|s| *s == SourceStatus::Idle) {
             ui.label("no live source");
