@@ -449,17 +449,7 @@ pub fn feature_kind_combo(ui: &mut Ui, label: &str, kind: &mut FeatureKind) -> b
     egui::ComboBox::from_label(label)
         .selected_text(kind.label().to_string())
         .show_ui(ui, |ui| {
-            for k in [
-                FeatureKind::Entry,
-                FeatureKind::Hazard,
-                FeatureKind::Fire,
-                FeatureKind::Gas,
-                FeatureKind::Water,
-                FeatureKind::Electrical,
-                FeatureKind::Collapse,
-                FeatureKind::Stairs,
-                FeatureKind::Blocked,
-            ] {
+            for k in FeatureKind::CHOICES {
                 let name = k.label().to_string();
                 changed |= ui.selectable_value(kind, k, name).changed();
             }
