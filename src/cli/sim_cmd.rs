@@ -74,7 +74,7 @@ pub struct SimArgs {
 /// Runs `sim`.
 pub fn run(args: &SimArgs) -> anyhow::Result<()> {
     let arena = match &args.arena {
-        Some(p) => Arena::load(p).with_context(|| format!("cannot load arena {}", p.display()))?,
+        Some(p) => Arena::load(p).context("cannot load the arena")?,
         None => Arena::yellow(),
     };
     let keys = args.link.keys.robot(&args.robot_id)?;
