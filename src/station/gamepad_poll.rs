@@ -113,7 +113,7 @@ fn run(tx: &Sender<PollMessage>, wake: &(dyn Fn() + Send), stop: &AtomicBool) {
         wake();
         ok
     };
-    // gilrs' platform code has panicking paths (`unimplemented!`, unwraps on device paths): a
+    // gilrs' platform code has panicking paths (unimplemented backends, unwraps on device paths): a
     // panic here must end only gamepad support, with a reason, never the station.
     // gilrs' own error type is large; it is matched once, right below.
     #[allow(clippy::result_large_err)]
