@@ -4,66 +4,11 @@
 //! (CI installs them).
 
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-fn have(tool: &str) -> bool {
-    Command::new("sh")
-        .arg("-c")
-        .arg(format!("command -v {tool}"))
-        .output()
-        .is_ok_and(|o| o.status.success())
-}
-
-/// Kills and reaps a child we started, on every exit path of the test.
-struct Reaped(Child);
-
-impl Drop for Reaped {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-/// Xvfb, stopped with SIGTERM so that it removes its lock file and socket (SIGKILL leaves them,
-/// and the display numbers run out).
-struct Xvfb(Reaped);
-
-impl Drop for Xvfb {
-    fn drop(&mut self) {
-        let pid = self.0.0.id().to_string();
-        let _ = Command::new("kill").args(["-TERM", &pid]).status();
-        let t0 = Instant::now();
-        while t0.elapsed() < Duration::from_secs(5) {
-            if matches!(self.0.0.try_wait(), Ok(Some(_))) {
-                return;
-            }
-            std::thread::sleep(Duration::from_millis(50));
-        }
-        // Still there: Reaped's drop kills it.
-    }
-}
-
-/// A display number nobody uses: no lock file, or a lock file whose owner is gone.
-fn free_display() -> Option<u32> {
-    (120..160).find(|n| {
-        let lock = format!("/tmp/.X{n}-lock");
-        let socket = format!("/tmp/.X11-unix/X{n}");
-        match std::fs::read_to_string(&lock) {
-            Err(_) => !Path::new(&socket).exists(),
-            Ok(text) => {
-                let owner_alive = text
-                    .trim()
-                    .parse::<u32>()
-                    .is_ok_and(|pid| Path::new(&format!("/proc/{pid}")).exists());
-                // A stale lock from a killed Xvfb: take the number over.
-                !owner_alive
-                    && std::fs::remove_file(&lock).is_ok()
-                    && (std::fs::remove_file(&socket).is_ok() || !Path::new(&socket).exists())
-            }
-        }
-    })
-}
+mod xvfb;
+use xvfb::{Reaped, Xvfb, have};
 
 /// Starts the station; its stderr goes to `log` so a failure can show what it said.
 fn station(display: &str, data: &Path, runtime: &Path, log: &Path) -> Reaped {
@@ -92,7 +37,7 @@ fn diagnose(station: &mut Reaped, xvfb: &mut Xvfb, log: &Path) -> String {
         Ok(None) => "the station is still running".to_string(),
         Err(e) => format!("cannot poll the station: {e}"),
     };
-    let xvfb_state = match xvfb.0.0.try_wait() {
+    let xvfb_state = match xvfb.process.0.try_wait() {
         Ok(Some(status)) => format!("Xvfb exited ({status})"),
         Ok(None) => "Xvfb is still running".to_string(),
         Err(e) => format!("cannot poll Xvfb: {e}"),
@@ -178,11 +123,11 @@ fn a_victim_survives_sigkill_and_the_next_start_keeps_it_for_restore() {
         );
         return;
     }
-    let Some(n) = free_display() else {
+    let Some(mut xvfb) = Xvfb::start(120..160) else {
         eprintln!("skipping: no free X display number");
         return;
     };
-    let display = format!(":{n}");
+    let display = xvfb.display.clone();
     let dir = tempfile::tempdir().unwrap();
     let data: PathBuf = dir.path().join("data");
     let runtime = dir.path().join("runtime");
@@ -191,30 +136,6 @@ fn a_victim_survives_sigkill_and_the_next_start_keeps_it_for_restore() {
     {
         use std::os::unix::fs::PermissionsExt;
         std::fs::set_permissions(&runtime, std::fs::Permissions::from_mode(0o700)).unwrap();
-    }
-    // -noreset: without it Xvfb resets itself whenever its last client leaves (here, when the
-    // first station is killed), and the second start races that reset.
-    let mut xvfb = Xvfb(Reaped(
-        Command::new("Xvfb")
-            .args([
-                display.as_str(),
-                "-screen",
-                "0",
-                "1400x900x24",
-                "-nolisten",
-                "tcp",
-                "-noreset",
-            ])
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap(),
-    ));
-    let socket = format!("/tmp/.X11-unix/X{n}");
-    let t0 = Instant::now();
-    while !Path::new(&socket).exists() {
-        assert!(t0.elapsed() < Duration::from_secs(10), "Xvfb did not start");
-        std::thread::sleep(Duration::from_millis(100));
     }
     // A fresh machine compiles the renderer's shaders on the first start: be patient.
     let patience = Duration::from_secs(120);

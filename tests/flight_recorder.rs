@@ -5,65 +5,13 @@
 //! when Xvfb is missing (CI installs it).
 
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use rescue_station::link::Stream;
 
-fn have(tool: &str) -> bool {
-    Command::new("sh")
-        .arg("-c")
-        .arg(format!("command -v {tool}"))
-        .output()
-        .is_ok_and(|o| o.status.success())
-}
-
-/// Kills and reaps a child we started, on every exit path of the test.
-struct Reaped(Child);
-
-impl Drop for Reaped {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-/// Xvfb, stopped with SIGTERM so that it removes its lock file and socket.
-struct Xvfb(Reaped);
-
-impl Drop for Xvfb {
-    fn drop(&mut self) {
-        let pid = self.0.0.id().to_string();
-        let _ = Command::new("kill").args(["-TERM", &pid]).status();
-        let t0 = Instant::now();
-        while t0.elapsed() < Duration::from_secs(5) {
-            if matches!(self.0.0.try_wait(), Ok(Some(_))) {
-                return;
-            }
-            std::thread::sleep(Duration::from_millis(50));
-        }
-    }
-}
-
-/// A display number nobody uses (tests/crash.rs takes 120–159).
-fn free_display() -> Option<u32> {
-    (160..200).find(|n| {
-        let lock = format!("/tmp/.X{n}-lock");
-        let socket = format!("/tmp/.X11-unix/X{n}");
-        match std::fs::read_to_string(&lock) {
-            Err(_) => !Path::new(&socket).exists(),
-            Ok(text) => {
-                let owner_alive = text
-                    .trim()
-                    .parse::<u32>()
-                    .is_ok_and(|pid| Path::new(&format!("/proc/{pid}")).exists());
-                !owner_alive
-                    && std::fs::remove_file(&lock).is_ok()
-                    && (std::fs::remove_file(&socket).is_ok() || !Path::new(&socket).exists())
-            }
-        }
-    })
-}
+mod xvfb;
+use xvfb::{Reaped, Xvfb, have};
 
 fn log_tail(log: &Path) -> String {
     let text = std::fs::read_to_string(log).unwrap_or_default();
@@ -94,11 +42,12 @@ fn the_live_session_is_recorded_within_its_budget_and_survives_sigkill() {
         eprintln!("skipping: Xvfb is needed (apt-get install xvfb xauth mesa-vulkan-drivers)");
         return;
     }
-    let Some(n) = free_display() else {
+    // Display numbers 160–199 (tests/crash.rs takes 120–159).
+    let Some(xvfb) = Xvfb::start(160..200) else {
         eprintln!("skipping: no free X display number");
         return;
     };
-    let display = format!(":{n}");
+    let display = xvfb.display.clone();
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("data");
     let recordings = data.join("recordings");
@@ -115,27 +64,6 @@ fn the_live_session_is_recorded_within_its_budget_and_survives_sigkill() {
     let oldest = old_recording(&recordings, "earlier_20260101-080000.mcap", 700_000, 7200);
     let older = old_recording(&recordings, "earlier_20260101-090000.mcap", 700_000, 3600);
 
-    let _xvfb = Xvfb(Reaped(
-        Command::new("Xvfb")
-            .args([
-                display.as_str(),
-                "-screen",
-                "0",
-                "1400x900x24",
-                "-nolisten",
-                "tcp",
-            ])
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap(),
-    ));
-    let socket = format!("/tmp/.X11-unix/X{n}");
-    let t0 = Instant::now();
-    while !Path::new(&socket).exists() {
-        assert!(t0.elapsed() < Duration::from_secs(10), "Xvfb did not start");
-        std::thread::sleep(Duration::from_millis(100));
-    }
     let log = dir.path().join("station.log");
     let mut station = Reaped(
         Command::new(env!("CARGO_BIN_EXE_rescue-station"))
