@@ -101,6 +101,14 @@ fn bench(c: &mut Criterion) {
         plan_routes(&grid, &entry, &victims, &config).unwrap();
     });
     eprintln!("ten_victims: CPU time per plan: median {median:.1?}, min {min:.1?}");
+    // The part of a plan that does not depend on where the victims are: the dense window, its
+    // clearance and its steps (one victim at the entry settles a handful of cells).
+    let (median, min) = cpu_time(15, || {
+        plan_routes(&grid, &entry, &entry, &config).unwrap();
+    });
+    eprintln!(
+        "window only (victim at the entry): CPU time per plan: median {median:.1?}, min {min:.1?}"
+    );
     let mut group = c.benchmark_group("routes_2000x2000");
     group.sample_size(20);
     group.bench_function("ten_victims", |b| {

@@ -20,7 +20,10 @@
 //! interval `x' ± ⌊√(K − g(x')²)⌋`, and two sweeps with a running reach mark the union. Shortest
 //! paths are Dijkstra with a bucket queue (Dial) on integer step costs 70 and 99 (99/70 is √2 to
 //! 5·10⁻⁵), from every entry at once, stopping once every victim's candidate cells are settled; the
-//! reported length is exact for the path found (steps counted, × 1 or √2 × resolution).
+//! reported length is exact for the path found (steps counted, × 1 or √2 × resolution). The search
+//! is bound by memory latency, so a cell's state is two bytes (parent step and distance modulo
+//! 4096, which decides every comparison the queue needs) and the queue prefetches the rows of the
+//! cells it will settle next.
 //!
 //! Pure: no I/O, no threads. The station runs it on a worker thread; `benches/routes.rs` times it on a
 //! 2000×2000-cell map (target ≤ 100 ms).
@@ -33,7 +36,7 @@ pub const DEFAULT_CLEARANCE_M: f64 = 0.3;
 pub const DEFAULT_REACH_M: f64 = 1.0;
 /// Largest clearance accepted, metres (beyond it no building has a passable corridor).
 pub const MAX_CLEARANCE_M: f64 = 5.0;
-/// Largest planning window, cells (≈ 100 MB of working memory at the peak).
+/// Largest planning window, cells (about 4 bytes of working memory per cell at the peak, 64 MB).
 pub const MAX_PLAN_CELLS: usize = 16_000_000;
 
 /// Cost of an orthogonal step in the queue's integer units.
@@ -42,8 +45,8 @@ const ORTHO: u32 = 70;
 const DIAG: u32 = 99;
 /// Buckets of the circular queue: more than the largest step cost.
 const BUCKETS: usize = DIAG as usize + 1;
-/// No parent (a source, or not reached).
-const NO_PARENT: u8 = u8::MAX;
+/// State of a cell the search has not reached (and of every cell that is not passable).
+const UNREACHED: SearchState = SearchState::MAX;
 
 /// Planner settings.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -166,34 +169,36 @@ pub struct RoutePlan {
 }
 
 /// The passability of a window of a grid, with its shortest-path machinery.
+///
+/// The search is bound by memory latency (the front's cells are scattered, and each settled cell
+/// reads its eight neighbours), so its per-cell state is two bytes, see [`SearchState`]: 8.5 MB on
+/// a 2000² map, where a packed 8-byte node took 34 MB. `moves` is read once per settled cell.
 struct Window {
     /// Cell index of the window's element 0.
     min: CellIndex,
     w: usize,
     h: usize,
     resolution: f64,
-    /// Per cell, row-major.
-    nodes: Vec<Node>,
+    /// Per cell, row-major: 1 if passable, else 0.
+    passable: Vec<u8>,
+    /// Per cell: bit `d` set means the step `STEPS[d]` from here is allowed (target passable; for a
+    /// diagonal, both cells beside it passable too).
+    moves: Vec<u8>,
+    /// Per cell: the search's state.
+    state: Vec<SearchState>,
+    /// Exact distances (step units) of the wanted cells the search settled.
+    reached: std::collections::HashMap<usize, u32>,
 }
 
-/// Everything the search needs of one cell, packed so that visiting a cell touches one cache line.
-#[derive(Clone, Copy, Debug)]
-struct Node {
-    /// Shortest distance found, in step units (`u32::MAX`: not reached).
-    dist: u32,
-    /// Bit `d` set: the step `STEPS[d]` from here is allowed (target passable; for a diagonal, both
-    /// cells beside it passable too).
-    moves: u8,
-    /// [`PASSABLE`], [`WANTED`].
-    flags: u8,
-    /// The step that reached this cell ([`NO_PARENT`] for sources and unreached cells).
-    parent: u8,
-}
-
-/// The cell is passable.
-const PASSABLE: u8 = 1;
-/// The search stops once no cell carries this (victims' candidate cells).
-const WANTED: u8 = 2;
+/// A cell's state in the search, 16 bits: `UNREACHED`; or tentative, the parent step in bits 12–14
+/// and the distance modulo 4096 in bits 0–11 (a tentative distance is always within 99 of the
+/// distance being settled, so the residue decides every comparison); or settled (bit 15), the
+/// parent step kept and bit 11 marking a source.
+type SearchState = u16;
+const SETTLED: SearchState = 0x8000;
+const SOURCE: SearchState = 0x0800;
+const RESIDUE: SearchState = 0x0FFF;
+const PARENT_SHIFT: u32 = 12;
 
 /// Neighbour offsets `(di, dj)`: 0..4 orthogonal, 4..8 diagonal.
 const STEPS: [(i32, i32); 8] = [
@@ -206,6 +211,11 @@ const STEPS: [(i32, i32); 8] = [
     (1, -1),
     (-1, -1),
 ];
+
+/// Cost of the step `STEPS[dir]`.
+fn step_cost(dir: usize) -> u32 {
+    if dir < 4 { ORTHO } else { DIAG }
+}
 
 impl Window {
     /// The window around every tile holding a free cell, widened by the clearance (occupied cells
@@ -264,33 +274,33 @@ impl Window {
                 if y < 0 || y >= h as i64 {
                     continue;
                 }
-                let src = &tile.cells()[row * TILE_SIZE as usize..(row + 1) * TILE_SIZE as usize];
                 let x_from = (-ti).max(0) as usize;
                 let x_to = (w as i64 - ti).min(ts) as usize;
-                let dst_row = y as usize * w;
-                for (dx, &v) in src.iter().enumerate().take(x_to).skip(x_from) {
-                    let x = (ti + dx as i64) as usize;
-                    if let Some(c) = class.get_mut(dst_row + x) {
-                        *c = if v < 0 {
-                            1
-                        } else if v > 0 {
-                            2
-                        } else {
-                            0
-                        };
-                    }
+                let t0 = row * TILE_SIZE as usize;
+                let d0 = y as usize * w + (ti + x_from as i64) as usize;
+                let (Some(src), Some(dst)) = (
+                    tile.cells().get(t0 + x_from..t0 + x_to),
+                    class.get_mut(d0..d0 + (x_to - x_from)),
+                ) else {
+                    continue;
+                };
+                for (c, &v) in dst.iter_mut().zip(src) {
+                    *c = u8::from(v < 0) | u8::from(v > 0) << 1;
                 }
             }
         }
         let passable = clearance_mask(&class, w, h, k, reach);
         drop(class);
-        let nodes = with_moves(&passable, w, h);
+        let moves = moves_of(&passable, w, h);
         Ok(Some(Window {
             min,
             w,
             h,
             resolution: r,
-            nodes,
+            passable,
+            moves,
+            state: vec![UNREACHED; cells],
+            reached: std::collections::HashMap::new(),
         }))
     }
 
@@ -317,7 +327,7 @@ impl Window {
     }
 
     fn is_passable(&self, k: usize) -> bool {
-        self.nodes.get(k).is_some_and(|n| n.flags & PASSABLE != 0)
+        self.passable.get(k).is_some_and(|&p| p == 1)
     }
 
     /// Passable cells whose centre lies within `reach_m` of a map point, nearest first.
@@ -361,24 +371,29 @@ impl Window {
     }
 
     /// Dijkstra from `sources` until every cell of `wanted` is settled (or nothing is left); the
-    /// distances and parents stay in the nodes. Returns the number of cells settled.
+    /// parents stay in `state`, the wanted cells' distances in `reached`. Returns the number of
+    /// cells settled.
     fn search(&mut self, sources: &[usize], wanted: &[usize]) -> usize {
+        // Wanted cells as a bitset: checked once per settled cell, and local along the front.
+        let mut wanted_bits = vec![0u64; self.state.len().div_ceil(64)];
         let mut missing = 0usize;
         for &k in wanted {
-            if let Some(n) = self.nodes.get_mut(k)
-                && n.flags & WANTED == 0
-            {
-                n.flags |= WANTED;
-                missing += 1;
+            if let Some(word) = wanted_bits.get_mut(k / 64) {
+                let bit = 1u64 << (k % 64);
+                if *word & bit == 0 {
+                    *word |= bit;
+                    missing += 1;
+                }
             }
         }
         let mut buckets: Vec<Vec<u32>> = (0..BUCKETS).map(|_| Vec::new()).collect();
         let mut queued = 0usize;
         for &s in sources {
-            if let Some(n) = self.nodes.get_mut(s)
-                && n.dist != 0
+            if let Some(st) = self.state.get_mut(s)
+                && *st == UNREACHED
             {
-                n.dist = 0;
+                // Residue 0, no parent: settled as a source when its bucket is worked on.
+                *st = 0;
                 if let Some(b) = buckets.get_mut(0) {
                     b.push(s as u32);
                     queued += 1;
@@ -394,42 +409,71 @@ impl Window {
             let Some(mut bucket) = buckets.get_mut(slot).map(std::mem::take) else {
                 break;
             };
+            let residue = (d as SearchState) & RESIDUE;
             // Everything pushed while this bucket is worked on lands in later buckets (every step
             // costs ≥ 70 < BUCKETS), so taking it whole is safe.
-            for &c in &bucket {
+            for (i, &c) in bucket.iter().enumerate() {
                 queued -= 1;
+                // The bucket's cells are scattered over the front: ask for a later one's rows now,
+                // so its state is in cache when its turn comes.
+                if let Some(&ahead) = bucket.get(i + PREFETCH_AHEAD) {
+                    let ahead = ahead as usize;
+                    prefetch(&self.state, ahead.wrapping_sub(self.w));
+                    prefetch(&self.state, ahead);
+                    prefetch(&self.state, ahead + self.w);
+                    prefetch(&self.moves, ahead);
+                }
                 let c = c as usize;
-                let Some(node) = self.nodes.get_mut(c) else {
+                let Some(st) = self.state.get_mut(c) else {
                     continue;
                 };
-                if node.dist != d {
+                // A cell is queued again each time it improves; the first (smallest) settles it.
+                if *st & SETTLED != 0 || *st & RESIDUE != residue {
                     continue;
                 }
+                *st = SETTLED | (*st & !RESIDUE);
+                // Only sources are at distance 0 (every step costs ≥ 70).
+                if d == 0 {
+                    *st |= SOURCE;
+                }
                 settled += 1;
-                if node.flags & WANTED != 0 {
-                    node.flags &= !WANTED;
+                if missing > 0
+                    && let Some(word) = wanted_bits.get_mut(c / 64)
+                    && *word & (1u64 << (c % 64)) != 0
+                {
+                    *word &= !(1u64 << (c % 64));
+                    self.reached.insert(c, d);
                     missing -= 1;
                     if missing == 0 {
                         break 'outer;
                     }
                 }
-                let mut moves = node.moves;
+                let mut moves = self.moves.get(c).copied().unwrap_or(0);
                 while moves != 0 {
                     let dir = moves.trailing_zeros() as usize;
                     moves &= moves - 1;
-                    let cost = if dir < 4 { ORTHO } else { DIAG };
-                    let nd = d.saturating_add(cost);
+                    let cost = step_cost(dir);
                     let Some(nb) = offsets
                         .get(dir)
                         .and_then(|&off| usize::try_from(c as isize + off).ok())
                     else {
                         continue;
                     };
-                    if let Some(n) = self.nodes.get_mut(nb)
-                        && nd < n.dist
-                    {
-                        n.dist = nd;
-                        n.parent = dir as u8;
+                    let Some(n) = self.state.get_mut(nb) else {
+                        continue;
+                    };
+                    let better = if *n == UNREACHED {
+                        true
+                    } else if *n & SETTLED != 0 {
+                        false
+                    } else {
+                        // Tentative: its distance is d + ahead, 0 ≤ ahead ≤ 99.
+                        let ahead = u32::from((*n & RESIDUE).wrapping_sub(residue) & RESIDUE);
+                        cost < ahead
+                    };
+                    if better {
+                        let nd = d.saturating_add(cost);
+                        *n = (dir as SearchState) << PARENT_SHIFT | (nd as SearchState & RESIDUE);
                         if let Some(b) = buckets.get_mut(nd as usize % BUCKETS) {
                             b.push(nb as u32);
                             queued += 1;
@@ -450,8 +494,9 @@ impl Window {
         settled
     }
 
+    /// The distance (step units) of a wanted cell, if the search reached it.
     fn dist(&self, k: usize) -> Option<u32> {
-        self.nodes.get(k).map(|n| n.dist).filter(|&d| d != u32::MAX)
+        self.reached.get(&k).copied()
     }
 
     /// The path from a source to `goal` (settled), as window indices, source first.
@@ -459,16 +504,19 @@ impl Window {
         let w = self.w as isize;
         let mut path = vec![goal];
         let mut c = goal;
-        // A path never visits a cell twice; the bound only guards against a corrupt parent.
-        for _ in 0..self.nodes.len() {
-            let Some(dir) = self.nodes.get(c).map(|n| n.parent) else {
+        // A path never visits a cell twice; the bound only guards against an inconsistent state.
+        for _ in 0..self.state.len() {
+            let Some(&st) = self.state.get(c) else {
                 break;
             };
-            let Some(&(di, dj)) = STEPS.get(usize::from(dir)) else {
+            if st & SETTLED == 0 || st & SOURCE != 0 {
+                break;
+            }
+            let dir = usize::from((st >> PARENT_SHIFT) & 7);
+            let Some(&(di, dj)) = STEPS.get(dir) else {
                 break;
             };
-            let prev = c as isize - (di as isize + dj as isize * w);
-            let Ok(prev) = usize::try_from(prev) else {
+            let Ok(prev) = usize::try_from(c as isize - (di as isize + dj as isize * w)) else {
                 break;
             };
             path.push(prev);
@@ -477,6 +525,24 @@ impl Window {
         path.reverse();
         path
     }
+}
+
+/// How many queue entries ahead [`Window::search`] prefetches.
+const PREFETCH_AHEAD: usize = 8;
+
+/// Hints the CPU to bring `slice[k]` into cache (nothing when `k` is out of range or the target
+/// has no prefetch instruction). A hint only: it cannot fault and changes no result.
+#[inline(always)]
+fn prefetch<T>(slice: &[T], k: usize) {
+    #[cfg(target_arch = "x86_64")]
+    if let Some(v) = slice.get(k) {
+        use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+        // SAFETY: `sse` is part of the x86_64 baseline, and a prefetch of a pointer taken from a
+        // live reference reads nothing and cannot fault.
+        unsafe { _mm_prefetch::<_MM_HINT_T0>((v as *const T).cast::<i8>()) };
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (slice, k);
 }
 
 /// Integer square root (floor).
@@ -495,36 +561,42 @@ fn isqrt(k: i64) -> i64 {
 }
 
 /// The passable mask: free cells with no occupied cell within `√k` cells (centre to centre).
+///
+/// Written as whole-row slice operations so the compiler vectorises them: the window is millions
+/// of cells and this runs on every plan.
 fn clearance_mask(class: &[u8], w: usize, h: usize, k: i64, reach: i64) -> Vec<u8> {
     let cap = u16::try_from(reach.saturating_add(1)).unwrap_or(u16::MAX);
     // Column pass: g = vertical distance (cells) to the nearest occupied cell, capped.
     let mut g = vec![cap; w * h];
     for y in 0..h {
-        let row = y * w;
-        for x in 0..w {
-            let k = row + x;
-            let v = if class.get(k) == Some(&2) {
-                0
-            } else if y == 0 {
-                cap
-            } else {
-                g.get(k - w).map_or(cap, |&a| a.saturating_add(1).min(cap))
-            };
-            if let Some(c) = g.get_mut(k) {
-                *c = v;
+        let (above, rest) = g.split_at_mut(y * w);
+        let (Some(row), Some(crow)) = (rest.get_mut(..w), class.get(y * w..(y + 1) * w)) else {
+            continue;
+        };
+        match above.get(above.len().saturating_sub(w)..).filter(|_| y > 0) {
+            Some(up) => {
+                for ((gv, &c), &u) in row.iter_mut().zip(crow).zip(up) {
+                    *gv = if c == 2 {
+                        0
+                    } else {
+                        u.saturating_add(1).min(cap)
+                    };
+                }
+            }
+            None => {
+                for (gv, &c) in row.iter_mut().zip(crow) {
+                    *gv = if c == 2 { 0 } else { cap };
+                }
             }
         }
     }
     for y in (0..h.saturating_sub(1)).rev() {
-        let row = y * w;
-        for x in 0..w {
-            let k = row + x;
-            let below = g.get(k + w).map_or(cap, |&a| a.saturating_add(1).min(cap));
-            if let Some(c) = g.get_mut(k)
-                && below < *c
-            {
-                *c = below;
-            }
+        let (head, below) = g.split_at_mut((y + 1) * w);
+        let (Some(row), Some(down)) = (head.get_mut(y * w..), below.get(..w)) else {
+            continue;
+        };
+        for (gv, &b) in row.iter_mut().zip(down) {
+            *gv = (*gv).min(b.saturating_add(1));
         }
     }
     // Row pass: x' with g(x') = gv blocks x' ± half[gv].
@@ -532,79 +604,74 @@ fn clearance_mask(class: &[u8], w: usize, h: usize, k: i64, reach: i64) -> Vec<u
         .map(|gv| if gv <= reach { isqrt(k - gv * gv) } else { -1 })
         .collect();
     let mut passable = vec![0u8; w * h];
-    for y in 0..h {
-        let row = y * w;
-        let (Some(grow), Some(prow), Some(crow)) = (
-            g.get(row..row + w),
-            passable.get_mut(row..row + w),
-            class.get(row..row + w),
-        ) else {
-            continue;
-        };
-        // Forward: the farthest right any x' ≤ x blocks.
+    for ((grow, prow), crow) in g
+        .chunks_exact(w)
+        .zip(passable.chunks_exact_mut(w))
+        .zip(class.chunks_exact(w))
+    {
+        // Forward: the farthest right any x' ≤ x blocks ("blocked" is 2 for now).
         let mut right = i64::MIN;
         for (x, (&gv, p)) in grow.iter().zip(prow.iter_mut()).enumerate() {
-            let hw = half.get(usize::from(gv)).copied().unwrap_or(-1);
-            if hw >= 0 {
+            if gv < cap {
+                let hw = half.get(usize::from(gv)).copied().unwrap_or(-1);
                 right = right.max(x as i64 + hw);
             }
-            // Mark "blocked" as 2 for now.
             *p = if right >= x as i64 { 2 } else { 0 };
         }
         // Backward: the farthest left any x' ≥ x blocks.
         let mut left = i64::MAX;
-        for x in (0..w).rev() {
-            let gv = grow.get(x).copied().unwrap_or(cap);
-            let hw = half.get(usize::from(gv)).copied().unwrap_or(-1);
-            if hw >= 0 {
-                left = left.min(x as i64 - hw);
+        for (x, ((&gv, p), &c)) in grow.iter().zip(prow.iter_mut()).zip(crow).enumerate().rev() {
+            if gv < cap {
+                let hw = half.get(usize::from(gv)).copied().unwrap_or(-1);
+                if hw >= 0 {
+                    left = left.min(x as i64 - hw);
+                }
             }
-            if let Some(p) = prow.get_mut(x) {
-                let blocked = *p == 2 || left <= x as i64;
-                *p = u8::from(!blocked && crow.get(x) == Some(&1));
-            }
+            let blocked = *p == 2 || left <= x as i64;
+            *p = u8::from(!blocked && c == 1);
         }
     }
     passable
 }
 
-/// The nodes of a window: passability and the allowed steps of every cell. Cells on the window's
-/// edge are never passable (the window has a margin), so every step stays inside.
-fn with_moves(passable: &[u8], w: usize, h: usize) -> Vec<Node> {
-    let mut nodes = vec![
-        Node {
-            dist: u32::MAX,
-            moves: 0,
-            flags: 0,
-            parent: NO_PARENT,
-        };
-        w * h
-    ];
-    let p = |k: usize| passable.get(k).is_some_and(|&v| v == 1);
+/// The allowed steps of every cell of a window. Cells on the window's edge are never passable (the
+/// window has a margin), so every step stays inside.
+fn moves_of(passable: &[u8], w: usize, h: usize) -> Vec<u8> {
+    let mut moves = vec![0u8; w * h];
     for y in 1..h.saturating_sub(1) {
-        let row = y * w;
-        for x in 1..w.saturating_sub(1) {
-            let k = row + x;
-            if !p(k) {
+        let (Some(s), Some(mid), Some(n), Some(out)) = (
+            passable.get((y - 1) * w..y * w),
+            passable.get(y * w..(y + 1) * w),
+            passable.get((y + 1) * w..(y + 2) * w),
+            moves.get_mut(y * w..(y + 1) * w),
+        ) else {
+            continue;
+        };
+        // Windows of three cells [x − 1, x, x + 1] in the rows below, at and above x; the values
+        // are 0 or 1, so the rule is plain bit arithmetic.
+        for (((m, sw), c), nw) in out
+            .iter_mut()
+            .skip(1)
+            .zip(s.windows(3))
+            .zip(mid.windows(3))
+            .zip(n.windows(3))
+        {
+            let (&[sw, s, se], &[wst, p, e], &[nw, n, ne]) = (sw, c, nw) else {
                 continue;
-            }
-            let (e, wst, n, s) = (p(k + 1), p(k - 1), p(k + w), p(k - w));
+            };
             // Bits in the order of STEPS: E, W, N, S, NE, NW, SE, SW.
-            let moves = u8::from(e)
-                | u8::from(wst) << 1
-                | u8::from(n) << 2
-                | u8::from(s) << 3
-                | u8::from(e && n && p(k + w + 1)) << 4
-                | u8::from(wst && n && p(k + w - 1)) << 5
-                | u8::from(e && s && p(k - w + 1)) << 6
-                | u8::from(wst && s && p(k - w - 1)) << 7;
-            if let Some(node) = nodes.get_mut(k) {
-                node.flags = PASSABLE;
-                node.moves = moves;
-            }
+            let bits = e
+                | wst << 1
+                | n << 2
+                | s << 3
+                | (e & n & ne) << 4
+                | (wst & n & nw) << 5
+                | (e & s & se) << 6
+                | (wst & s & sw) << 7;
+            *m = bits & 0u8.wrapping_sub(p);
         }
     }
-    nodes
+    moves
 }
 
 /// Plans a route from the nearest entry to each target. Entries and targets are map-frame points;
@@ -625,7 +692,7 @@ pub fn plan_routes(
     };
     let mut stats = PlanStats {
         window_cells: win.w * win.h,
-        passable_cells: win.nodes.iter().filter(|n| n.flags & PASSABLE != 0).count(),
+        passable_cells: win.passable.iter().filter(|&&p| p == 1).count(),
         settled_cells: 0,
     };
     // Each entry starts at its nearest passable cell within reach.
