@@ -56,6 +56,47 @@ impl Square {
     }
 }
 
+/// The squares one scan has stamped so far: a dense window around the robot, which holds every
+/// square its reliable beams can reach.
+struct ScanSquares {
+    i0: i64,
+    j0: i64,
+    side: i64,
+    stamped: Vec<bool>,
+}
+
+impl ScanSquares {
+    fn around(x_in_map: f64, y_in_map: f64, reliable_m: f64) -> Self {
+        // Capped so an absurd range costs no memory; squares beyond are just stamped again.
+        let r = (reliable_m / SQUARE_M).ceil().clamp(0.0, 256.0) as i64 + 1;
+        let centre = Square::containing(x_in_map, y_in_map).unwrap_or(Square { i: 0, j: 0 });
+        let side = 2 * r + 1;
+        Self {
+            i0: i64::from(centre.i) - r,
+            j0: i64::from(centre.j) - r,
+            side,
+            stamped: vec![false; (side * side) as usize],
+        }
+    }
+
+    /// True the first time a square is asked about (and for squares outside the window, which
+    /// a reliable beam cannot reach: they are simply stamped again).
+    fn first_time(&mut self, sq: Square) -> bool {
+        let (u, v) = (i64::from(sq.i) - self.i0, i64::from(sq.j) - self.j0);
+        if !(0..self.side).contains(&u) || !(0..self.side).contains(&v) {
+            return true;
+        }
+        match self.stamped.get_mut((v * self.side + u) as usize) {
+            Some(done) if !*done => {
+                *done = true;
+                true
+            }
+            Some(_) => false,
+            None => true,
+        }
+    }
+}
+
 /// Last-observed times of the squares beams touched.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Coverage {
@@ -117,6 +158,9 @@ impl Coverage {
         self.scans += 1;
         self.latest = Some(self.latest.map_or(t, |l| l.max(t)));
         let p = sensor_pose_in_map;
+        // Every beam starts in the robot's square and neighbouring beams cross the same squares:
+        // stamp each square once per scan (the time is the same) instead of once per beam.
+        let mut seen = ScanSquares::around(p.x, p.y, self.reliable_m);
         for (k, &range) in scan.ranges.iter().enumerate() {
             let range = f64::from(range);
             if !(range.is_finite() && range > 0.0 && range < self.reliable_m) {
@@ -127,12 +171,12 @@ impl Coverage {
                 continue;
             }
             let end = [p.x + range * a.cos(), p.y + range * a.sin()];
-            self.touch_segment([p.x, p.y], end, t);
+            self.touch_segment([p.x, p.y], end, t, &mut seen);
         }
     }
 
     /// Stamps every square the segment passes through (Amanatides–Woo on the metre squares).
-    fn touch_segment(&mut self, from: [f64; 2], to: [f64; 2], t: f64) {
+    fn touch_segment(&mut self, from: [f64; 2], to: [f64; 2], t: f64, seen: &mut ScanSquares) {
         let (Some(mut sq), Some(last)) = (
             Square::containing(from[0], from[1]),
             Square::containing(to[0], to[1]),
@@ -170,7 +214,9 @@ impl Coverage {
             SQUARE_M / dy.abs()
         };
         let steps = (last.i - sq.i).unsigned_abs() + (last.j - sq.j).unsigned_abs();
-        self.stamp(sq, t);
+        if seen.first_time(sq) {
+            self.stamp(sq, t);
+        }
         for _ in 0..steps {
             if t_max_i < t_max_j {
                 sq.i += step_i;
@@ -179,7 +225,9 @@ impl Coverage {
                 sq.j += step_j;
                 t_max_j += t_delta_j;
             }
-            self.stamp(sq, t);
+            if seen.first_time(sq) {
+                self.stamp(sq, t);
+            }
         }
     }
 
@@ -341,6 +389,37 @@ mod tests {
             sensor_pose_in_map: pose,
             odom_pose: None,
         }
+    }
+
+    #[test]
+    fn a_scan_stamps_the_same_squares_as_its_beams_one_by_one() {
+        // 361 beams over a full turn, 0.2–29.9 m, from a pose off the square corners: the
+        // per-scan de-duplication must give exactly what feeding each beam alone gives.
+        let pose = Pose2::new(-3.37, 7.81, 0.4);
+        let ranges: Vec<f32> = (0..361)
+            .map(|k| 0.2 + (k * 37 % 297) as f32 * 0.1)
+            .collect();
+        let whole = LaserScan {
+            angle_min: -std::f64::consts::PI,
+            angle_increment: std::f64::consts::TAU / 360.0,
+            ..scan(5.0, pose, ranges.clone())
+        };
+        let mut together = Coverage::new(30.0);
+        together.add_scan(&whole);
+        let mut apart = Coverage::new(30.0);
+        for (k, &r) in ranges.iter().enumerate() {
+            let mut one = whole.clone();
+            one.angle_min = whole.angle_min + whole.angle_increment * k as f64;
+            one.ranges = vec![r];
+            apart.add_scan(&one);
+        }
+        let sorted = |c: &Coverage| {
+            let mut v: Vec<(Square, f64)> = c.ages().collect();
+            v.sort_by_key(|a| a.0);
+            v
+        };
+        assert!(sorted(&together).len() > 500);
+        assert_eq!(sorted(&together), sorted(&apart));
     }
 
     #[test]
