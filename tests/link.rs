@@ -592,6 +592,42 @@ fn cli_sim_map_connect_record_and_remap() {
     assert_eq!(r["robot"], "cli");
     assert!(r["scans"].as_u64().unwrap() > 30, "{r}");
     assert!(r["cells_occupied"].as_u64().unwrap() > 20);
+    assert_eq!(r["pose_correction"], "none");
+
+    // The same recording through the pose graph: every scan gets an optimised pose.
+    let graph = bin()
+        .arg("map")
+        .arg(d.join("run.mcap"))
+        .args(["--pose-correction", "graph"])
+        .arg("--stats-json")
+        .arg(d.join("graph.json"))
+        .arg("--trajectory-tum")
+        .arg(d.join("graph.tum"))
+        .arg("--png")
+        .arg(d.join("graph.png"))
+        .output()
+        .unwrap();
+    assert!(
+        graph.status.success(),
+        "{}",
+        String::from_utf8_lossy(&graph.stderr)
+    );
+    let g = json(&d.join("graph.json"));
+    assert_eq!(g["pose_correction"], "graph");
+    assert_eq!(g["scans"], r["scans"]);
+    let (matched, refused) = (
+        g["scans_matched"].as_u64().unwrap(),
+        g["scans_refused"].as_u64().unwrap(),
+    );
+    assert!(
+        matched > 0 && matched + refused <= g["scans"].as_u64().unwrap(),
+        "{g}"
+    );
+    assert!(g["graph_nodes"].as_u64().unwrap() > 0, "{g}");
+    assert!(g["cells_occupied"].as_u64().unwrap() > 20, "{g}");
+    let tum = std::fs::read_to_string(d.join("graph.tum")).unwrap();
+    let poses = tum.lines().filter(|l| !l.starts_with('#')).count() as u64;
+    assert_eq!(poses, g["scans"].as_u64().unwrap(), "{tum}");
 
     let fb = bin()
         .args(["map", "--connect", &ep, "--seconds", "3", "--fallback"])

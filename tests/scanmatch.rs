@@ -286,17 +286,16 @@ fn eval_relations_on_a_hand_made_case_and_bad_input() {
 }
 
 #[test]
-fn pose_correction_on_a_recording_is_refused_with_a_reason() {
-    let tmp = tempfile::tempdir().unwrap();
+fn pose_correction_on_a_live_link_is_refused_with_a_reason() {
+    // Recordings take every mode (tests/link.rs maps one with `graph`); a live link not yet.
     let out = station()
-        .arg("map")
-        .arg(tmp.path().join("run.mcap"))
+        .args(["map", "--connect", "tcp/127.0.0.1:9", "--seconds", "1"])
         .args(["--pose-correction", "scan-match"])
         .output()
         .unwrap();
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("log files only"), "{err}");
+    assert!(err.contains("not yet on live links"), "{err}");
     // `graph` is not offered live yet: the station refuses it before opening a window.
     let out = station()
         .args(["--pose-correction", "graph"])
@@ -304,7 +303,7 @@ fn pose_correction_on_a_recording_is_refused_with_a_reason() {
         .unwrap();
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("log files only"), "{err}");
+    assert!(err.contains("log files and recordings only"), "{err}");
     // A misspelt mode names the accepted ones.
     let out = station()
         .args(["map", "x.clf", "--pose-correction", "scanmatch"])

@@ -179,6 +179,9 @@ struct RecordingMapStats {
     cells_unknown_in_bounds: u64,
     tiles: usize,
     resolution: f64,
+    pose_correction: crate::mapping::scanmatch::PoseCorrection,
+    #[serde(flatten)]
+    correction: super::map_cmd::CorrectionReport,
 }
 
 /// True for files the MCAP reader takes.
@@ -187,9 +190,16 @@ pub fn is_mcap(path: &Path) -> bool {
         .is_some_and(|e| e.eq_ignore_ascii_case("mcap"))
 }
 
-/// `map run.mcap`: re-maps a link recording from its scans with the fallback mapper.
+/// `map run.mcap`: re-maps a link recording from its scans with the fallback mapper, with the
+/// same `--pose-correction` modes as a log file.
 pub fn map_recording(args: &MapArgs, path: &Path) -> anyhow::Result<()> {
-    let mut mapper = Mapper::new(args.mapper.config()).context("invalid mapper settings")?;
+    let match_config = super::map_cmd::scan_match_config(args)?;
+    let mut mapper = crate::mapping::scanmatch::CorrectedMapper::new(
+        args.mapper.config(),
+        args.pose_correction,
+        match_config,
+    )
+    .context("invalid mapper settings")?;
     let rec = crate::record::read_scans(path, args.robot.as_deref())
         .with_context(|| format!("cannot read the recording {}", path.display()))?;
     if rec.scans.is_empty() {
@@ -222,12 +232,23 @@ pub fn map_recording(args: &MapArgs, path: &Path) -> anyhow::Result<()> {
         );
     }
     let mut traj = Trajectory::new();
-    let mut coverage = Coverage::new(mapper.config().reliable_distance);
+    let mut coverage = Coverage::new(args.mapper.config().reliable_distance);
     for s in &rec.scans {
-        mapper.insert_scan(s);
-        traj.push(s.timestamp, s.sensor_pose_in_map);
-        coverage.add_scan(s);
+        let outcome = mapper.insert_scan(s);
+        traj.push(s.timestamp, outcome.pose);
+        coverage.add_scan_at(s, outcome.pose);
     }
+    // `graph`: the last optimisation, then the map and the trajectory of the final poses.
+    mapper.finish();
+    if let Some(optimised) = mapper.trajectory() {
+        traj = optimised.into_iter().collect();
+    }
+    let correction = *mapper.stats();
+    if args.pose_correction != crate::mapping::scanmatch::PoseCorrection::None {
+        tracing::info!("{}", super::map_cmd::describe_correction(&correction));
+    }
+    super::map_cmd::write_trajectories(&traj, args)?;
+    let mapper = mapper.into_mapper();
     let grid = mapper.grid();
     let census = grid.census();
     let st = mapper.stats();
@@ -245,6 +266,8 @@ pub fn map_recording(args: &MapArgs, path: &Path) -> anyhow::Result<()> {
         cells_unknown_in_bounds: census.unknown_in_bounds,
         tiles: grid.tile_count(),
         resolution: grid.resolution(),
+        pose_correction: args.pose_correction,
+        correction: super::map_cmd::CorrectionReport::of(&correction, args.pose_correction),
     };
     tracing::info!(
         "{}: {} scans of robot {}, {} beams used, {} discarded",

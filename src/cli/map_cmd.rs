@@ -153,15 +153,13 @@ pub fn describe_correction(c: &CorrectionStats) -> String {
 
 /// Runs `map`.
 pub fn run(args: &MapArgs) -> anyhow::Result<()> {
-    let from_log_file = args
-        .log
-        .as_ref()
-        .is_some_and(|l| !super::live::is_mcap(l) && !args.link.is_set() && !args.ros2.ros2);
+    // Log files and recordings are mapped offline, with every pose correction mode.
+    let from_file = args.log.is_some() && !args.link.is_set() && !args.ros2.ros2;
     let trajectory_flags = args.poses_out.is_some() || args.trajectory_tum.is_some();
-    if !from_log_file && (args.pose_correction != PoseCorrection::None || trajectory_flags) {
+    if !from_file && (args.pose_correction != PoseCorrection::None || trajectory_flags) {
         anyhow::bail!(
-            "--pose-correction, --poses-out and --trajectory-tum work on Carmen / DP-SLAM log files only \
-             (not yet on recordings or live links)"
+            "--pose-correction, --poses-out and --trajectory-tum work on log files and recordings \
+             (Carmen, DP-SLAM, .mcap), not yet on live links"
         );
     }
     let log = match &args.log {
