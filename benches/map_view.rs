@@ -310,6 +310,8 @@ fn bench_size(c: &mut Criterion, cells: i32) {
 }
 
 fn bench_map_view(c: &mut Criterion) {
+    // As the window does before its first frame.
+    rescue_station::ui::keep_freed_memory_between_frames();
     bench_size(c, 4000);
     bench_size(c, 10_000);
 }

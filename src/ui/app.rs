@@ -1567,6 +1567,7 @@ impl eframe::App for StationApp {
 
 /// Opens the station window and runs until it is closed.
 pub fn run(config: AppConfig) -> Result<(), eframe::Error> {
+    super::keep_freed_memory_between_frames();
     let options = eframe::NativeOptions {
         viewport: egui::ViewportBuilder::default()
             .with_title("Rescue Station")

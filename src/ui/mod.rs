@@ -18,6 +18,25 @@ pub mod tile_cache;
 
 use egui::{Color32, FontFamily, FontId, RichText, TextStyle, Ui};
 
+/// Keeps freed heap memory in the process between frames instead of handing it back to the
+/// kernel at every free.
+///
+/// Every frame allocates its meshes, texture updates and chunk images anew (megabytes at building
+/// scale). glibc's defaults return the heap's top and every large block to the kernel when they
+/// are freed, so the next frame faults the same pages in again, zeroed: a quarter of a zoomed-out
+/// frame's CPU on a 16 M-cell map (`benches/map_view.rs`). With these limits the memory is
+/// reused; what the process keeps is bounded by its own peak.
+pub fn keep_freed_memory_between_frames() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only sets two malloc tuning parameters (glibc serialises it internally);
+    // blocks already allocated are unaffected.
+    unsafe {
+        // 32 MiB is glibc's largest mmap threshold on 64-bit systems.
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 256 << 20);
+    }
+}
+
 /// Dark theme with large text: the station is read at arm's length, under stress.
 pub fn apply_theme(ctx: &egui::Context) {
     ctx.set_theme(egui::Theme::Dark);
