@@ -338,6 +338,14 @@ impl Replay {
         &self.path
     }
 
+    /// Every scan inserted so far, in log order.
+    pub fn inserted_scans(&self) -> &[LaserScan] {
+        self.log
+            .scans
+            .get(..self.next)
+            .unwrap_or(self.log.scans.as_slice())
+    }
+
     /// The last scan inserted.
     pub fn latest_scan(&self) -> Option<&LaserScan> {
         self.next.checked_sub(1).and_then(|k| self.log.scans.get(k))

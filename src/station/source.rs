@@ -9,6 +9,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use crate::mapping::mapper::MapperConfig;
+use crate::mapping::scan::LaserScan;
 use crate::session::LayerSource;
 use crate::station::app_state::{AppState, NoticeLevel, RobotView};
 use crate::station::replay::{Replay, ReplayLoader, ReplayLog};
@@ -299,6 +300,42 @@ fn sync_camera(robot: &mut RobotView, replay: &Replay, sync: &mut CameraSync, ro
     }
 }
 
+/// Most scans a frame counts as searched: a fast replay can insert hundreds at once, and the
+/// searched-area overlay must not take the frame that the mapper was budgeted.
+const MAX_SCANS_NOTED_PER_FRAME: usize = 256;
+
+/// Counts every scan the replay inserted since the last frame as searched (not only the one
+/// shown), so ages stay true at any replay speed; a restart starts the coverage over.
+fn note_replayed_scans(robot: &mut RobotView, inserted: &[LaserScan], restarted: bool) {
+    let Some(newest) = inserted.last() else {
+        robot.latest_scan = None;
+        return;
+    };
+    if restarted {
+        robot.coverage.clear();
+        robot.latest_scan = None;
+    }
+    // The scans after the one noted last frame (found from the end: usually a few back).
+    let from = robot.latest_scan.as_ref().map_or(0, |last| {
+        inserted
+            .iter()
+            .rposition(|s| s.timestamp == last.timestamp)
+            .map_or(0, |k| k + 1)
+    });
+    let new = inserted.get(from..).unwrap_or_default();
+    if new.is_empty() {
+        return;
+    }
+    let skipped = new.len().saturating_sub(MAX_SCANS_NOTED_PER_FRAME);
+    if skipped > 0 {
+        tracing::debug!("searched area: {skipped} replayed scans in one frame not counted");
+    }
+    for s in new.iter().skip(skipped) {
+        robot.coverage.add_scan(s);
+    }
+    robot.latest_scan = Some(newest.clone());
+}
+
 fn sync_robot(robot: &mut RobotView, replay: &Replay, restarted: bool, log_path: &str) {
     let cfg = replay.config();
     let source = LayerSource::Log {
@@ -322,19 +359,7 @@ fn sync_robot(robot: &mut RobotView, replay: &Replay, restarted: bool, log_path:
     if robot.start.is_none() {
         robot.start = replay.log().scans.first().map(|s| s.sensor_pose_in_map);
     }
-    // Each new scan counts as searched (at high replay speeds, the one shown per frame).
-    match replay.latest_scan() {
-        Some(s)
-            if robot
-                .latest_scan
-                .as_ref()
-                .is_none_or(|l| l.timestamp != s.timestamp) =>
-        {
-            robot.note_scan(s.clone());
-        }
-        Some(_) => {}
-        None => robot.latest_scan = None,
-    }
+    note_replayed_scans(robot, replay.inserted_scans(), restarted);
     robot.timeline = Some(crate::station::app_state::Timeline {
         time_s: replay.time_s(),
         offset_s: Some(replay.position_s()),
@@ -488,6 +513,34 @@ mod tests {
             })
             .collect();
         ReplayLog::from_scans("run.log", "/tmp/run.log", scans)
+    }
+
+    #[test]
+    fn every_replayed_scan_counts_as_searched_even_many_per_frame() {
+        let log = log(20);
+        let mut robot = RobotView::new("log:run.log", "run.log");
+        let scans = &log.scans;
+        // Three scans in the first frame, fourteen more in the next: all are counted, once.
+        note_replayed_scans(&mut robot, &scans[..3], false);
+        assert_eq!(robot.coverage.scans(), 3);
+        note_replayed_scans(&mut robot, &scans[..17], false);
+        assert_eq!(robot.coverage.scans(), 17);
+        note_replayed_scans(&mut robot, &scans[..17], false);
+        assert_eq!(
+            robot.coverage.scans(),
+            17,
+            "a frame with no new scan adds nothing"
+        );
+        assert_eq!(robot.latest_scan.as_ref().map(|s| s.timestamp), Some(16.0));
+        // The robot (0.2 m per scan) stands in square (0, 0) up to scan 4, which came in the
+        // second frame: counting only the frame's newest scan would leave it at scan 2.
+        let first = crate::mapping::coverage::Square::containing(0.0, 0.0).unwrap();
+        assert_eq!(robot.coverage.age_s(first), Some(16.0 - 4.0));
+        // A restart (seek back) starts over.
+        note_replayed_scans(&mut robot, &scans[..2], true);
+        assert_eq!(robot.coverage.scans(), 2);
+        note_replayed_scans(&mut robot, &[], true);
+        assert!(robot.latest_scan.is_none());
     }
 
     #[test]
