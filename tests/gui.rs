@@ -939,6 +939,22 @@ fn the_routes_toggle_plans_routes_in_the_background_as_victims_appear() {
     assert_eq!(r.number, 1);
     // From the start (0, 3) straight along the room: 5 m, give or take the cells' centres.
     assert!((4.9..=5.3).contains(&r.length_m), "{}", r.length_m);
+
+    // The clearance is the operator's (View → Route clearance); the export starts from it too.
+    use rescue_station::ui::session_ui::ROUTE_CLEARANCE_LABEL;
+    if h.query_all_by_label(ROUTE_CLEARANCE_LABEL).next().is_none() {
+        h.get_by_label("View").click();
+        h.run();
+    }
+    assert!(h.query_all_by_label(ROUTE_CLEARANCE_LABEL).next().is_some());
+    // 5 m from every wall: no cell of this room is passable, the route goes.
+    h.state_mut().state.route_clearance_m = 5.0;
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    while !h.state().state.routes.is_empty() {
+        assert!(std::time::Instant::now() < deadline, "not re-planned");
+        h.step();
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
 }
 
 #[test]

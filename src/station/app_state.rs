@@ -376,6 +376,8 @@ pub struct AppState {
     pub show_grid: bool,
     /// Draw the routes to the victims (planned by [`crate::station::route_worker::RouteWorker`]).
     pub show_routes: bool,
+    /// Clearance the routes keep from occupied cells, metres (View menu; the export's default).
+    pub route_clearance_m: f64,
     /// Draw the searched area: each 1 m square coloured by how long ago a beam last touched it.
     pub show_coverage: bool,
     /// "Searched 412 m², 63 % of the map's bounding area", refreshed at most once a second
@@ -427,6 +429,7 @@ impl AppState {
             show_rays: false,
             show_grid: true,
             show_routes: false,
+            route_clearance_m: crate::mapping::routes::DEFAULT_CLEARANCE_M,
             show_coverage: false,
             searched_summary: None,
             routes: Vec::new(),

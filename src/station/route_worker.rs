@@ -31,6 +31,7 @@ struct PlanKey {
     generation: u64,
     version: u64,
     annotations: u64,
+    clearance_bits: u64,
 }
 
 /// Plans the routes of the selected robot's shown layer in the background while routes are shown.
@@ -39,11 +40,10 @@ pub struct RouteWorker {
     job: Option<Receiver<Vec<ShownRoute>>>,
     planned: Option<PlanKey>,
     started: Option<Instant>,
-    config: RouteConfig,
 }
 
 impl RouteWorker {
-    /// A worker with the default clearance.
+    /// A worker; plans keep [`AppState::route_clearance_m`].
     pub fn new() -> Self {
         Self::default()
     }
@@ -81,6 +81,7 @@ impl RouteWorker {
             generation: layer.generation,
             version: layer.grid.version(),
             annotations: state.changes(),
+            clearance_bits: state.route_clearance_m.to_bits(),
         };
         if self.planned.as_ref() == Some(&key)
             || self
@@ -110,7 +111,10 @@ impl RouteWorker {
             return;
         }
         let grid = layer.grid.clone();
-        let config = self.config;
+        let config = RouteConfig {
+            clearance_m: state.route_clearance_m,
+            ..RouteConfig::default()
+        };
         let (tx, rx) = mpsc::channel();
         let spawned = std::thread::Builder::new()
             .name("routes".into())

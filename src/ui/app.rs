@@ -906,10 +906,11 @@ impl StationApp {
                     .map(Path::to_path_buf)
                     .or_else(|| std::env::current_dir().ok())
                     .unwrap_or_default();
-                self.export_dialog = Some(crate::station::export_job::ExportRequest::new(
-                    dir,
-                    &self.state.mission.name,
-                ));
+                let mut request =
+                    crate::station::export_job::ExportRequest::new(dir, &self.state.mission.name);
+                // The briefing's routes are the ones the operator looked at.
+                request.route_clearance_m = self.state.route_clearance_m;
+                self.export_dialog = Some(request);
                 self.export_review = self.review_before_handover();
             }
             SessionAction::Recheck => {

@@ -61,6 +61,8 @@ pub const RECENT_RECORDINGS_SHOWN: usize = 15;
 
 /// Label of the View menu's routes toggle.
 pub const ROUTES_TOGGLE_LABEL: &str = "Routes to victims";
+/// Label of the View menu's route clearance setting.
+pub const ROUTE_CLEARANCE_LABEL: &str = "Route clearance";
 /// Label of the View menu's searched-area toggle.
 pub const COVERAGE_TOGGLE_LABEL: &str = "Searched area (last observed)";
 
@@ -167,6 +169,20 @@ pub fn menu_bar_ui(
             ui.checkbox(&mut state.show_rays, "Scan rays  (R)");
             ui.checkbox(&mut state.show_grid, "1 m grid  (G)");
             ui.checkbox(&mut state.show_routes, ROUTES_TOGGLE_LABEL);
+            ui.horizontal(|ui| {
+                let l = ui.label(ROUTE_CLEARANCE_LABEL);
+                ui.add(
+                    egui::DragValue::new(&mut state.route_clearance_m)
+                        .range(0.0..=crate::mapping::routes::MAX_CLEARANCE_M)
+                        .speed(0.01)
+                        .fixed_decimals(2)
+                        .suffix(" m"),
+                )
+                .labelled_by(l.id)
+                .on_hover_text(
+                    "How far from any seen obstacle a route must stay (the rescuers' width)",
+                );
+            });
             ui.checkbox(&mut state.show_coverage, COVERAGE_TOGGLE_LABEL);
             ui.separator();
             ui.label("Colours");
