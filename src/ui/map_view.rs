@@ -433,8 +433,10 @@ fn paint_rays(
 
 /// Marker look, the same as the exports' map page ([`crate::export::mappage`]): victims are a
 /// white disc in a magenta ring with the number in black (magenta never occurs in the seed
-/// shading, so a victim cannot be mistaken for a wall); hazards an orange diamond, other features a
-/// cyan square, both outlined in black, with their label beside them.
+/// shading, so a victim cannot be mistaken for a wall) and the status badge of
+/// [`crate::export::symbols::status_badge`] at the upper right, with `×N` for several persons;
+/// features the outline and fill of their kind ([`crate::export::symbols::feature_symbol`]),
+/// outlined in black, with their label beside them.
 pub fn paint_marker(painter: &Painter, c: Pos2, m: &Marker, selected: bool) {
     let r = MARKER_RADIUS;
     if selected {
@@ -455,6 +457,30 @@ pub fn paint_marker(painter: &Painter, c: Pos2, m: &Marker, selected: bool) {
                 }),
                 Color32::BLACK,
             );
+            if let Some((letter, colour)) = crate::export::symbols::status_badge(m.status) {
+                let b = c + Vec2::new(0.85 * r, -0.85 * r);
+                let br = 0.48 * r;
+                painter.circle_filled(b, br * 1.18, Color32::WHITE);
+                painter.circle_filled(b, br, rgb(colour));
+                painter.text(
+                    b,
+                    Align2::CENTER_CENTER,
+                    letter,
+                    FontId::proportional(br * 1.5),
+                    Color32::WHITE,
+                );
+            }
+            if let Some(n) = m.persons.filter(|&n| n > 1) {
+                let galley = painter.layout_no_wrap(
+                    format!("×{n}"),
+                    FontId::proportional(12.0),
+                    Color32::WHITE,
+                );
+                let at = c + Vec2::new(0.7 * r, 0.45 * r);
+                let bg = Rect::from_min_size(at, galley.size()).expand(2.0);
+                painter.rect_filled(bg, 3.0, Color32::from_black_alpha(200));
+                painter.galley(at, galley, Color32::WHITE);
+            }
         }
         MarkerKind::Feature { feature } => {
             paint_feature_shape(painter, c, r, feature);
@@ -486,35 +512,22 @@ pub fn paint_marker(painter: &Painter, c: Pos2, m: &Marker, selected: bool) {
 }
 
 fn feature_fill(feature: &FeatureKind) -> Color32 {
-    match feature {
-        FeatureKind::Hazard => rgb(mappage::HAZARD_FILL),
-        _ => rgb(mappage::FEATURE_FILL),
-    }
+    rgb(crate::export::symbols::feature_symbol(feature).fill)
 }
 
-/// A feature's shape: orange diamond for a hazard, cyan square otherwise, outlined in black.
+/// A feature's shape: the outline and fill of its kind, as in the exports, outlined in black.
+/// (`point_in_symbol` is y down, as the screen is.)
 pub fn paint_feature_shape(painter: &Painter, c: Pos2, r: f32, feature: &FeatureKind) {
-    let outline = Stroke::new(2.0, Color32::BLACK);
-    match feature {
-        FeatureKind::Hazard => {
-            let d = r * 1.2;
-            painter.add(Shape::convex_polygon(
-                vec![
-                    c + Vec2::new(0.0, -d),
-                    c + Vec2::new(d, 0.0),
-                    c + Vec2::new(0.0, d),
-                    c + Vec2::new(-d, 0.0),
-                ],
-                feature_fill(feature),
-                outline,
-            ));
-        }
-        _ => {
-            let rect = Rect::from_center_size(c, Vec2::splat(1.7 * r));
-            painter.rect_filled(rect, 0.0, feature_fill(feature));
-            painter.rect_stroke(rect, 0.0, outline, StrokeKind::Inside);
-        }
-    }
+    let symbol = crate::export::symbols::feature_symbol(feature);
+    let points = crate::export::symbols::outline_at(&symbol, (c.x, c.y), r, 0.0)
+        .into_iter()
+        .map(|(x, y)| Pos2::new(x, y))
+        .collect();
+    painter.add(Shape::convex_polygon(
+        points,
+        rgb(symbol.fill),
+        Stroke::new(2.0, Color32::BLACK),
+    ));
 }
 
 fn paint_scale_bar(painter: &Painter, view: &ViewTransform, rect: Rect, scheme: ColorScheme) {
