@@ -119,9 +119,7 @@ fn write_run(run: Run<'_>, stats: &impl Serialize, outputs: &MapOutputs) -> anyh
         }
         if let Some(out) = &outputs.session_out {
             let session = run_session(&run, &model);
-            session
-                .save(out)
-                .with_context(|| format!("cannot write the session {}", out.display()))?;
+            session.save(out).context("cannot write the session")?;
             tracing::info!("wrote {}", out.display());
         }
         if !targets.is_empty() {

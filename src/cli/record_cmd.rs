@@ -23,8 +23,7 @@ pub fn run(args: &RecordArgs) -> anyhow::Result<()> {
         )?;
         return super::ros2_cmd::record(args);
     }
-    let mut recorder = McapRecorder::create(&args.out)
-        .with_context(|| format!("cannot create {}", args.out.display()))?;
+    let mut recorder = McapRecorder::create(&args.out).context("cannot create the recording")?;
     // A station that maps nothing: it still asks for snapshots and paths on join and after gaps, so
     // the recording can be replayed from any point the station could.
     let link = StationLink::start(LinkConfig {

@@ -279,8 +279,7 @@ pub fn record(args: &RecordArgs) -> anyhow::Result<()> {
         args.robot.is_none(),
         "--robot picks a link robot; a ROS 2 robot is chosen with --namespace"
     );
-    let recorder = McapRecorder::create(&args.out)
-        .with_context(|| format!("cannot create {}", args.out.display()))?;
+    let recorder = McapRecorder::create(&args.out).context("cannot create the recording")?;
     let recorder = Arc::new(Mutex::new(Some(recorder)));
     let failure: Arc<Mutex<Option<String>>> = Arc::new(Mutex::new(None));
     let sink: RawSink = {
