@@ -516,3 +516,44 @@ fn graph_mode_removes_drift_added_to_the_corrected_intel_log() {
         "far-apart pairs {far} m (odometry {odo_far} m)"
     );
 }
+
+/// The replay panel's third mode: the pose graph closes CSAIL's loops while the log plays under
+/// the frame budget, the map and path are redrawn from its poses, and the end result is exactly
+/// what `map LOG --pose-correction graph` gives.
+#[test]
+fn the_replay_closes_loops_with_the_graph_and_ends_where_map_does() {
+    use rescue_station::station::replay::{Replay, ReplayLog};
+    use std::sync::Arc;
+    use std::time::Duration;
+    let Some(dir) = csail() else { return };
+    let scans = scans(&dir.join("mit-csail.clf"));
+    let (_, mut offline) = run(&scans, PoseCorrection::Graph);
+    offline.finish();
+    let expected = offline.trajectory().unwrap();
+    let config = MapperConfig {
+        resolution: 0.05,
+        ..MapperConfig::default()
+    };
+    let log = ReplayLog::from_scans("csail", "mit-csail.clf", scans.clone());
+    let mut r = Replay::new(Arc::new(log), config).unwrap();
+    r.set_pose_correction(PoseCorrection::Graph);
+    r.seek(r.duration_s());
+    let generation = r.grid_generation();
+    let mut frames = 0;
+    while !r.at_end() || r.grid_generation() == generation {
+        r.advance(0.0, Duration::from_millis(8));
+        frames += 1;
+        assert!(frames < 200_000, "the replay does not progress");
+    }
+    // One more frame after the end: the final optimisation and redraw.
+    r.advance(0.0, Duration::from_millis(8));
+    let stats = r.correction_stats();
+    assert!(stats.closures_accepted > 0, "{stats:?}");
+    assert!(r.grid_generation() > generation, "the map was redrawn");
+    let replayed: Vec<_> = r.path().poses().iter().map(|p| p.pose).collect();
+    assert_eq!(
+        replayed,
+        expected.iter().map(|p| p.pose).collect::<Vec<_>>()
+    );
+    assert_eq!(r.grid().first_difference(offline.grid()), None);
+}

@@ -45,7 +45,7 @@ pub struct StationArgs {
     pub fallback: bool,
     /// How the station's fallback mapper places live robots' scans: `none` (at the robot's pose,
     /// the seed's mapper) or `scan-match` (aligned to the map so far first; docs/scan-matching.md).
-    /// Replays choose in their panel. (`graph` is for `map LOG` and `map run.mcap` only so far.)
+    /// Replays choose in their panel, `graph` included. (`graph` is not offered live yet.)
     #[arg(long, value_name = "MODE", default_value_t = crate::mapping::scanmatch::PoseCorrection::None)]
     pub pose_correction: crate::mapping::scanmatch::PoseCorrection,
     /// The robot runs ROS 2 (see the ROS 2 flags: `--domain`, `--namespace`, topic names).

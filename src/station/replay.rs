@@ -262,7 +262,16 @@ pub struct Replay {
     playing: bool,
     speed: f64,
     run: u64,
+    /// `graph`: when the grid was last redrawn from optimised poses (redraws are paced).
+    last_rebuild: Option<Instant>,
+    /// `graph`: the last scan's final optimisation is done.
+    finished: bool,
 }
+
+/// `graph` in a replay: the grid is redrawn from the optimised poses at most this often while
+/// scans arrive (each redraw maps every scan so far again, on the GUI thread), and once more at
+/// the end of the log.
+pub const GRAPH_REBUILD_INTERVAL: Duration = Duration::from_secs(2);
 
 impl Replay {
     /// A paused replay at the start.
@@ -281,6 +290,8 @@ impl Replay {
             playing: false,
             speed: 1.0,
             run: 0,
+            last_rebuild: None,
+            finished: false,
         })
     }
 
@@ -326,6 +337,44 @@ impl Replay {
         self.path = Trajectory::new();
         self.next = 0;
         self.run += 1;
+        self.last_rebuild = None;
+        self.finished = false;
+    }
+
+    /// Bumped each time `graph` redrew the grid from optimised poses (the path moved too): a
+    /// consumer of [`Replay::grid`] must take it whole, as after a restart.
+    pub fn grid_generation(&self) -> u64 {
+        self.mapper.grid_generation()
+    }
+
+    /// `graph`: the pose graph's counts (closures accepted and rejected, optimisations).
+    pub fn correction_stats(&self) -> &crate::mapping::scanmatch::CorrectionStats {
+        self.mapper.stats()
+    }
+
+    /// `graph`: redraws the grid and the path from the optimised poses when they moved, paced by
+    /// [`GRAPH_REBUILD_INTERVAL`]; at the end of the log, the final optimisation first.
+    fn follow_the_graph(&mut self, now: Instant) {
+        if self.correction != PoseCorrection::Graph {
+            return;
+        }
+        let at_end = self.next >= self.log.scans.len();
+        if at_end && !self.finished {
+            self.finished = true;
+            self.mapper.finish();
+        } else if !self.mapper.needs_rebuild()
+            || self
+                .last_rebuild
+                .is_some_and(|t| now.duration_since(t) < GRAPH_REBUILD_INTERVAL)
+        {
+            return;
+        } else {
+            self.mapper.rebuild();
+        }
+        self.last_rebuild = Some(now);
+        if let Some(poses) = self.mapper.trajectory() {
+            self.path = poses.into_iter().collect();
+        }
     }
 
     /// The grid mapped so far.
@@ -496,6 +545,9 @@ impl Replay {
             if started.elapsed() >= budget {
                 break;
             }
+        }
+        if report.inserted > 0 || !self.finished {
+            self.follow_the_graph(Instant::now());
         }
         report.behind = self.next < target;
         if self.playing && self.at_end() {

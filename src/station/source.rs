@@ -86,6 +86,7 @@ pub struct ReplaySource {
     state: ReplayState,
     config: MapperConfig,
     synced_run: Option<u64>,
+    synced_grid: Option<u64>,
     pending_seek: Option<f64>,
     showing_moment: bool,
     camera: CameraSync,
@@ -123,6 +124,7 @@ impl ReplaySource {
             path,
             config,
             synced_run: None,
+            synced_grid: None,
             pending_seek: None,
             showing_moment: false,
             camera: CameraSync::default(),
@@ -144,6 +146,7 @@ impl ReplaySource {
             path,
             config,
             synced_run: None,
+            synced_grid: None,
             pending_seek: None,
             showing_moment: false,
             camera: CameraSync::default(),
@@ -163,6 +166,7 @@ impl ReplaySource {
             state: ReplayState::Ready(Box::new(Replay::new(Arc::new(log), config)?)),
             config,
             synced_run: None,
+            synced_grid: None,
             pending_seek: None,
             showing_moment: false,
             camera: CameraSync::default(),
@@ -249,10 +253,13 @@ impl ReplaySource {
         let first_sync = self.synced_run.is_none();
         let restarted = self.synced_run != Some(replay.run());
         self.synced_run = Some(replay.run());
+        // `graph` redrew its grid and path from optimised poses: both are taken whole.
+        let regridded = restarted || self.synced_grid != Some(replay.grid_generation());
+        self.synced_grid = Some(replay.grid_generation());
         let log_name = replay.log().name.clone();
         let log_path = replay.log().path.display().to_string();
         let robot = state.robot_entry(&self.robot_id, &log_name);
-        sync_robot(robot, replay, restarted, &log_path);
+        sync_robot(robot, replay, restarted, regridded, &log_path);
         sync_camera(robot, replay, &mut self.camera, &self.robot_id);
         if first_sync && let Some(k) = state.robot_index(&self.robot_id) {
             state.select_robot(k);
@@ -336,20 +343,26 @@ fn note_replayed_scans(robot: &mut RobotView, inserted: &[LaserScan], restarted:
     robot.latest_scan = Some(newest.clone());
 }
 
-fn sync_robot(robot: &mut RobotView, replay: &Replay, restarted: bool, log_path: &str) {
+fn sync_robot(
+    robot: &mut RobotView,
+    replay: &Replay,
+    restarted: bool,
+    regridded: bool,
+    log_path: &str,
+) {
     let cfg = replay.config();
     let source = LayerSource::Log {
         path: log_path.to_string(),
     };
     if let Some(layer) = robot.layer_mut(REPLAY_LAYER, source, cfg.resolution, cfg.max_belief) {
-        if restarted {
+        if regridded {
             layer.replace_grid(replay.grid().clone());
         } else {
             layer.sync_from(replay.grid());
         }
     }
     let poses = replay.path().poses();
-    if restarted || robot.path.len() > poses.len() {
+    if regridded || robot.path.len() > poses.len() {
         robot.path = replay.path().clone();
     } else {
         for p in poses.iter().skip(robot.path.len()) {

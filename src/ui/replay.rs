@@ -48,7 +48,7 @@ pub fn replay_ui(ui: &mut Ui, replay: &mut Replay) {
         egui::ComboBox::from_label(POSE_CORRECTION_LABEL)
             .selected_text(mode.label())
             .show_ui(ui, |ui| {
-                for m in PoseCorrection::LIVE {
+                for m in PoseCorrection::ALL {
                     ui.selectable_value(&mut mode, m, m.label());
                 }
             });
@@ -58,8 +58,19 @@ pub fn replay_ui(ui: &mut Ui, replay: &mut Replay) {
     .response
     .on_hover_text(
         "Odometry only: the seed's mapper, exactly. Scan matching: each scan is aligned to the \
-         map so far before it is inserted (docs/scan-matching.md). Switching re-maps the log.",
+         map so far before it is inserted. Scan matching + loop closing: a pose graph closes \
+         loops and the map is redrawn from its poses (every 2 s while playing, and at the end) \
+         (docs/scan-matching.md). Switching re-maps the log.",
     );
+    if replay.pose_correction() == PoseCorrection::Graph {
+        let s = replay.correction_stats();
+        ui.label(format!(
+            "Loops closed: {} ({} candidates rejected), {} scans refused (odometry used)",
+            s.closures_accepted,
+            s.closures_rejected,
+            s.refused()
+        ));
+    }
     if replay.pose_correction() == PoseCorrection::ScanMatch && replay.scans_fell_back() > 0 {
         ui.label(format!(
             "{} scans could not be matched (odometry used)",

@@ -68,9 +68,9 @@ impl PoseCorrection {
         PoseCorrection::Graph,
     ];
 
-    /// The modes the station's live fallback mapper and the replay panel offer. `graph` runs on
-    /// log files (`map LOG`) only for now: live, its loop closures would redraw the whole map on
-    /// the thread that holds the station's state.
+    /// The modes the station's live fallback mapper offers. `graph` runs offline (`map LOG`,
+    /// `map run.mcap`) and in the replay panel only for now: live, its loop closures would redraw
+    /// the whole map on the thread that holds the station's state.
     pub const LIVE: [PoseCorrection; 2] = [PoseCorrection::None, PoseCorrection::ScanMatch];
 
     /// The name used on the command line and in settings files.
