@@ -546,9 +546,8 @@ impl Replay {
                 break;
             }
         }
-        if report.inserted > 0 || !self.finished {
-            self.follow_the_graph(Instant::now());
-        }
+        // Also when nothing was inserted: a paced redraw may be due while paused.
+        self.follow_the_graph(Instant::now());
         report.behind = self.next < target;
         if self.playing && self.at_end() {
             self.playing = false;
