@@ -30,12 +30,25 @@ pub struct Prediction {
     pub candidates: Vec<Pose2>,
     /// The input pose repeats the previous scan's exactly (odometry not updated).
     pub odometry_stalled: bool,
+    /// How many of the leading candidates are the odometry's own account of the motion; the rest
+    /// are extrapolations (constant velocity). A match is judged against these only: a guess that
+    /// agrees with the matcher is no evidence that the match is right. While the odometry is
+    /// stalled it says nothing, and every candidate counts.
+    pub odometry_accounts: usize,
 }
 
 impl Prediction {
     /// The primary candidate: the odometry's account of the motion.
     pub fn primary(&self) -> Pose2 {
         self.candidates.first().copied().unwrap_or_default()
+    }
+
+    /// The candidates a match is judged against (see [`Prediction::odometry_accounts`]).
+    pub fn judged(&self) -> &[Pose2] {
+        let n = self
+            .odometry_accounts
+            .clamp(1, self.candidates.len().max(1));
+        self.candidates.get(..n).unwrap_or(&self.candidates)
     }
 }
 
@@ -74,23 +87,28 @@ impl Predictor {
             return Prediction {
                 candidates: vec![*input],
                 odometry_stalled: false,
+                odometry_accounts: 1,
             };
         };
         let stalled = *input == last.input;
         let by_delta = last.pose.compose(&last.input.between(input));
         let velocity = self.constant_velocity(timestamp);
         let mut candidates = Vec::with_capacity(3);
+        let odometry_accounts;
         if stalled {
             candidates.push(by_delta);
             if self.stalled_run < max_extrapolated {
                 candidates.extend(velocity);
             }
+            odometry_accounts = candidates.len();
         } else if let Some(anchor) = self.anchor.filter(|_| self.stalled_run > 0) {
             candidates.push(anchor.pose.compose(&anchor.input.between(input)));
             candidates.push(by_delta);
+            odometry_accounts = 2;
             candidates.extend(velocity);
         } else {
             candidates.push(by_delta);
+            odometry_accounts = 1;
             if always_velocity {
                 candidates.extend(velocity);
             }
@@ -98,6 +116,7 @@ impl Predictor {
         Prediction {
             candidates,
             odometry_stalled: stalled,
+            odometry_accounts,
         }
     }
 
@@ -160,6 +179,21 @@ mod tests {
         let c = pred.primary();
         assert!((c.x - 0.5f64.cos()).abs() < 1e-12 && (c.y - 0.5f64.sin()).abs() < 1e-12);
         assert!((c.theta - 0.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn only_the_odometrys_own_accounts_are_judged_against() {
+        let mut p = Predictor::new();
+        p.accept(0.0, Pose2::new(0.0, 0.0, 0.0), Pose2::new(0.0, 0.0, 0.0));
+        p.accept(0.2, Pose2::new(0.1, 0.0, 0.0), Pose2::new(0.1, 0.0, 0.0));
+        // Fresh odometry with the velocity guess offered: it is searched, not judged against.
+        let fresh = p.predict(0.4, &Pose2::new(0.3, 0.0, 0.0), 4, true);
+        assert_eq!(fresh.candidates.len(), 2);
+        assert_eq!(fresh.judged(), &fresh.candidates[..1]);
+        // Stalled odometry says nothing: every candidate counts.
+        let stalled = p.predict(0.4, &Pose2::new(0.1, 0.0, 0.0), 4, true);
+        assert!(stalled.odometry_stalled);
+        assert_eq!(stalled.judged(), &stalled.candidates[..]);
     }
 
     #[test]
