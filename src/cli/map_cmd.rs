@@ -93,6 +93,9 @@ pub struct CorrectionReport {
     pub graph_nodes: u64,
     /// `graph`: times the belief grid was redrawn from optimised poses.
     pub grid_rebuilds: u64,
+    /// `graph`: matched scans fused with the odometry, weighted by its error as learnt from the
+    /// run.
+    pub scans_fused_with_odometry: u64,
 }
 
 impl CorrectionReport {
@@ -118,6 +121,7 @@ impl CorrectionReport {
             optimizations: c.optimizations,
             graph_nodes: c.graph_nodes,
             grid_rebuilds: c.grid_rebuilds,
+            scans_fused_with_odometry: c.fused_with_odometry,
         }
     }
 }

@@ -35,6 +35,11 @@ pub struct MatchResult {
     pub score: f64,
     /// Gauss–Newton steps taken over all levels.
     pub iterations: usize,
+    /// How firmly the scan pins the translation, at the finest level: `JᵀJ / N` of the map term
+    /// over (x, y) in the map frame, heading marginalised out (Schur complement). Its eigenvectors
+    /// are the directions the scan constrains most and least: along a corridor, the second
+    /// eigenvalue is near zero.
+    pub translation_information: [[f64; 2]; 2],
 }
 
 /// The numbers of one match that may differ from scan to scan (the `graph` mode sizes them from
@@ -191,18 +196,35 @@ impl ScanMatcher {
             self.config.max_range + 2.0 * finest.resolution(),
         )?;
         let (s, c) = pose.theta.sin_cos();
-        let total: f64 = points
-            .iter()
-            .map(|&(px, py)| {
-                finest
-                    .interpolate(&window, pose.x + c * px - s * py, pose.y + s * px + c * py)
-                    .0
-            })
-            .sum();
+        let mut total = 0.0;
+        let mut h = [[0.0f64; 3]; 3];
+        for &(px, py) in points {
+            let (m, dmx, dmy) =
+                finest.interpolate(&window, pose.x + c * px - s * py, pose.y + s * px + c * py);
+            total += m;
+            let j = [dmx, dmy, dmx * (-s * px - c * py) + dmy * (c * px - s * py)];
+            for (row, ja) in h.iter_mut().zip(j) {
+                for (hab, jb) in row.iter_mut().zip(j) {
+                    *hab += ja * jb;
+                }
+            }
+        }
+        let n = points.len() as f64;
+        let [[hxx, hxy, hxt], [_, hyy, hyt], [_, _, htt]] = h;
+        let (gx, gy) = if htt > 1e-12 {
+            (hxt / htt, hyt / htt)
+        } else {
+            (0.0, 0.0)
+        };
+        let translation_information = [
+            [(hxx - gx * hxt) / n, (hxy - gx * hyt) / n],
+            [(hxy - gy * hxt) / n, (hyy - gy * hyt) / n],
+        ];
         Some(MatchResult {
             pose,
-            score: total / points.len() as f64,
+            score: total / n,
             iterations,
+            translation_information,
         })
     }
 

@@ -23,6 +23,7 @@
 
 pub mod closure;
 pub mod frontend;
+pub mod fusion;
 pub mod graph;
 pub mod grid;
 pub mod matcher;
@@ -256,6 +257,11 @@ pub struct ScanMatchConfig {
     pub matched_sigma_rad: f64,
     /// See `matched_sigma_rad`.
     pub matched_sigma_rad_per_rad: f64,
+    /// Fuse each accepted match with the odometry, weighted by the odometry's error as learnt from
+    /// the run (see [`fusion`]); false takes every accepted match as it is. Default true: on a
+    /// robot with good odometry the matcher's own errors would otherwise add up to a trajectory
+    /// worse than the odometry's.
+    pub fuse_odometry: bool,
 
     // --- `graph` mode: loop closing (see [`slam`]) ---
     /// A closure search runs every this many new nodes; 0 never. Default 5.
@@ -371,6 +377,7 @@ impl Default for ScanMatchConfig {
             matched_sigma_per_m: 0.02,
             matched_sigma_rad: 0.005,
             matched_sigma_rad_per_rad: 0.02,
+            fuse_odometry: true,
             closure_every: 5,
             closure_min_travel_m: 10.0,
             closure_reach_m: 3.0,
@@ -771,6 +778,10 @@ pub struct CorrectionStats {
     /// `graph`: times the belief grid was rebuilt from optimised poses.
     #[serde(default)]
     pub grid_rebuilds: u64,
+    /// `graph`: matched scans fused with the odometry (see [`fusion`]); the others were taken as
+    /// matched (before the odometry's error was learnt, or bridging a stalled odometry).
+    #[serde(default)]
+    pub fused_with_odometry: u64,
 }
 
 impl CorrectionStats {
@@ -794,6 +805,8 @@ struct GraphState {
     scans: Vec<Arc<LaserScan>>,
     /// Pose of the previous scan in the front end's frame.
     previous_local: Option<Pose2>,
+    /// How far the odometry is to be believed, learnt from the accepted matches.
+    odometry_quality: fusion::OdometryQuality,
     /// `slam.generation()` the belief grid was last built at.
     grid_built_at: u64,
 }
@@ -832,6 +845,7 @@ impl CorrectedMapper {
                     slam: GraphSlam::new(match_config),
                     scans: Vec::new(),
                     previous_local: None,
+                    odometry_quality: fusion::OdometryQuality::new(),
                     grid_built_at: 0,
                 };
                 (None, Some(Box::new(state)))
@@ -1106,6 +1120,10 @@ impl CorrectedMapper {
         let step_noise = |from: Option<Pose2>, to: &Pose2| {
             OdometryNoise::of(&from.map_or(Pose2::default(), |p| p.between(to)), &cfg)
         };
+        // A fresh odometry step (not bridging a stall) is fused with its match (see [`fusion`]).
+        let fresh =
+            cfg.fuse_odometry && prediction.odometry_accounts == 1 && !prediction.odometry_stalled;
+        let mut fused_noise = None;
         let (local, kind) = match previous {
             None => (primary, CorrectionKind::First),
             Some(_) if points.len() < cfg.min_points as usize => (
@@ -1123,10 +1141,25 @@ impl CorrectedMapper {
                     None => (primary, CorrectionKind::Diverged),
                     Some(m) => {
                         let typical = g.local.typical_score();
-                        match frontend::judge(&m, &prediction.candidates, &prev, typical, &cfg) {
+                        match frontend::judge(&m, prediction.judged(), &prev, typical, &cfg) {
                             frontend::Verdict::Accept { .. } => {
                                 g.local.accepted(m.score);
-                                (m.pose, CorrectionKind::Matched { score: m.score })
+                                let pose = if fresh {
+                                    let info = m.translation_information;
+                                    g.odometry_quality
+                                        .observe(&prev, &primary, &m.pose, &info, &cfg);
+                                    let f = g
+                                        .odometry_quality
+                                        .fuse(&prev, &primary, &m.pose, &info, &cfg);
+                                    if f.match_weight != (1.0, 1.0) {
+                                        self.stats.fused_with_odometry += 1;
+                                    }
+                                    fused_noise = Some(f.noise);
+                                    f.pose
+                                } else {
+                                    m.pose
+                                };
+                                (pose, CorrectionKind::Matched { score: m.score })
                             }
                             frontend::Verdict::Disagrees { sigmas } => (
                                 primary,
@@ -1147,11 +1180,13 @@ impl CorrectedMapper {
         };
         let step = match kind {
             CorrectionKind::Matched { .. } => {
-                let d = previous.map_or(Pose2::default(), |p| p.between(&local));
+                let n = fused_noise.unwrap_or_else(|| {
+                    let d = previous.map_or(Pose2::default(), |p| p.between(&local));
+                    fusion::matched_noise(&d, &cfg)
+                });
                 slam::StepQuality {
-                    sigma_m: cfg.matched_sigma_m + cfg.matched_sigma_per_m * d.x.hypot(d.y),
-                    sigma_rad: cfg.matched_sigma_rad
-                        + cfg.matched_sigma_rad_per_rad * normalize_angle(d.theta).abs(),
+                    sigma_m: n.sigma_m,
+                    sigma_rad: n.sigma_rad,
                     odometry: false,
                 }
             }

@@ -1,0 +1,718 @@
+//! How far to believe the odometry, learnt from the run itself, and the match fused with it.
+//!
+//! The refusal guard ([`super::frontend::judge`]) compares a match with the odometry's *configured*
+//! error, which is generous on purpose (mit-csail.clf's odometry misjudges turns by degrees). On a
+//! robot whose odometry is good, that lets every match through, and the matcher's own small errors
+//! (a few centimetres per step, more in corridors, where it favours poses that keep the scan on
+//! mapped ground) add up to a trajectory worse than the odometry it started from.
+//!
+//! So the front end estimates the odometry's real error from the residuals of the accepted matches.
+//! For a fresh odometry step of length `d` and turn `θ`, the residual `r` between the odometry's
+//! pose and the match holds both errors: `E|r|²/2 = σ_odometry² + σ_match²` per translation
+//! component (and `E r_θ² = σ_odometry,θ² + σ_match,θ²`), with `σ_match` the configured error of a
+//! matched step (`matched_sigma_*`). The odometry's variance is modelled as
+//!
+//! ```text
+//! σ_odometry²   = a² + b²·d² + c²·θ²        σ_odometry,θ² = a_θ² + b_θ²·θ² + c_θ²·d²
+//! ```
+//!
+//! and the squares are fitted to the last [`WINDOW`] steps by non-negative weighted least squares,
+//! twice: the second fit weights each step by the first fit's variance and leaves out steps beyond
+//! three of its σ (a wrong match must not make good odometry look bad). Each step is then the
+//! information-weighted mean of the odometry's pose and the match, `odometry ⊕ w·r` with
+//! `w = σ_odometry² / (σ_odometry² + σ_match²)` (translation and heading separately), and its
+//! pose-graph edge gets the fused σ. Good odometry keeps the trajectory on the odometry; poor
+//! odometry leaves it to the matcher, as before.
+
+use std::collections::VecDeque;
+
+use crate::mapping::geometry::{Pose2, normalize_angle};
+
+use super::ScanMatchConfig;
+use super::frontend::OdometryNoise;
+
+/// Steps the estimate is taken over (the latest).
+pub const WINDOW: usize = 200;
+/// Steps needed before the estimate is used; until then the match is taken as it is.
+pub const MIN_STEPS: usize = 20;
+/// Steps shorter than this do not count for the along-track calibration, metres.
+const CALIBRATION_MIN_DISTANCE: f64 = 0.05;
+/// Turns smaller than this do not count for the turn calibration, radians.
+const CALIBRATION_MIN_TURN: f64 = 0.02;
+/// The estimated odometry error is at least this fraction of the configured model.
+pub const MIN_FRACTION: f64 = 0.01;
+/// The matcher's translation variance along the direction a scan pins least is at most this many
+/// times the configured one (a corridor pins nothing along itself; the odometry then decides).
+pub const MAX_ANISOTROPY: f64 = 400.0;
+/// A step whose residual is beyond this χ² (3 σ) of the odometry's and matcher's errors together
+/// is an odometry slip (see [`OdometryQuality::fuse`]).
+const OUTLIER_Z2: f64 = 9.0;
+/// Median of `r²/σ²` for a 1-D Gaussian (χ² with 1 degree of freedom).
+const MEDIAN_CHI2_1: f64 = 0.454_936_423_119_572_8;
+
+/// The configured error of a matched step over `motion`: per translation component and heading.
+pub fn matched_noise(motion: &Pose2, c: &ScanMatchConfig) -> OdometryNoise {
+    OdometryNoise {
+        sigma_m: c.matched_sigma_m + c.matched_sigma_per_m * motion.x.hypot(motion.y),
+        sigma_rad: c.matched_sigma_rad
+            + c.matched_sigma_rad_per_rad * normalize_angle(motion.theta).abs(),
+    }
+}
+
+/// One step fused: the pose, and its error for the pose graph.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Fused {
+    /// The step's pose (front-end frame).
+    pub pose: Pose2,
+    /// Its translation σ, metres, and heading σ, radians.
+    pub noise: OdometryNoise,
+    /// The weight the match got, translation and heading (1: the match as it is).
+    pub match_weight: (f64, f64),
+}
+
+/// One fresh step as observed: the odometry's motion and the match's residual from it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Step {
+    /// The odometry's motion, previous scan's frame.
+    motion: Pose2,
+    /// `odometry.between(matched)`: the residual, in the odometry pose's frame.
+    residual: Pose2,
+    /// The direction the scan pins best, in the odometry pose's frame (unit vector).
+    firm: (f64, f64),
+    /// The scan pins both directions (its information is at most 4:1), so the residual along the
+    /// motion says how far the odometry over- or under-runs.
+    pinned: bool,
+    /// The matcher's configured variances at this step, translation (per component) and heading.
+    match_var: (f64, f64),
+}
+
+impl Step {
+    fn d(&self) -> f64 {
+        self.motion.x.hypot(self.motion.y)
+    }
+
+    fn turn(&self) -> f64 {
+        normalize_angle(self.motion.theta)
+    }
+
+    /// The motion's direction in the odometry pose's frame (unit), if it moved.
+    fn heading_of_motion(&self) -> Option<(f64, f64)> {
+        let d = self.d();
+        if d < 1e-9 {
+            return None;
+        }
+        let (s, c) = (-self.turn()).sin_cos();
+        let (ux, uy) = (self.motion.x / d, self.motion.y / d);
+        Some((c * ux - s * uy, s * ux + c * uy))
+    }
+}
+
+/// The odometry's systematic error: it runs `1 + translation` times the true distance and turns
+/// `1 + heading` times the true turn. Median ratios of the residuals, so that wrong matches do
+/// not move it.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Calibration {
+    /// Relative along-track error (the matcher's distance over the odometry's, less one).
+    pub translation: f64,
+    /// Relative turn error.
+    pub heading: f64,
+}
+
+impl Calibration {
+    /// The largest correction believed, either way.
+    const LIMIT: f64 = 0.25;
+
+    fn of(steps: &VecDeque<Step>) -> Self {
+        // The median, kept only when it stands out of its own noise (three standard errors, from
+        // the median absolute deviation): good odometry is not to be "corrected" by the matcher's
+        // small biases.
+        let median = |mut v: Vec<f64>| {
+            if v.len() < MIN_STEPS {
+                return 0.0;
+            }
+            let mid = |v: &mut Vec<f64>| {
+                v.sort_by(f64::total_cmp);
+                v.get(v.len() / 2).copied().unwrap_or(0.0)
+            };
+            let m = mid(&mut v);
+            let mut dev: Vec<f64> = v.iter().map(|x| (x - m).abs()).collect();
+            let standard_error = 1.4826 * mid(&mut dev) * 1.2533 / (v.len() as f64).sqrt();
+            if m.abs() <= 3.0 * standard_error {
+                return 0.0;
+            }
+            m.clamp(-Self::LIMIT, Self::LIMIT)
+        };
+        let translation = median(
+            steps
+                .iter()
+                .filter(|s| s.pinned && s.d() >= CALIBRATION_MIN_DISTANCE)
+                .filter_map(|s| {
+                    let (ux, uy) = s.heading_of_motion()?;
+                    Some((s.residual.x * ux + s.residual.y * uy) / s.d())
+                })
+                .collect(),
+        );
+        let heading = median(
+            steps
+                .iter()
+                .filter(|s| s.turn().abs() >= CALIBRATION_MIN_TURN)
+                .map(|s| normalize_angle(s.residual.theta) / s.turn())
+                .collect(),
+        );
+        Self {
+            translation,
+            heading,
+        }
+    }
+
+    /// The correction to add to an odometry step `motion`, in the odometry pose's frame.
+    fn correction(&self, motion: &Pose2) -> Pose2 {
+        let step = Step {
+            motion: *motion,
+            residual: Pose2::default(),
+            firm: (1.0, 0.0),
+            pinned: true,
+            match_var: (0.0, 0.0),
+        };
+        let (ux, uy) = step.heading_of_motion().unwrap_or((0.0, 0.0));
+        let along = self.translation * step.d();
+        Pose2::new(along * ux, along * uy, self.heading * step.turn())
+    }
+}
+
+/// One step's evidence for the variance fit: its motion and the residual's squares (after the
+/// calibration), less the matcher's share.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Sample {
+    /// Step length, metres.
+    d: f64,
+    /// Turn, radians (absolute).
+    theta: f64,
+    /// `(r·e)² − σ_match²`, m², with `e` the direction the scan pins best (the odometry's
+    /// variance per translation component, one draw).
+    translation: f64,
+    /// `r_θ² − σ_match,θ²`, rad².
+    heading: f64,
+    /// The matcher's variances at this step (for the outlier test).
+    match_var: (f64, f64),
+}
+
+/// A fitted variance model `v = p₀ + p₁·u₁² + p₂·u₂²` (all `p ≥ 0`).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+struct VarianceModel([f64; 3]);
+
+impl VarianceModel {
+    fn at(&self, u1: f64, u2: f64) -> f64 {
+        self.0[0] + self.0[1] * u1 * u1 + self.0[2] * u2 * u2
+    }
+}
+
+/// One error's fit (translation or heading).
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Fit {
+    /// The odometry's variance model.
+    odometry: VarianceModel,
+}
+
+/// Non-negative weighted least squares of `y ≈ p·x` over the subsets of the three regressors
+/// (few enough to try them all): the feasible fit with the least weighted residual.
+fn nnls3(rows: &[([f64; 3], f64, f64)]) -> VarianceModel {
+    let mut best: Option<(f64, [f64; 3])> = None;
+    for mask in 1u8..8 {
+        let idx: Vec<usize> = (0..3).filter(|k| mask & (1 << k) != 0).collect();
+        let n = idx.len();
+        let mut a = [[0.0f64; 3]; 3];
+        let mut b = [0.0f64; 3];
+        for (x, y, w) in rows {
+            for (i, &ki) in idx.iter().enumerate() {
+                b[i] += w * x[ki] * y;
+                for (j, &kj) in idx.iter().enumerate() {
+                    a[i][j] += w * x[ki] * x[kj];
+                }
+            }
+        }
+        let Some(sol) = solve(&a, &b, n) else {
+            continue;
+        };
+        if sol.iter().take(n).any(|&p| !(p >= 0.0 && p.is_finite())) {
+            continue;
+        }
+        let mut p = [0.0; 3];
+        for (i, &ki) in idx.iter().enumerate() {
+            p[ki] = sol[i];
+        }
+        let sse: f64 = rows
+            .iter()
+            .map(|(x, y, w)| w * (y - (p[0] * x[0] + p[1] * x[1] + p[2] * x[2])).powi(2))
+            .sum();
+        if best.is_none_or(|(e, _)| sse < e) {
+            best = Some((sse, p));
+        }
+    }
+    VarianceModel(best.map_or([0.0; 3], |(_, p)| p))
+}
+
+/// Solves the leading `n`×`n` block of `a·x = b` (Gaussian elimination with partial pivoting).
+fn solve(a: &[[f64; 3]; 3], b: &[f64; 3], n: usize) -> Option<[f64; 3]> {
+    let n = n.min(3);
+    let mut m = *a;
+    let mut v = *b;
+    for col in 0..n {
+        let pivot = (col..n).max_by(|&i, &j| m[i][col].abs().total_cmp(&m[j][col].abs()))?;
+        if m[pivot][col].abs() < 1e-300 {
+            return None;
+        }
+        m.swap(col, pivot);
+        v.swap(col, pivot);
+        for row in col + 1..n {
+            let f = m[row][col] / m[col][col];
+            let pivot_row = m[col];
+            for (x, p) in m[row].iter_mut().zip(pivot_row).take(n).skip(col) {
+                *x -= f * p;
+            }
+            v[row] -= f * v[col];
+        }
+    }
+    let mut x = [0.0; 3];
+    for row in (0..n).rev() {
+        let tail: f64 = (row + 1..n).map(|k| m[row][k] * x[k]).sum();
+        x[row] = (v[row] - tail) / m[row][row];
+    }
+    Some(x)
+}
+
+/// The running estimate of the odometry's error (see the module docs).
+#[derive(Clone, Debug, Default)]
+pub struct OdometryQuality {
+    /// Oldest first, at most [`WINDOW`].
+    steps: VecDeque<Step>,
+    /// The odometry's systematic error, from `steps`.
+    calibration: Calibration,
+    /// The fit over `steps`, once there are [`MIN_STEPS`] of them.
+    fitted: Option<(Fit, Fit)>,
+}
+
+impl OdometryQuality {
+    /// No steps seen.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Records an accepted match of a fresh odometry step (`previous` the previous scan's pose,
+    /// `odometry` the odometry's account of this one, `matched` the match, `information` its
+    /// [`MatchResult::translation_information`](super::MatchResult::translation_information))
+    /// and refits.
+    pub fn observe(
+        &mut self,
+        previous: &Pose2,
+        odometry: &Pose2,
+        matched: &Pose2,
+        information: &[[f64; 2]; 2],
+        c: &ScanMatchConfig,
+    ) {
+        let motion = previous.between(odometry);
+        let m = matched_noise(&motion, c);
+        let shape = MatchShape::of(information);
+        // The firm direction, turned from the map frame into the odometry pose's.
+        let (sn, cs) = (-odometry.theta).sin_cos();
+        let (fx, fy) = shape.firm;
+        let step = Step {
+            motion,
+            residual: odometry.between(matched),
+            firm: (cs * fx - sn * fy, sn * fx + cs * fy),
+            pinned: shape.ratio <= 4.0,
+            match_var: (m.sigma_m.powi(2), m.sigma_rad.powi(2)),
+        };
+        if !(step.residual.is_finite() && motion.is_finite()) {
+            return;
+        }
+        // Standing still, both agree on nothing: such steps would only pull the medians down.
+        if step.d() < c.node_min_distance && step.turn().abs() < c.node_min_angle {
+            return;
+        }
+        if self.steps.len() >= WINDOW {
+            self.steps.pop_front();
+        }
+        self.steps.push_back(step);
+        self.calibration = Calibration::of(&self.steps);
+        self.fitted = (self.steps.len() >= MIN_STEPS).then(|| self.fit(c));
+    }
+
+    /// The odometry's systematic error as estimated so far (zero until [`MIN_STEPS`] steps).
+    pub fn calibration(&self) -> Calibration {
+        self.calibration
+    }
+
+    /// The evidence for the variance fit: each step's residual after the calibration.
+    fn samples(&self) -> Vec<Sample> {
+        self.steps
+            .iter()
+            .map(|s| {
+                let k = self.calibration.correction(&s.motion);
+                // Residual from the calibrated odometry (small angles: corrections add).
+                let (rx, ry) = (s.residual.x - k.x, s.residual.y - k.y);
+                let along = rx * s.firm.0 + ry * s.firm.1;
+                Sample {
+                    d: s.d(),
+                    theta: s.turn().abs(),
+                    translation: along * along - s.match_var.0,
+                    heading: normalize_angle(s.residual.theta - k.theta).powi(2) - s.match_var.1,
+                    match_var: s.match_var,
+                }
+            })
+            .collect()
+    }
+
+    /// Fits both models (see the module docs).
+    fn fit(&self, c: &ScanMatchConfig) -> (Fit, Fit) {
+        let samples = self.samples();
+        // The model's inputs for one step: (u₁, u₂, odometry variance draw, matcher variance).
+        let pick = |s: &Sample, translation: bool| {
+            if translation {
+                (s.d, s.theta, s.translation, s.match_var.0)
+            } else {
+                (s.theta, s.d, s.heading, s.match_var.1)
+            }
+        };
+        let configured = |s: &Sample, translation: bool| {
+            let f = OdometryNoise::of(&Pose2::new(s.d, 0.0, s.theta), c);
+            (if translation { f.sigma_m } else { f.sigma_rad }).powi(2)
+        };
+        let one = |translation: bool| {
+            // A robust start: the configured model scaled by the median ratio (the median of a
+            // Gaussian's squared residual is `MEDIAN_CHI2` of its variance).
+            let median_chi2 = MEDIAN_CHI2_1;
+            let median_scale = |shape: &dyn Fn(&Sample) -> f64| {
+                let mut ratios: Vec<f64> = samples
+                    .iter()
+                    .map(|s| {
+                        let (_, _, y, mv) = pick(s, translation);
+                        let floor = MIN_FRACTION * MIN_FRACTION * configured(s, translation);
+                        ((y + mv) / median_chi2 - mv) / shape(s).max(floor)
+                    })
+                    .collect();
+                ratios.sort_by(f64::total_cmp);
+                ratios
+                    .get(ratios.len() / 2)
+                    .copied()
+                    .unwrap_or(1.0)
+                    .max(0.0)
+            };
+            let k2 = median_scale(&|s| configured(s, translation));
+            let mut prior: Vec<f64> = samples
+                .iter()
+                .map(|s| k2 * configured(s, translation))
+                .collect();
+            let mut model = VarianceModel::default();
+            for _ in 0..2 {
+                let rows: Vec<([f64; 3], f64, f64)> = samples
+                    .iter()
+                    .zip(&prior)
+                    .filter_map(|(s, &p)| {
+                        let (u1, u2, y, mv) = pick(s, translation);
+                        let v = p.max(0.0) + mv;
+                        // Beyond three σ of the current model: a wrong match, left out.
+                        (y + mv <= 9.0 * v).then_some((
+                            [1.0, u1 * u1, u2 * u2],
+                            y,
+                            1.0 / (v * v).max(1e-30),
+                        ))
+                    })
+                    .collect();
+                model = nnls3(&rows);
+                prior = samples
+                    .iter()
+                    .map(|s| {
+                        let (u1, u2, _, _) = pick(s, translation);
+                        model.at(u1, u2)
+                    })
+                    .collect();
+            }
+            // The shape from the fit, the scale from the median again: the matcher's errors have
+            // heavier tails than a Gaussian, and a mean counts them as the odometry's.
+            let k2 = median_scale(&|s| {
+                let (u1, u2, _, _) = pick(s, translation);
+                model.at(u1, u2)
+            });
+            Fit {
+                odometry: VarianceModel(model.0.map(|p| p * k2)),
+            }
+        };
+        (one(true), one(false))
+    }
+
+    /// Steps recorded (at most [`WINDOW`]).
+    pub fn len(&self) -> usize {
+        self.steps.len()
+    }
+
+    /// True when no step is recorded.
+    pub fn is_empty(&self) -> bool {
+        self.steps.is_empty()
+    }
+
+    /// The odometry's estimated error over `motion`; `None` until [`MIN_STEPS`] steps are
+    /// recorded. Never below [`MIN_FRACTION`] of the configured model: the odometry is never
+    /// believed exact.
+    pub fn noise(&self, motion: &Pose2, c: &ScanMatchConfig) -> Option<OdometryNoise> {
+        let (Fit { odometry: t, .. }, Fit { odometry: h, .. }) = self.fitted?;
+        let d = motion.x.hypot(motion.y);
+        let theta = normalize_angle(motion.theta).abs();
+        let floor = OdometryNoise::of(motion, c);
+        Some(OdometryNoise {
+            sigma_m: t.at(d, theta).sqrt().max(MIN_FRACTION * floor.sigma_m),
+            sigma_rad: h.at(theta, d).sqrt().max(MIN_FRACTION * floor.sigma_rad),
+        })
+    }
+
+    /// Fuses the match with the odometry's account of the step (see the module docs). Until the
+    /// estimate exists, the match is taken as it is, with the matched step's configured error.
+    pub fn fuse(
+        &self,
+        previous: &Pose2,
+        odometry: &Pose2,
+        matched: &Pose2,
+        information: &[[f64; 2]; 2],
+        c: &ScanMatchConfig,
+    ) -> Fused {
+        let m = matched_noise(&previous.between(matched), c);
+        let motion = previous.between(odometry);
+        let odometry = &odometry.compose(&self.calibration.correction(&motion));
+        let Some(o) = self.noise(&motion, c) else {
+            return Fused {
+                pose: *matched,
+                noise: m,
+                match_weight: (1.0, 1.0),
+            };
+        };
+        // Translation, map frame: Σ_o = σ_o²·I, Σ_m from the match's shape; W = Σ_o (Σ_o + Σ_m)⁻¹.
+        let sm = MatchShape::of(information).covariance(m.sigma_m.powi(2));
+        let (rx, ry) = (matched.x - odometry.x, matched.y - odometry.y);
+        let sum_with = |ot2: f64| [[ot2 + sm[0][0], sm[0][1]], [sm[1][0], ot2 + sm[1][1]]];
+        let mut ot2 = o.sigma_m.powi(2);
+        // A residual beyond three σ of both errors together means one of them is an outlier. The
+        // guard has already found the match plausible and the match's own shape is in Σ_m: it is
+        // the odometry that slipped, so its variance grows to explain the residual (a Huber-like
+        // kernel on the odometry's side).
+        {
+            let sum = sum_with(ot2);
+            let det = sum[0][0] * sum[1][1] - sum[0][1] * sum[1][0];
+            if det > 1e-30 {
+                let z2 =
+                    (sum[1][1] * rx * rx - 2.0 * sum[0][1] * rx * ry + sum[0][0] * ry * ry) / det;
+                if z2 > OUTLIER_Z2 {
+                    ot2 *= z2 / OUTLIER_Z2;
+                }
+            }
+        }
+        let sum = sum_with(ot2);
+        let det = sum[0][0] * sum[1][1] - sum[0][1] * sum[1][0];
+        let (wx, wy, fused_trace) = if det > 1e-30 {
+            let inv = [
+                [sum[1][1] / det, -sum[0][1] / det],
+                [-sum[1][0] / det, sum[0][0] / det],
+            ];
+            // W·r = Σ_o·S⁻¹·r, and the fused covariance Σ_o − Σ_o S⁻¹ Σ_o.
+            let (sx, sy) = (
+                inv[0][0] * rx + inv[0][1] * ry,
+                inv[1][0] * rx + inv[1][1] * ry,
+            );
+            let trace = 2.0 * ot2 - ot2 * ot2 * (inv[0][0] + inv[1][1]);
+            (ot2 * sx, ot2 * sy, trace)
+        } else {
+            (rx, ry, 2.0 * m.sigma_m.powi(2))
+        };
+        let (mut or2, mr2) = (o.sigma_rad.powi(2), m.sigma_rad.powi(2));
+        let rt2 = normalize_angle(matched.theta - odometry.theta).powi(2);
+        let z2 = rt2 / (or2 + mr2).max(1e-18);
+        if z2 > OUTLIER_Z2 {
+            or2 *= z2 / OUTLIER_Z2;
+        }
+        let wr = or2 / (or2 + mr2).max(1e-18);
+        let pose = Pose2::new(
+            odometry.x + wx,
+            odometry.y + wy,
+            normalize_angle(odometry.theta + wr * normalize_angle(matched.theta - odometry.theta)),
+        );
+        let wt = if rx.hypot(ry) > 1e-12 {
+            (wx * rx + wy * ry) / (rx * rx + ry * ry)
+        } else {
+            ot2 / (ot2 + m.sigma_m.powi(2)).max(1e-18)
+        };
+        Fused {
+            pose,
+            noise: OdometryNoise {
+                sigma_m: (0.5 * fused_trace).max(0.0).sqrt(),
+                sigma_rad: (or2 * mr2 / (or2 + mr2).max(1e-18)).sqrt(),
+            },
+            match_weight: (wt, wr),
+        }
+    }
+}
+
+/// The shape of a match's translation uncertainty, from its information matrix.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct MatchShape {
+    /// Unit vector the scan pins best (map frame).
+    firm: (f64, f64),
+    /// Variance along the perpendicular, relative to along `firm` (1 ..= [`MAX_ANISOTROPY`]).
+    ratio: f64,
+}
+
+impl MatchShape {
+    fn of(information: &[[f64; 2]; 2]) -> Self {
+        let a = information[0][0];
+        let b = 0.5 * (information[0][1] + information[1][0]);
+        let c = information[1][1];
+        let mean = 0.5 * (a + c);
+        let diff = (0.5 * (a - c)).hypot(b);
+        let (strong, weak) = (mean + diff, mean - diff);
+        if !(strong.is_finite() && weak.is_finite()) || strong <= 0.0 {
+            return Self {
+                firm: (1.0, 0.0),
+                ratio: 1.0,
+            };
+        }
+        let phi = 0.5 * (2.0 * b).atan2(a - c);
+        Self {
+            firm: (phi.cos(), phi.sin()),
+            ratio: (strong / weak.max(strong / MAX_ANISOTROPY)).clamp(1.0, MAX_ANISOTROPY),
+        }
+    }
+
+    /// The covariance for variance `var` along the firm direction.
+    fn covariance(&self, var: f64) -> [[f64; 2]; 2] {
+        let (ex, ey) = self.firm;
+        let (px, py) = (-ey, ex);
+        let weak = var * self.ratio;
+        [
+            [
+                var * ex * ex + weak * px * px,
+                var * ex * ey + weak * px * py,
+            ],
+            [
+                var * ex * ey + weak * px * py,
+                var * ey * ey + weak * py * py,
+            ],
+        ]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A match that pins both directions equally.
+    const ISOTROPIC: [[f64; 2]; 2] = [[1.0, 0.0], [0.0, 1.0]];
+
+    /// Deterministic standard-normal values (Box–Muller on two low-discrepancy sequences).
+    fn jitter(i: usize) -> f64 {
+        let u = ((i as f64 + 0.5) * 0.618_033_988_749_895).fract();
+        let v = ((i as f64 + 0.5) * 0.754_877_666_246_692_7).fract();
+        (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
+    }
+
+    fn run(odometry_error_m: f64, match_error_m: f64) -> (OdometryQuality, ScanMatchConfig) {
+        let c = ScanMatchConfig::default();
+        let mut q = OdometryQuality::new();
+        let mut previous = Pose2::default();
+        for i in 0..100 {
+            let truth = previous.compose(&Pose2::new(0.5, 0.0, 0.0));
+            let odometry = truth.compose(&Pose2::new(
+                odometry_error_m * jitter(i),
+                odometry_error_m * jitter(i + 7),
+                0.0,
+            ));
+            let matched = truth.compose(&Pose2::new(
+                match_error_m * jitter(i + 13),
+                match_error_m * jitter(i + 29),
+                0.0,
+            ));
+            q.observe(&previous, &odometry, &matched, &ISOTROPIC, &c);
+            previous = truth;
+        }
+        (q, c)
+    }
+
+    #[test]
+    fn good_odometry_keeps_the_step_on_the_odometry() {
+        // Odometry errors of 1 mm, matcher errors of 2 cm (its configured error at 0.5 m).
+        let (q, c) = run(0.001, 0.02);
+        let n = q
+            .noise(&Pose2::new(0.5, 0.0, 0.0), &c)
+            .expect("enough steps");
+        assert!(n.sigma_m < 0.005, "{n:?}");
+        let previous = Pose2::default();
+        let odometry = Pose2::new(0.5, 0.0, 0.0);
+        let matched = Pose2::new(0.45, 0.03, 0.0);
+        let fused = q.fuse(&previous, &odometry, &matched, &ISOTROPIC, &c);
+        assert!(fused.match_weight.0 < 0.1, "{fused:?}");
+        assert!((fused.pose.x - 0.5).abs() < 0.005, "{fused:?}");
+        assert!(fused.noise.sigma_m < matched_noise(&odometry, &c).sigma_m);
+    }
+
+    #[test]
+    fn poor_odometry_leaves_the_step_to_the_matcher() {
+        // Odometry errors of 10 cm per half metre, matcher errors of 1 cm.
+        let (q, c) = run(0.1, 0.01);
+        let n = q
+            .noise(&Pose2::new(0.5, 0.0, 0.0), &c)
+            .expect("enough steps");
+        assert!((n.sigma_m - 0.1).abs() < 0.03, "{n:?}");
+        let fused = q.fuse(
+            &Pose2::default(),
+            &Pose2::new(0.5, 0.0, 0.0),
+            &Pose2::new(0.4, 0.05, 0.0),
+            &ISOTROPIC,
+            &c,
+        );
+        assert!(fused.match_weight.0 > 0.8, "{fused:?}");
+        assert!((fused.pose.x - 0.4).abs() < 0.02, "{fused:?}");
+    }
+
+    #[test]
+    fn a_systematic_over_run_and_over_turn_are_calibrated_out() {
+        // The odometry reads 3 % too far and turns 10 % too much; the matcher has 5 mm of noise.
+        let c = ScanMatchConfig::default();
+        let mut q = OdometryQuality::new();
+        let mut previous = Pose2::default();
+        let step = Pose2::new(0.5, 0.0, 0.1);
+        for i in 0..100 {
+            let truth = previous.compose(&step);
+            let odometry = previous.compose(&Pose2::new(0.5 * 1.03, 0.0, 0.11));
+            let matched = truth.compose(&Pose2::new(0.005 * jitter(i), 0.005 * jitter(i + 3), 0.0));
+            q.observe(&previous, &odometry, &matched, &ISOTROPIC, &c);
+            previous = truth;
+        }
+        let k = q.calibration();
+        assert!((k.translation - (1.0 / 1.03 - 1.0)).abs() < 0.005, "{k:?}");
+        assert!((k.heading - (0.1 / 0.11 - 1.0)).abs() < 0.01, "{k:?}");
+        // The next step: the fused pose follows the calibrated odometry, i.e. the truth.
+        let odometry = previous.compose(&Pose2::new(0.5 * 1.03, 0.0, 0.11));
+        let truth = previous.compose(&step);
+        let fused = q.fuse(&previous, &odometry, &truth, &ISOTROPIC, &c);
+        let e = truth.between(&fused.pose);
+        assert!(e.x.hypot(e.y) < 0.003 && e.theta.abs() < 0.002, "{e:?}");
+        // Good odometry is not "corrected" by the matcher's noise.
+        let (q, _) = run(0.001, 0.02);
+        assert_eq!(q.calibration(), Calibration::default());
+    }
+
+    #[test]
+    fn until_enough_steps_the_match_is_taken_as_it_is() {
+        let c = ScanMatchConfig::default();
+        let mut q = OdometryQuality::new();
+        let (p, o, m) = (
+            Pose2::default(),
+            Pose2::new(0.5, 0.0, 0.0),
+            Pose2::new(0.45, 0.01, 0.01),
+        );
+        for _ in 1..MIN_STEPS {
+            q.observe(&p, &o, &m, &ISOTROPIC, &c);
+        }
+        assert_eq!(q.noise(&o, &c), None);
+        assert_eq!(q.fuse(&p, &o, &m, &ISOTROPIC, &c).pose, m);
+        q.observe(&p, &o, &m, &ISOTROPIC, &c);
+        assert!(q.noise(&o, &c).is_some());
+    }
+}
