@@ -117,12 +117,12 @@ fn csail_scan_matching_stays_within_its_regression_bound() {
 /// `graph`'s bound on CSAIL's mean translational relation error, metres (measured 0.0273 ± 0.0243
 /// m, 0.32 ± 0.28°; the target of 0.010 m is not reached, see docs/scan-matching.md).
 const GRAPH_CSAIL_BOUND_M: f64 = 0.04;
-/// `graph`'s bounds on the drift-added Intel log (seed 1), metres: nearby pairs (measured 0.051 m;
-/// the drifted odometry 0.045 m) and far-apart pairs (measured 1.14 m; odometry 13.6 m). The issue's
-/// targets (0.03 m, 0.10 m) are not reached.
-const INTEL_NEAR_BOUND_M: f64 = 0.08;
+/// `graph`'s bounds on the drift-added Intel log (seed 1, the 10 % / 3 % drift), metres:
+/// nearby pairs (measured 0.038 m; the drifted odometry 0.045 m) and far-apart pairs (measured
+/// 0.28 m; odometry 13.6 m). The targets (0.03 m, 0.10 m) are not reached.
+const INTEL_NEAR_BOUND_M: f64 = 0.05;
 /// See `INTEL_NEAR_BOUND_M`.
-const INTEL_FAR_BOUND_M: f64 = 1.6;
+const INTEL_FAR_BOUND_M: f64 = 0.5;
 
 fn station() -> Command {
     Command::new(env!("CARGO_BIN_EXE_rescue-station"))
@@ -439,19 +439,33 @@ fn graph_mode_on_csail_writes_the_optimised_trajectory_and_its_counts() {
     assert!(rot < 1.0, "{stdout}");
 }
 
-/// The drift-added Intel check end to end: `drift` writes the drifted log and the reference
-/// relations, `map --pose-correction graph` maps it, `eval-relations` scores it against the
-/// corrected poses, nearby and far-apart pairs, beside the drifted odometry's own score.
-#[test]
-fn graph_mode_removes_drift_added_to_the_corrected_intel_log() {
+/// The corrected Intel log, or `None` (with a message) when `../shared` is absent.
+fn intel() -> Option<PathBuf> {
     let intel = Path::new(concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/../shared/data/intel-research-lab/intel-corrected.log.gz"
     ));
     if !intel.is_file() {
         eprintln!("SKIPPED: {} is absent", intel.display());
-        return;
+        return None;
     }
+    Some(intel.to_path_buf())
+}
+
+/// Mean translational errors of one drift-added run, metres.
+#[derive(Debug)]
+struct DriftScores {
+    odometry_near: f64,
+    odometry_far: f64,
+    graph_near: f64,
+    graph_far: f64,
+    graph_stats: serde_json::Value,
+}
+
+/// The drift-added Intel check end to end: `drift` (with `drift_args`) writes the drifted log and
+/// the reference relations, `map --pose-correction none|graph` maps it, `eval-relations` scores
+/// both against the corrected poses, nearby and far-apart pairs.
+fn drift_and_score(intel: &Path, drift_args: &[&str]) -> DriftScores {
     let tmp = tempfile::tempdir().unwrap();
     let p = |n: &str| tmp.path().join(n);
     let out = station()
@@ -464,6 +478,7 @@ fn graph_mode_removes_drift_added_to_the_corrected_intel_log() {
         .arg("--far-relations")
         .arg(p("far.relations"))
         .args(["--seed", "1"])
+        .args(drift_args)
         .output()
         .unwrap();
     assert!(
@@ -494,26 +509,71 @@ fn graph_mode_removes_drift_added_to_the_corrected_intel_log() {
             String::from_utf8_lossy(&out.stderr)
         );
     }
-    let (odo_near, odo_far) = (
-        score(&p("none.txt"), "near.relations"),
-        score(&p("none.txt"), "far.relations"),
-    );
-    let (near, far) = (
-        score(&p("graph.txt"), "near.relations"),
-        score(&p("graph.txt"), "far.relations"),
-    );
-    eprintln!("{}", std::fs::read_to_string(p("graph.json")).unwrap());
+    let graph_stats =
+        serde_json::from_str(&std::fs::read_to_string(p("graph.json")).unwrap()).unwrap();
+    let scores = DriftScores {
+        odometry_near: score(&p("none.txt"), "near.relations"),
+        odometry_far: score(&p("none.txt"), "far.relations"),
+        graph_near: score(&p("graph.txt"), "near.relations"),
+        graph_far: score(&p("graph.txt"), "far.relations"),
+        graph_stats,
+    };
+    eprintln!("{drift_args:?}: {scores:?}");
+    scores
+}
+
+/// The drift (10 % noise, 3 % turn scale error) on the corrected Intel log: `graph`
+/// removes most of it.
+#[test]
+fn graph_mode_removes_drift_added_to_the_corrected_intel_log() {
+    let Some(intel) = intel() else { return };
+    let s = drift_and_score(&intel, &[]);
     assert!(
-        odo_far > 0.5,
-        "the drift is real: far-apart pairs {odo_far} m"
+        s.odometry_far > 0.5,
+        "the drift is real: far-apart pairs {} m",
+        s.odometry_far
     );
     assert!(
-        near < INTEL_NEAR_BOUND_M && near < 1.5 * odo_near,
-        "nearby pairs {near} m (odometry {odo_near} m)"
+        s.graph_near < INTEL_NEAR_BOUND_M && s.graph_near < 1.2 * s.odometry_near,
+        "nearby pairs: {s:?}"
     );
     assert!(
-        far < INTEL_FAR_BOUND_M && far * 5.0 < odo_far,
-        "far-apart pairs {far} m (odometry {odo_far} m)"
+        s.graph_far < INTEL_FAR_BOUND_M && s.graph_far * 20.0 < s.odometry_far,
+        "far-apart pairs: {s:?}"
+    );
+}
+
+/// Almost no drift (0.1 % noise, no scale error): the odometry is better than any match, and
+/// `graph` must not make the trajectory worse than it. It learns the odometry's error from the
+/// run and keeps to it (it used to make far-apart pairs 11 times worse: 0.11 → 1.18 m).
+#[test]
+fn graph_mode_is_not_worse_than_good_odometry() {
+    let Some(intel) = intel() else { return };
+    let s = drift_and_score(
+        &intel,
+        &[
+            "--translation-noise",
+            "0.001",
+            "--rotation-noise",
+            "0.001",
+            "--rotation-scale-error",
+            "0",
+        ],
+    );
+    // Measured: odometry 0.0004 / 0.108 m, graph 0.0036 / 0.046 m.
+    assert!(
+        s.graph_far <= s.odometry_far,
+        "far-apart pairs no worse than the odometry: {s:?}"
+    );
+    assert!(
+        s.graph_near < 0.01,
+        "nearby pairs within a few millimetres of the odometry's: {s:?}"
+    );
+    let fused = s.graph_stats["scans_fused_with_odometry"].as_u64().unwrap();
+    let matched = s.graph_stats["scans_matched"].as_u64().unwrap();
+    assert!(
+        fused * 10 > matched * 9,
+        "nearly every match is fused with the odometry: {s:?}"
     );
 }
 
