@@ -20,9 +20,10 @@
 //! finest gives the precision.
 
 use crate::mapping::geometry::{Pose2, normalize_angle};
+use crate::mapping::grid::CellIndex;
 use crate::mapping::scan::LaserScan;
 
-use super::grid::{LOG_ODDS_SCALE, ProbGrid, UpdateModel, cell_at};
+use super::grid::{LOG_ODDS_SCALE, ProbGrid, UpdateModel, cell_at, floor_i32};
 use super::{ScanMatchConfig, ScanMatchError};
 
 /// Result of matching one scan.
@@ -381,6 +382,21 @@ impl ScanMatcher {
         let inv = 1.0 / level.resolution();
         let mut best = (f64::NEG_INFINITY, *prediction);
         let mut rotated: Vec<(f64, f64)> = Vec::with_capacity(points.len());
+        // Every pose scores the same cells again and again: copy the disc they can fall in into a
+        // dense patch once, when it is smaller than the lookups it saves (the tiled lookup is
+        // several dependent loads; the patch read is one).
+        let reach =
+            points.iter().map(|&(x, y)| x.hypot(y)).fold(0.0, f64::max) + f64::from(n_t) * t_step;
+        let lookups = (2 * n_a + 1) as usize * ((2 * n_t + 1) as usize).pow(2) * points.len();
+        let patch = DensePatch::around(level, window, prediction, reach, lookups / 2);
+        let xs: Vec<f64> = (-n_t..=n_t)
+            .map(|ti| prediction.x + f64::from(ti) * t_step)
+            .collect();
+        let ys: Vec<f64> = (-n_t..=n_t)
+            .map(|tj| prediction.y + f64::from(tj) * t_step)
+            .collect();
+        let (mut cols, mut rows, mut scores): (Vec<i32>, Vec<i32>, Vec<f64>) =
+            (Vec::new(), Vec::new(), Vec::new());
         // Angles in the order 0, +1, −1, +2, … so that strict improvement keeps the nearest on ties.
         for k in (0..=2 * n_a).map(|m| if m % 2 == 1 { (m + 1) / 2 } else { -(m / 2) }) {
             let theta = prediction.theta + f64::from(k) * cfg.search_angle_step;
@@ -391,6 +407,33 @@ impl ScanMatcher {
                     .iter()
                     .map(|&(px, py)| (c * px - s * py, s * px + c * py)),
             );
+            if let Some(p) = &patch {
+                // Points outermost: each point's columns and rows for every translation are
+                // found once, and every pose's sum still adds its points in order (the result
+                // is the same as pose by pose).
+                let width = (2 * n_t + 1) as usize;
+                scores.clear();
+                scores.resize(width * width, 0.0);
+                for &(rx, ry) in &rotated {
+                    cols.clear();
+                    cols.extend(xs.iter().map(|&x| floor_i32((x + rx) * inv)));
+                    rows.clear();
+                    rows.extend(ys.iter().map(|&y| floor_i32((y + ry) * inv)));
+                    for (row_scores, &ci) in scores.chunks_exact_mut(width).zip(&cols) {
+                        for (score, &cj) in row_scores.iter_mut().zip(&rows) {
+                            *score += f64::from(p.probability(CellIndex::new(ci, cj)));
+                        }
+                    }
+                }
+                for (row_scores, &x) in scores.chunks_exact(width).zip(&xs) {
+                    for (&score, &y) in row_scores.iter().zip(&ys) {
+                        if score > best.0 {
+                            best = (score, Pose2::new(x, y, normalize_angle(theta)));
+                        }
+                    }
+                }
+                continue;
+            }
             for ti in -n_t..=n_t {
                 for tj in -n_t..=n_t {
                     let x = prediction.x + f64::from(ti) * t_step;
@@ -538,6 +581,64 @@ pub(crate) fn solve3(h: &[[f64; 3]; 3], g: &[f64; 3]) -> Option<[f64; 3]> {
         *xk = det3(&m) / det;
     }
     x.iter().all(|v| v.is_finite()).then_some(x)
+}
+
+/// A dense copy of a square of one level's probabilities (see [`ScanMatcher::correlative_search`]).
+struct DensePatch {
+    /// Cell of `cells[0]`.
+    origin: CellIndex,
+    /// Side, cells.
+    side: i32,
+    cells: Vec<f32>,
+}
+
+impl DensePatch {
+    /// The square of cells within `reach` metres of `centre`, if it holds at most `budget` cells.
+    fn around(
+        level: &ProbGrid,
+        window: &super::grid::Window,
+        centre: &Pose2,
+        reach: f64,
+        budget: usize,
+    ) -> Option<Self> {
+        let inv = 1.0 / level.resolution();
+        let lo = cell_at(
+            (centre.x - reach) * inv - 1.0,
+            (centre.y - reach) * inv - 1.0,
+        );
+        let hi = cell_at(
+            (centre.x + reach) * inv + 1.0,
+            (centre.y + reach) * inv + 1.0,
+        );
+        let side = (hi.i - lo.i + 1).max(hi.j - lo.j + 1);
+        if side <= 0 || (side as usize).saturating_mul(side as usize) > budget {
+            return None;
+        }
+        let mut cells = Vec::with_capacity(side as usize * side as usize);
+        for j in 0..side {
+            for i in 0..side {
+                cells.push(level.probability(window, CellIndex::new(lo.i + i, lo.j + j)));
+            }
+        }
+        Some(Self {
+            origin: lo,
+            side,
+            cells,
+        })
+    }
+
+    /// The probability of `cell`, as [`ProbGrid::probability`] gives it.
+    #[inline]
+    fn probability(&self, cell: CellIndex) -> f32 {
+        let (i, j) = (cell.i - self.origin.i, cell.j - self.origin.j);
+        if i < 0 || j < 0 || i >= self.side || j >= self.side {
+            return super::grid::UNKNOWN_PROBABILITY;
+        }
+        self.cells
+            .get((j * self.side + i) as usize)
+            .copied()
+            .unwrap_or(super::grid::UNKNOWN_PROBABILITY)
+    }
 }
 
 #[cfg(test)]
