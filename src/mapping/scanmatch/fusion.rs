@@ -6,23 +6,37 @@
 //! (a few centimetres per step, more in corridors, where it favours poses that keep the scan on
 //! mapped ground) add up to a trajectory worse than the odometry it started from.
 //!
-//! So the front end estimates the odometry's real error from the residuals of the accepted matches.
-//! For a fresh odometry step of length `d` and turn `θ`, the residual `r` between the odometry's
-//! pose and the match holds both errors: `E|r|²/2 = σ_odometry² + σ_match²` per translation
-//! component (and `E r_θ² = σ_odometry,θ² + σ_match,θ²`), with `σ_match` the configured error of a
-//! matched step (`matched_sigma_*`). The odometry's variance is modelled as
+//! So the front end learns the odometry's real error from the residuals `r` between the odometry's
+//! pose and the accepted matches of fresh odometry steps (the last [`WINDOW`]), and fuses each new
+//! match with the odometry by it:
 //!
-//! ```text
-//! σ_odometry²   = a² + b²·d² + c²·θ²        σ_odometry,θ² = a_θ² + b_θ²·θ² + c_θ²·d²
-//! ```
+//! - **The match's shape.** The matcher's error is the configured one (`matched_sigma_*`) along
+//!   the direction the scan pins best, and up to [`MAX_ANISOTROPY`] times that in variance along
+//!   the direction it pins least (the eigenvectors of the scan's `JᵀJ`,
+//!   [`MatchResult::translation_information`](super::MatchResult::translation_information)). In a
+//!   corridor the odometry decides the position along it.
+//! - **Calibration.** The odometry's distance and turn scale errors are the median ratios of the
+//!   residuals along the motion and in heading, kept only when they stand out of their own noise
+//!   ([`Calibration`]); the odometry is corrected by them before anything else.
+//! - **The odometry's variance**, per translation component (measured along the firm direction)
+//!   and for the heading, is modelled as
 //!
-//! and the squares are fitted to the last [`WINDOW`] steps by non-negative weighted least squares,
-//! twice: the second fit weights each step by the first fit's variance and leaves out steps beyond
-//! three of its σ (a wrong match must not make good odometry look bad). Each step is then the
-//! information-weighted mean of the odometry's pose and the match, `odometry ⊕ w·r` with
-//! `w = σ_odometry² / (σ_odometry² + σ_match²)` (translation and heading separately), and its
-//! pose-graph edge gets the fused σ. Good odometry keeps the trajectory on the odometry; poor
-//! odometry leaves it to the matcher, as before.
+//!   ```text
+//!   σ_odometry²   = a² + b²·d² + c²·θ²        σ_odometry,θ² = a_θ² + b_θ²·θ² + c_θ²·d²
+//!   ```
+//!
+//!   for a step of length `d` and turn `θ`. The squares are fitted (residual² less the matcher's
+//!   variance) by non-negative weighted least squares, twice, leaving out steps beyond three σ of
+//!   the previous estimate (the first is the configured model scaled by the median ratio), and the
+//!   fit is then rescaled so that its median matches the residuals' (the matcher's errors have
+//!   heavy tails, and a mean would count them as the odometry's).
+//! - **Fusion.** The step is the information-weighted mean of the calibrated odometry's pose and
+//!   the match (translation in the map frame with both covariances, heading separately), and its
+//!   pose-graph edge gets the fused σ. A residual beyond three σ of both errors together is an
+//!   odometry slip: the odometry's variance grows to explain it, and the match wins.
+//!
+//! Good odometry keeps the trajectory on the odometry; poor odometry leaves it to the matcher, as
+//! before.
 
 use std::collections::VecDeque;
 
@@ -94,17 +108,18 @@ impl Step {
     fn turn(&self) -> f64 {
         normalize_angle(self.motion.theta)
     }
+}
 
-    /// The motion's direction in the odometry pose's frame (unit), if it moved.
-    fn heading_of_motion(&self) -> Option<(f64, f64)> {
-        let d = self.d();
-        if d < 1e-9 {
-            return None;
-        }
-        let (s, c) = (-self.turn()).sin_cos();
-        let (ux, uy) = (self.motion.x / d, self.motion.y / d);
-        Some((c * ux - s * uy, s * ux + c * uy))
+/// The direction of an odometry step `motion` (previous scan's frame) in the frame of the pose it
+/// ends at (unit vector), if it moved.
+fn direction_of(motion: &Pose2) -> Option<(f64, f64)> {
+    let d = motion.x.hypot(motion.y);
+    if d < 1e-9 {
+        return None;
     }
+    let (s, c) = (-normalize_angle(motion.theta)).sin_cos();
+    let (ux, uy) = (motion.x / d, motion.y / d);
+    Some((c * ux - s * uy, s * ux + c * uy))
 }
 
 /// The odometry's systematic error: it runs `1 + translation` times the true distance and turns
@@ -147,7 +162,7 @@ impl Calibration {
                 .iter()
                 .filter(|s| s.pinned && s.d() >= CALIBRATION_MIN_DISTANCE)
                 .filter_map(|s| {
-                    let (ux, uy) = s.heading_of_motion()?;
+                    let (ux, uy) = direction_of(&s.motion)?;
                     Some((s.residual.x * ux + s.residual.y * uy) / s.d())
                 })
                 .collect(),
@@ -167,16 +182,13 @@ impl Calibration {
 
     /// The correction to add to an odometry step `motion`, in the odometry pose's frame.
     fn correction(&self, motion: &Pose2) -> Pose2 {
-        let step = Step {
-            motion: *motion,
-            residual: Pose2::default(),
-            firm: (1.0, 0.0),
-            pinned: true,
-            match_var: (0.0, 0.0),
-        };
-        let (ux, uy) = step.heading_of_motion().unwrap_or((0.0, 0.0));
-        let along = self.translation * step.d();
-        Pose2::new(along * ux, along * uy, self.heading * step.turn())
+        let (ux, uy) = direction_of(motion).unwrap_or((0.0, 0.0));
+        let along = self.translation * motion.x.hypot(motion.y);
+        Pose2::new(
+            along * ux,
+            along * uy,
+            self.heading * normalize_angle(motion.theta),
+        )
     }
 }
 
@@ -205,13 +217,6 @@ impl VarianceModel {
     fn at(&self, u1: f64, u2: f64) -> f64 {
         self.0[0] + self.0[1] * u1 * u1 + self.0[2] * u2 * u2
     }
-}
-
-/// One error's fit (translation or heading).
-#[derive(Clone, Copy, Debug, PartialEq)]
-struct Fit {
-    /// The odometry's variance model.
-    odometry: VarianceModel,
 }
 
 /// Non-negative weighted least squares of `y ≈ p·x` over the subsets of the three regressors
@@ -289,7 +294,7 @@ pub struct OdometryQuality {
     /// The odometry's systematic error, from `steps`.
     calibration: Calibration,
     /// The fit over `steps`, once there are [`MIN_STEPS`] of them.
-    fitted: Option<(Fit, Fit)>,
+    fitted: Option<(VarianceModel, VarianceModel)>,
 }
 
 impl OdometryQuality {
@@ -364,7 +369,7 @@ impl OdometryQuality {
     }
 
     /// Fits both models (see the module docs).
-    fn fit(&self, c: &ScanMatchConfig) -> (Fit, Fit) {
+    fn fit(&self, c: &ScanMatchConfig) -> (VarianceModel, VarianceModel) {
         let samples = self.samples();
         // The model's inputs for one step: (u₁, u₂, odometry variance draw, matcher variance).
         let pick = |s: &Sample, translation: bool| {
@@ -434,9 +439,7 @@ impl OdometryQuality {
                 let (u1, u2, _, _) = pick(s, translation);
                 model.at(u1, u2)
             });
-            Fit {
-                odometry: VarianceModel(model.0.map(|p| p * k2)),
-            }
+            VarianceModel(model.0.map(|p| p * k2))
         };
         (one(true), one(false))
     }
@@ -455,7 +458,7 @@ impl OdometryQuality {
     /// recorded. Never below [`MIN_FRACTION`] of the configured model: the odometry is never
     /// believed exact.
     pub fn noise(&self, motion: &Pose2, c: &ScanMatchConfig) -> Option<OdometryNoise> {
-        let (Fit { odometry: t, .. }, Fit { odometry: h, .. }) = self.fitted?;
+        let (t, h) = self.fitted?;
         let d = motion.x.hypot(motion.y);
         let theta = normalize_angle(motion.theta).abs();
         let floor = OdometryNoise::of(motion, c);
