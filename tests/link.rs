@@ -563,6 +563,37 @@ fn cli_sim_map_connect_record_and_remap() {
     assert_eq!(s["link"]["decode_errors"], 0);
     assert!(d.join("live.png").exists() && d.join("live.pgm").exists());
 
+    // The station's fallback map of the same robot, scan-matched live.
+    let matched = bin()
+        .args(["map", "--connect", &ep, "--seconds", "3", "--fallback"])
+        .args(["--pose-correction", "scan-match"])
+        .arg("--stats-json")
+        .arg(d.join("matched.json"))
+        .arg("--png")
+        .arg(d.join("matched.png"))
+        .output()
+        .unwrap();
+    assert!(
+        matched.status.success(),
+        "{}",
+        String::from_utf8_lossy(&matched.stderr)
+    );
+    let m = json(&d.join("matched.json"));
+    assert_eq!(m["layer_kind"], "fallback");
+    assert_eq!(m["pose_correction"], "scan-match");
+    let scans = m["fallback_scans"].as_u64().unwrap();
+    let matched_scans = m["scans_matched"].as_u64().unwrap();
+    assert!(scans > 5, "{m}");
+    assert!(
+        matched_scans > 0 && matched_scans < scans,
+        "every scan but the first may be matched: {m}"
+    );
+    assert_eq!(
+        matched_scans + m["scans_fell_back"].as_u64().unwrap() + 1,
+        scans,
+        "{m}"
+    );
+
     let rec = bin()
         .args(["record", "--connect", &ep, "--seconds", "3"])
         .arg("--out")

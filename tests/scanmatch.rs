@@ -287,7 +287,24 @@ fn eval_relations_on_a_hand_made_case_and_bad_input() {
 
 #[test]
 fn pose_correction_on_a_live_link_is_refused_with_a_reason() {
-    // Recordings take every mode (tests/link.rs maps one with `graph`); a live link not yet.
+    // Recordings take every mode (tests/link.rs maps one with `graph`); a live link takes
+    // scan-match for the station's fallback map (tests/link.rs), not yet graph.
+    let out = station()
+        .args([
+            "map",
+            "--connect",
+            "tcp/127.0.0.1:9",
+            "--seconds",
+            "1",
+            "--fallback",
+        ])
+        .args(["--pose-correction", "graph"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("not yet on live links"), "{err}");
+    // Without --fallback there is no station map to correct.
     let out = station()
         .args(["map", "--connect", "tcp/127.0.0.1:9", "--seconds", "1"])
         .args(["--pose-correction", "scan-match"])
@@ -295,7 +312,7 @@ fn pose_correction_on_a_live_link_is_refused_with_a_reason() {
         .unwrap();
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("not yet on live links"), "{err}");
+    assert!(err.contains("add --fallback"), "{err}");
     // `graph` is not offered live yet: the station refuses it before opening a window.
     let out = station()
         .args(["--pose-correction", "graph"])

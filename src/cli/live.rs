@@ -37,6 +37,10 @@ struct LiveMapStats {
     path_poses: usize,
     path_length_m: f64,
     fallback_scans: Option<u64>,
+    /// The fallback mapper's pose correction (`--pose-correction`), with its counts.
+    pose_correction: crate::mapping::scanmatch::PoseCorrection,
+    #[serde(skip_serializing_if = "Option::is_none", flatten)]
+    correction: Option<super::map_cmd::CorrectionReport>,
     link: HealthSummary,
 }
 
@@ -55,6 +59,7 @@ pub fn map_live(args: &MapArgs) -> anyhow::Result<()> {
                 FallbackPolicy::Auto
             },
             fallback_mapper: mapper,
+            pose_correction: args.pose_correction,
             ..StationConfig::default()
         },
     })
@@ -138,8 +143,17 @@ pub fn map_live(args: &MapArgs) -> anyhow::Result<()> {
         path_poses: path.len(),
         path_length_m: path.length_m(),
         fallback_scans: layer.fallback_mapper().map(Mapper::scans),
+        pose_correction: args.pose_correction,
+        correction: layer
+            .fallback_correction()
+            .map(|c| super::map_cmd::CorrectionReport::of(c, args.pose_correction)),
         link: robot.health.summary(now),
     };
+    if let Some(c) = layer.fallback_correction()
+        && args.pose_correction != crate::mapping::scanmatch::PoseCorrection::None
+    {
+        tracing::info!("{}", super::map_cmd::describe_correction(c));
+    }
     tracing::info!(
         "robot {}: {} ({} free, {} occupied cells, version {}), path {} poses; {} resyncs, {} decode errors",
         stats.robot,

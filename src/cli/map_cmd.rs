@@ -160,11 +160,37 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
     // Log files and recordings are mapped offline, with every pose correction mode.
     let from_file = args.log.is_some() && !args.link.is_set() && !args.ros2.ros2;
     let trajectory_flags = args.poses_out.is_some() || args.trajectory_tum.is_some();
-    if !from_file && (args.pose_correction != PoseCorrection::None || trajectory_flags) {
-        anyhow::bail!(
-            "--pose-correction, --poses-out and --trajectory-tum work on log files and recordings \
-             (Carmen, DP-SLAM, .mcap), not yet on live links"
-        );
+    if !from_file {
+        if trajectory_flags {
+            anyhow::bail!(
+                "--poses-out and --trajectory-tum work on log files and recordings (Carmen, \
+                 DP-SLAM, .mcap), not yet on live links"
+            );
+        }
+        if args.pose_correction != PoseCorrection::None {
+            // The station's live fallback mapper takes the live modes; it corrects the station's
+            // own map of the robot's scans, so it needs that map.
+            if !PoseCorrection::LIVE.contains(&args.pose_correction) {
+                anyhow::bail!(
+                    "--pose-correction {} works on log files and recordings (Carmen, DP-SLAM, \
+                     .mcap), not yet on live links (they take none or scan-match)",
+                    args.pose_correction
+                );
+            }
+            if args.ros2.ros2 {
+                anyhow::bail!(
+                    "--pose-correction is not yet offered for ROS 2 robots (native link robots \
+                     with --fallback take scan-match)"
+                );
+            }
+            if !args.fallback {
+                anyhow::bail!(
+                    "--pose-correction {} corrects the station's map of the robot's scans: add \
+                     --fallback",
+                    args.pose_correction
+                );
+            }
+        }
     }
     let log = match &args.log {
         Some(log) if args.link.is_set() => {
