@@ -311,8 +311,10 @@ pub struct MapArgs {
     /// Output files.
     #[command(flatten)]
     pub outputs: MapOutputs,
-    /// Pose correction: `none` (odometry as logged, the seed's mapper) or `scan-match` (each scan
-    /// aligned to the map built so far before it is inserted).
+    /// Pose correction: `none` (odometry as logged, the seed's mapper), `scan-match` (each scan
+    /// aligned to the map built so far before it is inserted; also live with `--fallback`) or
+    /// `graph` (matches that can be refused, fused with the odometry, behind a pose graph with loop
+    /// closures; logs and recordings).
     #[arg(long, value_name = "MODE", default_value_t = PoseCorrection::None)]
     pub pose_correction: PoseCorrection,
     /// Scan matcher settings as JSON (fields of `ScanMatchConfig`; missing fields keep their defaults).
