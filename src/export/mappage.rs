@@ -1062,15 +1062,30 @@ fn draw_legend_items(
     }
     c.fill(&entry_arrow(x2 + 7.0 * u, cy(2), 0.0, 8.0 * u), ENTRY_FILL);
     victim_marker(c, fonts, x2 + 8.0 * u, cy(3), 5.5 * u, 1);
-    let entry_label = match model.route_entries.first() {
-        Some(e) if e.label != "E" => "Entry E (start); routes from the entry markers",
-        _ => "Entry E (arrow = start heading)",
+    let entry_label: &[&str] = match model.route_entries.first() {
+        Some(e) if e.label != "E" => &[
+            "Entry E (start); routes from the entry markers",
+            "Entry E; routes from entry markers",
+        ],
+        _ => &[
+            "Entry E (arrow = start heading)",
+            "Entry E (arrow = heading)",
+        ],
     };
-    for (k, label) in [
-        path_label,
-        "Route to victim n, its length (searched space)",
+    // Column 3 starts 158 u right of column 2; a label must end before it (the scale bar's
+    // numbers sit there). The longer wording where it fits, else a shorter one.
+    let max_w = 158.0 * u - 22.0 * u - 6.0 * u;
+    for (k, labels) in [
+        &[path_label][..],
+        &[
+            "Route to victim n, its length (searched space)",
+            "Route to victim n, its length",
+        ],
         entry_label,
-        "Victim and its number (badge: status)",
+        &[
+            "Victim and its number (badge: status)",
+            "Victim n (badge: status)",
+        ],
     ]
     .iter()
     .enumerate()
@@ -1080,10 +1095,36 @@ fn draw_legend_items(
             cy(k) + 2.6 * u,
             size,
             Weight::Regular,
-            label,
+            &first_that_fits(fonts, Weight::Regular, size, labels, max_w),
             BLACK,
         );
     }
+}
+
+/// The first of `options` (longest wording first) that fits in `max_w`, else the last one cut
+/// to fit.
+fn first_that_fits(
+    fonts: &Fonts,
+    weight: Weight,
+    size: f32,
+    options: &[&str],
+    max_w: f32,
+) -> String {
+    options
+        .iter()
+        .find(|o| fonts.width(weight, size, o) <= max_w)
+        .map_or_else(
+            || {
+                fit_line(
+                    fonts,
+                    weight,
+                    size,
+                    options.last().copied().unwrap_or(""),
+                    max_w,
+                )
+            },
+            |o| (*o).to_string(),
+        )
 }
 
 /// The strip under the legend: the symbol of every feature kind on the map, then the victim
