@@ -634,3 +634,93 @@ fn the_replay_closes_loops_with_the_graph_and_ends_where_map_does() {
     );
     assert_eq!(r.grid().first_difference(offline.grid()), None);
 }
+
+/// The simulated robot (the reference robot's sensor: 91 beams over 162°, 4 m) drives its route
+/// around the yellow arena for 400 s with its wheel odometry made much worse (noise and slip
+/// turned up, a 10° compass). `graph` closes the loop, and fusing the matches with the odometry
+/// more than halves its error.
+///
+/// What this does *not* show, because it is not true yet: `graph` is still worse here than this
+/// odometry (measured: odometry 0.37 m, `graph` 0.67 m, `graph` without the fusion 1.61 m, mean
+/// relative error between scans 10 apart). This sensor pins a scan much less than the
+/// configured match error assumes, so the odometry's error learnt from the residuals is too large.
+#[test]
+fn graph_mode_closes_the_loop_of_a_drifting_simulated_robot() {
+    use rescue_station::mapping::geometry::Pose2;
+    use rescue_station::sim::Arena;
+    use rescue_station::sim::robot::{
+        ManualLimits, OdometryModel, PilotKind, SensorModel, SimWorld, WorldParams,
+    };
+    let run = |config: ScanMatchConfig| {
+        let mut world = SimWorld::new(
+            Arena::yellow(),
+            WorldParams {
+                speed: 0.3,
+                seed: 7,
+                pilot: PilotKind::Route,
+                mapper: None,
+                sensor: SensorModel::hokuyo_pb9_11(),
+                odometry: OdometryModel {
+                    translation_noise: 0.1,
+                    rotation_noise: 0.1,
+                    turn_slip: 0.1,
+                    compass_noise_rad: 10f64.to_radians(),
+                    ..OdometryModel::default()
+                },
+                clock_origin_unix: 0.0,
+                manual: ManualLimits::default(),
+            },
+        )
+        .unwrap();
+        let mut mapper =
+            CorrectedMapper::new(MapperConfig::default(), PoseCorrection::Graph, config).unwrap();
+        let (mut truth, mut odometry): (Vec<Pose2>, Vec<Pose2>) = (Vec::new(), Vec::new());
+        while world.time() < 400.0 {
+            if let Some(frame) = world.step() {
+                truth.push(frame.sensor_truth);
+                odometry.push(frame.scan.sensor_pose_in_map);
+                mapper.insert_scan(&frame.scan);
+            }
+        }
+        mapper.finish();
+        let corrected: Vec<Pose2> = mapper
+            .trajectory()
+            .unwrap()
+            .iter()
+            .map(|p| p.pose)
+            .collect();
+        assert_eq!(corrected.len(), truth.len());
+        // Mean error of the relative pose between every 10th scan and every 10th later one.
+        let rel_err = |path: &[Pose2]| {
+            let (mut sum, mut n) = (0.0, 0usize);
+            for i in (0..truth.len()).step_by(10) {
+                for j in (i + 10..truth.len()).step_by(10) {
+                    let e = truth[i]
+                        .between(&truth[j])
+                        .between(&path[i].between(&path[j]));
+                    sum += e.x.hypot(e.y);
+                    n += 1;
+                }
+            }
+            sum / n.max(1) as f64
+        };
+        (rel_err(&odometry), rel_err(&corrected), *mapper.stats())
+    };
+    let (odo, fused, stats) = run(ScanMatchConfig::default());
+    let (_, unfused, _) = run(ScanMatchConfig {
+        fuse_odometry: false,
+        ..ScanMatchConfig::default()
+    });
+    eprintln!(
+        "sim loop: odometry {odo:.3} m, graph {fused:.3} m, unfused {unfused:.3} m; {stats:?}"
+    );
+    assert!(odo > 0.3, "the odometry drifts: {odo} m");
+    assert!(
+        stats.closures_accepted > 0,
+        "the route comes round again and the loop is closed: {stats:?}"
+    );
+    assert!(
+        fused < 0.6 * unfused,
+        "the fusion: {fused} m against {unfused} m without it"
+    );
+}
