@@ -119,7 +119,7 @@ fn csail_scan_matching_stays_within_its_regression_bound() {
 const GRAPH_CSAIL_BOUND_M: f64 = 0.04;
 /// `graph`'s bounds on the drift-added Intel log (seed 1, the 10 % / 3 % drift), metres:
 /// nearby pairs (measured 0.038 m; the drifted odometry 0.045 m) and far-apart pairs (measured
-/// 0.28 m; odometry 13.6 m). The targets (0.03 m, 0.10 m) are not reached.
+/// 0.40 m; odometry 13.6 m). The targets (0.03 m, 0.10 m) are not reached.
 const INTEL_NEAR_BOUND_M: f64 = 0.05;
 /// See `INTEL_NEAR_BOUND_M`.
 const INTEL_FAR_BOUND_M: f64 = 0.5;
@@ -577,7 +577,7 @@ fn graph_mode_is_not_worse_than_good_odometry() {
             "0",
         ],
     );
-    // Measured: odometry 0.0004 / 0.108 m, graph 0.0036 / 0.046 m.
+    // Measured: odometry 0.0004 / 0.108 m, graph 0.0043 / 0.046 m.
     assert!(
         s.graph_far <= s.odometry_far,
         "far-apart pairs no worse than the odometry: {s:?}"
@@ -637,13 +637,10 @@ fn the_replay_closes_loops_with_the_graph_and_ends_where_map_does() {
 
 /// The simulated robot (the reference robot's sensor: 91 beams over 162°, 4 m) drives its route
 /// around the yellow arena for 400 s with its wheel odometry made much worse (noise and slip
-/// turned up, a 10° compass). `graph` closes the loop, and fusing the matches with the odometry
-/// more than halves its error.
-///
-/// What this does *not* show, because it is not true yet: `graph` is still worse here than this
-/// odometry (measured: odometry 0.37 m, `graph` 0.67 m, `graph` without the fusion 1.61 m, mean
-/// relative error between scans 10 apart). This sensor pins a scan much less than the
-/// configured match error assumes, so the odometry's error learnt from the residuals is too large.
+/// turned up, a 10° compass). `graph` closes the loop and ends clearly better than the odometry
+/// (measured: odometry 0.37 m, `graph` 0.13 m, mean relative error between scans 10 apart). Without
+/// the fusion it is 1.61 m: the matches alone are worse than this odometry. Before the match error
+/// followed the scan's information, the fused result was 0.67 m, still worse than the odometry.
 #[test]
 fn graph_mode_closes_the_loop_of_a_drifting_simulated_robot() {
     use rescue_station::mapping::geometry::Pose2;
@@ -720,7 +717,11 @@ fn graph_mode_closes_the_loop_of_a_drifting_simulated_robot() {
         "the route comes round again and the loop is closed: {stats:?}"
     );
     assert!(
-        fused < 0.6 * unfused,
+        fused < 0.6 * odo,
+        "graph {fused} m against the odometry's {odo} m"
+    );
+    assert!(
+        fused < 0.3 * unfused,
         "the fusion: {fused} m against {unfused} m without it"
     );
 }

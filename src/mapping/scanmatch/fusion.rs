@@ -10,11 +10,14 @@
 //! pose and the accepted matches of fresh odometry steps (the last [`WINDOW`]), and fuses each new
 //! match with the odometry by it:
 //!
-//! - **The match's shape.** The matcher's error is the configured one (`matched_sigma_*`) along
-//!   the direction the scan pins best, and up to [`MAX_ANISOTROPY`] times that in variance along
-//!   the direction it pins least (the eigenvectors of the scan's `JᵀJ`,
-//!   [`MatchResult::translation_information`](super::MatchResult::translation_information)). In a
-//!   corridor the odometry decides the position along it.
+//! - **The match's shape and size.** The matcher's error is the configured one
+//!   (`matched_sigma_*`) along the direction the scan pins best, for a scan whose information
+//!   there (`n·λ` of the scan's `JᵀJ` over its `n` points, the caller passes the total) is
+//!   [`REFERENCE_INFORMATION`], larger in translation as `1/√information` for a scan that pins
+//!   less (fewer or shorter beams: the simulated PB9-11's 91 beams to 4 m have half the Intel
+//!   log's; the heading's error is left as configured), and up to
+//!   [`MAX_ANISOTROPY`] times that in variance along the direction it pins least. In a corridor
+//!   the odometry decides the position along it.
 //! - **Calibration.** The odometry's distance and turn scale errors are the median ratios of the
 //!   residuals along the motion and in heading, kept only when they stand out of their own noise
 //!   ([`Calibration`]); the odometry is corrected by them before anything else.
@@ -316,8 +319,8 @@ impl OdometryQuality {
         c: &ScanMatchConfig,
     ) {
         let motion = previous.between(odometry);
-        let m = matched_noise(&motion, c);
         let shape = MatchShape::of(information);
+        let m = scaled(matched_noise(&motion, c), shape.strong);
         // The firm direction, turned from the map frame into the odometry pose's.
         let (sn, cs) = (-odometry.theta).sin_cos();
         let (fx, fy) = shape.firm;
@@ -478,7 +481,10 @@ impl OdometryQuality {
         information: &[[f64; 2]; 2],
         c: &ScanMatchConfig,
     ) -> Fused {
-        let m = matched_noise(&previous.between(matched), c);
+        let m = scaled(
+            matched_noise(&previous.between(matched), c),
+            MatchShape::of(information).strong,
+        );
         let motion = previous.between(odometry);
         let odometry = &odometry.compose(&self.calibration.correction(&motion));
         let Some(o) = self.noise(&motion, c) else {
@@ -553,6 +559,25 @@ impl OdometryQuality {
     }
 }
 
+/// The scan information (`n·λ` along the firm direction) at which the configured match error
+/// holds: the median on the Intel corrected log (180 beams over 180°, to 50 m).
+pub const REFERENCE_INFORMATION: f64 = 7600.0;
+
+/// The configured match error for a scan whose information along its firm direction is `strong`:
+/// a scan that pins the pose less (fewer or shorter beams) has a larger translation error, as
+/// `1/√information`. (Scaling the heading's too cost the synthetic loop test its 1° bound.)
+fn scaled(m: OdometryNoise, strong: f64) -> OdometryNoise {
+    let factor = if strong > 0.0 {
+        (REFERENCE_INFORMATION / strong).max(1.0).sqrt()
+    } else {
+        1.0
+    };
+    OdometryNoise {
+        sigma_m: m.sigma_m * factor,
+        sigma_rad: m.sigma_rad,
+    }
+}
+
 /// The shape of a match's translation uncertainty, from its information matrix.
 #[derive(Clone, Copy, Debug, PartialEq)]
 struct MatchShape {
@@ -560,6 +585,8 @@ struct MatchShape {
     firm: (f64, f64),
     /// Variance along the perpendicular, relative to along `firm` (1 ..= [`MAX_ANISOTROPY`]).
     ratio: f64,
+    /// The information along `firm` (the larger eigenvalue); 0 when there is none.
+    strong: f64,
 }
 
 impl MatchShape {
@@ -574,12 +601,14 @@ impl MatchShape {
             return Self {
                 firm: (1.0, 0.0),
                 ratio: 1.0,
+                strong: 0.0,
             };
         }
         let phi = 0.5 * (2.0 * b).atan2(a - c);
         Self {
             firm: (phi.cos(), phi.sin()),
             ratio: (strong / weak.max(strong / MAX_ANISOTROPY)).clamp(1.0, MAX_ANISOTROPY),
+            strong,
         }
     }
 
@@ -605,8 +634,8 @@ impl MatchShape {
 mod tests {
     use super::*;
 
-    /// A match that pins both directions equally.
-    const ISOTROPIC: [[f64; 2]; 2] = [[1.0, 0.0], [0.0, 1.0]];
+    /// A match that pins both directions equally, with the reference information.
+    const ISOTROPIC: [[f64; 2]; 2] = [[REFERENCE_INFORMATION, 0.0], [0.0, REFERENCE_INFORMATION]];
 
     /// Deterministic standard-normal values (Box–Muller on two low-discrepancy sequences).
     fn jitter(i: usize) -> f64 {

@@ -41,6 +41,8 @@ pub struct MatchResult {
     /// are the directions the scan constrains most and least: along a corridor, the second
     /// eigenvalue is near zero.
     pub translation_information: [[f64; 2]; 2],
+    /// End points the match used.
+    pub points: usize,
 }
 
 /// The numbers of one match that may differ from scan to scan (the `graph` mode sizes them from
@@ -226,6 +228,7 @@ impl ScanMatcher {
             score: total / n,
             iterations,
             translation_information,
+            points: points.len(),
         })
     }
 
