@@ -12,7 +12,7 @@
 //!
 //! - **The match's shape and size.** The matcher's error is the configured one
 //!   (`matched_sigma_*`) along the direction the scan pins best, for a scan whose information
-//!   there (`n·λ` of the scan's `JᵀJ` over its `n` points, the caller passes the total) is
+//!   there (`λ` of the scan's `JᵀJ` summed over its points) is
 //!   [`REFERENCE_INFORMATION`], larger in translation as `1/√information` for a scan that pins
 //!   less (fewer or shorter beams: the simulated PB9-11's 91 beams to 4 m have half the Intel
 //!   log's; the heading's error is left as configured), and up to
@@ -559,8 +559,9 @@ impl OdometryQuality {
     }
 }
 
-/// The scan information (`n·λ` along the firm direction) at which the configured match error
-/// holds: the median on the Intel corrected log (180 beams over 180°, to 50 m).
+/// The scan information (the larger eigenvalue of `translation_information`, summed over the
+/// points) at which the configured match error holds: the median on the Intel corrected log (180
+/// beams over 180°, to 50 m).
 pub const REFERENCE_INFORMATION: f64 = 7600.0;
 
 /// The configured match error for a scan whose information along its firm direction is `strong`:

@@ -36,13 +36,11 @@ pub struct MatchResult {
     pub score: f64,
     /// Gauss–Newton steps taken over all levels.
     pub iterations: usize,
-    /// How firmly the scan pins the translation, at the finest level: `JᵀJ / N` of the map term
-    /// over (x, y) in the map frame, heading marginalised out (Schur complement). Its eigenvectors
-    /// are the directions the scan constrains most and least: along a corridor, the second
-    /// eigenvalue is near zero.
+    /// How firmly the scan pins the translation, at the finest level: `JᵀJ` of the map term over
+    /// (x, y) in the map frame, summed over the end points, heading marginalised out (Schur
+    /// complement). Its eigenvectors are the directions the scan constrains most and least: along
+    /// a corridor, the second eigenvalue is near zero; fewer or shorter beams make both smaller.
     pub translation_information: [[f64; 2]; 2],
-    /// End points the match used.
-    pub points: usize,
 }
 
 /// The numbers of one match that may differ from scan to scan (the `graph` mode sizes them from
@@ -220,15 +218,14 @@ impl ScanMatcher {
             (0.0, 0.0)
         };
         let translation_information = [
-            [(hxx - gx * hxt) / n, (hxy - gx * hyt) / n],
-            [(hxy - gy * hxt) / n, (hyy - gy * hyt) / n],
+            [hxx - gx * hxt, hxy - gx * hyt],
+            [hxy - gy * hxt, hyy - gy * hyt],
         ];
         Some(MatchResult {
             pose,
             score: total / n,
             iterations,
             translation_information,
-            points: points.len(),
         })
     }
 
@@ -410,44 +407,28 @@ impl ScanMatcher {
                     .iter()
                     .map(|&(px, py)| (c * px - s * py, s * px + c * py)),
             );
-            if let Some(p) = &patch {
-                // Points outermost: each point's columns and rows for every translation are
-                // found once, and every pose's sum still adds its points in order (the result
-                // is the same as pose by pose).
-                let width = (2 * n_t + 1) as usize;
-                scores.clear();
-                scores.resize(width * width, 0.0);
-                for &(rx, ry) in &rotated {
-                    cols.clear();
-                    cols.extend(xs.iter().map(|&x| floor_i32((x + rx) * inv)));
-                    rows.clear();
-                    rows.extend(ys.iter().map(|&y| floor_i32((y + ry) * inv)));
-                    for (row_scores, &ci) in scores.chunks_exact_mut(width).zip(&cols) {
-                        for (score, &cj) in row_scores.iter_mut().zip(&rows) {
-                            *score += f64::from(p.probability(CellIndex::new(ci, cj)));
-                        }
+            // Points outermost: each point's columns and rows for every translation are found
+            // once, and every pose's sum still adds its points in order.
+            let width = (2 * n_t + 1) as usize;
+            scores.clear();
+            scores.resize(width * width, 0.0);
+            for &(rx, ry) in &rotated {
+                cols.clear();
+                cols.extend(xs.iter().map(|&x| floor_i32((x + rx) * inv)));
+                rows.clear();
+                rows.extend(ys.iter().map(|&y| floor_i32((y + ry) * inv)));
+                for (row_scores, &ci) in scores.chunks_exact_mut(width).zip(&cols) {
+                    for (score, &cj) in row_scores.iter_mut().zip(&rows) {
+                        let cell = CellIndex::new(ci, cj);
+                        *score += f64::from(match &patch {
+                            Some(p) => p.probability(cell),
+                            None => level.probability(window, cell),
+                        });
                     }
                 }
-                for (row_scores, &x) in scores.chunks_exact(width).zip(&xs) {
-                    for (&score, &y) in row_scores.iter().zip(&ys) {
-                        if score > best.0 {
-                            best = (score, Pose2::new(x, y, normalize_angle(theta)));
-                        }
-                    }
-                }
-                continue;
             }
-            for ti in -n_t..=n_t {
-                for tj in -n_t..=n_t {
-                    let x = prediction.x + f64::from(ti) * t_step;
-                    let y = prediction.y + f64::from(tj) * t_step;
-                    let score: f64 = rotated
-                        .iter()
-                        .map(|&(rx, ry)| {
-                            let cell = cell_at((x + rx) * inv, (y + ry) * inv);
-                            f64::from(level.probability(window, cell))
-                        })
-                        .sum();
+            for (row_scores, &x) in scores.chunks_exact(width).zip(&xs) {
+                for (&score, &y) in row_scores.iter().zip(&ys) {
                     if score > best.0 {
                         best = (score, Pose2::new(x, y, normalize_angle(theta)));
                     }

@@ -1145,14 +1145,7 @@ impl CorrectedMapper {
                             frontend::Verdict::Accept { .. } => {
                                 g.local.accepted(m.score);
                                 let pose = if fresh {
-                                    let mut info = m.translation_information;
-                                    // Total information (per point × points), for the match's
-                                    // error (see [`fusion`]).
-                                    for row in &mut info {
-                                        for v in row {
-                                            *v *= m.points as f64;
-                                        }
-                                    }
+                                    let info = m.translation_information;
                                     g.odometry_quality
                                         .observe(&prev, &primary, &m.pose, &info, &cfg);
                                     let f = g
