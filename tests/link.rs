@@ -594,6 +594,35 @@ fn cli_sim_map_connect_record_and_remap() {
         "{m}"
     );
 
+    // The same with the pose graph behind the matcher, and the trajectory the map was drawn at.
+    let graphed = bin()
+        .args(["map", "--connect", &ep, "--seconds", "3", "--fallback"])
+        .args(["--pose-correction", "graph"])
+        .arg("--stats-json")
+        .arg(d.join("graph.json"))
+        .arg("--poses-out")
+        .arg(d.join("graph.poses"))
+        .output()
+        .unwrap();
+    assert!(
+        graphed.status.success(),
+        "{}",
+        String::from_utf8_lossy(&graphed.stderr)
+    );
+    let g = json(&d.join("graph.json"));
+    assert_eq!(g["pose_correction"], "graph");
+    let scans = g["fallback_scans"].as_u64().unwrap();
+    assert!(scans > 5, "{g}");
+    assert!(g["graph_nodes"].as_u64().unwrap() > 0, "{g}");
+    assert!(g["scans_matched"].as_u64().unwrap() > 0, "{g}");
+    let poses = std::fs::read_to_string(d.join("graph.poses")).unwrap();
+    assert_eq!(
+        poses.lines().count() as u64,
+        scans,
+        "one pose per scan mapped"
+    );
+    assert_eq!(g["path_poses"].as_u64().unwrap(), scans, "{g}");
+
     let rec = bin()
         .args(["record", "--connect", &ep, "--seconds", "3"])
         .arg("--out")

@@ -287,40 +287,33 @@ fn eval_relations_on_a_hand_made_case_and_bad_input() {
 
 #[test]
 fn pose_correction_on_a_live_link_is_refused_with_a_reason() {
-    // Recordings take every mode (tests/link.rs maps one with `graph`); a live link takes
-    // scan-match for the station's fallback map (tests/link.rs), not yet graph.
-    let out = station()
-        .args([
-            "map",
-            "--connect",
-            "tcp/127.0.0.1:9",
-            "--seconds",
-            "1",
-            "--fallback",
-        ])
-        .args(["--pose-correction", "graph"])
-        .output()
-        .unwrap();
-    assert!(!out.status.success());
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("not yet on live links"), "{err}");
+    // Every mode works on a native live link's fallback map (tests/link.rs maps the simulated
+    // robot with scan-match and graph); what is left is refused with a reason.
     // Without --fallback there is no station map to correct.
     let out = station()
         .args(["map", "--connect", "tcp/127.0.0.1:9", "--seconds", "1"])
-        .args(["--pose-correction", "scan-match"])
+        .args(["--pose-correction", "graph"])
         .output()
         .unwrap();
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("add --fallback"), "{err}");
-    // `graph` is not offered live yet: the station refuses it before opening a window.
+    // ROS 2 robots take no correction yet.
     let out = station()
-        .args(["--pose-correction", "graph"])
+        .args([
+            "map",
+            "--ros2",
+            "--connect",
+            "tcp/127.0.0.1:9",
+            "--seconds",
+            "1",
+        ])
+        .args(["--pose-correction", "scan-match"])
         .output()
         .unwrap();
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("log files and recordings only"), "{err}");
+    assert!(err.contains("not yet offered for ROS 2 robots"), "{err}");
     // A misspelt mode names the accepted ones.
     let out = station()
         .args(["map", "x.clf", "--pose-correction", "scanmatch"])

@@ -60,6 +60,7 @@ pub fn map_live(args: &MapArgs) -> anyhow::Result<()> {
             },
             fallback_mapper: mapper,
             pose_correction: args.pose_correction,
+            scan_match: super::map_cmd::scan_match_config(args)?,
             ..StationConfig::default()
         },
     })
@@ -71,7 +72,9 @@ pub fn map_live(args: &MapArgs) -> anyhow::Result<()> {
     let started = Instant::now();
     let interrupted = wait_until(args.seconds, || false);
     let seconds = started.elapsed().as_secs_f64();
-    let state = link.lock_state();
+    let mut state = link.lock_state();
+    // `graph`: the last optimisation and redraw, here (nothing waits for this thread).
+    state.finish_fallback_layers();
     let now = Instant::now();
     let mut robots: Vec<&crate::link::RobotState> = state.robots().values().collect();
     robots.sort_by_key(|r| state.first_seen(r.id()));
@@ -115,10 +118,15 @@ pub fn map_live(args: &MapArgs) -> anyhow::Result<()> {
             robot.id()
         ),
     };
-    let path = robot
-        .track(layer.epoch())
-        .map(|t| t.path.clone())
-        .unwrap_or_default();
+    // With a correction the map's own poses, which the robot's reported path does not match.
+    let path = match layer.corrected_path() {
+        Some(p) => p.clone(),
+        None => robot
+            .track(layer.epoch())
+            .map(|t| t.path.clone())
+            .unwrap_or_default(),
+    };
+    super::map_cmd::write_trajectories(&path, args)?;
     let grid = layer.grid();
     let census: GridCensus = grid.census();
     let stats = LiveMapStats {

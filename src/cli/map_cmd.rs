@@ -161,26 +161,13 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
     let from_file = args.log.is_some() && !args.link.is_set() && !args.ros2.ros2;
     let trajectory_flags = args.poses_out.is_some() || args.trajectory_tum.is_some();
     if !from_file {
-        if trajectory_flags {
-            anyhow::bail!(
-                "--poses-out and --trajectory-tum work on log files and recordings (Carmen, \
-                 DP-SLAM, .mcap), not yet on live links"
-            );
-        }
+        // A live link's corrections are the station's fallback mapper's: they place the station's
+        // own map of the robot's scans, so they need that map; ROS 2 robots take none yet.
         if args.pose_correction != PoseCorrection::None {
-            // The station's live fallback mapper takes the live modes; it corrects the station's
-            // own map of the robot's scans, so it needs that map.
-            if !PoseCorrection::LIVE.contains(&args.pose_correction) {
-                anyhow::bail!(
-                    "--pose-correction {} works on log files and recordings (Carmen, DP-SLAM, \
-                     .mcap), not yet on live links (they take none or scan-match)",
-                    args.pose_correction
-                );
-            }
             if args.ros2.ros2 {
                 anyhow::bail!(
                     "--pose-correction is not yet offered for ROS 2 robots (native link robots \
-                     with --fallback take scan-match)"
+                     with --fallback take every mode)"
                 );
             }
             if !args.fallback {
@@ -190,6 +177,12 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
                     args.pose_correction
                 );
             }
+        }
+        if trajectory_flags && args.ros2.ros2 {
+            anyhow::bail!(
+                "--poses-out and --trajectory-tum are not yet offered for ROS 2 robots (log files, \
+                 recordings and native link robots take them)"
+            );
         }
     }
     let log = match &args.log {

@@ -44,8 +44,9 @@ pub struct StationArgs {
     #[arg(long)]
     pub fallback: bool,
     /// How the station's fallback mapper places live robots' scans: `none` (at the robot's pose,
-    /// the seed's mapper) or `scan-match` (aligned to the map so far first; docs/scan-matching.md).
-    /// Replays choose in their panel, `graph` included. (`graph` is not offered live yet.)
+    /// the seed's mapper), `scan-match` (aligned to the map so far first) or `graph` (also closes
+    /// loops: the map and path are redrawn from the optimised poses within a second or two of a
+    /// closure); docs/scan-matching.md. Replays choose in their panel.
     #[arg(long, value_name = "MODE", default_value_t = crate::mapping::scanmatch::PoseCorrection::None)]
     pub pose_correction: crate::mapping::scanmatch::PoseCorrection,
     /// The robot runs ROS 2 (see the ROS 2 flags: `--domain`, `--namespace`, topic names).
@@ -191,14 +192,6 @@ impl StationArgs {
 
 /// Opens the window and runs until it is closed.
 pub fn run_station(args: &StationArgs) -> anyhow::Result<()> {
-    if !crate::mapping::scanmatch::PoseCorrection::LIVE.contains(&args.pose_correction) {
-        anyhow::bail!(
-            "--pose-correction {} works on log files and recordings only for now (rescue-station \
-             map LOG --pose-correction {0}); the station's live fallback mapper takes none or \
-             scan-match",
-            args.pose_correction
-        );
-    }
     let data_dir = crate::station::autosave::data_dir();
     if data_dir.is_none() {
         tracing::warn!(

@@ -4,10 +4,13 @@
 //!
 //! Threads: Zenoh runs its own tokio runtime; our callbacks only copy payloads into a bounded
 //! channel. One station worker thread decodes, applies and issues queries, holding the
-//! `Mutex<StationState>` only while applying; a GUI locks the same mutex to read.
+//! `Mutex<StationState>` only while applying; a GUI locks the same mutex to read. A rebuild thread
+//! redraws `graph` fallback layers from their optimised poses off that lock; the worker installs
+//! each redraw.
 
 pub mod clock;
 pub mod command;
+pub mod fallback;
 pub mod health;
 pub mod keys;
 pub mod protocol;

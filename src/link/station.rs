@@ -27,6 +27,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use super::clock::{ClockConfig, ClockGuard, Verdict};
+use super::fallback::FallbackLayer;
 use super::health::{IdConflict, LinkHealth, bump};
 use super::protocol::{
     self, CameraMsg, MapUpdate, OdomMsg, PathMsg, PoseMsg, ProtocolError, RobotInfo, ScanMsg,
@@ -36,7 +37,9 @@ use crate::mapping::camera::CameraFrame;
 use crate::mapping::grid::{BeliefGrid, TILE_SIZE, TileIndex};
 use crate::mapping::mapper::{Mapper, MapperConfig};
 use crate::mapping::scan::LaserScan;
-use crate::mapping::scanmatch::{CorrectedMapper, PoseCorrection, ScanMatchConfig};
+use crate::mapping::scanmatch::{
+    CorrectedMapper, PoseCorrection, RebuildJob, RebuiltGrid, ScanMatchConfig,
+};
 use crate::mapping::trajectory::Trajectory;
 use crate::session::{EncodedGrid, LayerSource, MapLayer, RobotRecord};
 
@@ -62,6 +65,8 @@ pub struct StationConfig {
     /// How the fallback mapper places scans: at the robot's pose (the seed's mapper), or corrected
     /// by scan matching (default matcher settings, docs/scan-matching.md).
     pub pose_correction: PoseCorrection,
+    /// The matcher's and pose graph's settings for `scan-match` and `graph`.
+    pub scan_match: ScanMatchConfig,
     /// A snapshot query without an answer is repeated after this long.
     pub snapshot_retry: Duration,
     /// Scans kept while it is not known yet whether a robot maps onboard (Auto policy); once full,
@@ -98,6 +103,7 @@ impl Default for StationConfig {
             fallback: FallbackPolicy::Auto,
             fallback_mapper: MapperConfig::default(),
             pose_correction: PoseCorrection::None,
+            scan_match: ScanMatchConfig::default(),
             snapshot_retry: Duration::from_secs(2),
             pending_scan_limit: 64,
             resync_buffer_limit: 256,
@@ -319,7 +325,7 @@ pub enum LayerKind {
 #[derive(Clone, Debug)]
 enum LayerGrid {
     Mirror { grid: BeliefGrid, max_belief: i16 },
-    Fallback(Box<CorrectedMapper>),
+    Fallback(Box<FallbackLayer>),
 }
 
 /// One map layer of one robot.
@@ -377,7 +383,7 @@ impl Layer {
     pub fn max_belief(&self) -> i16 {
         match &self.grid {
             LayerGrid::Mirror { max_belief, .. } => *max_belief,
-            LayerGrid::Fallback(m) => m.mapper().config().max_belief,
+            LayerGrid::Fallback(m) => m.mapper().mapper().config().max_belief,
         }
     }
 
@@ -393,8 +399,26 @@ impl Layer {
     /// The fallback mapper, for fallback layers.
     pub fn fallback_mapper(&self) -> Option<&Mapper> {
         match &self.grid {
-            LayerGrid::Fallback(m) => Some(m.mapper()),
+            LayerGrid::Fallback(m) => Some(m.mapper().mapper()),
             LayerGrid::Mirror { .. } => None,
+        }
+    }
+
+    /// For fallback layers with a pose correction: the poses the scans were mapped at (in
+    /// `graph` mode the optimised ones), the path that matches this layer's map.
+    pub fn corrected_path(&self) -> Option<&Trajectory> {
+        match &self.grid {
+            LayerGrid::Fallback(m) => m.corrected_path(),
+            LayerGrid::Mirror { .. } => None,
+        }
+    }
+
+    /// Bumped when the grid was replaced whole (a `graph` redraw from optimised poses): a copy
+    /// made by tile versions must then be taken again whole. Always 0 for mirrors.
+    pub fn grid_generation(&self) -> u64 {
+        match &self.grid {
+            LayerGrid::Fallback(m) => m.generation(),
+            LayerGrid::Mirror { .. } => 0,
         }
     }
 }
@@ -2230,7 +2254,11 @@ impl StationState {
     }
 
     fn feed_fallback(&mut self, robot: &str, s: &ScanMsg, now: Instant) {
-        let (config, correction) = (self.config.fallback_mapper, self.config.pose_correction);
+        let (config, correction, match_config) = (
+            self.config.fallback_mapper,
+            self.config.pose_correction,
+            self.config.scan_match,
+        );
         let index = self.robots.get(robot).and_then(|r| {
             r.layers
                 .iter()
@@ -2288,19 +2316,18 @@ impl StationState {
         let index = match index {
             Some(k) => k,
             None => {
-                let mapper =
-                    match CorrectedMapper::new(config, correction, ScanMatchConfig::default()) {
-                        Ok(m) => m,
-                        Err(e) => {
-                            tracing::error!("fallback mapper settings are invalid: {e}");
-                            return;
-                        }
-                    };
+                let mapper = match CorrectedMapper::new(config, correction, match_config) {
+                    Ok(m) => m,
+                    Err(e) => {
+                        tracing::error!("fallback mapper settings are invalid: {e}");
+                        return;
+                    }
+                };
                 self.new_layer(
                     robot,
                     LayerKind::Fallback,
                     s.epoch,
-                    LayerGrid::Fallback(Box::new(mapper)),
+                    LayerGrid::Fallback(Box::new(FallbackLayer::new(mapper))),
                     "",
                     now,
                 );
@@ -2368,6 +2395,75 @@ impl StationState {
     /// When the robot was first heard of.
     pub fn first_seen(&self, robot: &str) -> Option<Instant> {
         self.robots.get(robot).map(|r| r.first_seen)
+    }
+
+    /// `graph` fallback layers whose poses moved since their grid was drawn: the redraws to run
+    /// off this state's lock (paced per layer, one out at a time), for
+    /// [`StationState::install_rebuild`].
+    pub fn take_rebuild_jobs(&mut self, now: Instant) -> Vec<(String, LayerId, RebuildJob)> {
+        let mut jobs = Vec::new();
+        for (id, r) in &mut self.robots {
+            for layer in &mut r.layers {
+                if let LayerGrid::Fallback(f) = &mut layer.grid
+                    && let Some(job) = f.take_rebuild_job(now)
+                {
+                    jobs.push((id.clone(), layer.id, job));
+                }
+            }
+        }
+        jobs
+    }
+
+    /// Installs a redraw of a fallback layer made off the lock (see
+    /// [`StationState::take_rebuild_jobs`]); `None` as the grid says the redraw was lost. A layer
+    /// that is gone meanwhile is skipped.
+    pub fn install_rebuild(
+        &mut self,
+        robot: &str,
+        layer_id: LayerId,
+        rebuilt: Option<RebuiltGrid>,
+        now: Instant,
+    ) {
+        let Some(layer) = self
+            .robots
+            .get_mut(robot)
+            .and_then(|r| r.layers.iter_mut().find(|l| l.id == layer_id))
+        else {
+            return;
+        };
+        let LayerGrid::Fallback(f) = &mut layer.grid else {
+            return;
+        };
+        let Some(rebuilt) = rebuilt else {
+            f.rebuild_lost();
+            return;
+        };
+        if f.install(rebuilt) {
+            let version = f.grid().version();
+            self.emit(
+                now,
+                robot,
+                EventKind::LayerUpdated {
+                    layer: layer_id,
+                    kind: LayerKind::Fallback,
+                    version,
+                    scan_seq: None,
+                },
+            );
+        }
+    }
+
+    /// Ends every fallback layer's run on this thread: in `graph` mode the final optimisation and
+    /// redraw (for headless use: `map --connect --fallback` before it writes the map).
+    pub fn finish_fallback_layers(&mut self) {
+        for r in self.robots.values_mut() {
+            for layer in &mut r.layers {
+                if let LayerGrid::Fallback(f) = &mut layer.grid {
+                    f.finish();
+                }
+            }
+        }
+        self.revision = self.revision.wrapping_add(1);
     }
 }
 

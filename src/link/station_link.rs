@@ -12,10 +12,11 @@ use zenoh::Wait;
 use zenoh::sample::SampleKind;
 
 use super::LinkError;
+use super::fallback::Rebuilder;
 use super::protocol::{self, KEY_PREFIX, Stream};
 use super::station::{
-    Action, CAMERA_DECODE_PERIOD, CameraSample, QueryId, StationConfig, StationEvent, StationState,
-    decode_camera_sample,
+    Action, CAMERA_DECODE_PERIOD, CameraSample, LayerId, QueryId, StationConfig, StationEvent,
+    StationState, decode_camera_sample,
 };
 use super::zenoh_cfg::{Endpoints, link_config};
 
@@ -407,6 +408,7 @@ impl Worker {
     fn run(self) {
         let mut last_tick = Instant::now();
         let mut camera_decoded: BTreeMap<String, Instant> = BTreeMap::new();
+        let mut rebuilds = Rebuilder::<(String, LayerId)>::start();
         while !self.stop.load(Ordering::SeqCst) {
             let first = match self.rx.recv_timeout(TICK) {
                 Ok(m) => Some(m),
@@ -459,6 +461,15 @@ impl Worker {
                 if now.saturating_duration_since(last_tick) >= TICK {
                     last_tick = now;
                     actions.extend(st.tick(now));
+                }
+                // `graph` redraws: install those done, hand out those due.
+                for ((robot, layer), grid) in rebuilds.done() {
+                    st.install_rebuild(&robot, layer, grid, now);
+                }
+                for (robot, layer, job) in st.take_rebuild_jobs(now) {
+                    if let Some(((robot, layer), grid)) = rebuilds.submit((robot, layer), job) {
+                        st.install_rebuild(&robot, layer, grid, now);
+                    }
                 }
                 events.extend(st.drain_events());
             }

@@ -246,6 +246,12 @@ impl BeliefGrid {
         self.version
     }
 
+    /// Lets the versions of later changes continue above `version` (a grid that replaces another
+    /// keeps its consumers' versions going forward); nothing if the grid is past it already.
+    pub fn raise_version(&mut self, version: u64) {
+        self.version = self.version.max(version);
+    }
+
     /// Starts a change batch: bumps the version and returns it, to stamp the tiles written in it.
     pub fn begin_change(&mut self) -> u64 {
         self.version += 1;

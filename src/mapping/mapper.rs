@@ -172,6 +172,11 @@ impl Mapper {
         &self.grid
     }
 
+    /// See [`BeliefGrid::raise_version`].
+    pub fn raise_version(&mut self, version: u64) {
+        self.grid.raise_version(version);
+    }
+
     /// Takes the grid out, leaving an empty one.
     pub fn into_grid(self) -> BeliefGrid {
         self.grid

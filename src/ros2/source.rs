@@ -352,6 +352,7 @@ fn worker(
 ) {
     let tick = Duration::from_millis(50);
     let mut last_tick = Instant::now();
+    let mut rebuilds = crate::link::fallback::Rebuilder::<()>::start();
     loop {
         match rx.recv_timeout(tick) {
             Ok(input) => apply(input, state, topics, sink),
@@ -360,7 +361,17 @@ fn worker(
         }
         let now = Instant::now();
         if now.duration_since(last_tick) >= tick {
-            lock(state).tick(now);
+            let mut st = lock(state);
+            st.tick(now);
+            // `graph` redraws run on the rebuild thread, off this lock.
+            for ((), grid) in rebuilds.done() {
+                st.install_rebuild(grid);
+            }
+            if let Some(job) = st.take_rebuild_job(now)
+                && let Some(((), grid)) = rebuilds.submit((), job)
+            {
+                st.install_rebuild(grid);
+            }
             last_tick = now;
         }
         if stop.load(Ordering::Relaxed) {

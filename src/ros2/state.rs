@@ -15,7 +15,8 @@ use crate::mapping::camera::CameraFrame;
 use crate::mapping::mapper::{ConfigError, Mapper, MapperConfig};
 use crate::mapping::scan::LaserScan;
 use crate::mapping::scanmatch::{
-    CorrectedMapper, CorrectionStats, PoseCorrection, ScanMatchConfig, ScanMatchError,
+    CorrectedMapper, CorrectionStats, PoseCorrection, RebuildJob, RebuiltGrid, ScanMatchConfig,
+    ScanMatchError,
 };
 use crate::mapping::trajectory::Trajectory;
 
@@ -289,7 +290,7 @@ pub struct Ros2Robot {
     publishers: BTreeSet<String>,
     tf: TfBuffer,
     pending: VecDeque<(Instant, msgs::LaserScan)>,
-    mapper: CorrectedMapper,
+    mapper: crate::link::fallback::FallbackLayer,
     path: Trajectory,
     robot_path: Option<Trajectory>,
     map: Option<RosMapLayer>,
@@ -337,11 +338,11 @@ impl Ros2Robot {
             topics.insert(role, t);
         }
         Ok(Self {
-            mapper: CorrectedMapper::new(
+            mapper: crate::link::fallback::FallbackLayer::new(CorrectedMapper::new(
                 config.mapper,
                 config.pose_correction,
                 ScanMatchConfig::default(),
-            )?,
+            )?),
             config,
             topics,
             health,
@@ -400,7 +401,33 @@ impl Ros2Robot {
 
     /// The fallback mapper (fed from `/scan`).
     pub fn mapper(&self) -> &Mapper {
-        self.mapper.mapper()
+        self.mapper.mapper().mapper()
+    }
+
+    /// Bumped when a `graph` redraw replaced the fallback grid and the path: copies of them must
+    /// be taken whole.
+    pub fn grid_generation(&self) -> u64 {
+        self.mapper.generation()
+    }
+
+    /// A `graph` redraw of the fallback map to run off this state's lock, when one is due.
+    pub fn take_rebuild_job(&mut self, now: Instant) -> Option<RebuildJob> {
+        self.mapper.take_rebuild_job(now)
+    }
+
+    /// Installs a redraw from [`Ros2Robot::take_rebuild_job`] (`None`: it was lost); the path
+    /// becomes the optimised one.
+    pub fn install_rebuild(&mut self, rebuilt: Option<RebuiltGrid>) {
+        let Some(rebuilt) = rebuilt else {
+            self.mapper.rebuild_lost();
+            return;
+        };
+        if self.mapper.install(rebuilt)
+            && let Some(path) = self.mapper.corrected_path()
+        {
+            self.path = path.clone();
+            self.revision += 1;
+        }
     }
 
     /// The fallback mapper's pose-correction counts (scans matched, fallen back).

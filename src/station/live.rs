@@ -40,7 +40,11 @@ pub struct LiveSource {
     endpoint: String,
     security: crate::link::zenoh_cfg::LinkSecurity,
     events: std::sync::mpsc::Receiver<StationEvent>,
-    layers: HashMap<(String, LayerId), usize>,
+    /// Per link layer: its index in the robot's view and the grid generation last copied.
+    layers: HashMap<(String, LayerId), (usize, u64)>,
+    /// Per robot: which path was copied last (a fallback layer's corrected path and its grid
+    /// generation, or the robot's own), so a switch or a redraw replaces it whole.
+    path_from: HashMap<String, Option<(LayerId, u64)>>,
     revision: Option<u64>,
     health_at: Option<Instant>,
     scan_seen: HashMap<String, (u64, u64)>,
@@ -91,6 +95,7 @@ impl LiveSource {
             security,
             events,
             layers: HashMap::new(),
+            path_from: HashMap::new(),
             revision: None,
             health_at: None,
             scan_seen: HashMap::new(),
@@ -170,6 +175,7 @@ impl LiveSource {
             // A session replaced the robot list: our layer indexes point into the old one.
             self.robots_generation = state.robots_generation();
             self.layers.clear();
+            self.path_from.clear();
             self.scan_seen.clear();
             self.revision = None;
         }
@@ -186,7 +192,13 @@ impl LiveSource {
         let first_robot = state.robots.is_empty();
         for (id, robot) in st.robots() {
             let view = state.robot_entry(id, robot.name());
-            sync_robot(view, robot, &mut self.layers, &mut self.scan_seen);
+            sync_robot(
+                view,
+                robot,
+                &mut self.layers,
+                &mut self.path_from,
+                &mut self.scan_seen,
+            );
             if health_due {
                 view.health = health(robot, now);
             }
@@ -237,7 +249,8 @@ fn describe_event(e: &StationEvent) -> Option<(NoticeLevel, String)> {
 fn sync_robot(
     view: &mut RobotView,
     robot: &RobotState,
-    index: &mut HashMap<(String, LayerId), usize>,
+    index: &mut HashMap<(String, LayerId), (usize, u64)>,
+    path_from: &mut HashMap<String, Option<(LayerId, u64)>>,
     scan_seen: &mut HashMap<String, (u64, u64)>,
 ) {
     view.name = robot.name().to_string();
@@ -247,7 +260,7 @@ fn sync_robot(
     for layer in robot.layers() {
         let key = (robot.id().to_string(), layer.id());
         let k = match index.get(&key) {
-            Some(&k) if k < view.layers.len() => k,
+            Some(&(k, _)) if k < view.layers.len() => k,
             _ => {
                 let source = match layer.kind() {
                     LayerKind::Onboard => LayerSource::Onboard {
@@ -266,11 +279,19 @@ fn sync_robot(
                     grid,
                 ));
                 let k = view.layers.len() - 1;
-                index.insert(key, k);
+                index.insert(key.clone(), (k, layer.grid_generation()));
                 k
             }
         };
-        if let Some(l) = view.layers.get_mut(k) {
+        let Some(l) = view.layers.get_mut(k) else {
+            continue;
+        };
+        // A `graph` redraw replaced the grid: tile versions say nothing about the new one.
+        let copied = index.get(&key).map(|&(_, g)| g);
+        if copied != Some(layer.grid_generation()) {
+            l.replace_grid(layer.grid().clone());
+            index.insert(key, (k, layer.grid_generation()));
+        } else {
             l.sync_from(layer.grid());
         }
     }
@@ -280,11 +301,26 @@ fn sync_robot(
         let current = robot
             .current_layer(LayerKind::Onboard)
             .or_else(|| robot.current_layer(LayerKind::Fallback));
-        if let Some(k) = current.and_then(|l| index.get(&(robot.id().to_string(), l.id()))) {
-            view.shown_layer = *k;
+        if let Some(&(k, _)) = current.and_then(|l| index.get(&(robot.id().to_string(), l.id()))) {
+            view.shown_layer = k;
         }
     }
-    if let Some(path) = robot.current_path() {
+    // The path that matches the map shown: a corrected fallback layer's own poses, else the
+    // robot's.
+    let shown = robot.layers().iter().find(|l| {
+        index
+            .get(&(robot.id().to_string(), l.id()))
+            .is_some_and(|&(k, _)| k == view.shown_layer)
+    });
+    let (path, from) = match shown.and_then(|l| Some((l, l.corrected_path()?))) {
+        Some((l, p)) => (Some(p), Some((l.id(), l.grid_generation()))),
+        None => (robot.current_path(), None),
+    };
+    if let Some(path) = path {
+        let before = path_from.insert(robot.id().to_string(), from);
+        if before.is_some_and(|b| b != from) {
+            view.path = path.clone();
+        }
         view.sync_path(path);
     }
     if let Some(frame) = robot.camera()
@@ -527,5 +563,87 @@ mod tests {
         }
         let r = state.robot().unwrap();
         assert_eq!(r.shown_layer, fallback, "the operator's choice is kept");
+    }
+
+    #[test]
+    fn a_live_graph_redraw_reaches_the_window_with_its_optimised_path() {
+        // The reference robot with its odometry drift turned up, its scans only, 20× real time:
+        // the loop closes within seconds.
+        let sim = SimConfig {
+            time_scale: 20.0,
+            seed: 7,
+            scans_only: true,
+            camera: None,
+            wait_for_station: Some(Duration::from_secs(10)),
+            odometry: crate::sim::robot::OdometryModel {
+                translation_noise: 0.1,
+                rotation_noise: 0.1,
+                turn_slip: 0.1,
+                compass_noise_rad: 10f64.to_radians(),
+                ..crate::sim::robot::OdometryModel::default()
+            },
+            ..SimConfig::default()
+        };
+        let station = StationConfig {
+            fallback: crate::link::FallbackPolicy::Always,
+            pose_correction: crate::mapping::scanmatch::PoseCorrection::Graph,
+            ..StationConfig::default()
+        };
+        let mut live = LiveSource::simulated(sim, station).unwrap();
+        let mut state = AppState::new();
+        let deadline = Instant::now() + Duration::from_secs(120);
+        let redraws = |live: &LiveSource| {
+            let st = live.link.lock_state();
+            st.robot("sim")
+                .and_then(|r| r.current_layer(LayerKind::Fallback))
+                .map_or(0, |l| l.grid_generation())
+        };
+        while redraws(&live) < 2 {
+            assert!(
+                Instant::now() < deadline,
+                "no graph redraw from the simulated robot's loop within 120 s"
+            );
+            live.pump(&mut state);
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        // Copy once more with nothing changing in between, then the window holds the link's
+        // redrawn map cell for cell, and the path the map was drawn at.
+        drop(live.sim.take());
+        let deadline = Instant::now() + Duration::from_secs(30);
+        loop {
+            live.health_at = None;
+            live.pump(&mut state);
+            let st = live.link.lock_state();
+            if Some(st.revision()) != live.revision {
+                drop(st);
+                assert!(Instant::now() < deadline, "the link never settled");
+                std::thread::sleep(Duration::from_millis(100));
+                continue;
+            }
+            let layer = st
+                .robot("sim")
+                .unwrap()
+                .current_layer(LayerKind::Fallback)
+                .unwrap();
+            let r = state.robot().unwrap();
+            let shown = r.shown().unwrap();
+            assert_eq!(shown.source, LayerSource::Fallback);
+            assert!(shown.generation > 0, "the redrawn grid was taken whole");
+            assert_eq!(shown.grid.first_difference(layer.grid()), None);
+            let closures = layer.fallback_correction().unwrap().closures_accepted;
+            assert!(closures > 0);
+            let corrected = layer.corrected_path().unwrap();
+            assert_eq!(
+                r.path.poses(),
+                corrected.poses(),
+                "the path follows the optimised poses"
+            );
+            assert_ne!(
+                Some(corrected),
+                st.robot("sim").unwrap().current_path(),
+                "…which are not the robot's own"
+            );
+            break;
+        }
     }
 }

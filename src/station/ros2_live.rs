@@ -69,6 +69,8 @@ pub struct Ros2Live {
     endpoint: String,
     security: crate::link::zenoh_cfg::LinkSecurity,
     fallback_layer: Option<usize>,
+    /// The fallback grid's generation last copied (see [`Ros2Robot::grid_generation`]).
+    grid_generation: u64,
     map_layer: Option<usize>,
     revision: Option<u64>,
     health_at: Option<Instant>,
@@ -108,6 +110,7 @@ impl Ros2Live {
             endpoint,
             security: config.endpoints.security(),
             fallback_layer: None,
+            grid_generation: 0,
             map_layer: None,
             revision: None,
             health_at: None,
@@ -227,6 +230,9 @@ impl Ros2Live {
         let max_belief = robot.config().mapper.max_belief;
         // Layers are found by name and kind every time: opening a session rebuilds the robot list.
         self.fallback_layer = None;
+        // A `graph` redraw replaced the fallback grid and path: both are taken whole.
+        let redrawn = self.grid_generation != robot.grid_generation();
+        self.grid_generation = robot.grid_generation();
         if robot.scan_counters().inserted > 0 {
             let k = upsert_layer(
                 &mut view.layers,
@@ -235,6 +241,9 @@ impl Ros2Live {
                 max_belief,
                 robot.mapper().grid(),
             );
+            if redrawn && let Some(l) = view.layers.get_mut(k) {
+                l.replace_grid(robot.mapper().grid().clone());
+            }
             self.fallback_layer = Some(k);
         }
         self.map_layer = None;
@@ -258,7 +267,12 @@ impl Ros2Live {
         let on_robot_map = self.map_layer.is_some() && Some(view.shown_layer) == self.map_layer;
         let path = match robot.robot_path() {
             Some(p) if on_robot_map => p,
-            _ => robot.path(),
+            _ => {
+                if redrawn {
+                    view.path = robot.path().clone();
+                }
+                robot.path()
+            }
         };
         view.sync_path(path);
         if let Some(frame) = robot.camera()

@@ -864,3 +864,142 @@ fn garbage_about_unknown_robots_creates_none_and_the_number_of_robots_is_capped(
     assert_eq!(st.robots().len(), 3);
     assert_eq!(st.robots_refused(), 7);
 }
+
+/// A simulated robot with its odometry drift turned up, round the yellow arena's loop.
+fn drifting_loop() -> crate::sim::robot::SimWorld {
+    use crate::sim::Arena;
+    use crate::sim::robot::{
+        ManualLimits, OdometryModel, PilotKind, SensorModel, SimWorld, WorldParams,
+    };
+    SimWorld::new(
+        Arena::yellow(),
+        WorldParams {
+            speed: 0.3,
+            seed: 7,
+            pilot: PilotKind::Route,
+            mapper: None,
+            sensor: SensorModel::hokuyo_pb9_11(),
+            odometry: OdometryModel {
+                translation_noise: 0.1,
+                rotation_noise: 0.1,
+                turn_slip: 0.1,
+                compass_noise_rad: 10f64.to_radians(),
+                ..OdometryModel::default()
+            },
+            clock_origin_unix: 0.0,
+            manual: ManualLimits::default(),
+        },
+    )
+    .unwrap()
+}
+
+#[test]
+fn graph_fallback_redraws_off_the_lock_and_ends_as_the_offline_mapper_does() {
+    use crate::link::fallback::Rebuilder;
+    use crate::mapping::scanmatch::{CorrectedMapper, PoseCorrection, ScanMatchConfig};
+    let t0 = Instant::now();
+    let mut st = StationState::new(StationConfig {
+        fallback: FallbackPolicy::Always,
+        pose_correction: PoseCorrection::Graph,
+        ..StationConfig::default()
+    });
+    let mut offline = CorrectedMapper::new(
+        MapperConfig::default(),
+        PoseCorrection::Graph,
+        ScanMatchConfig::default(),
+    )
+    .unwrap();
+    let mut rebuilds = Rebuilder::<(String, LayerId)>::start();
+    st.on_sample("g", Stream::Info, &info("g", 1, false), t0);
+    let mut world = drifting_loop();
+    let (mut seq, mut installs, mut generations) = (0, 0, Vec::new());
+    let exchange = |rebuilds: &mut Rebuilder<(String, LayerId)>,
+                    st: &mut StationState,
+                    now: Instant,
+                    installs: &mut usize| {
+        for ((robot, layer), grid) in rebuilds.done() {
+            assert!(grid.is_some(), "a redraw was lost");
+            st.install_rebuild(&robot, layer, grid, now);
+            *installs += 1;
+        }
+        for (robot, layer, job) in st.take_rebuild_jobs(now) {
+            if let Some(((robot, layer), grid)) = rebuilds.submit((robot, layer), job) {
+                st.install_rebuild(&robot, layer, grid, now);
+            }
+        }
+    };
+    while world.time() < 400.0 {
+        let Some(frame) = world.step() else {
+            continue;
+        };
+        // Simulated time paces the redraws, so the test does not depend on this machine's speed.
+        let now = t0 + Duration::from_secs_f64(world.time());
+        let msg = ScanMsg::from_scan(1, seq, &frame.scan);
+        seq += 1;
+        offline.insert_scan(&msg.to_scan());
+        st.on_scan("g", msg, now);
+        exchange(&mut rebuilds, &mut st, now, &mut installs);
+        let layer = st
+            .robot("g")
+            .unwrap()
+            .current_layer(LayerKind::Fallback)
+            .unwrap();
+        generations.push(layer.grid_generation());
+    }
+    // The last redraw handed out comes back.
+    let deadline = std::time::Instant::now() + Duration::from_secs(30);
+    while rebuilds.pending() > 0 && std::time::Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(10));
+        exchange(
+            &mut rebuilds,
+            &mut st,
+            t0 + Duration::from_secs(1_000),
+            &mut installs,
+        );
+    }
+    assert_eq!(rebuilds.pending(), 0, "redraws still out after 30 s");
+    let closures = offline.stats().closures_accepted;
+    assert!(closures > 0, "the loop closes: {:?}", offline.stats());
+    assert!(
+        installs >= 2,
+        "redraws installed while scans arrived: {installs}"
+    );
+    // The layer's copy in a window is taken whole when the generation moves, never backwards.
+    assert!(generations.windows(2).all(|w| w[0] <= w[1]));
+    let layer = st
+        .robot("g")
+        .unwrap()
+        .current_layer(LayerKind::Fallback)
+        .unwrap();
+    assert_eq!(
+        layer.fallback_correction().unwrap().closures_accepted,
+        closures
+    );
+    // While the run goes on, the path is the mapper's own poses, one per scan.
+    assert_eq!(layer.corrected_path().unwrap().len(), seq as usize);
+
+    // At the end the live layer is the offline map of the same scans, cell for cell, and its
+    // path the offline optimised trajectory.
+    st.finish_fallback_layers();
+    offline.finish();
+    let layer = st
+        .robot("g")
+        .unwrap()
+        .current_layer(LayerKind::Fallback)
+        .unwrap();
+    assert_eq!(layer.grid().first_difference(offline.grid()), None);
+    let live: Vec<Pose2> = layer
+        .corrected_path()
+        .unwrap()
+        .poses()
+        .iter()
+        .map(|p| p.pose)
+        .collect();
+    let optimised: Vec<Pose2> = offline
+        .trajectory()
+        .unwrap()
+        .iter()
+        .map(|p| p.pose)
+        .collect();
+    assert_eq!(live, optimised);
+}

@@ -69,11 +69,6 @@ impl PoseCorrection {
         PoseCorrection::Graph,
     ];
 
-    /// The modes the station's live fallback mapper offers. `graph` runs offline (`map LOG`,
-    /// `map run.mcap`) and in the replay panel only for now: live, its loop closures would redraw
-    /// the whole map on the thread that holds the station's state.
-    pub const LIVE: [PoseCorrection; 2] = [PoseCorrection::None, PoseCorrection::ScanMatch];
-
     /// The name used on the command line and in settings files.
     pub fn as_str(self) -> &'static str {
         match self {
@@ -811,6 +806,45 @@ struct GraphState {
     grid_built_at: u64,
 }
 
+/// A redraw of the belief grid from optimised poses, detached from its [`CorrectedMapper`] so it
+/// can run off the thread that owns the mapper.
+#[derive(Clone, Debug)]
+pub struct RebuildJob {
+    /// The empty mapper the scans are drawn into.
+    mapper: Mapper,
+    scans: Vec<(Pose2, Arc<LaserScan>)>,
+    scans_taken: usize,
+    generation: u64,
+}
+
+/// The outcome of a [`RebuildJob`], for [`CorrectedMapper::install`].
+#[derive(Clone, Debug)]
+pub struct RebuiltGrid {
+    mapper: Mapper,
+    scans_taken: usize,
+    generation: u64,
+}
+
+impl RebuildJob {
+    /// Scans the job redraws.
+    pub fn scans(&self) -> usize {
+        self.scans.len()
+    }
+
+    /// Maps every scan at its optimised pose into an empty grid with the seed's Algorithm 1.
+    pub fn run(self) -> RebuiltGrid {
+        let mut mapper = self.mapper;
+        for (pose, scan) in &self.scans {
+            mapper.insert_scan_at(pose, scan);
+        }
+        RebuiltGrid {
+            mapper,
+            scans_taken: self.scans_taken,
+            generation: self.generation,
+        }
+    }
+}
+
 /// The fallback mapper with optional pose correction: owns the belief [`Mapper`], the prediction and
 /// (in [`PoseCorrection::ScanMatch`] mode) the [`ScanMatcher`], or (in [`PoseCorrection::Graph`]
 /// mode) the local maps and the pose graph.
@@ -935,26 +969,62 @@ impl CorrectedMapper {
     }
 
     /// Rebuilds the belief grid from the optimised poses with the seed's Algorithm 1 (graph mode;
-    /// nothing otherwise). Every scan is inserted again, in order, into an empty grid whose version
-    /// starts above the old one's.
+    /// nothing otherwise). Every scan is inserted again, in order, into an empty grid; the
+    /// grid generation is bumped so consumers take the new grid whole.
     pub fn rebuild(&mut self) {
-        let Some(g) = self.graph.as_mut() else {
-            return;
-        };
-        let config = *self.mapper.config();
+        if let Some(job) = self.rebuild_job() {
+            let rebuilt = job.run();
+            self.install(rebuilt);
+        }
+    }
+
+    /// What a rebuild from the optimised poses needs, taken out so it can run on another thread
+    /// ([`RebuildJob::run`], then [`CorrectedMapper::install`]); `None` outside graph mode.
+    /// Cheap: the scans are shared, not copied.
+    pub fn rebuild_job(&self) -> Option<RebuildJob> {
+        let g = self.graph.as_ref()?;
+        let scans = g
+            .scans
+            .iter()
+            .enumerate()
+            .filter_map(|(k, s)| Some((g.slam.scan_pose(k)?, s.clone())))
+            .collect();
         // The settings were validated when this mapper was made.
-        let Ok(mut fresh) = Mapper::new(config) else {
-            return;
+        let mut mapper = Mapper::new(*self.mapper.config()).ok()?;
+        // The new grid's versions go on from the old one's, so they never go backwards.
+        mapper.raise_version(self.mapper.grid().version());
+        Some(RebuildJob {
+            mapper,
+            scans,
+            scans_taken: g.scans.len(),
+            generation: g.slam.generation(),
+        })
+    }
+
+    /// Installs a grid rebuilt by [`RebuildJob::run`] from this mapper's
+    /// [`CorrectedMapper::rebuild_job`]. Scans inserted since the job was taken are drawn into it
+    /// too, at their current poses, so nothing is lost; if the graph moved again meanwhile,
+    /// [`CorrectedMapper::needs_rebuild`] stays true. A grid from a job of another run (more scans
+    /// than this mapper has) is refused and `false` returned.
+    pub fn install(&mut self, rebuilt: RebuiltGrid) -> bool {
+        let Some(g) = self.graph.as_mut() else {
+            return false;
         };
-        for (k, scan) in g.scans.iter().enumerate() {
+        if rebuilt.scans_taken > g.scans.len() || *rebuilt.mapper.config() != *self.mapper.config()
+        {
+            return false;
+        }
+        let mut fresh = rebuilt.mapper;
+        for (k, scan) in g.scans.iter().enumerate().skip(rebuilt.scans_taken) {
             if let Some(pose) = g.slam.scan_pose(k) {
                 fresh.insert_scan_at(&pose, scan);
             }
         }
         self.mapper = fresh;
-        g.grid_built_at = g.slam.generation();
+        g.grid_built_at = rebuilt.generation;
         self.grid_generation += 1;
         self.stats.grid_rebuilds += 1;
+        true
     }
 
     /// Ends a run: in graph mode a last optimisation and, if poses moved, the rebuild. The map,
