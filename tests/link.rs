@@ -617,9 +617,9 @@ fn cli_sim_map_connect_record_and_remap() {
     assert!(g["scans_matched"].as_u64().unwrap() > 0, "{g}");
     let poses = std::fs::read_to_string(d.join("graph.poses")).unwrap();
     assert_eq!(
-        poses.lines().count() as u64,
+        poses.lines().filter(|l| !l.starts_with('#')).count() as u64,
         scans,
-        "one pose per scan mapped"
+        "one pose per scan mapped: {g}"
     );
     assert_eq!(g["path_poses"].as_u64().unwrap(), scans, "{g}");
 
@@ -837,4 +837,167 @@ fn the_station_can_scan_match_a_scans_only_robot() {
     // The first scan has nothing to match against; the sim's walls give the rest plenty.
     assert!(stats.matched * 10 >= (stats.scans - 1) * 8, "{stats:?}");
     assert!(l.grid().census().occupied > 20);
+}
+
+/// A simulated robot with its odometry drift turned up, round the yellow arena's loop.
+fn drifting_loop() -> rescue_station::sim::robot::SimWorld {
+    use rescue_station::sim::Arena;
+    use rescue_station::sim::robot::{
+        ManualLimits, OdometryModel, PilotKind, SensorModel, SimWorld, WorldParams,
+    };
+    SimWorld::new(
+        Arena::yellow(),
+        WorldParams {
+            speed: 0.3,
+            seed: 7,
+            pilot: PilotKind::Route,
+            mapper: None,
+            sensor: SensorModel::hokuyo_pb9_11(),
+            odometry: OdometryModel {
+                translation_noise: 0.1,
+                rotation_noise: 0.1,
+                turn_slip: 0.1,
+                compass_noise_rad: 10f64.to_radians(),
+                ..OdometryModel::default()
+            },
+            clock_origin_unix: 0.0,
+            manual: ManualLimits::default(),
+        },
+    )
+    .unwrap()
+}
+
+/// `graph` on a live link without the network: the station state fed the scans of a drifting
+/// loop, its redraws on the rebuild thread as the link's worker runs them.
+#[test]
+fn graph_fallback_redraws_off_the_lock_and_ends_as_the_offline_mapper_does() {
+    use rescue_station::link::fallback::Rebuilder;
+    use rescue_station::link::protocol::{RobotInfo, SensorInfo, encode};
+    use rescue_station::link::station::{LayerId, StationState};
+    use rescue_station::mapping::scanmatch::{CorrectedMapper, PoseCorrection, ScanMatchConfig};
+    let info = encode(&RobotInfo {
+        robot_id: "g".into(),
+        name: "robot g".into(),
+        simulated: true,
+        epoch: 1,
+        onboard_mapper: false,
+        sensor: SensorInfo {
+            model: "PB9-11".into(),
+            beams: 91,
+            angle_min: -81f64.to_radians(),
+            angle_increment: 1.8f64.to_radians(),
+            max_range_m: 4.0,
+            reliable_range_m: 3.0,
+            rate_hz: 3.0,
+            robot_from_sensor: Pose2::default(),
+        },
+        mapper: None,
+        software: "test".into(),
+    })
+    .unwrap();
+    let t0 = Instant::now();
+    let mut st = StationState::new(StationConfig {
+        fallback: FallbackPolicy::Always,
+        pose_correction: PoseCorrection::Graph,
+        ..StationConfig::default()
+    });
+    let mut offline = CorrectedMapper::new(
+        MapperConfig::default(),
+        PoseCorrection::Graph,
+        ScanMatchConfig::default(),
+    )
+    .unwrap();
+    let mut rebuilds = Rebuilder::<(String, LayerId)>::start();
+    st.on_sample("g", Stream::Info, &info, t0);
+    let mut world = drifting_loop();
+    let (mut seq, mut installs, mut generations) = (0, 0, Vec::new());
+    let exchange = |rebuilds: &mut Rebuilder<(String, LayerId)>,
+                    st: &mut StationState,
+                    now: Instant,
+                    installs: &mut usize| {
+        for ((robot, layer), grid) in rebuilds.done() {
+            assert!(grid.is_some(), "a redraw was lost");
+            st.install_rebuild(&robot, layer, grid, now);
+            *installs += 1;
+        }
+        for (robot, layer, job) in st.take_rebuild_jobs(now) {
+            if let Some(((robot, layer), grid)) = rebuilds.submit((robot, layer), job) {
+                st.install_rebuild(&robot, layer, grid, now);
+            }
+        }
+    };
+    while world.time() < 400.0 {
+        let Some(frame) = world.step() else {
+            continue;
+        };
+        // Simulated time paces the redraws, so the test does not depend on this machine's speed.
+        let now = t0 + Duration::from_secs_f64(world.time());
+        let msg = ScanMsg::from_scan(1, seq, &frame.scan);
+        seq += 1;
+        offline.insert_scan(&msg.to_scan());
+        st.on_scan("g", msg, now);
+        exchange(&mut rebuilds, &mut st, now, &mut installs);
+        let layer = st
+            .robot("g")
+            .unwrap()
+            .current_layer(LayerKind::Fallback)
+            .unwrap();
+        generations.push(layer.grid_generation());
+    }
+    // The last redraw handed out comes back.
+    let deadline = std::time::Instant::now() + Duration::from_secs(30);
+    while rebuilds.pending() > 0 && std::time::Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(10));
+        exchange(
+            &mut rebuilds,
+            &mut st,
+            t0 + Duration::from_secs(1_000),
+            &mut installs,
+        );
+    }
+    assert_eq!(rebuilds.pending(), 0, "redraws still out after 30 s");
+    let closures = offline.stats().closures_accepted;
+    assert!(closures > 0, "the loop closes: {:?}", offline.stats());
+    assert!(
+        installs >= 2,
+        "redraws installed while scans arrived: {installs}"
+    );
+    // The layer's copy in a window is taken whole when the generation moves, never backwards.
+    assert!(generations.windows(2).all(|w| w[0] <= w[1]));
+    let layer = st
+        .robot("g")
+        .unwrap()
+        .current_layer(LayerKind::Fallback)
+        .unwrap();
+    assert_eq!(
+        layer.fallback_correction().unwrap().closures_accepted,
+        closures
+    );
+    // While the run goes on, the path is the mapper's own poses, one per scan.
+    assert_eq!(layer.corrected_path().unwrap().len(), seq as usize);
+
+    // At the end the live layer is the offline map of the same scans, cell for cell, and its
+    // path the offline optimised trajectory.
+    st.finish_fallback_layers();
+    offline.finish();
+    let layer = st
+        .robot("g")
+        .unwrap()
+        .current_layer(LayerKind::Fallback)
+        .unwrap();
+    assert_eq!(layer.grid().first_difference(offline.grid()), None);
+    let live: Vec<Pose2> = layer
+        .corrected_path()
+        .unwrap()
+        .poses()
+        .iter()
+        .map(|p| p.pose)
+        .collect();
+    let optimised: Vec<Pose2> = offline
+        .trajectory()
+        .unwrap()
+        .iter()
+        .map(|p| p.pose)
+        .collect();
+    assert_eq!(live, optimised);
 }
