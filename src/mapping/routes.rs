@@ -261,7 +261,7 @@ impl Window {
         }
         let min = CellIndex::new(i0 as i32, j0 as i32);
         // Cell classes: 0 unknown, 1 free, 2 occupied.
-        let mut class = vec![0u8; cells];
+        let mut class = filled(cells, 0u8);
         for tile in grid.tiles() {
             let base = tile.index().min_cell();
             let (ti, tj) = (i64::from(base.i) - i0, i64::from(base.j) - j0);
@@ -299,7 +299,7 @@ impl Window {
             resolution: r,
             passable,
             moves,
-            state: vec![UNREACHED; cells],
+            state: filled(cells, UNREACHED),
             reached: std::collections::HashMap::new(),
         }))
     }
@@ -375,7 +375,7 @@ impl Window {
     /// cells settled.
     fn search(&mut self, sources: &[usize], wanted: &[usize]) -> usize {
         // Wanted cells as a bitset: checked once per settled cell, and local along the front.
-        let mut wanted_bits = vec![0u64; self.state.len().div_ceil(64)];
+        let mut wanted_bits = filled(self.state.len().div_ceil(64), 0u64);
         let mut missing = 0usize;
         for &k in wanted {
             if let Some(word) = wanted_bits.get_mut(k / 64) {
@@ -411,12 +411,22 @@ impl Window {
             };
             let residue = (d as SearchState) & RESIDUE;
             // Everything pushed while this bucket is worked on lands in later buckets (every step
-            // costs ≥ 70 < BUCKETS), so taking it whole is safe.
+            // costs ≥ 70 < BUCKETS), so taking it whole is safe; the next one (d + 1) is
+            // complete already, and is taken too so its first cells can be prefetched while this
+            // bucket's last ones are worked on (a bucket holds a dozen cells or so).
+            let next_slot = (slot + 1) % BUCKETS;
+            let next = buckets
+                .get_mut(next_slot)
+                .map(std::mem::take)
+                .unwrap_or_default();
             for (i, &c) in bucket.iter().enumerate() {
                 queued -= 1;
                 // The bucket's cells are scattered over the front: ask for a later one's rows now,
                 // so its state is in cache when its turn comes.
-                if let Some(&ahead) = bucket.get(i + PREFETCH_AHEAD) {
+                let ahead = bucket
+                    .get(i + PREFETCH_AHEAD)
+                    .or_else(|| next.get((i + PREFETCH_AHEAD).wrapping_sub(bucket.len())));
+                if let Some(&ahead) = ahead {
                     let ahead = ahead as usize;
                     prefetch(&self.state, ahead.wrapping_sub(self.w));
                     prefetch(&self.state, ahead);
@@ -481,10 +491,13 @@ impl Window {
                     }
                 }
             }
-            // Hand the emptied buffer back, keeping its capacity.
+            // Hand the emptied buffer back, keeping its capacity, and the next bucket.
             bucket.clear();
             if let Some(b) = buckets.get_mut(slot) {
                 *b = bucket;
+            }
+            if let Some(b) = buckets.get_mut(next_slot) {
+                *b = next;
             }
             d = match d.checked_add(1) {
                 Some(d) => d,
@@ -545,6 +558,37 @@ fn prefetch<T>(slice: &[T], k: usize) {
     let _ = (slice, k);
 }
 
+/// A vector of `len` copies of `value` whose pages the kernel is asked to back with huge pages
+/// where it can: the search reads cells scattered over tens of megabytes, and with 4 KiB pages
+/// most of its time went to page-table walks. Only a hint: the contents are the same either way.
+fn filled<T: Copy>(len: usize, value: T) -> Vec<T> {
+    let mut v: Vec<T> = Vec::with_capacity(len);
+    advise_huge_pages(
+        v.as_mut_ptr().cast::<u8>(),
+        len.saturating_mul(size_of::<T>()),
+    );
+    v.resize(len, value);
+    v
+}
+
+/// `madvise(MADV_HUGEPAGE)` on the whole 2 MiB pages inside an allocation not yet touched.
+#[cfg(target_os = "linux")]
+fn advise_huge_pages(ptr: *mut u8, bytes: usize) {
+    const HUGE: usize = 2 << 20;
+    let from = (ptr as usize).next_multiple_of(HUGE);
+    let to = (ptr as usize).saturating_add(bytes) / HUGE * HUGE;
+    if to > from {
+        // SAFETY: the range lies inside one live allocation of ours; MADV_HUGEPAGE changes how
+        // its pages are backed, never their contents, and its failure is harmless.
+        unsafe {
+            libc::madvise(from as *mut libc::c_void, to - from, libc::MADV_HUGEPAGE);
+        }
+    }
+}
+
+#[cfg(not(target_os = "linux"))]
+fn advise_huge_pages(_ptr: *mut u8, _bytes: usize) {}
+
 /// Integer square root (floor).
 fn isqrt(k: i64) -> i64 {
     if k <= 0 {
@@ -567,7 +611,7 @@ fn isqrt(k: i64) -> i64 {
 fn clearance_mask(class: &[u8], w: usize, h: usize, k: i64, reach: i64) -> Vec<u8> {
     let cap = u16::try_from(reach.saturating_add(1)).unwrap_or(u16::MAX);
     // Column pass: g = vertical distance (cells) to the nearest occupied cell, capped.
-    let mut g = vec![cap; w * h];
+    let mut g = filled(w * h, cap);
     for y in 0..h {
         let (above, rest) = g.split_at_mut(y * w);
         let (Some(row), Some(crow)) = (rest.get_mut(..w), class.get(y * w..(y + 1) * w)) else {
@@ -603,7 +647,7 @@ fn clearance_mask(class: &[u8], w: usize, h: usize, k: i64, reach: i64) -> Vec<u
     let half: Vec<i64> = (0..=i64::from(cap))
         .map(|gv| if gv <= reach { isqrt(k - gv * gv) } else { -1 })
         .collect();
-    let mut passable = vec![0u8; w * h];
+    let mut passable = filled(w * h, 0u8);
     for ((grow, prow), crow) in g
         .chunks_exact(w)
         .zip(passable.chunks_exact_mut(w))
@@ -637,7 +681,7 @@ fn clearance_mask(class: &[u8], w: usize, h: usize, k: i64, reach: i64) -> Vec<u
 /// The allowed steps of every cell of a window. Cells on the window's edge are never passable (the
 /// window has a margin), so every step stays inside.
 fn moves_of(passable: &[u8], w: usize, h: usize) -> Vec<u8> {
-    let mut moves = vec![0u8; w * h];
+    let mut moves = filled(w * h, 0u8);
     for y in 1..h.saturating_sub(1) {
         let (Some(s), Some(mid), Some(n), Some(out)) = (
             passable.get((y - 1) * w..y * w),
