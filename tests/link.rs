@@ -839,34 +839,6 @@ fn the_station_can_scan_match_a_scans_only_robot() {
     assert!(l.grid().census().occupied > 20);
 }
 
-/// A simulated robot with its odometry drift turned up, round the yellow arena's loop.
-fn drifting_loop() -> rescue_station::sim::robot::SimWorld {
-    use rescue_station::sim::Arena;
-    use rescue_station::sim::robot::{
-        ManualLimits, OdometryModel, PilotKind, SensorModel, SimWorld, WorldParams,
-    };
-    SimWorld::new(
-        Arena::yellow(),
-        WorldParams {
-            speed: 0.3,
-            seed: 7,
-            pilot: PilotKind::Route,
-            mapper: None,
-            sensor: SensorModel::hokuyo_pb9_11(),
-            odometry: OdometryModel {
-                translation_noise: 0.1,
-                rotation_noise: 0.1,
-                turn_slip: 0.1,
-                compass_noise_rad: 10f64.to_radians(),
-                ..OdometryModel::default()
-            },
-            clock_origin_unix: 0.0,
-            manual: ManualLimits::default(),
-        },
-    )
-    .unwrap()
-}
-
 /// `graph` on a live link without the network: the station state fed the scans of a drifting
 /// loop, its redraws on the rebuild thread as the link's worker runs them.
 #[test]
@@ -909,7 +881,7 @@ fn graph_fallback_redraws_off_the_lock_and_ends_as_the_offline_mapper_does() {
     .unwrap();
     let mut rebuilds = Rebuilder::<(String, LayerId)>::start();
     st.on_sample("g", Stream::Info, &info, t0);
-    let mut world = drifting_loop();
+    let mut world = common::drifting_loop();
     let (mut seq, mut installs, mut generations) = (0, 0, Vec::new());
     let exchange = |rebuilds: &mut Rebuilder<(String, LayerId)>,
                     st: &mut StationState,

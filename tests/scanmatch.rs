@@ -5,6 +5,8 @@
 //! 0.33 ± 0.30° over the 1172 relations, odometry only 1.68 ± 5.29 m and 5.1 ± 8.2°. The bounds
 //! below are generous so that harmless numerical changes do not flake them.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -637,31 +639,8 @@ fn the_replay_closes_loops_with_the_graph_and_ends_where_map_does() {
 #[test]
 fn graph_mode_closes_the_loop_of_a_drifting_simulated_robot() {
     use rescue_station::mapping::geometry::Pose2;
-    use rescue_station::sim::Arena;
-    use rescue_station::sim::robot::{
-        ManualLimits, OdometryModel, PilotKind, SensorModel, SimWorld, WorldParams,
-    };
     let run = |config: ScanMatchConfig| {
-        let mut world = SimWorld::new(
-            Arena::yellow(),
-            WorldParams {
-                speed: 0.3,
-                seed: 7,
-                pilot: PilotKind::Route,
-                mapper: None,
-                sensor: SensorModel::hokuyo_pb9_11(),
-                odometry: OdometryModel {
-                    translation_noise: 0.1,
-                    rotation_noise: 0.1,
-                    turn_slip: 0.1,
-                    compass_noise_rad: 10f64.to_radians(),
-                    ..OdometryModel::default()
-                },
-                clock_origin_unix: 0.0,
-                manual: ManualLimits::default(),
-            },
-        )
-        .unwrap();
+        let mut world = common::drifting_loop();
         let mut mapper =
             CorrectedMapper::new(MapperConfig::default(), PoseCorrection::Graph, config).unwrap();
         let (mut truth, mut odometry): (Vec<Pose2>, Vec<Pose2>) = (Vec::new(), Vec::new());

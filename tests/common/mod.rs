@@ -51,3 +51,31 @@ pub fn frames_for(h: &mut Harness<'_, StationApp>, d: Duration) {
         std::thread::sleep(Duration::from_millis(5));
     }
 }
+
+/// A simulated robot with its odometry drift turned up, round the yellow arena's loop.
+pub fn drifting_loop() -> rescue_station::sim::robot::SimWorld {
+    use rescue_station::sim::Arena;
+    use rescue_station::sim::robot::{
+        ManualLimits, OdometryModel, PilotKind, SensorModel, SimWorld, WorldParams,
+    };
+    SimWorld::new(
+        Arena::yellow(),
+        WorldParams {
+            speed: 0.3,
+            seed: 7,
+            pilot: PilotKind::Route,
+            mapper: None,
+            sensor: SensorModel::hokuyo_pb9_11(),
+            odometry: OdometryModel {
+                translation_noise: 0.1,
+                rotation_noise: 0.1,
+                turn_slip: 0.1,
+                compass_noise_rad: 10f64.to_radians(),
+                ..OdometryModel::default()
+            },
+            clock_origin_unix: 0.0,
+            manual: ManualLimits::default(),
+        },
+    )
+    .unwrap()
+}
