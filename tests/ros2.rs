@@ -625,6 +625,29 @@ fn headless_map_and_record_of_a_ros2_robot() {
     assert_eq!(st["scans"]["inserted"], frames.len());
     assert_eq!(st["present"], true);
 
+    // With the pose graph behind the matcher: the trajectory the map was drawn at, one pose
+    // per scan, and the graph's counts.
+    let poses = dir.path().join("graph.poses");
+    let graph_stats = dir.path().join("graph.json");
+    run(&[
+        "--resolution",
+        "0.1",
+        "--pose-correction",
+        "graph",
+        "--poses-out",
+        poses.to_str().unwrap(),
+        "--stats-json",
+        graph_stats.to_str().unwrap(),
+    ]);
+    let text = std::fs::read_to_string(&poses).unwrap();
+    assert_eq!(
+        text.lines().filter(|l| !l.starts_with('#')).count(),
+        frames.len()
+    );
+    let g: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&graph_stats).unwrap()).unwrap();
+    assert_eq!(g["scans"]["inserted"], frames.len());
+
     // The robot's own latched /map, saved as it published it.
     let robot_yaml = dir.path().join("robot.yaml");
     run(&["--robot-map", "--map-yaml", robot_yaml.to_str().unwrap()]);
@@ -1010,6 +1033,21 @@ fn the_window_drives_a_ros2_robot_with_twist_and_stop_sends_zero() {
 /// native `map --pose-correction scan-match`: the same map, cell for cell, and the same poses.
 #[test]
 fn scan_matching_a_ros2_robot_matches_the_native_corrected_mapper() {
+    use rescue_station::mapping::scanmatch::PoseCorrection;
+    corrected_ros2_robot_matches_the_native_mapper(PoseCorrection::ScanMatch);
+}
+
+/// `graph` for a ROS 2 robot: its redraws run on the source's rebuild thread; at the end map and
+/// path are the native `graph` mapper's.
+#[test]
+fn the_pose_graph_of_a_ros2_robot_matches_the_native_corrected_mapper() {
+    use rescue_station::mapping::scanmatch::PoseCorrection;
+    corrected_ros2_robot_matches_the_native_mapper(PoseCorrection::Graph);
+}
+
+fn corrected_ros2_robot_matches_the_native_mapper(
+    mode: rescue_station::mapping::scanmatch::PoseCorrection,
+) {
     use rescue_station::mapping::scanmatch::{CorrectedMapper, PoseCorrection, ScanMatchConfig};
     let frames = trajectory(120);
     let config = MapperConfig {
@@ -1038,7 +1076,7 @@ fn scan_matching_a_ros2_robot_matches_the_native_corrected_mapper() {
         },
         namespace: "/robot1".into(),
         mapper: config,
-        pose_correction: PoseCorrection::ScanMatch,
+        pose_correction: mode,
         ..Ros2Config::default()
     })
     .unwrap();
@@ -1050,17 +1088,23 @@ fn scan_matching_a_ros2_robot_matches_the_native_corrected_mapper() {
     }));
     // The native side: the same scans (as native_map builds them) through CorrectedMapper.
     let plain = native_map(&frames, config);
-    let mut native = CorrectedMapper::new(
-        config,
-        PoseCorrection::ScanMatch,
-        ScanMatchConfig::default(),
-    )
-    .unwrap();
-    let poses: Vec<Pose2> = frames
+    let mut native = CorrectedMapper::new(config, mode, ScanMatchConfig::default()).unwrap();
+    let mut poses: Vec<Pose2> = frames
         .iter()
         .map(|f| native.insert_scan(&native_scan(f)).pose)
         .collect();
-    let st = lock(&state);
+    let mut st = lock(&state);
+    if mode == PoseCorrection::Graph {
+        st.finish_mapping();
+        native.finish();
+        poses = native
+            .trajectory()
+            .unwrap()
+            .iter()
+            .map(|p| p.pose)
+            .collect();
+        assert!(st.correction().graph_nodes > 0, "{:?}", st.correction());
+    }
     assert_eq!(st.correction().scans, frames.len() as u64);
     assert!(st.correction().matched > 100, "{:?}", st.correction());
     assert_eq!(st.mapper().grid().first_difference(native.grid()), None);

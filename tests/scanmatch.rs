@@ -289,8 +289,8 @@ fn eval_relations_on_a_hand_made_case_and_bad_input() {
 
 #[test]
 fn pose_correction_on_a_live_link_is_refused_with_a_reason() {
-    // Every mode works on a native live link's fallback map (tests/link.rs maps the simulated
-    // robot with scan-match and graph); what is left is refused with a reason.
+    // Every mode works on a live robot's fallback map (tests/link.rs maps the simulated robot
+    // with scan-match and graph, tests/ros2.rs a ROS 2 robot); the rest is refused with a reason.
     // Without --fallback there is no station map to correct.
     let out = station()
         .args(["map", "--connect", "tcp/127.0.0.1:9", "--seconds", "1"])
@@ -300,7 +300,7 @@ fn pose_correction_on_a_live_link_is_refused_with_a_reason() {
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("add --fallback"), "{err}");
-    // ROS 2 robots take no correction yet.
+    // A ROS 2 robot's own map is not the station's: nothing to correct.
     let out = station()
         .args([
             "map",
@@ -310,12 +310,12 @@ fn pose_correction_on_a_live_link_is_refused_with_a_reason() {
             "--seconds",
             "1",
         ])
-        .args(["--pose-correction", "scan-match"])
+        .args(["--robot-map", "--pose-correction", "scan-match"])
         .output()
         .unwrap();
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("not yet offered for ROS 2 robots"), "{err}");
+    assert!(err.contains("are for the fallback map"), "{err}");
     // A misspelt mode names the accepted ones.
     let out = station()
         .args(["map", "x.clf", "--pose-correction", "scanmatch"])

@@ -314,14 +314,15 @@ pub struct MapArgs {
     /// Pose correction: `none` (odometry as logged, the seed's mapper), `scan-match` (each scan
     /// aligned to the map built so far before it is inserted) or `graph` (matches that can be
     /// refused, fused with the odometry, behind a pose graph with loop closures). Every mode works
-    /// on logs and recordings, and live with `--fallback` (not yet for ROS 2 robots).
+    /// on logs and recordings, and live: on a native link with `--fallback`, and for `--ros2`.
     #[arg(long, value_name = "MODE", default_value_t = PoseCorrection::None)]
     pub pose_correction: PoseCorrection,
     /// Scan matcher settings as JSON (fields of `ScanMatchConfig`; missing fields keep their defaults).
     #[arg(long, value_name = "FILE.json")]
     pub scan_match_config: Option<PathBuf>,
     /// Write the trajectory the scans were inserted at: `timestamp x y theta` per scan (`graph`:
-    /// the optimised one). Live, the fallback map's poses with a correction, else the robot's path.
+    /// the optimised one). Live, the fallback map's poses (with a correction, the corrected ones;
+    /// on a native link without one, the robot's path).
     #[arg(long, value_name = "FILE")]
     pub poses_out: Option<PathBuf>,
     /// Write the same trajectory in the TUM format (`t x y z qx qy qz qw`).

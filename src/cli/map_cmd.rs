@@ -159,31 +159,17 @@ pub fn describe_correction(c: &CorrectionStats) -> String {
 pub fn run(args: &MapArgs) -> anyhow::Result<()> {
     // Log files and recordings are mapped offline, with every pose correction mode.
     let from_file = args.log.is_some() && !args.link.is_set() && !args.ros2.ros2;
-    let trajectory_flags = args.poses_out.is_some() || args.trajectory_tum.is_some();
-    if !from_file {
+    if !from_file
+        && args.pose_correction != PoseCorrection::None
+        && !args.fallback
+        && !args.ros2.ros2
+    {
         // A live link's corrections are the station's fallback mapper's: they place the station's
-        // own map of the robot's scans, so they need that map; ROS 2 robots take none yet.
-        if args.pose_correction != PoseCorrection::None {
-            if args.ros2.ros2 {
-                anyhow::bail!(
-                    "--pose-correction is not yet offered for ROS 2 robots (native link robots \
-                     with --fallback take every mode)"
-                );
-            }
-            if !args.fallback {
-                anyhow::bail!(
-                    "--pose-correction {} corrects the station's map of the robot's scans: add \
-                     --fallback",
-                    args.pose_correction
-                );
-            }
-        }
-        if trajectory_flags && args.ros2.ros2 {
-            anyhow::bail!(
-                "--poses-out and --trajectory-tum are not yet offered for ROS 2 robots (log files, \
-                 recordings and native link robots take them)"
-            );
-        }
+        // own map of the robot's scans, so they need that map (a ROS 2 robot is always mapped so).
+        anyhow::bail!(
+            "--pose-correction {} corrects the station's map of the robot's scans: add --fallback",
+            args.pose_correction
+        );
     }
     let log = match &args.log {
         Some(log) if args.link.is_set() => {

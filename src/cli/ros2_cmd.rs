@@ -45,6 +45,7 @@ fn run_source(
     link: &LinkFlags,
     ros2: &Ros2Flags,
     mapper: MapperConfig,
+    correction: crate::mapping::scanmatch::PoseCorrection,
     seconds: Option<f64>,
     sink: Option<RawSink>,
     mut on_tick: impl FnMut(&Ros2Robot),
@@ -58,7 +59,8 @@ fn run_source(
     let endpoints = link.endpoints();
     let session = open_session(&endpoints)
         .with_context(|| format!("cannot open a Zenoh session ({endpoints:?})"))?;
-    let config = ros2.config(mapper);
+    let mut config = ros2.config(mapper);
+    config.pose_correction = correction;
     let id = config.robot_id();
     let robot = Ros2Robot::new(config).context("invalid ROS 2 settings")?;
     let source =
@@ -91,7 +93,12 @@ fn run_source(
     }
     let dropped = source.dropped();
     let state = source.stop();
-    lock(&state).flush();
+    {
+        let mut st = lock(&state);
+        st.flush();
+        // `graph`: the last optimisation and redraw, here (nothing waits for this thread).
+        st.finish_mapping();
+    }
     if let Err(e) = session.close().wait_close() {
         tracing::debug!("closing the session: {e}");
     }
@@ -126,15 +133,26 @@ pub fn map_live(args: &MapArgs) -> anyhow::Result<()> {
             outputs.png.is_none()
                 && export.pdf.is_none()
                 && export.geotiff.is_none()
-                && export.victims_csv.is_none(),
-            "--robot-map writes --map-yaml and --stats-json; --png/--pdf/--geotiff/--victims-csv are \
-             for the fallback map (drop --robot-map)"
+                && export.victims_csv.is_none()
+                && args.poses_out.is_none()
+                && args.trajectory_tum.is_none()
+                && args.pose_correction == crate::mapping::scanmatch::PoseCorrection::None,
+            "--robot-map writes --map-yaml and --stats-json; --png/--pdf/--geotiff/--victims-csv, \
+             --poses-out/--trajectory-tum and --pose-correction are for the fallback map (drop \
+             --robot-map)"
         );
     }
     let mapper = args.mapper.config();
     mapper.validate().context("invalid mapper settings")?;
-    let (state, dropped, secs) =
-        run_source(&args.link, &args.ros2, mapper, args.seconds, None, |_| {})?;
+    let (state, dropped, secs) = run_source(
+        &args.link,
+        &args.ros2,
+        mapper,
+        args.pose_correction,
+        args.seconds,
+        None,
+        |_| {},
+    )?;
     let st = lock(&state);
     let census = st.mapper().grid().census();
     let stats = Ros2RunStats {
@@ -204,6 +222,10 @@ pub fn map_live(args: &MapArgs) -> anyhow::Result<()> {
         st.health().get(&Role::Scan).map_or(0, |h| h.messages),
         stats.scans.no_transform
     );
+    if args.pose_correction != crate::mapping::scanmatch::PoseCorrection::None {
+        tracing::info!("{}", super::map_cmd::describe_correction(st.correction()));
+    }
+    super::map_cmd::write_trajectories(st.path(), args)?;
     super::outputs::write_outputs(st.mapper(), st.path(), &stats, outputs, &stats.robot)
 }
 
@@ -304,6 +326,7 @@ pub fn record(args: &RecordArgs) -> anyhow::Result<()> {
         &args.link,
         &args.ros2,
         MapperConfig::default(),
+        crate::mapping::scanmatch::PoseCorrection::None,
         args.seconds,
         Some(sink),
         |st| {

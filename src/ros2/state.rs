@@ -415,6 +415,18 @@ impl Ros2Robot {
         self.mapper.take_rebuild_job(now)
     }
 
+    /// Ends the run: in `graph` mode the final optimisation and redraw on this thread, and the
+    /// path becomes the final optimised one.
+    pub fn finish_mapping(&mut self) {
+        self.mapper.finish();
+        if let Some(path) = self.mapper.corrected_path()
+            && self.mapper.mapper().mode() == PoseCorrection::Graph
+        {
+            self.path = path.clone();
+        }
+        self.revision += 1;
+    }
+
     /// Installs a redraw from [`Ros2Robot::take_rebuild_job`] (`None`: it was lost); the path
     /// becomes the optimised one.
     pub fn install_rebuild(&mut self, rebuilt: Option<RebuiltGrid>) {
