@@ -882,6 +882,7 @@ fn graph_fallback_redraws_off_the_lock_and_ends_as_the_offline_mapper_does() {
     let mut rebuilds = Rebuilder::<(String, LayerId)>::start();
     st.on_sample("g", Stream::Info, &info, t0);
     let mut world = common::drifting_loop();
+    let mut scans = Vec::new();
     let (mut seq, mut installs, mut generations) = (0, 0, Vec::new());
     let exchange = |rebuilds: &mut Rebuilder<(String, LayerId)>,
                     st: &mut StationState,
@@ -907,6 +908,7 @@ fn graph_fallback_redraws_off_the_lock_and_ends_as_the_offline_mapper_does() {
         let msg = ScanMsg::from_scan(1, seq, &frame.scan);
         seq += 1;
         offline.insert_scan(&msg.to_scan());
+        scans.push(msg.to_scan());
         st.on_scan("g", msg, now);
         exchange(&mut rebuilds, &mut st, now, &mut installs);
         let layer = st
@@ -928,6 +930,29 @@ fn graph_fallback_redraws_off_the_lock_and_ends_as_the_offline_mapper_does() {
         );
     }
     assert_eq!(rebuilds.pending(), 0, "redraws still out after 30 s");
+    // Once the scans stop, the redraw due last is of the current poses: the layer is then
+    // exactly the map of its own path (a redraw is never forgotten because scans came after
+    // the move that made it due).
+    let later = t0 + Duration::from_secs(2_000);
+    exchange(&mut rebuilds, &mut st, later, &mut installs);
+    let deadline = std::time::Instant::now() + Duration::from_secs(30);
+    while rebuilds.pending() > 0 && std::time::Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(10));
+        exchange(&mut rebuilds, &mut st, later, &mut installs);
+    }
+    // The current poses are the offline mapper's (same scans, same graph), before its finish.
+    let layer = st
+        .robot("g")
+        .unwrap()
+        .current_layer(LayerKind::Fallback)
+        .unwrap();
+    let current = offline.trajectory().unwrap();
+    let mut drawn = Mapper::new(MapperConfig::default()).unwrap();
+    for (scan, p) in scans.iter().zip(&current) {
+        drawn.insert_scan_at(&p.pose, scan);
+    }
+    assert_eq!(layer.grid().first_difference(drawn.grid()), None);
+    assert_eq!(layer.corrected_path().unwrap().poses(), current.as_slice());
     let closures = offline.stats().closures_accepted;
     assert!(closures > 0, "the loop closes: {:?}", offline.stats());
     assert!(

@@ -1005,12 +1005,17 @@ impl CorrectedMapper {
     /// [`CorrectedMapper::rebuild_job`]. Scans inserted since the job was taken are drawn into it
     /// too, at their current poses, so nothing is lost; if the graph moved again meanwhile,
     /// [`CorrectedMapper::needs_rebuild`] stays true. A grid from a job of another run (more scans
-    /// than this mapper has) is refused and `false` returned.
+    /// than this mapper has, other settings) or older than the grid in place is refused and
+    /// `false` returned.
     pub fn install(&mut self, rebuilt: RebuiltGrid) -> bool {
         let Some(g) = self.graph.as_mut() else {
             return false;
         };
-        if rebuilt.scans_taken > g.scans.len() || *rebuilt.mapper.config() != *self.mapper.config()
+        // Another run's grid, or one older than the grid it would replace (a redraw that was
+        // still out when a newer one was installed).
+        if rebuilt.scans_taken > g.scans.len()
+            || *rebuilt.mapper.config() != *self.mapper.config()
+            || rebuilt.generation < g.grid_built_at
         {
             return false;
         }
@@ -1290,20 +1295,16 @@ impl CorrectedMapper {
         if !keep_out {
             g.local.insert(&points, &local);
         }
-        let generation = g.slam.generation();
         let pose = g
             .slam
             .add_scan(local, step, frontend::closure_points(&points, &cfg));
         g.previous_local = Some(local);
         g.scans.push(Arc::new(scan.clone()));
         self.predictor.accept(scan.timestamp, input, local);
-        let moved = g.slam.generation() != generation;
         self.sync_graph_stats();
+        // The grid stays as stale as it was: this scan is drawn at its current pose, the older
+        // ones wait for the next redraw if the graph moved since the grid was built.
         let insert = self.mapper.insert_scan_at(&pose, scan);
-        if !moved && let Some(g) = self.graph.as_mut() {
-            // Nothing moved: the grid is still the map of the current poses.
-            g.grid_built_at = g.slam.generation();
-        }
         ScanOutcome { pose, kind, insert }
     }
 }
@@ -1549,30 +1550,104 @@ mod tests {
 
     /// Two laps of the room's loop in graph mode, odometry over-turning by 1.5° and over-running by
     /// 3 % a step.
-    fn graph_run() -> (Vec<Pose2>, Vec<Pose2>, CorrectedMapper) {
-        let mut mapper = CorrectedMapper::new(
+    /// Two laps of an ellipse in the room with a 3 % over-run and an over-turn: the scans, with
+    /// the true and odometry poses.
+    fn two_laps() -> Vec<(Pose2, Pose2, LaserScan)> {
+        let mut odo = Pose2::new(3.0, 4.5, -0.3);
+        let mut prev_truth: Option<Pose2> = None;
+        (0..240)
+            .map(|k| {
+                let a = std::f64::consts::TAU * f64::from(k) / 120.0;
+                let truth = Pose2::new(6.0 - 3.0 * a.cos(), 4.5 - 1.8 * a.sin(), -0.3 + a);
+                if let Some(p) = prev_truth {
+                    let d = p.between(&truth);
+                    odo = odo.compose(&Pose2::new(1.03 * d.x, 1.03 * d.y, d.theta + 0.026));
+                }
+                prev_truth = Some(truth);
+                (truth, odo, scan_from(&truth, odo, k, 0.2 * f64::from(k)))
+            })
+            .collect()
+    }
+
+    fn graph_mapper() -> CorrectedMapper {
+        CorrectedMapper::new(
             mapper_config(),
             PoseCorrection::Graph,
             ScanMatchConfig::default(),
         )
-        .unwrap();
+        .unwrap()
+    }
+
+    fn graph_run() -> (Vec<Pose2>, Vec<Pose2>, CorrectedMapper) {
+        let mut mapper = graph_mapper();
         let (mut truth_path, mut odo_path) = (Vec::new(), Vec::new());
-        let mut odo = Pose2::new(3.0, 4.5, -0.3);
-        let mut prev_truth: Option<Pose2> = None;
-        for k in 0..240 {
-            let a = std::f64::consts::TAU * f64::from(k) / 120.0;
-            let truth = Pose2::new(6.0 - 3.0 * a.cos(), 4.5 - 1.8 * a.sin(), -0.3 + a);
-            if let Some(p) = prev_truth {
-                let d = p.between(&truth);
-                odo = odo.compose(&Pose2::new(1.03 * d.x, 1.03 * d.y, d.theta + 0.026));
-            }
-            prev_truth = Some(truth);
-            mapper.insert_scan(&scan_from(&truth, odo, k, 0.2 * f64::from(k)));
+        for (truth, odo, scan) in two_laps() {
+            mapper.insert_scan(&scan);
             truth_path.push(truth);
             odo_path.push(odo);
         }
         mapper.finish();
         (truth_path, odo_path, mapper)
+    }
+
+    /// The grid drawn by the seed's mapper at the mapper's current poses.
+    fn drawn_at_current_poses(mapper: &CorrectedMapper, scans: &[LaserScan]) -> BeliefGrid {
+        let mut drawn = Mapper::new(mapper_config()).unwrap();
+        for (scan, p) in scans.iter().zip(mapper.trajectory().unwrap()) {
+            drawn.insert_scan_at(&p.pose, scan);
+        }
+        drawn.into_grid()
+    }
+
+    #[test]
+    fn a_redraw_taken_out_is_installed_with_the_scans_that_came_after_it() {
+        let laps = two_laps();
+        let mut mapper = graph_mapper();
+        let mut scans = Vec::new();
+        let (mut stale_seen, mut installed) = (0, 0);
+        let mut jobs: Vec<RebuildJob> = Vec::new();
+        for (_, _, scan) in &laps {
+            let was_stale = mapper.needs_rebuild();
+            let generation = mapper.pose_graph().map(|_| mapper.grid_generation());
+            mapper.insert_scan(scan);
+            scans.push(scan.clone());
+            // A grid that was stale stays stale until it is redrawn, whatever comes after.
+            assert!(
+                !was_stale || mapper.needs_rebuild(),
+                "a redraw was forgotten"
+            );
+            assert_eq!(generation, Some(mapper.grid_generation()));
+            if mapper.needs_rebuild() {
+                stale_seen += 1;
+                // Taken out now, drawn "elsewhere" after the next scan arrives.
+                if let Some(job) = jobs.pop() {
+                    assert!(mapper.install(job.run()));
+                    installed += 1;
+                }
+                jobs.push(mapper.rebuild_job().unwrap());
+            }
+        }
+        assert!(stale_seen > 0 && installed > 0, "{:?}", mapper.stats());
+        // The last job, with the scans after it drawn in: the map of the current poses if the
+        // graph did not move since the job was taken.
+        let job = jobs.pop().unwrap();
+        assert!(mapper.install(job.run()));
+        assert!(!mapper.needs_rebuild());
+        assert_eq!(
+            mapper
+                .grid()
+                .first_difference(&drawn_at_current_poses(&mapper, &scans)),
+            None
+        );
+        // A redraw older than the grid in place is refused.
+        mapper.rebuild();
+        let before = mapper.grid_generation();
+        let stale = RebuiltGrid {
+            generation: 0,
+            ..mapper.rebuild_job().unwrap().run()
+        };
+        assert!(!mapper.install(stale));
+        assert_eq!(mapper.grid_generation(), before);
     }
 
     #[test]
