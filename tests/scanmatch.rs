@@ -590,8 +590,8 @@ fn graph_mode_is_not_worse_than_good_odometry() {
 }
 
 /// The replay panel's third mode: the pose graph closes CSAIL's loops while the log plays under
-/// the frame budget, the map and path are redrawn from its poses, and the end result is exactly
-/// what `map LOG --pose-correction graph` gives.
+/// the frame budget, the map and path are redrawn from its poses (off the GUI thread) while it
+/// plays, and the end result is exactly what `map LOG --pose-correction graph` gives.
 #[test]
 fn the_replay_closes_loops_with_the_graph_and_ends_where_map_does() {
     use rescue_station::station::replay::{Replay, ReplayLog};
@@ -611,12 +611,18 @@ fn the_replay_closes_loops_with_the_graph_and_ends_where_map_does() {
     r.set_pose_correction(PoseCorrection::Graph);
     r.seek(r.duration_s());
     let generation = r.grid_generation();
-    let mut frames = 0;
+    let (mut frames, mut redrawn_while_playing) = (0, 0);
     while !r.at_end() || r.grid_generation() == generation {
+        let before = r.grid_generation();
         r.advance(0.0, Duration::from_millis(8));
+        if !r.at_end() && r.grid_generation() != before {
+            redrawn_while_playing += 1;
+        }
         frames += 1;
         assert!(frames < 200_000, "the replay does not progress");
     }
+    // The redraws run on their own thread and land while the log plays.
+    assert!(redrawn_while_playing > 0, "no redraw while playing");
     // One more frame after the end: the final optimisation and redraw.
     r.advance(0.0, Duration::from_millis(8));
     let stats = r.correction_stats();

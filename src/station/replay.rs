@@ -266,11 +266,13 @@ pub struct Replay {
     last_rebuild: Option<Instant>,
     /// `graph`: the last scan's final optimisation is done.
     finished: bool,
+    /// `graph`: the thread the redraws run on (started with the first one), tickets are runs.
+    rebuilds: Option<crate::link::fallback::Rebuilder<u64>>,
 }
 
 /// `graph` in a replay: the grid is redrawn from the optimised poses at most this often while
-/// scans arrive (each redraw maps every scan so far again, on the GUI thread), and once more at
-/// the end of the log.
+/// scans arrive (each redraw maps every scan so far again, on a thread of its own, and the frame
+/// after it is done installs it), and once more at the end of the log.
 pub const GRAPH_REBUILD_INTERVAL: Duration = Duration::from_secs(2);
 
 impl Replay {
@@ -292,6 +294,7 @@ impl Replay {
             run: 0,
             last_rebuild: None,
             finished: false,
+            rebuilds: None,
         })
     }
 
@@ -353,25 +356,54 @@ impl Replay {
     }
 
     /// `graph`: redraws the grid and the path from the optimised poses when they moved, paced by
-    /// [`GRAPH_REBUILD_INTERVAL`]; at the end of the log, the final optimisation first.
+    /// [`GRAPH_REBUILD_INTERVAL`], off the GUI thread; at the end of the log, the final
+    /// optimisation and redraw here (once), so the end result is exactly `map LOG`'s.
     fn follow_the_graph(&mut self, now: Instant) {
         if self.correction != PoseCorrection::Graph {
             return;
+        }
+        let done = self.rebuilds.as_mut().map(|r| r.done()).unwrap_or_default();
+        for (run, grid) in done {
+            // A redraw of an earlier run (before a backwards seek), or one overtaken by the
+            // final redraw, is dropped.
+            if run == self.run
+                && !self.finished
+                && let Some(grid) = grid
+                && self.mapper.install(grid)
+            {
+                self.path_from_graph();
+            }
         }
         let at_end = self.next >= self.log.scans.len();
         if at_end && !self.finished {
             self.finished = true;
             self.mapper.finish();
-        } else if !self.mapper.needs_rebuild()
-            || self
-                .last_rebuild
-                .is_some_and(|t| now.duration_since(t) < GRAPH_REBUILD_INTERVAL)
-        {
+            self.path_from_graph();
             return;
-        } else {
-            self.mapper.rebuild();
         }
+        let out = self.rebuilds.as_ref().is_some_and(|r| r.pending() > 0);
+        let paced = self
+            .last_rebuild
+            .is_some_and(|t| now.duration_since(t) < GRAPH_REBUILD_INTERVAL);
+        if self.finished || out || paced || !self.mapper.needs_rebuild() {
+            return;
+        }
+        let Some(job) = self.mapper.rebuild_job() else {
+            return;
+        };
         self.last_rebuild = Some(now);
+        let rebuilds = self
+            .rebuilds
+            .get_or_insert_with(crate::link::fallback::Rebuilder::start);
+        // No thread to take it: drawn here.
+        if let Some((_, Some(grid))) = rebuilds.submit(self.run, job)
+            && self.mapper.install(grid)
+        {
+            self.path_from_graph();
+        }
+    }
+
+    fn path_from_graph(&mut self) {
         if let Some(poses) = self.mapper.trajectory() {
             self.path = poses.into_iter().collect();
         }
