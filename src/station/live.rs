@@ -33,6 +33,49 @@ pub enum LiveError {
 /// reads them at human speed.
 const HEALTH_PERIOD: Duration = Duration::from_millis(500);
 
+/// Frames in a row the window may skip copying from a live state whose worker holds its lock
+/// before it waits for it after all (so a busy link cannot starve the view).
+const MAX_BUSY_FRAMES: u32 = 10;
+
+/// How long a frame waits for a held state before it skips the copy.
+const BUSY_GRACE: Duration = Duration::from_millis(2);
+
+/// The state's lock for this frame's copy, unless its worker holds it for longer than
+/// [`BUSY_GRACE`]: a scan that closes a loop can hold it for tens of milliseconds (matching,
+/// closure search, optimisation), and the window should not wait that out; the copy is made on
+/// a later frame. After [`MAX_BUSY_FRAMES`] skipped frames it waits.
+pub(crate) fn lock_unless_busy<'a, T>(
+    m: &'a std::sync::Mutex<T>,
+    busy_frames: &mut u32,
+) -> Option<std::sync::MutexGuard<'a, T>> {
+    use std::sync::TryLockError;
+    // A routine batch holds the lock for microseconds: that much is waited out.
+    let grace = Instant::now() + BUSY_GRACE;
+    let mut attempt = m.try_lock();
+    while matches!(attempt, Err(TryLockError::WouldBlock)) && Instant::now() < grace {
+        std::thread::sleep(Duration::from_micros(100));
+        attempt = m.try_lock();
+    }
+    match attempt {
+        Ok(g) => {
+            *busy_frames = 0;
+            Some(g)
+        }
+        Err(TryLockError::Poisoned(e)) => {
+            *busy_frames = 0;
+            Some(e.into_inner())
+        }
+        Err(TryLockError::WouldBlock) if *busy_frames < MAX_BUSY_FRAMES => {
+            *busy_frames += 1;
+            None
+        }
+        Err(TryLockError::WouldBlock) => {
+            *busy_frames = 0;
+            Some(m.lock().unwrap_or_else(std::sync::PoisonError::into_inner))
+        }
+    }
+}
+
 /// The live link, and the simulated robot when the station runs one.
 pub struct LiveSource {
     link: StationLink,
@@ -52,6 +95,8 @@ pub struct LiveSource {
     robots_generation: u64,
     recording: Option<std::path::PathBuf>,
     first_stamps: HashMap<String, f64>,
+    /// Frames in a row the copy was skipped because the link's worker held the state.
+    busy_frames: u32,
 }
 
 impl LiveSource {
@@ -103,6 +148,7 @@ impl LiveSource {
             robots_generation: 0,
             recording: None,
             first_stamps: HashMap::new(),
+            busy_frames: 0,
         }
     }
 
@@ -181,7 +227,10 @@ impl LiveSource {
         }
         let now = Instant::now();
         let health_due = self.health_at.is_none_or(|t| now - t >= HEALTH_PERIOD);
-        let st = self.link.lock_state();
+        let shared = self.link.state();
+        let Some(st) = lock_unless_busy(&shared, &mut self.busy_frames) else {
+            return true;
+        };
         if !health_due && self.revision == Some(st.revision()) {
             return true;
         }
@@ -645,5 +694,31 @@ mod tests {
             );
             break;
         }
+    }
+
+    #[test]
+    fn the_copy_skips_frames_while_the_worker_holds_the_state_then_waits() {
+        let m = std::sync::Arc::new(std::sync::Mutex::new(7));
+        let mut busy = 0;
+        assert_eq!(lock_unless_busy(&m, &mut busy).map(|g| *g), Some(7));
+        let (held_tx, held_rx) = std::sync::mpsc::channel();
+        let worker = {
+            let m = m.clone();
+            std::thread::spawn(move || {
+                let mut g = m.lock().unwrap();
+                held_tx.send(()).unwrap();
+                std::thread::sleep(Duration::from_millis(300));
+                *g = 8;
+            })
+        };
+        held_rx.recv().unwrap();
+        for frame in 1..=MAX_BUSY_FRAMES {
+            assert!(lock_unless_busy(&m, &mut busy).is_none());
+            assert_eq!(busy, frame);
+        }
+        // Then it waits for the worker rather than skip another frame.
+        assert_eq!(lock_unless_busy(&m, &mut busy).map(|g| *g), Some(8));
+        assert_eq!(busy, 0);
+        worker.join().unwrap();
     }
 }

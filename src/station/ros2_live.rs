@@ -71,6 +71,8 @@ pub struct Ros2Live {
     fallback_layer: Option<usize>,
     /// The fallback grid's generation last copied (see [`Ros2Robot::grid_generation`]).
     grid_generation: u64,
+    /// Frames in a row the copy was skipped because the source's worker held the state.
+    busy_frames: u32,
     map_layer: Option<usize>,
     revision: Option<u64>,
     health_at: Option<Instant>,
@@ -111,6 +113,7 @@ impl Ros2Live {
             security: config.endpoints.security(),
             fallback_layer: None,
             grid_generation: 0,
+            busy_frames: 0,
             map_layer: None,
             revision: None,
             health_at: None,
@@ -182,7 +185,11 @@ impl Ros2Live {
         let health_due = self.health_at.is_none_or(|t| now - t >= HEALTH_PERIOD);
         {
             let shared = self.source.state().clone();
-            let mut robot = lock(&shared);
+            let Some(mut robot) =
+                crate::station::live::lock_unless_busy(&shared, &mut self.busy_frames)
+            else {
+                return true;
+            };
             for e in robot.drain_events() {
                 let (level, text) = match e {
                     Ros2Event::Presence(true) => (
