@@ -90,10 +90,13 @@ impl LikelihoodField {
         if cells > max_cells {
             return None;
         }
-        let mut base = vec![0.0f32; cells];
         let two_s2 = 2.0 * sigma_m * sigma_m;
         // Kernel values by squared cell offset from the point's cell centre are not exact (the point
-        // is anywhere in its cell), so evaluate the true distance for each cell of the stamp.
+        // is anywhere in its cell), so evaluate the true distance for each cell of the stamp. A
+        // cell's value is the largest kernel over the points, and the kernel (rounded to f32 too)
+        // falls with the distance: keeping the nearest point's squared distance and taking one
+        // exponential per cell at the end gives the same values with far fewer exponentials.
+        let mut nearest_d2 = vec![f64::INFINITY; cells];
         for &(x, y) in points_in_map {
             let (u, v) = (x * inv, y * inv);
             if !(u.abs() < 1e8 && v.abs() < 1e8) {
@@ -110,16 +113,26 @@ impl LikelihoodField {
                     if d2 > 9.0 * sigma_m * sigma_m {
                         continue;
                     }
-                    let value = (-d2 / two_s2).exp() as f32;
                     let k = ((j - j0) * width + (i - i0)) as usize;
-                    if let Some(c) = base.get_mut(k)
-                        && value > *c
+                    if let Some(c) = nearest_d2.get_mut(k)
+                        && d2 < *c
                     {
-                        *c = value;
+                        *c = d2;
                     }
                 }
             }
         }
+        // Cells no point reaches stay at infinity: exp(-inf) = 0.
+        let base: Vec<f32> = nearest_d2
+            .iter()
+            .map(|&d2| {
+                if d2.is_finite() {
+                    (-d2 / two_s2).exp() as f32
+                } else {
+                    0.0
+                }
+            })
+            .collect();
         let mut levels = vec![base];
         for h in 1..=depth.min(12) {
             let s = 1i32 << (h - 1);
