@@ -1475,17 +1475,8 @@ mod tests {
         let mut mapper =
             CorrectedMapper::new(mapper_config(), PoseCorrection::ScanMatch, config).unwrap();
         let (mut truth_path, mut odo_path, mut out) = (Vec::new(), Vec::new(), Vec::new());
-        let mut odo = Pose2::new(3.0, 4.5, -0.3);
-        let mut prev_truth: Option<Pose2> = None;
-        for k in 0..120 {
-            let a = std::f64::consts::TAU * f64::from(k) / 120.0;
-            let truth = Pose2::new(6.0 - 3.0 * a.cos(), 4.5 - 1.8 * a.sin(), -0.3 + a);
-            if let Some(p) = prev_truth {
-                let d = p.between(&truth);
-                odo = odo.compose(&Pose2::new(1.03 * d.x, 1.03 * d.y, d.theta + 0.026));
-            }
-            prev_truth = Some(truth);
-            let o = mapper.insert_scan(&scan_from(&truth, odo, k, 0.2 * f64::from(k)));
+        for (truth, odo, scan) in laps(120) {
+            let o = mapper.insert_scan(&scan);
             truth_path.push(truth);
             odo_path.push(odo);
             out.push(o.pose);
@@ -1550,12 +1541,12 @@ mod tests {
 
     /// Two laps of the room's loop in graph mode, odometry over-turning by 1.5° and over-running by
     /// 3 % a step.
-    /// Two laps of an ellipse in the room with a 3 % over-run and an over-turn: the scans, with
-    /// the true and odometry poses.
-    fn two_laps() -> Vec<(Pose2, Pose2, LaserScan)> {
+    /// `scans` steps round an ellipse in the room (120 a lap) with a 3 % over-run and a 1.5°
+    /// over-turn a step: the scans, with the true and odometry poses.
+    fn laps(scans: u32) -> Vec<(Pose2, Pose2, LaserScan)> {
         let mut odo = Pose2::new(3.0, 4.5, -0.3);
         let mut prev_truth: Option<Pose2> = None;
-        (0..240)
+        (0..scans)
             .map(|k| {
                 let a = std::f64::consts::TAU * f64::from(k) / 120.0;
                 let truth = Pose2::new(6.0 - 3.0 * a.cos(), 4.5 - 1.8 * a.sin(), -0.3 + a);
@@ -1581,7 +1572,7 @@ mod tests {
     fn graph_run() -> (Vec<Pose2>, Vec<Pose2>, CorrectedMapper) {
         let mut mapper = graph_mapper();
         let (mut truth_path, mut odo_path) = (Vec::new(), Vec::new());
-        for (truth, odo, scan) in two_laps() {
+        for (truth, odo, scan) in laps(240) {
             mapper.insert_scan(&scan);
             truth_path.push(truth);
             odo_path.push(odo);
@@ -1601,7 +1592,7 @@ mod tests {
 
     #[test]
     fn a_redraw_taken_out_is_installed_with_the_scans_that_came_after_it() {
-        let laps = two_laps();
+        let laps = laps(240);
         let mut mapper = graph_mapper();
         let mut scans = Vec::new();
         let (mut stale_seen, mut installed) = (0, 0);
