@@ -2415,7 +2415,7 @@ impl StationState {
     }
 
     /// Installs a redraw of a fallback layer made off the lock (see
-    /// [`StationState::take_rebuild_jobs`]); `None` as the grid says the redraw was lost. A layer
+    /// [`StationState::take_rebuild_jobs`]); a `None` grid means the redraw was lost. A layer
     /// that is gone meanwhile is skipped.
     pub fn install_rebuild(
         &mut self,
