@@ -647,6 +647,9 @@ fn headless_map_and_record_of_a_ros2_robot() {
     let g: serde_json::Value =
         serde_json::from_slice(&std::fs::read(&graph_stats).unwrap()).unwrap();
     assert_eq!(g["scans"]["inserted"], frames.len());
+    assert_eq!(g["pose_correction"], "graph");
+    assert!(g["graph_nodes"].as_u64().unwrap() > 0, "{g}");
+    assert!(g["scans_matched"].as_u64().unwrap() > 0, "{g}");
 
     // The robot's own latched /map, saved as it published it.
     let robot_yaml = dir.path().join("robot.yaml");

@@ -37,6 +37,11 @@ pub struct Ros2RunStats {
     pub cells_occupied: u64,
     /// Cells with belief < 0 in the fallback map.
     pub cells_free: u64,
+    /// The fallback mapper's pose correction (`--pose-correction`), with its counts.
+    pub pose_correction: crate::mapping::scanmatch::PoseCorrection,
+    /// The counts, when a correction is on.
+    #[serde(skip_serializing_if = "Option::is_none", flatten)]
+    pub correction: Option<super::map_cmd::CorrectionReport>,
 }
 
 /// Runs the ROS 2 source until `seconds` pass or Ctrl+C; returns its state, the messages dropped
@@ -164,6 +169,9 @@ pub fn map_live(args: &MapArgs) -> anyhow::Result<()> {
         dropped,
         cells_occupied: census.occupied,
         cells_free: census.free,
+        pose_correction: args.pose_correction,
+        correction: (args.pose_correction != crate::mapping::scanmatch::PoseCorrection::None)
+            .then(|| super::map_cmd::CorrectionReport::of(st.correction(), args.pose_correction)),
     };
     for (role, h) in st.health() {
         if h.messages > 0 || h.decode_errors > 0 {
