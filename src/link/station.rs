@@ -396,6 +396,14 @@ impl Layer {
         }
     }
 
+    /// The fallback mapper's pose correction, for fallback layers.
+    pub fn pose_correction(&self) -> Option<PoseCorrection> {
+        match &self.grid {
+            LayerGrid::Fallback(m) => Some(m.mapper().mode()),
+            LayerGrid::Mirror { .. } => None,
+        }
+    }
+
     /// The fallback mapper, for fallback layers.
     pub fn fallback_mapper(&self) -> Option<&Mapper> {
         match &self.grid {

@@ -55,6 +55,9 @@ pub struct LiveLayer {
     /// Bumped whenever the grid is replaced rather than updated (replay seek, robot restart), so
     /// caches of its tiles know to start over instead of trusting version stamps.
     pub generation: u64,
+    /// A live fallback layer's pose correction so far, for the operator ("pose graph: … loop
+    /// closures …"); not saved.
+    pub correction: Option<String>,
 }
 
 impl LiveLayer {
@@ -71,6 +74,7 @@ impl LiveLayer {
             max_belief,
             grid,
             generation: 0,
+            correction: None,
         }
     }
 

@@ -335,6 +335,10 @@ fn sync_robot(
         let Some(l) = view.layers.get_mut(k) else {
             continue;
         };
+        l.correction = layer
+            .pose_correction()
+            .zip(layer.fallback_correction())
+            .and_then(|(mode, stats)| stats.summary(mode));
         // A `graph` redraw replaced the grid: tile versions say nothing about the new one.
         let copied = index.get(&key).map(|&(_, g)| g);
         if copied != Some(layer.grid_generation()) {
@@ -681,6 +685,13 @@ mod tests {
             assert_eq!(shown.grid.first_difference(layer.grid()), None);
             let closures = layer.fallback_correction().unwrap().closures_accepted;
             assert!(closures > 0);
+            // The operator reads what the correction did.
+            let said = shown.correction.as_deref().unwrap();
+            assert!(
+                said.starts_with("pose graph:")
+                    && said.contains(&format!("{closures} loop closures")),
+                "{said}"
+            );
             let corrected = layer.corrected_path().unwrap();
             assert_eq!(
                 r.path.poses(),

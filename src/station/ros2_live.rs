@@ -248,8 +248,11 @@ impl Ros2Live {
                 max_belief,
                 robot.mapper().grid(),
             );
-            if redrawn && let Some(l) = view.layers.get_mut(k) {
-                l.replace_grid(robot.mapper().grid().clone());
+            if let Some(l) = view.layers.get_mut(k) {
+                if redrawn {
+                    l.replace_grid(robot.mapper().grid().clone());
+                }
+                l.correction = robot.correction().summary(robot.config().pose_correction);
             }
             self.fallback_layer = Some(k);
         }

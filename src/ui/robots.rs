@@ -117,6 +117,9 @@ pub fn robots_ui(ui: &mut Ui, state: &mut AppState) {
                     ))
                     .color(Color32::from_gray(170)),
                 );
+                if let Some(c) = &l.correction {
+                    ui.label(RichText::new(c).color(Color32::from_gray(170)));
+                }
             }
         });
     }

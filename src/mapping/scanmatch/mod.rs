@@ -789,6 +789,22 @@ impl CorrectionStats {
     pub fn refused(&self) -> u64 {
         self.refused_disagreement + self.refused_score
     }
+
+    /// One line for an operator: what the correction did to this map so far (`None` without a
+    /// correction).
+    pub fn summary(&self, mode: PoseCorrection) -> Option<String> {
+        match mode {
+            PoseCorrection::None => None,
+            PoseCorrection::ScanMatch => Some(format!(
+                "scan matching: {} of {} scans matched",
+                self.matched, self.scans
+            )),
+            PoseCorrection::Graph => Some(format!(
+                "pose graph: {} of {} scans matched, {} loop closures, redrawn {}×",
+                self.matched, self.scans, self.closures_accepted, self.grid_rebuilds
+            )),
+        }
+    }
 }
 
 /// The `graph` mode's state: front end, back end and every scan (to rebuild the belief grid).
