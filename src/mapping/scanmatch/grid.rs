@@ -254,39 +254,55 @@ impl ProbGrid {
         let inv = 1.0 / self.resolution;
         let (sx, sy) = (sensor_in_map.0 * inv, sensor_in_map.1 * inv);
         let hit = self.model.hit;
+        // The tile of the cell updated last and its slot: a beam's cells come in runs of one
+        // tile, so most cells skip the tile lookup. Valid for the whole scan (tiles only get added).
+        let mut last = None;
         for &(ex, ey) in ends_in_map {
             let cell = cell_at(ex * inv, ey * inv);
-            self.update_cell(window, cell, hit);
+            self.update_cell(window, cell, hit, &mut last);
         }
         let miss = self.model.miss;
         for &(ex, ey) in ends_in_map {
             for_each_crossed_cell(sx, sy, ex * inv, ey * inv, |cell| {
-                self.update_cell(window, cell, miss);
+                self.update_cell(window, cell, miss, &mut last);
             });
         }
     }
 
     /// Adds `delta` to a cell's log-odds unless this scan already updated it.
     #[inline]
-    fn update_cell(&mut self, window: &mut Window, cell: CellIndex, delta: i16) {
+    fn update_cell(
+        &mut self,
+        window: &mut Window,
+        cell: CellIndex,
+        delta: i16,
+        last: &mut Option<(TileIndex, u32)>,
+    ) {
         let (tile, off) = cell.tile_and_offset();
-        let Some(k) = window.slot_index(tile) else {
-            return;
+        let slot = match *last {
+            Some((t, slot)) if t == tile => slot,
+            _ => {
+                let Some(k) = window.slot_index(tile) else {
+                    return;
+                };
+                let Some(slot) = window.slots.get_mut(k) else {
+                    return;
+                };
+                if *slot == NO_TILE {
+                    let Ok(new_slot) = u32::try_from(self.tiles.len()) else {
+                        return;
+                    };
+                    self.tiles.push(ProbTile::new(self.track_birth));
+                    self.lookup.insert(tile, new_slot);
+                    *slot = new_slot;
+                }
+                *last = Some((tile, *slot));
+                *slot
+            }
         };
-        let Some(slot) = window.slots.get_mut(k) else {
-            return;
-        };
-        if *slot == NO_TILE {
-            let Ok(new_slot) = u32::try_from(self.tiles.len()) else {
-                return;
-            };
-            self.tiles.push(ProbTile::new(self.track_birth));
-            self.lookup.insert(tile, new_slot);
-            *slot = new_slot;
-        }
         let stamp = self.scan_stamp;
         let (lo, hi) = (-self.model.clamp_free, self.model.clamp_occupied);
-        let Some(t) = self.tiles.get_mut(*slot as usize) else {
+        let Some(t) = self.tiles.get_mut(slot as usize) else {
             return;
         };
         let (Some(s), Some(l), Some(p)) = (
