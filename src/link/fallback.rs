@@ -71,7 +71,8 @@ impl FallbackLayer {
     /// Corrects and maps one scan.
     pub fn insert_scan(&mut self, scan: &LaserScan) -> ScanOutcome {
         let outcome = self.mapper.insert_scan(scan);
-        if self.mapper.mode() != PoseCorrection::None {
+        // A scan the mapper refused (an absurd pose) is not on the path, as it is not in the map.
+        if self.mapper.mode() != PoseCorrection::None && outcome.insert.scans_rejected == 0 {
             self.path.push(scan.timestamp, outcome.pose);
         }
         outcome
@@ -99,9 +100,7 @@ impl FallbackLayer {
         if !self.mapper.install(rebuilt) {
             return false;
         }
-        if let Some(poses) = self.mapper.trajectory() {
-            self.path = poses.into_iter().collect();
-        }
+        self.path_from_graph();
         true
     }
 
@@ -114,6 +113,11 @@ impl FallbackLayer {
     /// no window waits), and the final path.
     pub fn finish(&mut self) {
         self.mapper.finish();
+        self.path_from_graph();
+    }
+
+    /// `graph`: the path becomes the current optimised poses (nothing in other modes).
+    fn path_from_graph(&mut self) {
         if let Some(poses) = self.mapper.trajectory() {
             self.path = poses.into_iter().collect();
         }

@@ -419,11 +419,6 @@ impl Ros2Robot {
     /// path becomes the final optimised one.
     pub fn finish_mapping(&mut self) {
         self.mapper.finish();
-        if let Some(path) = self.mapper.corrected_path()
-            && self.mapper.mapper().mode() == PoseCorrection::Graph
-        {
-            self.path = path.clone();
-        }
         self.revision += 1;
     }
 
@@ -434,10 +429,7 @@ impl Ros2Robot {
             self.mapper.rebuild_lost();
             return;
         };
-        if self.mapper.install(rebuilt)
-            && let Some(path) = self.mapper.corrected_path()
-        {
-            self.path = path.clone();
+        if self.mapper.install(rebuilt) {
             self.revision += 1;
         }
     }
@@ -449,7 +441,9 @@ impl Ros2Robot {
 
     /// Sensor poses of the inserted scans, in the fixed frame.
     pub fn path(&self) -> &Trajectory {
-        &self.path
+        // With a correction, the poses the fallback mapper placed the scans at (`graph`: the
+        // optimised ones); without, the transforms' poses.
+        self.mapper.corrected_path().unwrap_or(&self.path)
     }
 
     /// The robot's own path (last `nav_msgs/Path`).
@@ -762,7 +756,8 @@ impl Ros2Robot {
                     let sensor = planar(&t);
                     let ls = scan_from_ros(&scan, sensor, None);
                     let out = self.mapper.insert_scan(&ls);
-                    if out.insert.scans_rejected == 0 {
+                    // With a correction the fallback layer keeps the path itself.
+                    if out.insert.scans_rejected == 0 && self.mapper.corrected_path().is_none() {
                         self.path.push(ls.timestamp, out.pose);
                     }
                     self.counters.inserted += 1;

@@ -842,11 +842,6 @@ pub struct RebuiltGrid {
 }
 
 impl RebuildJob {
-    /// Scans the job redraws.
-    pub fn scans(&self) -> usize {
-        self.scans.len()
-    }
-
     /// Maps every scan at its optimised pose into an empty grid with the seed's Algorithm 1.
     pub fn run(self) -> RebuiltGrid {
         let mut mapper = self.mapper;
