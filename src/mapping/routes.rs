@@ -213,8 +213,124 @@ const STEPS: [(i32, i32); 8] = [
 ];
 
 /// Cost of the step `STEPS[dir]`.
-fn step_cost(dir: usize) -> u32 {
+const fn step_cost(dir: usize) -> u32 {
     if dir < 4 { ORTHO } else { DIAG }
+}
+
+/// `KEEP[parent][moves]`: the steps out of a cell reached by the step `STEPS[parent]` that can
+/// still improve a neighbour; the others are dominated by a route through the parent.
+///
+/// A step `t` out of `c` (reached from `p = c − s`) to `n` is left out when the parent's own
+/// route reaches `n` at no greater cost through cells that settle before `c`: `n` is `p` itself;
+/// `n` is a neighbour of `p` and the step `p → n` is allowed; or `n` is two steps from `p` by
+/// way of a cell `q` with `cost(p → q) < cost(s)` and both steps allowed. Whether a cell is
+/// passable is taken only from what `c`'s own `moves` prove (a set bit, or the sides of a set
+/// diagonal), so the rule is conservative. Every route length stays exactly what a plain Dijkstra
+/// over all eight steps gives (each skipped relaxation is one that could not be strictly
+/// better); only which of several equally short parents a cell keeps may differ. On open floor
+/// a settled cell looks at three neighbours instead of eight.
+static KEEP: [[u8; 256]; 8] = keep_table();
+
+const fn keep_table() -> [[u8; 256]; 8] {
+    let mut table = [[0u8; 256]; 8];
+    let mut s = 0;
+    while s < 8 {
+        let mut m = 0;
+        while m < 256 {
+            let mut keep = 0u8;
+            let mut t = 0;
+            while t < 8 {
+                if m & (1 << t) != 0 && !dominated(s, t, m as u8) {
+                    keep |= 1 << t;
+                }
+                t += 1;
+            }
+            table[s][m] = keep;
+            m += 1;
+        }
+        s += 1;
+    }
+    table
+}
+
+/// The direction whose step is `(dx, dy)`, if any.
+const fn dir_of(dx: i32, dy: i32) -> Option<usize> {
+    let mut d = 0;
+    while d < 8 {
+        if STEPS[d].0 == dx && STEPS[d].1 == dy {
+            return Some(d);
+        }
+        d += 1;
+    }
+    None
+}
+
+/// Whether `moves` (of `c`, reached by `STEPS[s]`) proves the cell at `c + (dx, dy)` passable.
+const fn known_passable(s: usize, moves: u8, dx: i32, dy: i32) -> bool {
+    // `c` itself, and its parent, are passable.
+    if (dx == 0 && dy == 0) || (dx == -STEPS[s].0 && dy == -STEPS[s].1) {
+        return true;
+    }
+    let mut d = 0;
+    while d < 8 {
+        if moves & (1 << d) != 0 {
+            let (ex, ey) = STEPS[d];
+            // A set bit proves its target; a set diagonal also proves the two cells beside it.
+            if (ex == dx && ey == dy)
+                || (d >= 4 && ((ex == dx && dy == 0) || (ex == 0 && ey == dy)))
+            {
+                return true;
+            }
+        }
+        d += 1;
+    }
+    false
+}
+
+/// Whether the step `from → from + (dx, dy)` (from and to given relative to `c`) is proved allowed.
+const fn step_allowed(s: usize, moves: u8, from: (i32, i32), dx: i32, dy: i32) -> bool {
+    let to = (from.0 + dx, from.1 + dy);
+    if !known_passable(s, moves, to.0, to.1) {
+        return false;
+    }
+    // A diagonal also needs both cells beside it.
+    dx == 0
+        || dy == 0
+        || (known_passable(s, moves, from.0 + dx, from.1)
+            && known_passable(s, moves, from.0, from.1 + dy))
+}
+
+/// See [`KEEP`]: whether the step `STEPS[t]` out of a cell reached by `STEPS[s]` is dominated.
+const fn dominated(s: usize, t: usize, moves: u8) -> bool {
+    let (sx, sy) = STEPS[s];
+    let (tx, ty) = STEPS[t];
+    let through_c = step_cost(s) + step_cost(t);
+    // Positions relative to c: the parent p = −s, the neighbour n = t.
+    let p = (-sx, -sy);
+    let (ax, ay) = (sx + tx, sy + ty);
+    if ax == 0 && ay == 0 {
+        return true;
+    }
+    if let Some(direct) = dir_of(ax, ay) {
+        return step_cost(direct) <= through_c && step_allowed(s, moves, p, ax, ay);
+    }
+    // Two steps from p: by way of q = p + u, q ≠ c, settling before c.
+    let mut u = 0;
+    while u < 8 {
+        let (ux, uy) = STEPS[u];
+        let q = (p.0 + ux, p.1 + uy);
+        if u != s
+            && step_cost(u) < step_cost(s)
+            && let Some(v) = dir_of(ax - ux, ay - uy)
+            && step_cost(u) + step_cost(v) <= through_c
+            && step_allowed(s, moves, p, ux, uy)
+            && step_allowed(s, moves, q, STEPS[v].0, STEPS[v].1)
+        {
+            return true;
+        }
+        u += 1;
+    }
+    false
 }
 
 impl Window {
@@ -459,6 +575,14 @@ impl Window {
                     }
                 }
                 let mut moves = self.moves.get(c).copied().unwrap_or(0);
+                if d != 0 {
+                    let parent = usize::from((*st >> PARENT_SHIFT) & 7);
+                    moves = KEEP
+                        .get(parent)
+                        .and_then(|row| row.get(usize::from(moves)))
+                        .copied()
+                        .unwrap_or(moves);
+                }
                 while moves != 0 {
                     let dir = moves.trailing_zeros() as usize;
                     moves &= moves - 1;
@@ -870,6 +994,119 @@ mod tests {
 
     fn centre(i: i32, j: i32, r: f64) -> [f64; 2] {
         [(f64::from(i) + 0.5) * r, (f64::from(j) + 0.5) * r]
+    }
+
+    /// A window over a given passability (edges kept impassable), for the search alone.
+    fn window_of(passable: Vec<u8>, w: usize, h: usize) -> Window {
+        let moves = moves_of(&passable, w, h);
+        Window {
+            min: CellIndex::new(0, 0),
+            w,
+            h,
+            resolution: 1.0,
+            state: vec![UNREACHED; w * h],
+            passable,
+            moves,
+            reached: std::collections::HashMap::new(),
+        }
+    }
+
+    /// Plain Dijkstra over every allowed step: the distances the pruned search must match.
+    fn reference_distances(win: &Window, sources: &[usize]) -> Vec<Option<u32>> {
+        use std::cmp::Reverse;
+        let mut dist = vec![None; win.w * win.h];
+        let mut heap = std::collections::BinaryHeap::new();
+        for &s in sources {
+            heap.push(Reverse((0u32, s)));
+        }
+        while let Some(Reverse((d, c))) = heap.pop() {
+            if dist[c].is_some() {
+                continue;
+            }
+            dist[c] = Some(d);
+            for (dir, &(di, dj)) in STEPS.iter().enumerate() {
+                if win.moves[c] & (1 << dir) != 0 {
+                    let n = (c as isize + di as isize + dj as isize * win.w as isize) as usize;
+                    if dist[n].is_none() {
+                        heap.push(Reverse((d + step_cost(dir), n)));
+                    }
+                }
+            }
+        }
+        dist
+    }
+
+    #[test]
+    fn the_pruned_search_gives_every_cell_the_distance_of_a_full_dijkstra() {
+        let mut seed = 0x5eed_u64;
+        let mut rand = move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            seed
+        };
+        let mut compared = 0usize;
+        for case in 0..60 {
+            let (w, h) = (40 + case % 7, 30 + case % 5);
+            // Obstacle densities from open floor to a maze of specks and bars.
+            let density = (case % 6) as u64 * 8;
+            let mut passable = vec![0u8; w * h];
+            for y in 1..h - 1 {
+                for x in 1..w - 1 {
+                    passable[y * w + x] = u8::from(rand() % 100 >= density);
+                }
+            }
+            for _ in 0..case % 9 {
+                // Walls with gaps: the shapes that force a route round a corner.
+                let (x, y) = (1 + rand() as usize % (w - 2), 1 + rand() as usize % (h - 2));
+                let len = 3 + rand() as usize % 15;
+                let horizontal = rand() % 2 == 0;
+                for k in 0..len {
+                    let (xi, yi) = if horizontal { (x + k, y) } else { (x, y + k) };
+                    if xi < w - 1 && yi < h - 1 {
+                        passable[yi * w + xi] = 0;
+                    }
+                }
+            }
+            let cells: Vec<usize> = (0..w * h).filter(|&k| passable[k] == 1).collect();
+            if cells.is_empty() {
+                continue;
+            }
+            let sources: Vec<usize> = (0..1 + case % 3)
+                .map(|_| cells[rand() as usize % cells.len()])
+                .collect();
+            let mut win = window_of(passable, w, h);
+            let expected = reference_distances(&win, &sources);
+            win.search(&sources, &cells);
+            for &k in &cells {
+                assert_eq!(win.dist(k), expected[k], "case {case}, cell {k}");
+                if let Some(d) = expected[k] {
+                    // The parents found spell a route of exactly that cost.
+                    let path = win.backtrack(k);
+                    let cost: u32 = path
+                        .windows(2)
+                        .map(|p| {
+                            let step = p[1] as isize - p[0] as isize;
+                            let dir = STEPS
+                                .iter()
+                                .position(|&(di, dj)| {
+                                    di as isize + dj as isize * w as isize == step
+                                })
+                                .unwrap();
+                            assert!(
+                                win.moves[p[0]] & (1 << dir) != 0,
+                                "case {case}: a step not allowed"
+                            );
+                            step_cost(dir)
+                        })
+                        .sum();
+                    assert_eq!(cost, d, "case {case}, cell {k}");
+                    assert!(sources.contains(&path[0]));
+                    compared += 1;
+                }
+            }
+        }
+        assert!(compared > 50_000, "{compared}");
     }
 
     #[test]
