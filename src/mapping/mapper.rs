@@ -585,7 +585,11 @@ fn trace_beam(
         let (mut a, mut b) = (cap_i, cap_j);
         let mut off = off as i32;
         loop {
-            let c = &mut cells[(off as usize) & (TILE_CELLS - 1)];
+            debug_assert!((0..TILE_CELLS as i32).contains(&off));
+            // SAFETY: `off` starts inside the tile, and the caps end the loop before a step
+            // could take it over the tile's edge in either axis (`room_i`, `room_j`), so it
+            // stays in 0..TILE_CELLS. (The masked index cost ~2 % of the whole insertion.)
+            let c = unsafe { cells.get_unchecked_mut(off as usize) };
             *c = (i32::from(*c) - dec).max(min) as i16;
             if err < 0.0 {
                 err += ady;
