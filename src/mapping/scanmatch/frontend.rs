@@ -20,7 +20,7 @@ use crate::mapping::scan::LaserScan;
 
 use std::collections::VecDeque;
 
-use super::matcher::{MatchResult, ScanMatcher, Tuning};
+use super::matcher::{MatchResult, ScanMatcher, SearchPrior, Tuning};
 use super::{ScanMatchConfig, ScanMatchError};
 
 /// The odometry's expected error for a motion.
@@ -82,6 +82,11 @@ pub fn tuning(noise: &OdometryNoise, c: &ScanMatchConfig) -> Tuning {
             .search_translation
             .max(c.search_sigmas * noise.sigma_m)
             .min(c.max_correction_m),
+        prior: (c.search_prior_weight > 0.0).then(|| SearchPrior {
+            sigma_m: noise.sigma_m.max(1e-9),
+            sigma_rad: noise.sigma_rad.max(1e-9),
+            weight: c.search_prior_weight,
+        }),
     }
 }
 

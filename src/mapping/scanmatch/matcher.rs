@@ -53,6 +53,28 @@ pub struct Tuning {
     pub rotation_weight: f64,
     /// See [`ScanMatchConfig::search_translation`].
     pub search_translation: f64,
+    /// The correlative search's motion prior, if any (see
+    /// [`ScanMatchConfig::search_prior_weight`]).
+    pub prior: Option<SearchPrior>,
+}
+
+/// A Gaussian motion prior on the correlative search: a pose `z` expected errors from the
+/// candidate it searches around scores `exp(−weight·z²/2)` times what the map gives it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SearchPrior {
+    /// Expected translation error, metres (> 0).
+    pub sigma_m: f64,
+    /// Expected heading error, radians (> 0).
+    pub sigma_rad: f64,
+    /// `κ`.
+    pub weight: f64,
+}
+
+impl SearchPrior {
+    /// The factor for an offset of `d` from the candidate with standard deviation `sigma`.
+    fn factor(&self, d: f64, sigma: f64) -> f64 {
+        (-0.5 * self.weight * (d / sigma).powi(2)).exp()
+    }
 }
 
 impl Tuning {
@@ -62,6 +84,7 @@ impl Tuning {
             translation_weight: config.translation_weight,
             rotation_weight: config.rotation_weight,
             search_translation: config.search_translation,
+            prior: None,
         }
     }
 }
@@ -395,6 +418,14 @@ impl ScanMatcher {
         let ys: Vec<f64> = (-n_t..=n_t)
             .map(|tj| prediction.y + f64::from(tj) * t_step)
             .collect();
+        // The prior's factor of each translation step (the same for columns and rows).
+        let factors: Vec<f64> = (-n_t..=n_t)
+            .map(|t| {
+                tuning
+                    .prior
+                    .map_or(1.0, |p| p.factor(f64::from(t) * t_step, p.sigma_m))
+            })
+            .collect();
         let (mut cols, mut rows, mut scores): (Vec<i32>, Vec<i32>, Vec<f64>) =
             (Vec::new(), Vec::new(), Vec::new());
         // Angles in the order 0, +1, −1, +2, … so that strict improvement keeps the nearest on ties.
@@ -427,8 +458,13 @@ impl ScanMatcher {
                     }
                 }
             }
-            for (row_scores, &x) in scores.chunks_exact(width).zip(&xs) {
-                for (&score, &y) in row_scores.iter().zip(&ys) {
+            let heading_factor = tuning.prior.map_or(1.0, |p| {
+                p.factor(f64::from(k) * cfg.search_angle_step, p.sigma_rad)
+            });
+            for ((row_scores, &x), &fx) in scores.chunks_exact(width).zip(&xs).zip(&factors) {
+                for ((&score, &y), &fy) in row_scores.iter().zip(&ys).zip(&factors) {
+                    // The prior is separable: one factor per column, row and heading.
+                    let score = score * fx * fy * heading_factor;
                     if score > best.0 {
                         best = (score, Pose2::new(x, y, normalize_angle(theta)));
                     }
@@ -628,6 +664,52 @@ impl DensePatch {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn in_a_featureless_corridor_the_prior_keeps_the_predicted_position() {
+        // Two long walls 2 m apart along x, seen from the middle: nothing pins the position
+        // along the corridor, so every x in the search window scores the same.
+        let walls: Vec<(f64, f64)> = (-140..=140)
+            .flat_map(|k| {
+                let x = f64::from(k) * 0.05 + 0.013;
+                [(x, 1.0), (x, -1.0)]
+            })
+            .collect();
+        let config = ScanMatchConfig::default();
+        let mut m = ScanMatcher::new(config).unwrap();
+        for _ in 0..5 {
+            m.insert_points(&walls, &Pose2::default());
+        }
+        let prediction = Pose2::new(0.3, 0.02, 0.0);
+        let mut tuning = Tuning::of(&config);
+        tuning.search_translation = 0.4;
+        let plain = m
+            .match_points_tuned(&walls, &[prediction], &tuning)
+            .unwrap();
+        tuning.prior = Some(SearchPrior {
+            sigma_m: 0.2,
+            sigma_rad: 0.05,
+            weight: 1.0,
+        });
+        let with_prior = m
+            .match_points_tuned(&walls, &[prediction], &tuning)
+            .unwrap();
+        // Across the corridor the walls decide either way.
+        assert!(plain.pose.y.abs() < 0.03, "{:?}", plain.pose);
+        assert!(with_prior.pose.y.abs() < 0.03, "{:?}", with_prior.pose);
+        // Along it, the map alone takes the first of the tied poses, at the window's edge; the
+        // prior keeps the prediction.
+        assert!(
+            (plain.pose.x - prediction.x).abs() > 0.2,
+            "{:?}",
+            plain.pose
+        );
+        assert!(
+            (with_prior.pose.x - prediction.x).abs() < 0.05,
+            "{:?}",
+            with_prior.pose
+        );
+    }
 
     #[test]
     fn solve3_solves_and_refuses_singular_systems() {

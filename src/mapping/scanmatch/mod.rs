@@ -242,6 +242,13 @@ pub struct ScanMatchConfig {
     /// that error grows (`translation_weight` and `rotation_weight` hold at the base errors
     /// `odometry_sigma_m` and `odometry_sigma_rad`). Default 2; 0 keeps the fixed numbers.
     pub search_sigmas: f64,
+    /// Weight `κ` of the motion prior in that search: each pose's score is multiplied by
+    /// `exp(−κ·z²/2)`, `z²` its squared distance from the candidate in expected odometry errors
+    /// (translation and heading, as in Olson's correlative matcher). Default 0.5; 0 scores the
+    /// map alone. Without it the search's blunt score lets a near-tie far from the prediction
+    /// win: on the Intel log with 10 % odometry noise, 30 one-metre corridor steps were matched
+    /// at about half their length, and the map shrank by 1.9 % (see docs/scan-matching.md).
+    pub search_prior_weight: f64,
     /// Standard deviation of a matched step's translation in the pose graph: this base (metres)
     /// plus `matched_sigma_per_m` per metre of the step. Defaults 0.01, 0.02.
     pub matched_sigma_m: f64,
@@ -368,6 +375,7 @@ impl Default for ScanMatchConfig {
             refuse_below_relative_score: 0.5,
             refusals_before_reset: 3,
             search_sigmas: 2.0,
+            search_prior_weight: 0.5,
             matched_sigma_m: 0.01,
             matched_sigma_per_m: 0.02,
             matched_sigma_rad: 0.005,
@@ -605,6 +613,13 @@ impl ScanMatchConfig {
         check("refusals_before_reset", f64::from(n), n >= 1, "≥ 1")?;
         let ss = self.search_sigmas;
         check("search_sigmas", ss, (0.0..=10.0).contains(&ss), "0 to 10")?;
+        let kappa = self.search_prior_weight;
+        check(
+            "search_prior_weight",
+            kappa,
+            (0.0..=100.0).contains(&kappa),
+            "0 to 100",
+        )?;
         let sc = self.closure_min_score;
         check(
             "closure_min_score",
