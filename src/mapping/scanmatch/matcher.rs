@@ -418,6 +418,8 @@ impl ScanMatcher {
         let ys: Vec<f64> = (-n_t..=n_t)
             .map(|tj| prediction.y + f64::from(tj) * t_step)
             .collect();
+        // A probability is at most 1 (the largest translation factor is 1, at the candidate).
+        let upper_bound = points.len() as f64;
         // The prior's factor of each translation step (the same for columns and rows).
         let factors: Vec<f64> = (-n_t..=n_t)
             .map(|t| {
@@ -430,6 +432,15 @@ impl ScanMatcher {
             (Vec::new(), Vec::new(), Vec::new());
         // Angles in the order 0, +1, −1, +2, … so that strict improvement keeps the nearest on ties.
         for k in (0..=2 * n_a).map(|m| if m % 2 == 1 { (m + 1) / 2 } else { -(m / 2) }) {
+            let heading_factor = tuning.prior.map_or(1.0, |p| {
+                p.factor(f64::from(k) * cfg.search_angle_step, p.sigma_rad)
+            });
+            // No pose at this heading can score more than every point at probability 1 times
+            // the prior's largest factor here: once that cannot beat the best, skip the heading
+            // (the result is the same; with the prior most headings of a straight step go).
+            if upper_bound * heading_factor <= best.0 {
+                continue;
+            }
             let theta = prediction.theta + f64::from(k) * cfg.search_angle_step;
             let (s, c) = theta.sin_cos();
             rotated.clear();
@@ -458,9 +469,6 @@ impl ScanMatcher {
                     }
                 }
             }
-            let heading_factor = tuning.prior.map_or(1.0, |p| {
-                p.factor(f64::from(k) * cfg.search_angle_step, p.sigma_rad)
-            });
             for ((row_scores, &x), &fx) in scores.chunks_exact(width).zip(&xs).zip(&factors) {
                 for ((&score, &y), &fy) in row_scores.iter().zip(&ys).zip(&factors) {
                     // The prior is separable: one factor per column, row and heading.
