@@ -116,15 +116,16 @@ fn csail_scan_matching_stays_within_its_regression_bound() {
     );
 }
 
-/// `graph`'s bound on CSAIL's mean translational relation error, metres (measured 0.0273 ± 0.0243
-/// m, 0.32 ± 0.28°; the target of 0.010 m is not reached, see docs/scan-matching.md).
+/// `graph`'s bound on CSAIL's mean translational relation error, metres (measured 0.034 m; the
+/// issue's target of 0.010 m is not reached, see docs/scan-matching.md).
 const GRAPH_CSAIL_BOUND_M: f64 = 0.04;
 /// `graph`'s bounds on the drift-added Intel log (seed 1, the 10 % / 3 % drift), metres:
-/// nearby pairs (measured 0.038 m; the drifted odometry 0.045 m) and far-apart pairs (measured
-/// 0.40 m; odometry 13.6 m). The targets (0.03 m, 0.10 m) are not reached.
-const INTEL_NEAR_BOUND_M: f64 = 0.05;
+/// nearby pairs (measured 0.032 m; 0.038 m before the search's motion prior; the drifted odometry
+/// 0.045 m) and far-apart pairs (measured 0.22 m; 0.40 m before; odometry 13.6 m). The issue's
+/// targets (0.03 m, 0.10 m) are not reached.
+const INTEL_NEAR_BOUND_M: f64 = 0.036;
 /// See `INTEL_NEAR_BOUND_M`.
-const INTEL_FAR_BOUND_M: f64 = 0.5;
+const INTEL_FAR_BOUND_M: f64 = 0.3;
 
 fn station() -> Command {
     Command::new(env!("CARGO_BIN_EXE_rescue-station"))
@@ -572,13 +573,14 @@ fn graph_mode_is_not_worse_than_good_odometry() {
             "0",
         ],
     );
-    // Measured: odometry 0.0004 / 0.108 m, graph 0.0043 / 0.046 m.
+    // Measured: odometry 0.0004 / 0.108 m, graph 0.0018 / 0.036 m (0.0043 / 0.046 m before the
+    // search's motion prior).
     assert!(
         s.graph_far <= s.odometry_far,
         "far-apart pairs no worse than the odometry: {s:?}"
     );
     assert!(
-        s.graph_near < 0.01,
+        s.graph_near < 0.005,
         "nearby pairs within a few millimetres of the odometry's: {s:?}"
     );
     let fused = s.graph_stats["scans_fused_with_odometry"].as_u64().unwrap();
@@ -694,8 +696,10 @@ fn graph_mode_closes_the_loop_of_a_drifting_simulated_robot() {
         stats.closures_accepted > 0,
         "the route comes round again and the loop is closed: {stats:?}"
     );
+    // Measured: odometry 0.369 m, graph 0.094 m (0.13 m before the search's motion prior),
+    // unfused 0.408 m.
     assert!(
-        fused < 0.6 * odo,
+        fused < 0.4 * odo,
         "graph {fused} m against the odometry's {odo} m"
     );
     assert!(
