@@ -1907,6 +1907,20 @@ mod tests {
                 },
                 "iterations",
             ),
+            (
+                ScanMatchConfig {
+                    search_prior_weight: f64::NAN,
+                    ..base
+                },
+                "search_prior_weight",
+            ),
+            (
+                ScanMatchConfig {
+                    search_prior_weight: -0.5,
+                    ..base
+                },
+                "search_prior_weight",
+            ),
         ] {
             match CorrectedMapper::new(mapper_config(), PoseCorrection::ScanMatch, bad) {
                 Err(ScanMatchError::BadSetting { field: f, .. }) => assert_eq!(f, field),
