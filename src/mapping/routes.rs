@@ -24,7 +24,7 @@
 //! is bound by memory latency, so a cell's state is two bytes (parent step and distance modulo
 //! 4096, which decides every comparison the queue needs) and the queue prefetches the rows of the
 //! cells it will settle next. A settled cell relaxes only the steps its parent's route does not
-//! already dominate (see [`KEEP`]): three of eight on open floor, with the same distances.
+//! already dominate (the table `KEEP`): three of eight on open floor, with the same distances.
 //!
 //! Pure: no I/O, no threads. The station runs it on a worker thread; `benches/routes.rs` times it on a
 //! 2000×2000-cell map (target ≤ 100 ms; 82 ms on the 2-core machine of 18 Dec 2026, 109 ms before
