@@ -707,3 +707,42 @@ fn graph_mode_closes_the_loop_of_a_drifting_simulated_robot() {
         "the fusion: {fused} m against {unfused} m without it"
     );
 }
+
+/// Length of a trajectory's path, metres.
+fn path_length(poses: &[TimedPose]) -> f64 {
+    poses
+        .windows(2)
+        .map(|w| (w[1].pose.x - w[0].pose.x).hypot(w[1].pose.y - w[0].pose.y))
+        .sum()
+}
+
+/// Duke's loop5 runs round a rectangle of long corridors, where the map cannot tell how far the
+/// robot went along them and the odometry can. Before the correlative search had a motion prior,
+/// `graph` matched corridor steps short and the loop came out at 47.3 m of path against the
+/// odometry's 56.1 m (−16 %); now 56.3 m.
+#[test]
+fn graph_mode_keeps_the_length_of_dukes_corridors() {
+    let log = Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../shared/data/duke-loop5/loop5.log"
+    ));
+    if !log.is_file() {
+        eprintln!("SKIPPED: {} is absent", log.display());
+        return;
+    }
+    let scans = scans(log);
+    let (odometry, _) = run(&scans, PoseCorrection::None);
+    let (_, mut graph) = run(&scans, PoseCorrection::Graph);
+    graph.finish();
+    let optimised = graph.trajectory().unwrap();
+    let (l_odo, l_graph) = (path_length(&odometry), path_length(&optimised));
+    eprintln!(
+        "duke loop5: odometry path {l_odo:.2} m, graph {l_graph:.2} m; {:?}",
+        graph.stats()
+    );
+    assert!(
+        (l_graph / l_odo - 1.0).abs() < 0.05,
+        "graph path {l_graph:.2} m against the odometry's {l_odo:.2} m"
+    );
+    assert!(graph.stats().closures_accepted > 0, "{:?}", graph.stats());
+}
