@@ -435,6 +435,19 @@ impl GraphSlam {
         let delta = self.config.closure_kernel;
         let mut added = 0u64;
         for c in batch {
+            // What the closure says against the graph as it stands: the size of the correction
+            // it asks for is what a reader of a bent map wants to see (RUST_LOG=debug).
+            if let (Some(a), Some(q)) = (self.graph.pose(c.anchor), self.graph.pose(c.query)) {
+                let d = q.between(&a.compose(&c.measurement));
+                tracing::debug!(
+                    "loop closure: node {} onto node {} (batch of {}), correction {:.3} m, {:.2}°",
+                    c.query,
+                    c.anchor,
+                    batch.len(),
+                    d.x.hypot(d.y),
+                    normalize_angle(d.theta).to_degrees()
+                );
+            }
             if self.graph.add_edge(Edge {
                 from: c.anchor,
                 to: c.query,
@@ -460,6 +473,14 @@ impl GraphSlam {
             .copied()
             .collect();
         if !outliers.is_empty() {
+            for o in &outliers {
+                tracing::debug!(
+                    "loop closure: node {} onto node {} disowned by the optimised graph (χ² {:.1})",
+                    o.to,
+                    o.from,
+                    self.graph.edge_chi2(o)
+                );
+            }
             self.graph
                 .retain_edges(|e| !(e.kind == EdgeKind::Loop && outliers.contains(e)));
             self.stats.closures_rejected += outliers.len() as u64;
