@@ -452,6 +452,33 @@ fn graph_mode_on_csail_writes_the_optimised_trajectory_and_its_counts() {
     assert!(rot < 1.0, "{stdout}");
 }
 
+/// `graph` on CSAIL must not depend on luck in where the log starts. Started 10, 20 or 25 scans
+/// in, the run meets the odometry freeze at 155 s in a different state; before the front end
+/// carried the error of refused steps into its next search, two refusals in a row there left a
+/// 20° heading error that no closure repaired (0.70, 0.85 and 0.76 m on the relations).
+#[test]
+fn graph_mode_on_csail_does_not_depend_on_where_the_log_starts() {
+    let Some(dir) = csail() else { return };
+    let scans = scans(&dir.join("mit-csail.clf"));
+    let relations = read_relations(&dir.join("mit-csail.relations")).unwrap();
+    for skip in [10, 20, 25] {
+        let rest = scans.get(skip..).unwrap();
+        let (_, mut mapper) = run(rest, PoseCorrection::Graph);
+        mapper.finish();
+        let poses = mapper.trajectory().unwrap();
+        let e = evaluate_relations(&poses, &relations, DEFAULT_TOLERANCE_S);
+        eprintln!(
+            "graph on CSAIL from scan {skip}: {:.4} m, {:.3}° over {} relations",
+            e.translation_m.mean, e.rotation_deg.mean, e.used
+        );
+        assert!(e.used > 1100, "{e:?}");
+        assert!(
+            e.translation_m.mean < GRAPH_CSAIL_BOUND_M,
+            "from scan {skip}: {e:?}"
+        );
+    }
+}
+
 /// The corrected Intel log, or `None` (with a message) when `../shared` is absent.
 fn intel() -> Option<PathBuf> {
     let intel = Path::new(concat!(

@@ -46,6 +46,22 @@ impl OdometryNoise {
     }
 }
 
+impl OdometryNoise {
+    /// No error (nothing carried).
+    pub const ZERO: Self = Self {
+        sigma_m: 0.0,
+        sigma_rad: 0.0,
+    };
+
+    /// Two independent errors in sequence: the variances add.
+    pub fn then(&self, other: &Self) -> Self {
+        Self {
+            sigma_m: self.sigma_m.hypot(other.sigma_m),
+            sigma_rad: self.sigma_rad.hypot(other.sigma_rad),
+        }
+    }
+}
+
 /// The guard's verdict on one match.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Verdict {
@@ -92,12 +108,15 @@ pub fn tuning(noise: &OdometryNoise, c: &ScanMatchConfig) -> Tuning {
 
 /// Judges a match against the prediction's candidates; `previous` is the pose of the previous scan
 /// (the motion of each candidate from it sets its expected error), `typical_score` the median
-/// score of recent accepted matches (if any).
+/// score of recent accepted matches (if any), `carried` the error the previous pose already has
+/// beyond the local map's (the odometry steps taken since the last accepted match; see
+/// [`OdometryNoise::then`]).
 pub fn judge(
     m: &MatchResult,
     candidates: &[Pose2],
     previous: &Pose2,
     typical_score: Option<f64>,
+    carried: &OdometryNoise,
     c: &ScanMatchConfig,
 ) -> Verdict {
     let floor = typical_score.map_or(c.refuse_below_score, |t| {
@@ -108,7 +127,7 @@ pub fn judge(
     }
     let mut best: Option<(f64, usize, OdometryNoise)> = None;
     for (k, cand) in candidates.iter().enumerate() {
-        let noise = OdometryNoise::of(&previous.between(cand), c);
+        let noise = carried.then(&OdometryNoise::of(&previous.between(cand), c));
         let d = cand.between(&m.pose);
         let z = (d.x.hypot(d.y) / noise.sigma_m.max(1e-9))
             .max(normalize_angle(d.theta).abs() / noise.sigma_rad.max(1e-9));

@@ -833,6 +833,9 @@ struct GraphState {
     previous_local: Option<Pose2>,
     /// How far the odometry is to be believed, learnt from the accepted matches.
     odometry_quality: fusion::OdometryQuality,
+    /// The error of `previous_local` against the local maps: the odometry steps taken since the
+    /// last accepted match (zero right after one).
+    carried: OdometryNoise,
     /// `slam.generation()` the belief grid was last built at.
     grid_built_at: u64,
 }
@@ -906,6 +909,7 @@ impl CorrectedMapper {
                     scans: Vec::new(),
                     previous_local: None,
                     odometry_quality: fusion::OdometryQuality::new(),
+                    carried: OdometryNoise::ZERO,
                     grid_built_at: 0,
                 };
                 (None, Some(Box::new(state)))
@@ -1234,7 +1238,11 @@ impl CorrectedMapper {
                 },
             ),
             Some(prev) => {
-                let tuning = frontend::tuning(&step_noise(Some(prev), &primary), &cfg);
+                // After refused steps the prediction carries their odometry error too: the
+                // search and the guard widen by it, so the match that puts things right after
+                // a slip (an odometry freeze's catch-up turn on mit-csail.clf) is in reach.
+                let noise = g.carried.then(&step_noise(Some(prev), &primary));
+                let tuning = frontend::tuning(&noise, &cfg);
                 match g
                     .local
                     .match_points(&points, &prediction.candidates, &tuning)
@@ -1242,7 +1250,15 @@ impl CorrectedMapper {
                     None => (primary, CorrectionKind::Diverged),
                     Some(m) => {
                         let typical = g.local.typical_score();
-                        match frontend::judge(&m, prediction.judged(), &prev, typical, &cfg) {
+                        let verdict = frontend::judge(
+                            &m,
+                            prediction.judged(),
+                            &prev,
+                            typical,
+                            &g.carried,
+                            &cfg,
+                        );
+                        match verdict {
                             frontend::Verdict::Accept { .. } => {
                                 g.local.accepted(m.score);
                                 let pose = if fresh {
@@ -1314,10 +1330,18 @@ impl CorrectedMapper {
         }
         // A refused or diverged match says the map and the scan disagree: keep it out of the map,
         // unless the refusals go on (the map no longer overlaps the scans): then start afresh.
-        let keep_out = matches!(
+        let refused = matches!(
             kind,
             CorrectionKind::Refused { .. } | CorrectionKind::Diverged
-        ) && !g.local.refused();
+        );
+        let restarted = refused && g.local.refused();
+        let keep_out = refused && !restarted;
+        g.carried = match kind {
+            CorrectionKind::Matched { .. } | CorrectionKind::First => OdometryNoise::ZERO,
+            // Fresh maps start at this pose: nothing to be wrong against yet.
+            _ if restarted => OdometryNoise::ZERO,
+            _ => g.carried.then(&step_noise(previous, &local)),
+        };
         if !keep_out {
             g.local.insert(&points, &local);
         }
