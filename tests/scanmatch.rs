@@ -455,13 +455,15 @@ fn graph_mode_on_csail_writes_the_optimised_trajectory_and_its_counts() {
 /// `graph` on CSAIL must not depend on luck in where the log starts. Started 10, 20 or 25 scans
 /// in, the run meets the odometry freeze at 155 s in a different state; before the front end
 /// carried the error of refused steps into its next search, two refusals in a row there left a
-/// 20° heading error that no closure repaired (0.70, 0.85 and 0.76 m on the relations).
+/// 20° heading error that no closure repaired (0.70, 0.85 and 0.76 m on the relations). Started
+/// 30 scans in, closures agreeing on a 1 m correction were disowned while the closure kernel was
+/// 2 σ wide (0.093 m).
 #[test]
 fn graph_mode_on_csail_does_not_depend_on_where_the_log_starts() {
     let Some(dir) = csail() else { return };
     let scans = scans(&dir.join("mit-csail.clf"));
     let relations = read_relations(&dir.join("mit-csail.relations")).unwrap();
-    for skip in [10, 20, 25] {
+    for skip in [10, 20, 25, 30] {
         let rest = scans.get(skip..).unwrap();
         let (_, mut mapper) = run(rest, PoseCorrection::Graph);
         mapper.finish();

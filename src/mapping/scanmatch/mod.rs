@@ -320,7 +320,10 @@ pub struct ScanMatchConfig {
     pub closure_sigma_m: f64,
     /// Standard deviation of a closure edge's heading, radians. Default 0.01.
     pub closure_sigma_rad: f64,
-    /// Width of the closures' Cauchy kernel, in standard deviations. Default 2.
+    /// Width of the closures' Cauchy kernel, in standard deviations. Default 4: at 2, closures
+    /// that agreed with each other on a 1 m correction, at four places of mit-csail.clf started
+    /// 30 scans in, pulled too weakly to move the graph and were all disowned (0.093 m instead of
+    /// 0.036 m on its relations).
     pub closure_kernel: f64,
     /// A closure whose χ² stays above this after optimisation is removed (rejected). Default 100.
     pub closure_outlier_chi2: f64,
@@ -404,7 +407,7 @@ impl Default for ScanMatchConfig {
             closure_agree_rad_per_m: 0.001,
             closure_sigma_m: 0.03,
             closure_sigma_rad: 0.01,
-            closure_kernel: 2.0,
+            closure_kernel: 4.0,
             closure_outlier_chi2: 100.0,
             optimize_iterations: 20,
         }
