@@ -33,6 +33,12 @@ pub struct OdometryNoise {
 }
 
 impl OdometryNoise {
+    /// No error (nothing carried).
+    pub const ZERO: Self = Self {
+        sigma_m: 0.0,
+        sigma_rad: 0.0,
+    };
+
     /// The expected error of the odometry over `motion` (relative pose).
     pub fn of(motion: &Pose2, c: &ScanMatchConfig) -> Self {
         let t = motion.x.hypot(motion.y);
@@ -44,14 +50,6 @@ impl OdometryNoise {
                 + c.odometry_sigma_rad_per_m * t,
         }
     }
-}
-
-impl OdometryNoise {
-    /// No error (nothing carried).
-    pub const ZERO: Self = Self {
-        sigma_m: 0.0,
-        sigma_rad: 0.0,
-    };
 
     /// Two independent errors in sequence: the variances add.
     pub fn then(&self, other: &Self) -> Self {
