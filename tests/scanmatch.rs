@@ -16,7 +16,7 @@ use rescue_station::mapping::eval::{DEFAULT_TOLERANCE_S, evaluate_relations, par
 use rescue_station::mapping::mapper::MapperConfig;
 use rescue_station::mapping::scan::LaserScan;
 use rescue_station::mapping::scanmatch::{CorrectedMapper, PoseCorrection, ScanMatchConfig};
-use rescue_station::mapping::trajectory::TimedPose;
+use rescue_station::mapping::trajectory::{TimedPose, Trajectory};
 
 fn csail() -> Option<PathBuf> {
     let p = Path::new(concat!(
@@ -737,14 +737,6 @@ fn graph_mode_closes_the_loop_of_a_drifting_simulated_robot() {
     );
 }
 
-/// Length of a trajectory's path, metres.
-fn path_length(poses: &[TimedPose]) -> f64 {
-    poses
-        .windows(2)
-        .map(|w| (w[1].pose.x - w[0].pose.x).hypot(w[1].pose.y - w[0].pose.y))
-        .sum()
-}
-
 /// Duke's loop5 runs round a rectangle of long corridors, where the map cannot tell how far the
 /// robot went along them and the odometry can. Before the correlative search had a motion prior,
 /// `graph` matched corridor steps short and the loop came out at 47.3 m of path against the
@@ -764,7 +756,8 @@ fn graph_mode_keeps_the_length_of_dukes_corridors() {
     let (_, mut graph) = run(&scans, PoseCorrection::Graph);
     graph.finish();
     let optimised = graph.trajectory().unwrap();
-    let (l_odo, l_graph) = (path_length(&odometry), path_length(&optimised));
+    let length = |poses: Vec<TimedPose>| poses.into_iter().collect::<Trajectory>().length_m();
+    let (l_odo, l_graph) = (length(odometry), length(optimised));
     eprintln!(
         "duke loop5: odometry path {l_odo:.2} m, graph {l_graph:.2} m; {:?}",
         graph.stats()

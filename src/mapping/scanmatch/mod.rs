@@ -1225,9 +1225,12 @@ impl CorrectedMapper {
         let primary = prediction.primary();
         let points = g.local.points_in_sensor(scan);
         let previous = g.previous_local;
-        let step_noise = |from: Option<Pose2>, to: &Pose2| {
-            OdometryNoise::of(&from.map_or(Pose2::default(), |p| p.between(to)), &cfg)
-        };
+        // The odometry's expected error over this step: it sizes the search, and it is the error
+        // of the step whenever the odometry's pose is taken instead of a match.
+        let odometry_noise = OdometryNoise::of(
+            &previous.map_or(Pose2::default(), |p| p.between(&primary)),
+            &cfg,
+        );
         // A fresh odometry step (not bridging a stall) is fused with its match (see [`fusion`]).
         let fresh =
             cfg.fuse_odometry && prediction.odometry_accounts == 1 && !prediction.odometry_stalled;
@@ -1244,8 +1247,7 @@ impl CorrectedMapper {
                 // After refused steps the prediction carries their odometry error too: the
                 // search and the guard widen by it, so the match that puts things right after
                 // a slip (an odometry freeze's catch-up turn on mit-csail.clf) is in reach.
-                let noise = g.carried.then(&step_noise(Some(prev), &primary));
-                let tuning = frontend::tuning(&noise, &cfg);
+                let tuning = frontend::tuning(&g.carried.then(&odometry_noise), &cfg);
                 match g
                     .local
                     .match_points(&points, &prediction.candidates, &tuning)
@@ -1310,14 +1312,12 @@ impl CorrectedMapper {
                     odometry: false,
                 }
             }
-            _ => {
-                let n = step_noise(previous, &local);
-                slam::StepQuality {
-                    sigma_m: n.sigma_m,
-                    sigma_rad: n.sigma_rad,
-                    odometry: true,
-                }
-            }
+            // Every other kind takes the prediction (`local == primary`).
+            _ => slam::StepQuality {
+                sigma_m: odometry_noise.sigma_m,
+                sigma_rad: odometry_noise.sigma_rad,
+                odometry: true,
+            },
         };
         match kind {
             CorrectionKind::Matched { .. } => self.stats.matched += 1,
@@ -1343,7 +1343,7 @@ impl CorrectedMapper {
             CorrectionKind::Matched { .. } | CorrectionKind::First => OdometryNoise::ZERO,
             // Fresh maps start at this pose: nothing to be wrong against yet.
             _ if restarted => OdometryNoise::ZERO,
-            _ => g.carried.then(&step_noise(previous, &local)),
+            _ => g.carried.then(&odometry_noise),
         };
         if !keep_out {
             g.local.insert(&points, &local);

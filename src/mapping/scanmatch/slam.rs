@@ -437,7 +437,9 @@ impl GraphSlam {
         for c in batch {
             // What the closure says against the graph as it stands: the size of the correction
             // it asks for is what a reader of a bent map wants to see (RUST_LOG=debug).
-            if let (Some(a), Some(q)) = (self.graph.pose(c.anchor), self.graph.pose(c.query)) {
+            if tracing::enabled!(tracing::Level::DEBUG)
+                && let (Some(a), Some(q)) = (self.graph.pose(c.anchor), self.graph.pose(c.query))
+            {
                 let d = q.between(&a.compose(&c.measurement));
                 tracing::debug!(
                     "loop closure: node {} onto node {} (batch of {}), correction {:.3} m, {:.2}°",
