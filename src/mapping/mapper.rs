@@ -10,6 +10,16 @@
 //! Its x/y decision is made on `err = fx·|dy| − fy·|dx|` (the sign of `t_max_x − t_max_y` scaled by
 //! `|dx|·|dy|`), and the step counts are fixed beforehand, so rounding can never end the walk
 //! anywhere but in the end cell.
+//!
+//! Speed (profiled 18 Dec 2026 with `perf` on `scripts/bench-vs-ref.sh`'s logs): the cell loop
+//! of `trace_beam` costs 1.3 ns per cell on the synthetic log and 1.55 ns on MIT CSAIL with 3 m
+//! beams, no more than the C++ reference's loop. What is left of the gap (ratio 1.13–1.32) is per
+//! beam: about 35–45 ns for the walk's set-up and its tile crossings, and the beam's direction,
+//! `sin_cos(θ + beam angle)` (15–30 ns, a fifth of the insertion time on CSAIL). The reference
+//! turns a per-scan table of beam directions by the heading instead, which can round differently:
+//! it changed no cell on the four logs tried (synthetic, CSAIL at 3 m and 30 m, Intel; 3.45 M
+//! beams), but gives `cos` = 0.0 where `sin_cos` gives 6.1e-17 (e.g. heading 3π/4, beam −π/4), so
+//! it is not the seed's algorithm. With it the ratios were still 1.12–1.18.
 
 use serde::{Deserialize, Serialize};
 
