@@ -6,7 +6,7 @@
 //!
 //! | topic | type | what |
 //! | --- | --- | --- |
-//! | `/<ns>/map` | `nav_msgs/msg/OccupancyGrid` | the robot's own map as the station mirrors it; whole grid, at most once per [`StandardOptions::grid_period`], at once on every resync and new layer, and once more at the end |
+//! | `/<ns>/map` | `nav_msgs/msg/OccupancyGrid` | the robot's own map as the station mirrors it; whole grid, at most once per [`StandardOptions::grid_period_ns`], at once on every resync and new layer, and once more at the end |
 //! | `/<ns>/fallback_map` | `nav_msgs/msg/OccupancyGrid` | the station's fallback map of a scans-only robot, same rules |
 //! | `/<ns>/path` | `nav_msgs/msg/Path` | the robot's path (its laser's track, as the station draws it), same rate |
 //! | `/<ns>/scan` | `sensor_msgs/msg/LaserScan` | every scan, in frame `<ns>/laser` |

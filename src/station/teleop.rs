@@ -12,7 +12,7 @@
 //!   ignored and only zeros go out (at the rate, while a direction is held). After
 //!   [`Teleop::release_stop`], directions still held count only once released and pressed again.
 //! - Driving is enabled only for a selected live robot whose link is up; otherwise
-//!   [`TeleopStatus::reason`] says why. If the target changes or its link drops while moving, the
+//!   [`TeleopStatus::blocked`] says why. If the target changes or its link drops while moving, the
 //!   robot that was moving gets one zero.
 
 use std::time::{Duration, Instant};
