@@ -1,9 +1,10 @@
 //! The live source: the station end of the Zenoh robot link, optionally with the built-in simulated
 //! robot running in-process and reached through the real link on loopback.
 //!
-//! The link's worker thread keeps a [`StationState`](crate::link::station::StationState) behind a mutex; each frame [`LiveSource::pump`]
-//! locks it briefly and copies into [`AppState::robots`] only what changed: tiles newer than our
-//! copy of each layer, new path poses, the latest scan, and (twice a second) the health numbers.
+//! The link's worker thread keeps a [`StationState`](crate::link::station::StationState) behind a
+//! mutex; each frame [`LiveSource::pump`] locks it briefly and copies into [`AppState::robots`]
+//! only what changed: tiles newer than our copy of each layer, new path poses, the latest scan,
+//! and (twice a second) the health numbers.
 
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
