@@ -97,26 +97,32 @@ impl LikelihoodField {
         // falls with the distance: keeping the nearest point's squared distance and taking one
         // exponential per cell at the end gives the same values with far fewer exponentials.
         let mut nearest_d2 = vec![f64::INFINITY; cells];
+        let limit = 9.0 * sigma_m * sigma_m;
+        let mut dx2: Vec<f64> = Vec::with_capacity((2 * reach + 1) as usize);
         for &(x, y) in points_in_map {
             let (u, v) = (x * inv, y * inv);
             if !(u.abs() < 1e8 && v.abs() < 1e8) {
                 continue;
             }
             let (ci, cj) = (floor_i32(u), floor_i32(v));
+            // The squared x distances of the stamp's columns, once per point rather than per cell
+            // (the same operations, so the same bits).
+            dx2.clear();
+            dx2.extend((-reach..=reach).map(|di| {
+                let cx = (f64::from(ci + di) + 0.5) * resolution;
+                (cx - x) * (cx - x)
+            }));
             for dj in -reach..=reach {
                 let j = cj + dj;
                 let cy = (f64::from(j) + 0.5) * resolution;
-                for di in -reach..=reach {
-                    let i = ci + di;
-                    let cx = (f64::from(i) + 0.5) * resolution;
-                    let d2 = (cx - x) * (cx - x) + (cy - y) * (cy - y);
-                    if d2 > 9.0 * sigma_m * sigma_m {
-                        continue;
-                    }
-                    let k = ((j - j0) * width + (i - i0)) as usize;
-                    if let Some(c) = nearest_d2.get_mut(k)
-                        && d2 < *c
-                    {
+                let dy2 = (cy - y) * (cy - y);
+                let row = ((j - j0) * width + (ci - reach - i0)) as usize;
+                let Some(cells) = nearest_d2.get_mut(row..row + dx2.len()) else {
+                    continue;
+                };
+                for (c, &dx2) in cells.iter_mut().zip(&dx2) {
+                    let d2 = dx2 + dy2;
+                    if d2 <= limit && d2 < *c {
                         *c = d2;
                     }
                 }
@@ -134,31 +140,12 @@ impl LikelihoodField {
             })
             .collect();
         let mut levels = vec![base];
+        let w = width as usize;
         for h in 1..=depth.min(12) {
-            let s = 1i32 << (h - 1);
             let Some(prev) = levels.last() else {
                 break;
             };
-            let at = |i: i32, j: i32| -> f32 {
-                if i < width && j < height {
-                    prev.get((j * width + i) as usize).copied().unwrap_or(0.0)
-                } else {
-                    0.0
-                }
-            };
-            let mut next = vec![0.0f32; cells];
-            for j in 0..height {
-                for i in 0..width {
-                    let m = at(i, j)
-                        .max(at(i + s, j))
-                        .max(at(i, j + s))
-                        .max(at(i + s, j + s));
-                    if let Some(c) = next.get_mut((j * width + i) as usize) {
-                        *c = m;
-                    }
-                }
-            }
-            levels.push(next);
+            levels.push(max_pool(prev, w, 1usize << (h - 1)));
         }
         Some(Self {
             resolution,
@@ -419,6 +406,43 @@ impl LikelihoodField {
     }
 }
 
+/// One max-pooled level: each cell takes the largest of the `s`-apart square of four cells that it
+/// is the low corner of in `prev` (a `width`-wide row-major grid), with 0 beyond the grid. Done as
+/// two passes (along rows, then between rows) over whole rows, which the compiler vectorises: the
+/// per-cell form was a fifth of `graph` mode's time on mit-csail.clf. Max is exact, so the values
+/// are the same.
+fn max_pool(prev: &[f32], width: usize, s: usize) -> Vec<f32> {
+    let mut rows = vec![0.0f32; prev.len()];
+    if width == 0 {
+        return rows;
+    }
+    for (out, row) in rows.chunks_exact_mut(width).zip(prev.chunks_exact(width)) {
+        let split = width.saturating_sub(s);
+        let (head, tail) = out.split_at_mut(split);
+        for ((o, &a), &b) in head
+            .iter_mut()
+            .zip(row)
+            .zip(row.get(s..).unwrap_or_default())
+        {
+            *o = a.max(b);
+        }
+        // The last `s` cells' partners lie beyond the row: 0, and every value is ≥ 0.
+        for (o, &a) in tail.iter_mut().zip(row.get(split..).unwrap_or_default()) {
+            *o = a.max(0.0);
+        }
+    }
+    let mut next = vec![0.0f32; prev.len()];
+    let shift = s.saturating_mul(width).min(rows.len());
+    let (lower, upper) = (&rows[..rows.len() - shift], &rows[shift..]);
+    for ((o, &a), &b) in next.iter_mut().zip(lower).zip(upper) {
+        *o = a.max(b);
+    }
+    for (o, &a) in next.iter_mut().zip(rows.iter()).skip(rows.len() - shift) {
+        *o = a.max(0.0);
+    }
+    next
+}
+
 /// Catmull–Rom weights of the samples at −1, 0, 1, 2 for a fraction `t` in [0, 1), and their
 /// derivatives in `t`.
 fn cubic_weights(t: f64) -> ([f64; 4], [f64; 4]) {
@@ -488,6 +512,50 @@ fn branch(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn max_pool_takes_the_largest_of_each_square_with_zero_beyond_the_grid() {
+        // A per-cell reference, as the pyramid was first built.
+        fn reference(prev: &[f32], width: usize, s: usize) -> Vec<f32> {
+            let height = prev.len() / width;
+            let at = |i: usize, j: usize| {
+                if i < width && j < height {
+                    prev[j * width + i]
+                } else {
+                    0.0
+                }
+            };
+            let mut out = vec![0.0; prev.len()];
+            for j in 0..height {
+                for i in 0..width {
+                    out[j * width + i] = at(i, j)
+                        .max(at(i + s, j))
+                        .max(at(i, j + s))
+                        .max(at(i + s, j + s));
+                }
+            }
+            out
+        }
+        // Deterministic values in [0, 1), some exactly 0.
+        let mut state = 12345u32;
+        for (width, height) in [(1usize, 1usize), (3, 5), (7, 2), (16, 16), (33, 9)] {
+            let prev: Vec<f32> = (0..width * height)
+                .map(|_| {
+                    state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+                    let v = (state >> 8) as f32 / (1u32 << 24) as f32;
+                    if v < 0.2 { 0.0 } else { v }
+                })
+                .collect();
+            for s in [1usize, 2, 4, 8, 64] {
+                assert_eq!(
+                    max_pool(&prev, width, s),
+                    reference(&prev, width, s),
+                    "{width}×{height}, s = {s}"
+                );
+            }
+        }
+        assert!(max_pool(&[], 0, 1).is_empty());
+    }
 
     /// End points along the walls of an L-shaped room with a few pillars, every 2 cm.
     fn room_points() -> Vec<(f64, f64)> {
