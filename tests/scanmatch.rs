@@ -120,8 +120,9 @@ fn csail_scan_matching_stays_within_its_regression_bound() {
 /// issue's target of 0.010 m is not reached, see docs/scan-matching.md).
 const GRAPH_CSAIL_BOUND_M: f64 = 0.04;
 /// `graph`'s bounds on the drift-added Intel log (seed 1, the 10 % / 3 % drift), metres:
-/// nearby pairs (measured 0.032 m; 0.038 m before the search's motion prior; the drifted odometry
-/// 0.045 m) and far-apart pairs (measured 0.22 m; 0.40 m before; odometry 13.6 m). The issue's
+/// nearby pairs (measured 0.031 m; 0.038 m before the search's motion prior; the drifted odometry
+/// 0.045 m) and far-apart pairs (measured 0.20 m; 0.23 m searching every 5 nodes; 0.40 m before
+/// the prior; odometry 13.6 m). The issue's
 /// targets (0.03 m, 0.10 m) are not reached.
 const INTEL_NEAR_BOUND_M: f64 = 0.036;
 /// See `INTEL_NEAR_BOUND_M`.
@@ -602,7 +603,7 @@ fn graph_mode_is_not_worse_than_good_odometry() {
             "0",
         ],
     );
-    // Measured: odometry 0.0004 / 0.108 m, graph 0.0018 / 0.036 m (0.0043 / 0.046 m before the
+    // Measured: odometry 0.0004 / 0.108 m, graph 0.0019 / 0.033 m (0.0043 / 0.046 m before the
     // search's motion prior).
     assert!(
         s.graph_far <= s.odometry_far,
@@ -670,7 +671,7 @@ fn the_replay_closes_loops_with_the_graph_and_ends_where_map_does() {
 /// The simulated robot (the reference robot's sensor: 91 beams over 162°, 4 m) drives its route
 /// around the yellow arena for 400 s with its wheel odometry made much worse (noise and slip
 /// turned up, a 10° compass). `graph` closes the loop and ends clearly better than the odometry
-/// (measured: odometry 0.37 m, `graph` 0.13 m, mean relative error between scans 10 apart). Without
+/// (measured: odometry 0.37 m, `graph` 0.089 m, mean relative error between scans 10 apart). Without
 /// the fusion it is 1.61 m: the matches alone are worse than this odometry. Before the match error
 /// followed the scan's information, the fused result was 0.67 m, still worse than the odometry.
 #[test]
@@ -725,8 +726,9 @@ fn graph_mode_closes_the_loop_of_a_drifting_simulated_robot() {
         stats.closures_accepted > 0,
         "the route comes round again and the loop is closed: {stats:?}"
     );
-    // Measured: odometry 0.369 m, graph 0.094 m (0.13 m before the search's motion prior),
-    // unfused 0.408 m.
+    // Measured: odometry 0.369 m, graph 0.089 m (0.094 m searching every 5 nodes, 0.13 m before
+    // the search's motion prior), unfused 0.381 m; searching every 2 with `closure_pending` 6,
+    // the closures expired unconfirmed and it was 0.271 m.
     assert!(
         fused < 0.4 * odo,
         "graph {fused} m against the odometry's {odo} m"

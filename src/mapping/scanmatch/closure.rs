@@ -31,6 +31,24 @@ pub struct LikelihoodField {
     levels: Vec<Vec<f32>>,
 }
 
+/// Buffers a run of field builds reuses: a search's field is a few hundred thousand cells per
+/// level, and allocating them afresh for every search made page faults a tenth of `graph` mode's
+/// time on mit-csail.clf.
+#[derive(Debug, Default)]
+pub struct FieldScratch {
+    nearest_d2: Vec<f64>,
+    rows: Vec<f32>,
+    /// Level tables of fields given back with [`LikelihoodField::recycle`].
+    spare: Vec<Vec<f32>>,
+}
+
+/// A copy starts empty: the buffers hold nothing worth copying.
+impl Clone for FieldScratch {
+    fn clone(&self) -> Self {
+        Self::default()
+    }
+}
+
 /// The outcome of a search.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ClosureMatch {
@@ -55,6 +73,25 @@ impl LikelihoodField {
         sigma_m: f64,
         depth: u32,
         max_cells: usize,
+    ) -> Option<Self> {
+        Self::new_in(
+            points_in_map,
+            resolution,
+            sigma_m,
+            depth,
+            max_cells,
+            &mut FieldScratch::default(),
+        )
+    }
+
+    /// [`Self::new`] with buffers from `scratch` (the same field).
+    pub fn new_in(
+        points_in_map: &[(f64, f64)],
+        resolution: f64,
+        sigma_m: f64,
+        depth: u32,
+        max_cells: usize,
+        scratch: &mut FieldScratch,
     ) -> Option<Self> {
         if points_in_map.is_empty()
             || !(resolution.is_finite() && resolution > 0.0)
@@ -96,7 +133,9 @@ impl LikelihoodField {
         // cell's value is the largest kernel over the points, and the kernel (rounded to f32 too)
         // falls with the distance: keeping the nearest point's squared distance and taking one
         // exponential per cell at the end gives the same values with far fewer exponentials.
-        let mut nearest_d2 = vec![f64::INFINITY; cells];
+        let nearest_d2 = &mut scratch.nearest_d2;
+        nearest_d2.clear();
+        nearest_d2.resize(cells, f64::INFINITY);
         let limit = 9.0 * sigma_m * sigma_m;
         let mut dx2: Vec<f64> = Vec::with_capacity((2 * reach + 1) as usize);
         for &(x, y) in points_in_map {
@@ -129,23 +168,24 @@ impl LikelihoodField {
             }
         }
         // Cells no point reaches stay at infinity: exp(-inf) = 0.
-        let base: Vec<f32> = nearest_d2
-            .iter()
-            .map(|&d2| {
-                if d2.is_finite() {
-                    (-d2 / two_s2).exp() as f32
-                } else {
-                    0.0
-                }
-            })
-            .collect();
+        let mut base = scratch.spare.pop().unwrap_or_default();
+        base.clear();
+        base.extend(nearest_d2.iter().map(|&d2| {
+            if d2.is_finite() {
+                (-d2 / two_s2).exp() as f32
+            } else {
+                0.0
+            }
+        }));
         let mut levels = vec![base];
         let w = width as usize;
         for h in 1..=depth.min(12) {
             let Some(prev) = levels.last() else {
                 break;
             };
-            levels.push(max_pool(prev, w, 1usize << (h - 1)));
+            let mut next = scratch.spare.pop().unwrap_or_default();
+            max_pool(prev, w, 1usize << (h - 1), &mut scratch.rows, &mut next);
+            levels.push(next);
         }
         Some(Self {
             resolution,
@@ -160,6 +200,11 @@ impl LikelihoodField {
     /// Cell size, metres.
     pub fn resolution(&self) -> f64 {
         self.resolution
+    }
+
+    /// Gives the field's tables back to `scratch` for the next [`Self::new_in`].
+    pub fn recycle(self, scratch: &mut FieldScratch) {
+        scratch.spare.extend(self.levels);
     }
 
     /// Deepest max-pooled level.
@@ -410,37 +455,28 @@ impl LikelihoodField {
 /// is the low corner of in `prev` (a `width`-wide row-major grid), with 0 beyond the grid. Done as
 /// two passes (along rows, then between rows) over whole rows, which the compiler vectorises: the
 /// per-cell form was a fifth of `graph` mode's time on mit-csail.clf. Max is exact, so the values
-/// are the same.
-fn max_pool(prev: &[f32], width: usize, s: usize) -> Vec<f32> {
-    let mut rows = vec![0.0f32; prev.len()];
+/// are the same. The level goes into `next`; `rows` holds the first pass.
+fn max_pool(prev: &[f32], width: usize, s: usize, rows: &mut Vec<f32>, next: &mut Vec<f32>) {
+    rows.clear();
+    next.clear();
     if width == 0 {
-        return rows;
+        return;
     }
-    for (out, row) in rows.chunks_exact_mut(width).zip(prev.chunks_exact(width)) {
+    for row in prev.chunks_exact(width) {
         let split = width.saturating_sub(s);
-        let (head, tail) = out.split_at_mut(split);
-        for ((o, &a), &b) in head
-            .iter_mut()
-            .zip(row)
-            .zip(row.get(s..).unwrap_or_default())
-        {
-            *o = a.max(b);
-        }
+        let (head, tail) = row.split_at(split);
+        rows.extend(
+            head.iter()
+                .zip(row.get(s..).unwrap_or_default())
+                .map(|(&a, &b)| a.max(b)),
+        );
         // The last `s` cells' partners lie beyond the row: 0, and every value is ≥ 0.
-        for (o, &a) in tail.iter_mut().zip(row.get(split..).unwrap_or_default()) {
-            *o = a.max(0.0);
-        }
+        rows.extend(tail.iter().map(|&a| a.max(0.0)));
     }
-    let mut next = vec![0.0f32; prev.len()];
     let shift = s.saturating_mul(width).min(rows.len());
-    let (lower, upper) = (&rows[..rows.len() - shift], &rows[shift..]);
-    for ((o, &a), &b) in next.iter_mut().zip(lower).zip(upper) {
-        *o = a.max(b);
-    }
-    for (o, &a) in next.iter_mut().zip(rows.iter()).skip(rows.len() - shift) {
-        *o = a.max(0.0);
-    }
-    next
+    let (lower, last) = rows.split_at(rows.len() - shift);
+    next.extend(lower.iter().zip(&rows[shift..]).map(|(&a, &b)| a.max(b)));
+    next.extend(last.iter().map(|&a| a.max(0.0)));
 }
 
 /// Catmull–Rom weights of the samples at −1, 0, 1, 2 for a fraction `t` in [0, 1), and their
@@ -547,14 +583,18 @@ mod tests {
                 })
                 .collect();
             for s in [1usize, 2, 4, 8, 64] {
+                let (mut rows, mut next) = (Vec::new(), vec![9.0; 3]);
+                max_pool(&prev, width, s, &mut rows, &mut next);
                 assert_eq!(
-                    max_pool(&prev, width, s),
+                    next,
                     reference(&prev, width, s),
                     "{width}×{height}, s = {s}"
                 );
             }
         }
-        assert!(max_pool(&[], 0, 1).is_empty());
+        let (mut rows, mut next) = (Vec::new(), vec![1.0]);
+        max_pool(&[], 0, 1, &mut rows, &mut next);
+        assert!(next.is_empty());
     }
 
     /// End points along the walls of an L-shaped room with a few pillars, every 2 cm.

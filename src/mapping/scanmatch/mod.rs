@@ -266,7 +266,8 @@ pub struct ScanMatchConfig {
     pub fuse_odometry: bool,
 
     // --- `graph` mode: loop closing (see [`slam`]) ---
-    /// A closure search runs every this many new nodes; 0 never. Default 5.
+    /// A closure search runs every this many new nodes; 0 never. Default 2 (with 5, the Intel
+    /// drift cases' far pairs were 8 % worse on average: fewer closures to hold the map).
     pub closure_every: u32,
     /// Only nodes at least this much travel behind the newest one are searched, metres. Default 10.
     pub closure_min_travel_m: f64,
@@ -303,8 +304,16 @@ pub struct ScanMatchConfig {
     pub closure_nodes: u32,
     /// Chains of old nodes (visits) searched per search, nearest first. Default 2.
     pub closure_chains: u32,
-    /// A candidate not confirmed within this many searches is rejected. Default 6.
+    /// A candidate not confirmed within this many searches is rejected. Default 15: 30 nodes at
+    /// `closure_every` 2, as 6 searches were at 5 (with 6, the simulated loop's closures expired
+    /// before a partner `closure_confirm_travel_m` on came, and it stayed 0.27 m wrong).
     pub closure_pending: u32,
+    /// A pending candidate confirms a new one only when their query nodes are at least this much
+    /// travel apart, metres. Default 2: matches from one pass along a corridor share that pass's
+    /// drift, so they agree with each other whatever it is (searching every 2 nodes, mit-csail.clf
+    /// started 20 or 30 scans in came out 0.11 and 0.12 m wrong with 0.5 m, 0.035 and 0.037 m
+    /// with 2).
+    pub closure_confirm_travel_m: f64,
     /// Two closures agree (or a closure agrees with the graph) when they differ by at most this,
     /// metres, plus `closure_agree_per_m` per metre travelled between them. Defaults 0.1, 0.01.
     pub closure_agree_m: f64,
@@ -384,7 +393,7 @@ impl Default for ScanMatchConfig {
             matched_sigma_rad: 0.005,
             matched_sigma_rad_per_rad: 0.02,
             fuse_odometry: true,
-            closure_every: 5,
+            closure_every: 2,
             closure_min_travel_m: 10.0,
             closure_reach_m: 3.0,
             closure_window_m: 0.3,
@@ -400,7 +409,8 @@ impl Default for ScanMatchConfig {
             closure_min_score: 0.5,
             closure_nodes: 30,
             closure_chains: 2,
-            closure_pending: 6,
+            closure_pending: 15,
+            closure_confirm_travel_m: 2.0,
             closure_agree_m: 0.1,
             closure_agree_per_m: 0.01,
             closure_agree_rad: 0.02,
@@ -575,6 +585,7 @@ impl ScanMatchConfig {
             ("matched_sigma_per_m", self.matched_sigma_per_m),
             ("matched_sigma_rad_per_rad", self.matched_sigma_rad_per_rad),
             ("closure_min_travel_m", self.closure_min_travel_m),
+            ("closure_confirm_travel_m", self.closure_confirm_travel_m),
             ("closure_reach_m", self.closure_reach_m),
             ("closure_window_per_m", self.closure_window_per_m),
             ("closure_angle_per_m", self.closure_angle_per_m),

@@ -13,10 +13,10 @@
 //!   in a window that grows with the distance travelled since the last accepted closure. A match is
 //!   a *candidate*; it becomes a closure edge (robust kernel) only once verified: its score clears
 //!   `closure_min_score`, and either it agrees with the map as it is (the implied correction is
-//!   within `closure_agree_*`: a revisit that confirms the map) or a second candidate found later
-//!   agrees with it around the cycle the two form (`closure_agree_*` again): one match in a
-//!   corridor or a repetitive room can be wrong, two independent ones that tell the same story
-//!   rarely are. Unconfirmed candidates expire after `closure_pending` searches (rejected).
+//!   within `closure_agree_*`: a revisit that confirms the map) or a second candidate found later,
+//!   at least `closure_confirm_travel_m` further on, agrees with it around the cycle the two form
+//!   (`closure_agree_*` again): one match in a corridor or a repetitive room can be wrong, two
+//!   independent ones that tell the same story rarely are. Unconfirmed candidates expire after `closure_pending` searches (rejected).
 //! - **Optimisation**: after each accepted batch ([`super::graph`], sparse Levenberg–Marquardt with
 //!   a Cauchy kernel on closures). A closure whose error stays far beyond its expected size after
 //!   the optimisation is disowned by the rest of the graph: it is removed (rejected) and the graph
@@ -27,7 +27,7 @@ use std::sync::Arc;
 use crate::mapping::geometry::{Pose2, normalize_angle};
 
 use super::ScanMatchConfig;
-use super::closure::LikelihoodField;
+use super::closure::{FieldScratch, LikelihoodField};
 use super::graph::{Edge, EdgeKind, Kernel, OptimizeConfig, PoseGraph};
 
 /// Largest likelihood field built for one closure search (cells): 4000 × 4000 at 5 cm is 200 m.
@@ -89,6 +89,8 @@ pub struct GraphSlam {
     /// Bumped whenever an optimisation moved the poses.
     generation: u64,
     stats: GraphStats,
+    /// Buffers the closure searches' fields reuse.
+    field_scratch: FieldScratch,
 }
 
 /// How the front end placed a scan, for the sequential edge.
@@ -117,6 +119,7 @@ impl GraphSlam {
             pending: Vec::new(),
             generation: 0,
             stats: GraphStats::default(),
+            field_scratch: FieldScratch::default(),
         }
     }
 
@@ -246,7 +249,10 @@ impl GraphSlam {
         self.pending
             .retain(|c| search.saturating_sub(c.found_at) <= u64::from(pending));
         self.stats.closures_rejected += (before - self.pending.len()) as u64;
-        let Some(candidate) = self.find_candidate(query, search) else {
+        let mut scratch = std::mem::take(&mut self.field_scratch);
+        let candidate = self.find_candidate(query, search, &mut scratch);
+        self.field_scratch = scratch;
+        let Some(candidate) = candidate else {
             return;
         };
         let agrees = |c: &Candidate, s: &Self| {
@@ -274,7 +280,7 @@ impl GraphSlam {
         let partner = self
             .pending
             .iter()
-            .rposition(|p| self.cycle_consistent(p, &candidate));
+            .rposition(|p| self.independent(p, &candidate) && self.cycle_consistent(p, &candidate));
         match partner {
             Some(k) => {
                 let p = self.pending.remove(k);
@@ -308,6 +314,17 @@ impl GraphSlam {
                 <= c.closure_agree_rad + c.closure_agree_rad_per_m * travel
     }
 
+    /// Two candidates whose queries lie `closure_confirm_travel_m` or more of travel apart, so that
+    /// they are independent evidence rather than one pass's drift seen twice.
+    fn independent(&self, a: &Candidate, b: &Candidate) -> bool {
+        match (self.nodes.get(a.query), self.nodes.get(b.query)) {
+            (Some(p), Some(q)) => {
+                (q.travel - p.travel).abs() >= self.config.closure_confirm_travel_m
+            }
+            _ => false,
+        }
+    }
+
     /// Two candidates tell the same story: going around the cycle anchor₁ → query₁ (closure 1) →
     /// query₂ (front end) → anchor₂ (closure 2, backwards) → anchor₁ (old map) ends where it started.
     fn cycle_consistent(&self, a: &Candidate, b: &Candidate) -> bool {
@@ -325,7 +342,12 @@ impl GraphSlam {
     }
 
     /// Matches `query` against the old nodes near it; the best verified-by-score match.
-    fn find_candidate(&self, query: usize, search: u64) -> Option<Candidate> {
+    fn find_candidate(
+        &self,
+        query: usize,
+        search: u64,
+        scratch: &mut FieldScratch,
+    ) -> Option<Candidate> {
         let c = &self.config;
         let q = self.nodes.get(query)?;
         let q_pose = self.graph.pose(query)?;
@@ -387,22 +409,27 @@ impl GraphSlam {
             }
             let depth =
                 ((2.0 * lin / c.closure_resolution).max(1.0).log2().ceil() as u32).clamp(1, 8);
-            let Some(field) = LikelihoodField::new(
+            let Some(field) = LikelihoodField::new_in(
                 &points_in_map,
                 c.closure_resolution,
                 c.closure_field_sigma_m,
                 depth,
                 MAX_FIELD_CELLS,
+                scratch,
             ) else {
                 continue;
             };
-            let Some(m) = field.search(&query_points, &q_pose, lin, ang, c.closure_min_score)
-            else {
+            let found = field
+                .search(&query_points, &q_pose, lin, ang, c.closure_min_score)
+                .map(|m| {
+                    // Refined on every point, scored again.
+                    let (pose, curvature) = field.refine(&q.points, &m.pose);
+                    (pose, curvature, field.score(&q.points, &pose))
+                });
+            field.recycle(scratch);
+            let Some((pose, curvature, score)) = found else {
                 continue;
             };
-            // Refined on every point, scored again.
-            let (pose, curvature) = field.refine(&q.points, &m.pose);
-            let score = field.score(&q.points, &pose);
             if score < c.closure_min_score {
                 continue;
             }
@@ -592,5 +619,38 @@ fn subsample(points: &[(f64, f64)], n: usize) -> Vec<(f64, f64)> {
             .collect()
     } else {
         points.to_vec()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn candidates_from_one_stretch_of_travel_do_not_confirm_each_other() {
+        let mut slam = GraphSlam::new(ScanMatchConfig::default());
+        let step = StepQuality {
+            sigma_m: 0.01,
+            sigma_rad: 0.001,
+            odometry: false,
+        };
+        // A node every 0.1 m along a straight line.
+        for k in 0..60 {
+            slam.add_scan(Pose2::new(0.1 * f64::from(k), 0.0, 0.0), step, Vec::new());
+        }
+        assert_eq!(slam.stats().nodes, 60);
+        let candidate = |query| Candidate {
+            query,
+            anchor: 0,
+            measurement: Pose2::default(),
+            information: [[0.0; 3]; 3],
+            found_at: 0,
+        };
+        // 1 m apart: one pass's drift seen twice. 3 m: independent (the default asks for 2 m).
+        assert!(!slam.independent(&candidate(10), &candidate(20)));
+        assert!(slam.independent(&candidate(10), &candidate(40)));
+        assert!(slam.independent(&candidate(40), &candidate(10)));
+        // A node that does not exist confirms nothing.
+        assert!(!slam.independent(&candidate(10), &candidate(1000)));
     }
 }
