@@ -453,9 +453,9 @@ impl LikelihoodField {
 
 /// One max-pooled level: each cell takes the largest of the `s`-apart square of four cells that it
 /// is the low corner of in `prev` (a `width`-wide row-major grid), with 0 beyond the grid. Done as
-/// two passes (along rows, then between rows) over whole rows, which the compiler vectorises: the
-/// per-cell form was a fifth of `graph` mode's time on mit-csail.clf. Max is exact, so the values
-/// are the same. The level goes into `next`; `rows` holds the first pass.
+/// two passes (along rows, then between rows) over whole rows, which the compiler vectorises (with
+/// the stamping, the per-cell form was 13 % of `graph` mode's time on mit-csail.clf). Max is exact,
+/// so the values are the same. The level goes into `next`; `rows` holds the first pass.
 fn max_pool(prev: &[f32], width: usize, s: usize, rows: &mut Vec<f32>, next: &mut Vec<f32>) {
     rows.clear();
     next.clear();
@@ -470,13 +470,14 @@ fn max_pool(prev: &[f32], width: usize, s: usize, rows: &mut Vec<f32>, next: &mu
                 .zip(row.get(s..).unwrap_or_default())
                 .map(|(&a, &b)| a.max(b)),
         );
-        // The last `s` cells' partners lie beyond the row: 0, and every value is ≥ 0.
-        rows.extend(tail.iter().map(|&a| a.max(0.0)));
+        // The last `s` cells' partners lie beyond the row, where the field is 0, and no value is
+        // below 0: they keep their own.
+        rows.extend_from_slice(tail);
     }
     let shift = s.saturating_mul(width).min(rows.len());
     let (lower, last) = rows.split_at(rows.len() - shift);
     next.extend(lower.iter().zip(&rows[shift..]).map(|(&a, &b)| a.max(b)));
-    next.extend(last.iter().map(|&a| a.max(0.0)));
+    next.extend_from_slice(last);
 }
 
 /// Catmull–Rom weights of the samples at −1, 0, 1, 2 for a fraction `t` in [0, 1), and their
