@@ -267,7 +267,7 @@ pub struct ScanMatchConfig {
 
     // --- `graph` mode: loop closing (see [`slam`]) ---
     /// A closure search runs every this many new nodes; 0 never. Default 2 (with 5, the Intel
-    /// drift cases' far pairs were 8 % worse on average: fewer closures to hold the map).
+    /// drift cases' far pairs were 6 % worse on average: fewer closures to hold the map).
     pub closure_every: u32,
     /// Only nodes at least this much travel behind the newest one are searched, metres. Default 10.
     pub closure_min_travel_m: f64,

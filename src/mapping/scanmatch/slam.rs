@@ -16,7 +16,8 @@
 //!   within `closure_agree_*`: a revisit that confirms the map) or a second candidate found later,
 //!   at least `closure_confirm_travel_m` further on, agrees with it around the cycle the two form
 //!   (`closure_agree_*` again): one match in a corridor or a repetitive room can be wrong, two
-//!   independent ones that tell the same story rarely are. Unconfirmed candidates expire after `closure_pending` searches (rejected).
+//!   independent ones that tell the same story rarely are. Unconfirmed candidates expire after
+//!   `closure_pending` searches (rejected).
 //! - **Optimisation**: after each accepted batch ([`super::graph`], sparse Levenberg–Marquardt with
 //!   a Cauchy kernel on closures). A closure whose error stays far beyond its expected size after
 //!   the optimisation is disowned by the rest of the graph: it is removed (rejected) and the graph
