@@ -62,6 +62,31 @@ fn run(scans: &[LaserScan], mode: PoseCorrection) -> (Vec<TimedPose>, CorrectedM
     (poses, m)
 }
 
+/// What the reference can be matched to: on the straight relations the robot's own odometry moves
+/// 2–3 mm sideways (σ), the reference 16 mm. The relations' sideways noise is a floor under any
+/// trajectory's error on them (docs/scan-matching.md, "How close the CSAIL reference can be
+/// matched").
+#[test]
+fn csail_reference_moves_sideways_where_the_odometry_drives_straight() {
+    let Some(dir) = csail() else { return };
+    let odometry: Vec<TimedPose> = scans(&dir.join("mit-csail.clf"))
+        .iter()
+        .map(|s| TimedPose {
+            timestamp: s.timestamp,
+            pose: s.sensor_pose_in_map,
+        })
+        .collect();
+    let relations = read_relations(&dir.join("mit-csail.relations")).unwrap();
+    let report = evaluate_relations(&odometry, &relations, DEFAULT_TOLERANCE_S);
+    let s = report
+        .straight_sideways
+        .expect("CSAIL has straight relations");
+    eprintln!("{s:?}");
+    assert!(s.relations >= 150, "{s:?}");
+    assert!(s.estimate_sd_m < 0.005, "{s:?}");
+    assert!(s.reference_sd_m > 0.012, "{s:?}");
+}
+
 #[test]
 fn csail_scan_matching_stays_within_its_regression_bound() {
     let Some(dir) = csail() else { return };

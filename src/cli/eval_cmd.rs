@@ -6,7 +6,10 @@ use anyhow::Context;
 use clap::Args;
 
 use crate::logs::poses::{read_poses, read_relations};
-use crate::mapping::eval::{DEFAULT_TOLERANCE_S, evaluate_relations};
+use crate::mapping::eval::{
+    DEFAULT_TOLERANCE_S, STRAIGHT_MAX_SECONDS, STRAIGHT_MAX_TURN_RAD, STRAIGHT_MIN_FORWARD_M,
+    evaluate_relations,
+};
 
 /// Arguments of `eval-relations`.
 #[derive(Debug, Args)]
@@ -60,6 +63,24 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
         "rotation error:    {:.3} ± {:.3} deg (max {:.3} deg, mean square {:.4} deg²)",
         r.mean, r.std, r.max, r.mean_square
     );
+    if let Some(s) = &report.straight_sideways {
+        println!(
+            "straight relations: {} (turn < {:.1} deg, ≥ {} m forward, ≤ {} s); sideways motion σ {:.4} m \
+             in the reference, {:.4} m in the estimate",
+            s.relations,
+            STRAIGHT_MAX_TURN_RAD.to_degrees(),
+            STRAIGHT_MIN_FORWARD_M,
+            STRAIGHT_MAX_SECONDS,
+            s.reference_sd_m,
+            s.estimate_sd_m
+        );
+        if s.reference_sd_m > 2.0 * s.estimate_sd_m {
+            println!(
+                "  the reference moves sideways while driving straight and the estimate does not: most \
+                 likely noise of the reference, which no trajectory can match more closely"
+            );
+        }
+    }
     if let Some(json) = &args.json {
         let text = serde_json::to_string_pretty(&report)?;
         crate::session::fsutil::write_atomic(json, text.as_bytes())

@@ -124,6 +124,61 @@ pub struct RelationsReport {
     pub rotation_deg: ErrorStats,
     /// Every evaluated relation, in file order.
     pub errors: Vec<RelationError>,
+    /// Sideways motion on the straight relations, when there are enough of them.
+    pub straight_sideways: Option<Sideways>,
+}
+
+/// Sideways motion on the *straight* relations: the reference turns less than
+/// [`STRAIGHT_MAX_TURN_RAD`] and goes at least [`STRAIGHT_MIN_FORWARD_M`] forward, within
+/// [`STRAIGHT_MAX_SECONDS`]. A robot on
+/// wheels does not move sideways while driving straight, so what the reference shows there beyond
+/// the estimate is noise of the reference itself: no trajectory can match it more closely. On
+/// MIT CSAIL the reference's σ is 0.016 m against 0.005–0.006 m for `graph` (see
+/// docs/scan-matching.md).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Sideways {
+    /// Straight relations among those evaluated.
+    pub relations: usize,
+    /// Standard deviation (1/N) of the reference's sideways component, metres.
+    pub reference_sd_m: f64,
+    /// Standard deviation (1/N) of the estimate's sideways component, metres.
+    pub estimate_sd_m: f64,
+}
+
+/// Largest turn of a straight relation, radians (about 1.1°).
+pub const STRAIGHT_MAX_TURN_RAD: f64 = 0.02;
+/// Least forward motion of a straight relation, metres.
+pub const STRAIGHT_MIN_FORWARD_M: f64 = 0.1;
+/// Longest time between the two poses of a straight relation, seconds (a loop's relation can
+/// join two passes side by side).
+pub const STRAIGHT_MAX_SECONDS: f64 = 2.0;
+/// Fewer straight relations than this give no [`Sideways`].
+const STRAIGHT_MIN_COUNT: usize = 10;
+
+impl Sideways {
+    /// From `(seconds apart, reference, estimate)` relative poses; `None` with too few straight
+    /// ones.
+    fn of(pairs: &[(f64, Pose2, Pose2)]) -> Option<Self> {
+        let straight: Vec<(Pose2, Pose2)> = pairs
+            .iter()
+            .filter(|(dt, r, _)| {
+                dt.abs() <= STRAIGHT_MAX_SECONDS
+                    && normalize_angle(r.theta).abs() < STRAIGHT_MAX_TURN_RAD
+                    && r.x >= STRAIGHT_MIN_FORWARD_M
+            })
+            .map(|&(_, r, e)| (r, e))
+            .collect();
+        if straight.len() < STRAIGHT_MIN_COUNT {
+            return None;
+        }
+        // ErrorStats takes any values, signed ones too: its `std` is theirs.
+        let sd = |f: fn(&(Pose2, Pose2)) -> f64| ErrorStats::of(straight.iter().map(f)).std;
+        Some(Self {
+            relations: straight.len(),
+            reference_sd_m: sd(|(r, _)| r.y),
+            estimate_sd_m: sd(|(_, e)| e.y),
+        })
+    }
 }
 
 /// Evaluates `poses` (any order) against `relations`; see the module docs for the metric.
@@ -135,6 +190,7 @@ pub fn evaluate_relations(
     let mut sorted: Vec<TimedPose> = poses.to_vec();
     sorted.sort_by(|a, b| a.timestamp.total_cmp(&b.timestamp));
     let mut errors = Vec::with_capacity(relations.len());
+    let mut pairs = Vec::with_capacity(relations.len());
     for rel in relations {
         let (Some(p1), Some(p2)) = (
             nearest(&sorted, rel.t1, tolerance_s),
@@ -143,6 +199,7 @@ pub fn evaluate_relations(
             continue;
         };
         let estimate = p1.between(&p2);
+        pairs.push((rel.t2 - rel.t1, rel.delta, estimate));
         let e = rel.delta.between(&estimate);
         errors.push(RelationError {
             t1: rel.t1,
@@ -158,6 +215,7 @@ pub fn evaluate_relations(
         translation_m: ErrorStats::of(errors.iter().map(|e| e.translation_m)),
         rotation_deg: ErrorStats::of(errors.iter().map(|e| e.rotation_deg)),
         errors,
+        straight_sideways: Sideways::of(&pairs),
     }
 }
 
@@ -311,6 +369,50 @@ mod tests {
             timestamp: t,
             pose: Pose2::new(x, y, th),
         }
+    }
+
+    /// A robot driving straight along x; the reference's relations between consecutive poses
+    /// wobble sideways by ±2 cm, the estimate's do not.
+    #[test]
+    fn sideways_check_sees_a_reference_that_moves_sideways_on_straight_runs() {
+        let poses: Vec<TimedPose> = (0..40)
+            .map(|k| tp(f64::from(k), 0.3 * f64::from(k), 0.0, 0.0))
+            .collect();
+        let mut relations: Vec<Relation> = (0..39)
+            .map(|k| Relation {
+                t1: f64::from(k),
+                t2: f64::from(k + 1),
+                delta: Pose2::new(0.3, if k % 2 == 0 { 0.02 } else { -0.02 }, 0.0),
+            })
+            .collect();
+        // Neither a turning relation, nor one too short, nor one over a long time counts.
+        relations.push(Relation {
+            t1: 0.0,
+            t2: 1.0,
+            delta: Pose2::new(0.3, 0.5, 0.1),
+        });
+        relations.push(Relation {
+            t1: 0.0,
+            t2: 1.0,
+            delta: Pose2::new(0.05, 0.5, 0.0),
+        });
+        relations.push(Relation {
+            t1: 0.0,
+            t2: 30.0,
+            delta: Pose2::new(9.0, 0.5, 0.0),
+        });
+        let r = evaluate_relations(&poses, &relations, DEFAULT_TOLERANCE_S);
+        let s = r.straight_sideways.expect("39 straight relations");
+        assert_eq!(s.relations, 39);
+        assert!((s.reference_sd_m - 0.02).abs() < 1e-3, "{s:?}");
+        assert!(s.estimate_sd_m < 1e-12, "{s:?}");
+        // Too few straight relations: no verdict.
+        let few = evaluate_relations(
+            &poses,
+            relations.get(..5).unwrap_or(&[]),
+            DEFAULT_TOLERANCE_S,
+        );
+        assert_eq!(few.straight_sideways, None);
     }
 
     /// A hand-made case: three poses, relations worked out on paper.
