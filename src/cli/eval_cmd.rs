@@ -74,7 +74,7 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
             s.reference_sd_m,
             s.estimate_sd_m
         );
-        if s.reference_sd_m > 2.0 * s.estimate_sd_m {
+        if s.reference_looks_noisy() {
             println!(
                 "  the reference moves sideways while driving straight and the estimate does not: most \
                  likely noise of the reference, which no trajectory can match more closely"

@@ -17,6 +17,9 @@
 //! rotational error `|rot(e)|` (wrapped to [0, π], reported in degrees). The report gives the mean and
 //! the standard deviation (population, 1/N) of these absolute errors over the relations used, as the
 //! benchmark's published figures do, plus the mean squared errors (Kümmerle's ε).
+//!
+//! The report also checks the reference itself ([`Sideways`]): how much it and the estimate move
+//! sideways on the relations where the robot drives straight.
 
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -130,11 +133,10 @@ pub struct RelationsReport {
 
 /// Sideways motion on the *straight* relations: the reference turns less than
 /// [`STRAIGHT_MAX_TURN_RAD`] and goes at least [`STRAIGHT_MIN_FORWARD_M`] forward, within
-/// [`STRAIGHT_MAX_SECONDS`]. A robot on
-/// wheels does not move sideways while driving straight, so what the reference shows there beyond
-/// the estimate is noise of the reference itself: no trajectory can match it more closely. On
-/// MIT CSAIL the reference's σ is 0.016 m against 0.005–0.006 m for `graph` (see
-/// docs/scan-matching.md).
+/// [`STRAIGHT_MAX_SECONDS`]. A robot on wheels does not move sideways while driving straight, so
+/// what the reference shows there beyond the estimate is most likely noise of the reference: no
+/// trajectory can match it more closely. On MIT CSAIL the reference's σ is 0.016 m, against
+/// 0.0026 m for the odometry and 0.005–0.007 m for `graph` (see docs/scan-matching.md).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct Sideways {
     /// Straight relations among those evaluated.
@@ -156,6 +158,12 @@ pub const STRAIGHT_MAX_SECONDS: f64 = 2.0;
 const STRAIGHT_MIN_COUNT: usize = 10;
 
 impl Sideways {
+    /// True when the reference moves sideways more than twice as much as the estimate: its
+    /// noise, not the estimate's, is then what the sideways error is made of.
+    pub fn reference_looks_noisy(&self) -> bool {
+        self.reference_sd_m > 2.0 * self.estimate_sd_m
+    }
+
     /// From `(seconds apart, reference, estimate)` relative poses; `None` with too few straight
     /// ones.
     fn of(pairs: &[(f64, Pose2, Pose2)]) -> Option<Self> {
