@@ -24,11 +24,13 @@
 //! The cell loop is bound by branch mispredictions, not by the f64 add chain. In C, on the
 //! synthetic log: two beams walked in one loop took 0.53–0.57 s against 0.39–0.52 s for one at a
 //! time (one run). In a second run, the loop without the branch (select instead) took 0.76–0.80 s
-//! one beam at a time and 0.53–0.59 s two at a time, against 0.52–0.54 s for the branch. Even many lanes of the branch-free walk would need an order of
-//! the beams that provably changes no cell: the seed updates each beam's cells before the next
-//! beam's, and a hit and a miss on one cell do not commute near the bounds (±250). Larger tiles
-//! (128 cells) were slower (0.52–0.73 s against 0.44–0.68 s); fewer tile crossings are not the
-//! missing time.
+//! one beam at a time and 0.53–0.59 s two at a time, against 0.52–0.54 s for the branch. Even
+//! many lanes of the branch-free walk would need an order of the beams that provably changes no
+//! cell: the seed updates each beam's cells before the next beam's, and a hit and a miss on one
+//! cell do not commute near the bounds (±250). Larger tiles (128 cells) were slower (0.52–0.73 s
+//! against 0.44–0.68 s); fewer tile crossings are not the missing time. Compiling for the CPU
+//! (`-C target-cpu=native`, as the reference is built) did not help either: 1.19 / 1.33 / 1.35
+//! against 1.14 / 1.23 / 1.34 for the baseline build in the same run.
 
 use serde::{Deserialize, Serialize};
 
