@@ -12,7 +12,11 @@ use std::process::Command;
 
 use rescue_station::logs::poses::read_relations;
 use rescue_station::logs::{LogEvent, LogOptions, read_log};
-use rescue_station::mapping::eval::{DEFAULT_TOLERANCE_S, evaluate_relations, parse_poses};
+use rescue_station::mapping::drift::SplitMix64;
+use rescue_station::mapping::eval::{
+    DEFAULT_TOLERANCE_S, evaluate_relations, format_poses, parse_poses,
+};
+use rescue_station::mapping::geometry::Pose2;
 use rescue_station::mapping::mapper::MapperConfig;
 use rescue_station::mapping::scan::LaserScan;
 use rescue_station::mapping::scanmatch::{CorrectedMapper, PoseCorrection, ScanMatchConfig};
@@ -608,6 +612,83 @@ fn graph_mode_removes_drift_added_to_the_corrected_intel_log() {
     assert!(
         s.graph_far < INTEL_FAR_BOUND_M && s.graph_far * 20.0 < s.odometry_far,
         "far-apart pairs: {s:?}"
+    );
+}
+
+/// Runs `heading-jitter` and returns the per-pose jitter it prints for each gap, degrees.
+fn heading_jitter_cli(args: &[&std::ffi::OsStr]) -> Vec<f64> {
+    let out = station().arg("heading-jitter").args(args).output().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    eprintln!("{stdout}");
+    stdout
+        .lines()
+        .filter_map(|l| l.split("per-pose heading jitter ").nth(1))
+        .filter_map(|v| v.trim_end_matches(" deg").parse().ok())
+        .collect()
+}
+
+/// The truth of the drift-added check is itself a SLAM result, and its headings jitter from pose
+/// to pose by 0.3–0.4° against what scan-to-scan ICP sees (measured 0.30 / 0.39° at gaps 1 / 2):
+/// that alone scores 0.06–0.08 m on the far-apart pairs, under any estimate scored against it. The check finds 0.3° more jitter added to those poses, and names what it cannot read.
+#[test]
+fn heading_jitter_measures_the_intel_reference_and_finds_added_jitter() {
+    let Some(intel) = intel() else { return };
+    let reference = heading_jitter_cli(&[intel.as_os_str(), "--gaps".as_ref(), "2".as_ref()]);
+    assert_eq!(reference.len(), 2, "{reference:?}");
+    assert!(
+        reference.iter().all(|j| (0.2..0.5).contains(j)),
+        "{reference:?}"
+    );
+    let tmp = tempfile::tempdir().unwrap();
+    let mut rng = SplitMix64::new(3);
+    let jittered: Vec<TimedPose> = scans(&intel)
+        .iter()
+        .map(|s| {
+            let p = s.sensor_pose_in_map;
+            TimedPose {
+                timestamp: s.timestamp,
+                pose: Pose2::new(p.x, p.y, p.theta + 0.3f64.to_radians() * rng.normal()),
+            }
+        })
+        .collect();
+    let poses = tmp.path().join("jittered.txt");
+    std::fs::write(&poses, format_poses(&jittered)).unwrap();
+    let args = [
+        intel.as_os_str(),
+        "--poses".as_ref(),
+        poses.as_os_str(),
+        "--gaps".as_ref(),
+        "2".as_ref(),
+    ];
+    let found = heading_jitter_cli(&args);
+    for (r, f) in reference.iter().zip(&found) {
+        let expected = r.hypot(0.3);
+        assert!((f - expected).abs() < 0.07, "{f} against {expected}");
+    }
+    let missing = station()
+        .args(["heading-jitter", "/nonexistent/log.clf"])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&missing.stderr);
+    assert!(
+        !missing.status.success() && stderr.contains("/nonexistent/log.clf"),
+        "{stderr}"
+    );
+    let bad = station()
+        .arg("heading-jitter")
+        .arg(&intel)
+        .args(["--gaps", "0"])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&bad.stderr);
+    assert!(
+        !bad.status.success() && stderr.contains("--gaps"),
+        "{stderr}"
     );
 }
 

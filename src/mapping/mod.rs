@@ -8,6 +8,8 @@ pub mod drift;
 pub mod eval;
 pub mod geometry;
 pub mod grid;
+pub mod icp;
+pub mod jitter;
 pub mod mapper;
 pub mod occupancy;
 pub mod odometry;

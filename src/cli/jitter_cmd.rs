@@ -1,0 +1,133 @@
+//! `rescue-station heading-jitter LOG [--poses POSES]`: how far a trajectory's headings disagree
+//! with its own scans (`mapping::jitter`), for a reference's poses (the log's own) or an
+//! estimate's (`map --poses-out`).
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::Args;
+
+use crate::logs::poses::read_poses;
+use crate::logs::{LogOptions, read_log};
+use crate::mapping::eval::DEFAULT_TOLERANCE_S;
+use crate::mapping::geometry::Pose2;
+use crate::mapping::icp::points_in_sensor;
+use crate::mapping::jitter::{PosedScan, heading_jitter};
+use crate::mapping::trajectory::TimedPose;
+
+/// Arguments of `heading-jitter`.
+#[derive(Debug, Args)]
+pub struct JitterArgs {
+    /// The log whose scans are aligned (Carmen / DP-SLAM, optionally .gz).
+    #[arg(value_name = "LOG")]
+    pub log: PathBuf,
+    /// The trajectory to judge (`timestamp x y theta` per line, as `map --poses-out` writes it, or
+    /// TUM); without it, the log's own sensor poses.
+    #[arg(long, value_name = "POSES")]
+    pub poses: Option<PathBuf>,
+    /// Largest difference in seconds between a scan's timestamp and the pose paired with it.
+    #[arg(long, value_name = "SECONDS", default_value_t = DEFAULT_TOLERANCE_S)]
+    pub tolerance: f64,
+    /// Measure at gaps 1 to this many scans apart.
+    #[arg(long, value_name = "N", default_value_t = 3)]
+    pub gaps: usize,
+    /// Beams at or beyond this range (metres) are left out: far end points are sparse and noisy.
+    #[arg(long, value_name = "METRES", default_value_t = 20.0)]
+    pub max_range: f64,
+}
+
+/// Shortest beam used, metres (below it a scanner sees itself or dust).
+const MIN_RANGE_M: f64 = 0.1;
+
+/// Runs `heading-jitter`: prints the measurement on stdout.
+pub fn run(args: &JitterArgs) -> anyhow::Result<()> {
+    if !(args.tolerance.is_finite() && args.tolerance >= 0.0) {
+        anyhow::bail!(
+            "--tolerance must be a finite number of seconds ≥ 0, got {}",
+            args.tolerance
+        );
+    }
+    if !(args.max_range.is_finite() && args.max_range > MIN_RANGE_M) {
+        anyhow::bail!(
+            "--max-range must be a finite number of metres > {MIN_RANGE_M}, got {}",
+            args.max_range
+        );
+    }
+    if !(1..=50).contains(&args.gaps) {
+        anyhow::bail!("--gaps must be 1 to 50, got {}", args.gaps);
+    }
+    let log = read_log(&args.log, LogOptions::default())
+        .with_context(|| format!("cannot read {}", args.log.display()))?;
+    let poses = match &args.poses {
+        Some(path) => {
+            let mut p = read_poses(path)?;
+            p.sort_by(|a, b| a.timestamp.total_cmp(&b.timestamp));
+            Some(p)
+        }
+        None => None,
+    };
+    let mut total = 0usize;
+    let mut posed: Vec<PosedScan> = Vec::new();
+    for scan in log.scans() {
+        total += 1;
+        let pose = match &poses {
+            Some(p) => pose_at(p, scan.timestamp, args.tolerance),
+            None => Some(scan.sensor_pose_in_map),
+        };
+        if let Some(pose) = pose {
+            posed.push(PosedScan {
+                points_in_sensor: points_in_sensor(scan, MIN_RANGE_M, args.max_range),
+                pose,
+            });
+        }
+    }
+    if total == 0 {
+        anyhow::bail!("{} holds no laser scans", args.log.display());
+    }
+    let source = args
+        .poses
+        .as_ref()
+        .map_or_else(|| "the log's own".to_owned(), |p| p.display().to_string());
+    println!(
+        "scans: {} with a pose of {} ({source} poses); beams {MIN_RANGE_M}–{} m",
+        posed.len(),
+        total,
+        args.max_range
+    );
+    let mut any = false;
+    for gap in 1..=args.gaps {
+        let Some(j) = heading_jitter(&posed, gap) else {
+            println!("gap {gap}: too few pairs aligned to measure");
+            continue;
+        };
+        any = true;
+        println!(
+            "gap {gap}: {} pairs aligned ({} refused); heading correction rms {:.3} deg; \
+             per-pose heading jitter {:.3} deg",
+            j.pairs,
+            j.refused,
+            j.correction_rms_rad.to_degrees(),
+            j.jitter_sd_rad().to_degrees()
+        );
+    }
+    if any {
+        println!(
+            "  a heading error of σ turns a relation d metres long by about 0.8·σ·d \
+             (0.3 deg at 15 m: 0.06 m)"
+        );
+    }
+    Ok(())
+}
+
+/// The pose nearest `t` among `poses` (sorted by time), if one is within `tolerance` seconds.
+fn pose_at(poses: &[TimedPose], t: f64, tolerance: f64) -> Option<Pose2> {
+    let k = poses.partition_point(|p| p.timestamp < t);
+    [k.checked_sub(1), Some(k)]
+        .into_iter()
+        .flatten()
+        .filter_map(|i| poses.get(i))
+        .map(|p| ((p.timestamp - t).abs(), p.pose))
+        .filter(|(d, _)| *d <= tolerance)
+        .min_by(|a, b| a.0.total_cmp(&b.0))
+        .map(|(_, pose)| pose)
+}

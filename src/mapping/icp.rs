@@ -1,0 +1,372 @@
+//! Point-to-line ICP of a scan against the raw end points of other scans.
+//!
+//! Each end point of the scan is pulled onto the line through its nearest reference point and
+//! that point's neighbours in their own scan (Censi 2008, point-to-line ICP), with a robust
+//! (Cauchy) kernel, by Gauss–Newton from a guess. ICP only converges locally, so the guess must be
+//! good to a few centimetres. [`crate::mapping::jitter`] uses it to measure how far a trajectory's
+//! headings agree with its own scans.
+//!
+//! Tried as a refinement of `graph`'s grid matches (against the 10 previous scans) and not kept:
+//! chaining scan to scan drifts more than matching a local map (docs/scan-matching.md).
+
+use std::collections::{HashMap, VecDeque};
+
+use crate::mapping::geometry::{Pose2, normalize_angle};
+use crate::mapping::scan::LaserScan;
+use crate::mapping::scanmatch::matcher::solve3;
+
+/// One reference end point with the normal of the wall it lies on, map frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Surfel {
+    point: (f64, f64),
+    normal: (f64, f64),
+}
+
+/// The numbers of the refinement.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct IcpSettings {
+    /// Correspondences farther than this (metres) are not used.
+    pub max_distance: f64,
+    /// Scale of the robust (Cauchy) kernel on the point-to-line distance, metres.
+    pub kernel: f64,
+    /// The refinement is dropped if it moves the guess by more than this (metres)...
+    pub max_shift_m: f64,
+    /// ...or turns it by more than this (radians).
+    pub max_turn_rad: f64,
+}
+
+/// Reference scans' end points with normals, and a hash of them for nearest-neighbour lookups.
+#[derive(Clone, Debug, Default)]
+pub struct ReferenceScans {
+    scans: VecDeque<Vec<Surfel>>,
+    /// Cell (of `CELL` metres) → indices into `flat`.
+    index: HashMap<(i32, i32), Vec<u32>>,
+    flat: Vec<Surfel>,
+    dirty: bool,
+}
+
+/// Hash cell size, metres: at least `max_distance`, so a 3×3 block holds every candidate.
+const CELL: f64 = 0.25;
+/// Neighbours (either side, in scan order) used to fit a point's line.
+const NEIGHBOURS: usize = 3;
+/// A neighbour farther than this from the point is on another surface.
+const NEIGHBOUR_RADIUS: f64 = 0.2;
+
+/// What the refinement found.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct IcpResult {
+    /// The refined sensor pose, map frame.
+    pub pose: Pose2,
+    /// Points with a correspondence at the last iteration.
+    pub matched: usize,
+    /// Robust RMS point-to-line distance at the last iteration, metres.
+    pub rms: f64,
+}
+
+fn cell_of(p: (f64, f64)) -> (i32, i32) {
+    // Points are within the grid's addressable range, far inside i32 at 0.25 m.
+    ((p.0 / CELL).floor() as i32, (p.1 / CELL).floor() as i32)
+}
+
+/// Normals of the points of one scan (in scan order), from the scatter of their neighbours in
+/// the scan; points on no clear line (corners, clutter, isolated returns) get none.
+fn surfels(points_in_map: &[(f64, f64)]) -> Vec<Surfel> {
+    let n = points_in_map.len();
+    let mut out = Vec::with_capacity(n);
+    for (k, &p) in points_in_map.iter().enumerate() {
+        let lo = k.saturating_sub(NEIGHBOURS);
+        let hi = (k + NEIGHBOURS + 1).min(n);
+        let near: Vec<(f64, f64)> = points_in_map
+            .get(lo..hi)
+            .unwrap_or(&[])
+            .iter()
+            .copied()
+            .filter(|q| (q.0 - p.0).hypot(q.1 - p.1) < NEIGHBOUR_RADIUS)
+            .collect();
+        if near.len() < 3 {
+            continue;
+        }
+        let m = near.len() as f64;
+        let (mx, my) = near
+            .iter()
+            .fold((0.0, 0.0), |(a, b), q| (a + q.0 / m, b + q.1 / m));
+        let (mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0);
+        for q in &near {
+            let (dx, dy) = (q.0 - mx, q.1 - my);
+            sxx += dx * dx;
+            sxy += dx * dy;
+            syy += dy * dy;
+        }
+        // Eigen-decomposition of the 2×2 scatter: the normal is the minor axis.
+        let tr = sxx + syy;
+        let det = sxx * syy - sxy * sxy;
+        let disc = (0.25 * tr * tr - det).max(0.0).sqrt();
+        let (l_max, l_min) = (0.5 * tr + disc, 0.5 * tr - disc);
+        if l_max.is_nan() || l_max <= 0.0 || l_min > 0.05 * l_max {
+            continue;
+        }
+        // Major axis direction: angle of the principal component.
+        let phi = 0.5 * (2.0 * sxy).atan2(sxx - syy);
+        let normal = (-phi.sin(), phi.cos());
+        out.push(Surfel { point: p, normal });
+    }
+    out
+}
+
+/// A scan's end points in its sensor frame, in scan order, for ranges in `[min_range, max_range)`
+/// (NaN, infinite and no-return readings are left out).
+pub fn points_in_sensor(scan: &LaserScan, min_range: f64, max_range: f64) -> Vec<(f64, f64)> {
+    scan.ranges
+        .iter()
+        .enumerate()
+        .filter_map(|(k, &r)| {
+            let r = f64::from(r);
+            if !(r >= min_range && r < max_range) {
+                return None;
+            }
+            let (s, c) = scan.beam_angle(k).sin_cos();
+            let p = (r * c, r * s);
+            (p.0.is_finite() && p.1.is_finite()).then_some(p)
+        })
+        .collect()
+}
+
+impl ReferenceScans {
+    /// Adds a scan's sensor-frame end points at `pose` (map frame), dropping the oldest scan
+    /// beyond `keep`.
+    pub fn push(&mut self, points_in_sensor: &[(f64, f64)], pose: &Pose2, keep: usize) {
+        let in_map: Vec<(f64, f64)> = points_in_sensor
+            .iter()
+            .map(|&(x, y)| pose.transform_point(x, y))
+            .collect();
+        self.scans.push_back(surfels(&in_map));
+        while self.scans.len() > keep.max(1) {
+            self.scans.pop_front();
+        }
+        self.dirty = true;
+    }
+
+    fn rebuild(&mut self) {
+        self.flat.clear();
+        self.index.clear();
+        for s in &self.scans {
+            self.flat.extend_from_slice(s);
+        }
+        for (k, s) in self.flat.iter().enumerate() {
+            self.index
+                .entry(cell_of(s.point))
+                .or_default()
+                .push(k as u32);
+        }
+        self.dirty = false;
+    }
+
+    fn nearest(&self, p: (f64, f64), max_d2: f64) -> Option<&Surfel> {
+        let (ci, cj) = cell_of(p);
+        let mut best: Option<(f64, &Surfel)> = None;
+        for di in -1..=1 {
+            for dj in -1..=1 {
+                let Some(ids) = self.index.get(&(ci + di, cj + dj)) else {
+                    continue;
+                };
+                for &k in ids {
+                    let Some(s) = self.flat.get(k as usize) else {
+                        continue;
+                    };
+                    let d2 = (s.point.0 - p.0).powi(2) + (s.point.1 - p.1).powi(2);
+                    if d2 < max_d2 && best.is_none_or(|(b, _)| d2 < b) {
+                        best = Some((d2, s));
+                    }
+                }
+            }
+        }
+        best.map(|(_, s)| s)
+    }
+
+    /// Refines `guess` (sensor pose, map frame) so that `points_in_sensor` lie on the recent
+    /// scans' walls. `None` when there is no reference yet, too few points find a wall, the
+    /// problem is degenerate, or the result strays beyond the settings' limits from the guess.
+    pub fn refine(
+        &mut self,
+        points_in_sensor: &[(f64, f64)],
+        guess: &Pose2,
+        s: &IcpSettings,
+    ) -> Option<IcpResult> {
+        if self.dirty {
+            self.rebuild();
+        }
+        if self.flat.is_empty() {
+            return None;
+        }
+        let min_matched = (points_in_sensor.len() / 3).max(30);
+        let max_d2 = s.max_distance.min(CELL).powi(2);
+        let mut pose = *guess;
+        let mut matched = 0;
+        let mut rms = f64::INFINITY;
+        for _ in 0..20 {
+            let (sn, cs) = pose.theta.sin_cos();
+            // Normal equations of (dx, dy, dθ), θ applied about the sensor.
+            let mut h = [[0.0f64; 3]; 3];
+            let mut g = [0.0f64; 3];
+            let (mut wsum, mut w_r2) = (0.0, 0.0);
+            matched = 0;
+            for &(px, py) in points_in_sensor {
+                let q = (pose.x + cs * px - sn * py, pose.y + sn * px + cs * py);
+                let Some(sf) = self.nearest(q, max_d2) else {
+                    continue;
+                };
+                let (nx, ny) = sf.normal;
+                let r = nx * (q.0 - sf.point.0) + ny * (q.1 - sf.point.1);
+                let w = 1.0 / (1.0 + (r / s.kernel).powi(2));
+                let j = [nx, ny, -nx * (q.1 - pose.y) + ny * (q.0 - pose.x)];
+                for ((row, ga), ja) in h.iter_mut().zip(g.iter_mut()).zip(j) {
+                    *ga += w * ja * r;
+                    for (hab, jb) in row.iter_mut().zip(j) {
+                        *hab += w * ja * jb;
+                    }
+                }
+                wsum += w;
+                w_r2 += w * r * r;
+                matched += 1;
+            }
+            if matched < min_matched {
+                return None;
+            }
+            rms = (w_r2 / wsum.max(f64::MIN_POSITIVE)).sqrt();
+            let d = solve3(&h, &g)?;
+            pose = Pose2::new(
+                pose.x - d[0],
+                pose.y - d[1],
+                normalize_angle(pose.theta - d[2]),
+            );
+            if d[0].hypot(d[1]) < 1e-5 && d[2].abs() < 1e-6 {
+                break;
+            }
+        }
+        let moved = guess.between(&pose);
+        if !pose.is_finite()
+            || moved.x.hypot(moved.y) > s.max_shift_m
+            || moved.theta.abs() > s.max_turn_rad
+        {
+            return None;
+        }
+        Some(IcpResult { pose, matched, rms })
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+
+    /// A wall segment: its two ends, map frame.
+    pub(crate) type Wall = ((f64, f64), (f64, f64));
+
+    /// Range along the ray from `o` at angle `a` to the nearest of `walls`, if any.
+    pub(crate) fn cast(o: (f64, f64), a: f64, walls: &[Wall]) -> Option<f64> {
+        let (dx, dy) = (a.cos(), a.sin());
+        walls
+            .iter()
+            .filter_map(|&((x1, y1), (x2, y2))| {
+                let (ex, ey) = (x2 - x1, y2 - y1);
+                let den = dx * ey - dy * ex;
+                if den.abs() < 1e-12 {
+                    return None;
+                }
+                let t = ((x1 - o.0) * ey - (y1 - o.1) * ex) / den;
+                let u = ((x1 - o.0) * dy - (y1 - o.1) * dx) / den;
+                (t > 0.0 && (0.0..=1.0).contains(&u)).then_some(t)
+            })
+            .min_by(f64::total_cmp)
+    }
+
+    fn scan_at(pose: &Pose2, walls: &[Wall]) -> LaserScan {
+        let n = 361;
+        let angle_min = -std::f64::consts::FRAC_PI_2;
+        let angle_increment = std::f64::consts::PI / (n - 1) as f64;
+        let ranges = (0..n)
+            .map(|k| {
+                let a = pose.theta + angle_min + angle_increment * k as f64;
+                cast((pose.x, pose.y), a, walls).map_or(f32::INFINITY, |r| r as f32)
+            })
+            .collect();
+        LaserScan {
+            timestamp: 0.0,
+            angle_min,
+            angle_increment,
+            ranges,
+            sensor_pose_in_map: *pose,
+            odom_pose: None,
+        }
+    }
+
+    fn settings() -> IcpSettings {
+        IcpSettings {
+            max_distance: 0.2,
+            kernel: 0.02,
+            max_shift_m: 0.25,
+            max_turn_rad: 0.1,
+        }
+    }
+
+    /// A 10 m × 6 m room with a box in it.
+    fn room() -> Vec<Wall> {
+        let mut w = vec![
+            ((-2.0, -3.0), (8.0, -3.0)),
+            ((8.0, -3.0), (8.0, 3.0)),
+            ((8.0, 3.0), (-2.0, 3.0)),
+            ((-2.0, 3.0), (-2.0, -3.0)),
+        ];
+        w.extend([
+            ((3.0, 0.5), (4.0, 0.5)),
+            ((4.0, 0.5), (4.0, 1.5)),
+            ((4.0, 1.5), (3.0, 1.5)),
+            ((3.0, 1.5), (3.0, 0.5)),
+        ]);
+        w
+    }
+
+    #[test]
+    fn recovers_a_known_motion_from_a_rough_guess() {
+        let walls = room();
+        let a = Pose2::new(0.0, 0.0, 0.1);
+        let b = Pose2::new(0.35, 0.04, 0.2);
+        let mut reference = ReferenceScans::default();
+        let sa = scan_at(&a, &walls);
+        reference.push(&points_in_sensor(&sa, 0.1, 20.0), &a, 1);
+        let sb = scan_at(&b, &walls);
+        let guess = Pose2::new(b.x + 0.04, b.y - 0.03, b.theta + 0.02);
+        let r = reference
+            .refine(&points_in_sensor(&sb, 0.1, 20.0), &guess, &settings())
+            .expect("converges");
+        assert!(
+            (r.pose.x - b.x).hypot(r.pose.y - b.y) < 0.002,
+            "{:?}",
+            r.pose
+        );
+        assert!((r.pose.theta - b.theta).abs() < 0.001, "{:?}", r.pose);
+        assert!(r.rms < 0.005 && r.matched > 200, "{r:?}");
+    }
+
+    #[test]
+    fn no_reference_and_strays_give_none() {
+        let walls = room();
+        let a = Pose2::new(0.0, 0.0, 0.0);
+        let pts = points_in_sensor(&scan_at(&a, &walls), 0.1, 20.0);
+        let mut empty = ReferenceScans::default();
+        assert!(empty.refine(&pts, &a, &settings()).is_none());
+        let mut reference = ReferenceScans::default();
+        reference.push(&pts, &a, 1);
+        let tight = IcpSettings {
+            max_shift_m: 0.01,
+            ..settings()
+        };
+        // The guess is 5 cm off: the fix moves it further than the limit allows.
+        assert!(
+            reference
+                .refine(&pts, &Pose2::new(0.05, 0.0, 0.0), &tight)
+                .is_none()
+        );
+        let nan = Pose2::new(f64::NAN, 0.0, 0.0);
+        assert!(reference.refine(&pts, &nan, &settings()).is_none());
+    }
+}
