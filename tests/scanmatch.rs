@@ -679,6 +679,28 @@ fn heading_jitter_measures_the_intel_reference_and_finds_added_jitter() {
         !missing.status.success() && stderr.contains("/nonexistent/log.clf"),
         "{stderr}"
     );
+    let later: Vec<TimedPose> = jittered
+        .iter()
+        .map(|p| TimedPose {
+            timestamp: p.timestamp + 1e4,
+            ..*p
+        })
+        .collect();
+    std::fs::write(&poses, format_poses(&later)).unwrap();
+    let unpaired = station()
+        .arg("heading-jitter")
+        .arg(&intel)
+        .arg("--poses")
+        .arg(&poses)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&unpaired.stderr);
+    assert!(
+        !unpaired.status.success()
+            && stderr.contains("jittered.txt")
+            && stderr.contains("none of the 910"),
+        "{stderr}"
+    );
     let bad = station()
         .arg("heading-jitter")
         .arg(&intel)

@@ -72,8 +72,8 @@ pub fn run(args: &DriftArgs) -> anyhow::Result<()> {
             anyhow::bail!("{flag} must be a finite number of metres > 0, got {value}");
         }
     }
-    let log = read_log(&args.log, LogOptions::default())
-        .with_context(|| format!("cannot read {}", args.log.display()))?;
+    // The log's errors name the file and line already.
+    let log = read_log(&args.log, LogOptions::default())?;
     let scans: Vec<LaserScan> = log.scans().cloned().collect();
     if scans.is_empty() {
         anyhow::bail!("{} holds no laser scans", args.log.display());

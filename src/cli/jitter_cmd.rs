@@ -4,7 +4,6 @@
 
 use std::path::PathBuf;
 
-use anyhow::Context;
 use clap::Args;
 
 use crate::logs::poses::read_poses;
@@ -56,8 +55,8 @@ pub fn run(args: &JitterArgs) -> anyhow::Result<()> {
     if !(1..=50).contains(&args.gaps) {
         anyhow::bail!("--gaps must be 1 to 50, got {}", args.gaps);
     }
-    let log = read_log(&args.log, LogOptions::default())
-        .with_context(|| format!("cannot read {}", args.log.display()))?;
+    // The log's errors name the file and line already.
+    let log = read_log(&args.log, LogOptions::default())?;
     let poses = match &args.poses {
         Some(path) => {
             let mut p = read_poses(path)?;
@@ -83,6 +82,14 @@ pub fn run(args: &JitterArgs) -> anyhow::Result<()> {
     }
     if total == 0 {
         anyhow::bail!("{} holds no laser scans", args.log.display());
+    }
+    if let (Some(path), true) = (&args.poses, posed.is_empty()) {
+        anyhow::bail!(
+            "none of the {total} scans of {} has a pose in {} within {} s",
+            args.log.display(),
+            path.display(),
+            args.tolerance
+        );
     }
     let source = args
         .poses
