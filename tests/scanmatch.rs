@@ -634,7 +634,8 @@ fn heading_jitter_cli(args: &[&std::ffi::OsStr]) -> Vec<f64> {
 
 /// The truth of the drift-added check is itself a SLAM result, and its headings jitter from pose
 /// to pose by 0.3–0.4° against what scan-to-scan ICP sees (measured 0.30 / 0.39° at gaps 1 / 2):
-/// that alone scores 0.06–0.08 m on the far-apart pairs, under any estimate scored against it. The check finds 0.3° more jitter added to those poses, and names what it cannot read.
+/// that alone scores 0.06–0.08 m on the far-apart pairs, under any estimate scored against it.
+/// The check finds 0.3° more jitter added to those poses, and names what it cannot read.
 #[test]
 fn heading_jitter_measures_the_intel_reference_and_finds_added_jitter() {
     let Some(intel) = intel() else { return };
