@@ -1,9 +1,9 @@
 //! How far a trajectory's headings disagree with its own scans, pose by pose
 //! (`rescue-station heading-jitter`).
 //!
-//! Each scan is aligned onto the scan `gap` before it by point-to-line ICP ([`crate::mapping::icp`]),
-//! started at the relative pose the trajectory gives them; the heading ICP adds is the pair's
-//! *correction*. If every pose's heading carries an independent error `e_k` of standard deviation
+//! Each scan is aligned onto the scan `gap` before it by point-to-line ICP
+//! ([`crate::mapping::icp`]), started at the relative pose the trajectory gives them; the heading
+//! ICP adds is the pair's *correction*. If every pose's heading carries an independent error `e_k` of standard deviation
 //! σ, the correction of the pair (k, k+g) is `e_k − e_{k+g}` plus ICP's own error, so the
 //! corrections of the pairs (k, k+g) and (k+g, k+2g), which share the pose k+g, have covariance
 //! `−σ²`: σ is measured without knowing ICP's own error, as long as that is independent from pair
