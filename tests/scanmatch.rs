@@ -615,9 +615,10 @@ fn graph_mode_removes_drift_added_to_the_corrected_intel_log() {
     );
 }
 
-/// Runs `heading-jitter` and returns the per-pose jitter it prints for each gap, degrees.
-fn heading_jitter_cli(args: &[&std::ffi::OsStr]) -> Vec<f64> {
-    let out = station().arg("heading-jitter").args(args).output().unwrap();
+/// Runs `pose-jitter` and returns the per-pose jitter it prints for each gap: heading (degrees)
+/// and position (metres per axis).
+fn pose_jitter_cli(args: &[&std::ffi::OsStr]) -> Vec<(f64, f64)> {
+    let out = station().arg("pose-jitter").args(args).output().unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
     assert!(
         out.status.success(),
@@ -627,22 +628,31 @@ fn heading_jitter_cli(args: &[&std::ffi::OsStr]) -> Vec<f64> {
     eprintln!("{stdout}");
     stdout
         .lines()
-        .filter_map(|l| l.split("per-pose heading jitter ").nth(1))
-        .filter_map(|v| v.trim_end_matches(" deg").parse().ok())
+        .filter_map(|l| l.split("per-pose jitter ").nth(1))
+        .filter_map(|v| {
+            let (deg, m) = v.split_once(" deg, ")?;
+            Some((
+                deg.parse().ok()?,
+                m.trim_end_matches(" m per axis").parse().ok()?,
+            ))
+        })
         .collect()
 }
 
-/// The truth of the drift-added check is itself a SLAM result, and its headings jitter from pose
-/// to pose by 0.3–0.4° against what scan-to-scan ICP sees (measured 0.30 / 0.39° at gaps 1 / 2):
-/// that alone scores 0.06–0.08 m on the far-apart pairs, under any estimate scored against it.
-/// The check finds 0.3° more jitter added to those poses, and names what it cannot read.
+/// The truth of the drift-added check is itself a SLAM result, and its poses jitter from one to
+/// the next against what scan-to-scan ICP sees (measured at gaps 1 / 2: 0.30 / 0.39° and 1.2 /
+/// 1.4 cm per axis): that alone scores 0.021–0.026 m on the nearby pairs and 0.067–0.086 m on the
+/// far-apart pairs, under any estimate that follows the scans. The check finds 0.3° and 1 cm more jitter
+/// added to those poses, and names what it cannot read.
 #[test]
-fn heading_jitter_measures_the_intel_reference_and_finds_added_jitter() {
+fn pose_jitter_measures_the_intel_reference_and_finds_added_jitter() {
     let Some(intel) = intel() else { return };
-    let reference = heading_jitter_cli(&[intel.as_os_str(), "--gaps".as_ref(), "2".as_ref()]);
+    let reference = pose_jitter_cli(&[intel.as_os_str(), "--gaps".as_ref(), "2".as_ref()]);
     assert_eq!(reference.len(), 2, "{reference:?}");
     assert!(
-        reference.iter().all(|j| (0.2..0.5).contains(j)),
+        reference
+            .iter()
+            .all(|(deg, m)| (0.2..0.5).contains(deg) && (0.005..0.02).contains(m)),
         "{reference:?}"
     );
     let tmp = tempfile::tempdir().unwrap();
@@ -653,7 +663,11 @@ fn heading_jitter_measures_the_intel_reference_and_finds_added_jitter() {
             let p = s.sensor_pose_in_map;
             TimedPose {
                 timestamp: s.timestamp,
-                pose: Pose2::new(p.x, p.y, p.theta + 0.3f64.to_radians() * rng.normal()),
+                pose: Pose2::new(
+                    p.x + 0.01 * rng.normal(),
+                    p.y + 0.01 * rng.normal(),
+                    p.theta + 0.3f64.to_radians() * rng.normal(),
+                ),
             }
         })
         .collect();
@@ -666,13 +680,17 @@ fn heading_jitter_measures_the_intel_reference_and_finds_added_jitter() {
         "--gaps".as_ref(),
         "2".as_ref(),
     ];
-    let found = heading_jitter_cli(&args);
-    for (r, f) in reference.iter().zip(&found) {
-        let expected = r.hypot(0.3);
-        assert!((f - expected).abs() < 0.07, "{f} against {expected}");
+    let found = pose_jitter_cli(&args);
+    assert_eq!(found.len(), 2, "{found:?}");
+    for ((r_deg, r_m), (f_deg, f_m)) in reference.iter().zip(&found) {
+        let (e_deg, e_m) = (r_deg.hypot(0.3), r_m.hypot(0.01));
+        assert!(
+            (f_deg - e_deg).abs() < 0.07 && (f_m - e_m).abs() < 0.003,
+            "found {f_deg}° {f_m} m against {e_deg}° {e_m} m"
+        );
     }
     let missing = station()
-        .args(["heading-jitter", "/nonexistent/log.clf"])
+        .args(["pose-jitter", "/nonexistent/log.clf"])
         .output()
         .unwrap();
     let stderr = String::from_utf8_lossy(&missing.stderr);
@@ -689,7 +707,7 @@ fn heading_jitter_measures_the_intel_reference_and_finds_added_jitter() {
         .collect();
     std::fs::write(&poses, format_poses(&later)).unwrap();
     let unpaired = station()
-        .arg("heading-jitter")
+        .arg("pose-jitter")
         .arg(&intel)
         .arg("--poses")
         .arg(&poses)
@@ -703,7 +721,7 @@ fn heading_jitter_measures_the_intel_reference_and_finds_added_jitter() {
         "{stderr}"
     );
     let bad = station()
-        .arg("heading-jitter")
+        .arg("pose-jitter")
         .arg(&intel)
         .args(["--gaps", "0"])
         .output()

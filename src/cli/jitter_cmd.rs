@@ -1,5 +1,5 @@
-//! `rescue-station heading-jitter LOG [--poses POSES]`: how far a trajectory's headings disagree
-//! with its own scans (`mapping::jitter`), for a reference's poses (the log's own) or an
+//! `rescue-station pose-jitter LOG [--poses POSES]`: how far a trajectory's poses disagree with
+//! its own scans, pose by pose (`mapping::jitter`), for a reference's poses (the log's own) or an
 //! estimate's (`map --poses-out`).
 
 use std::path::PathBuf;
@@ -11,10 +11,10 @@ use crate::logs::{LogOptions, read_log};
 use crate::mapping::eval::DEFAULT_TOLERANCE_S;
 use crate::mapping::geometry::Pose2;
 use crate::mapping::icp::points_in_sensor;
-use crate::mapping::jitter::{PosedScan, heading_jitter};
+use crate::mapping::jitter::{PosedScan, pose_jitter};
 use crate::mapping::trajectory::TimedPose;
 
-/// Arguments of `heading-jitter`.
+/// Arguments of `pose-jitter`.
 #[derive(Debug, Args)]
 pub struct JitterArgs {
     /// The log whose scans are aligned (Carmen / DP-SLAM, optionally .gz).
@@ -38,7 +38,7 @@ pub struct JitterArgs {
 /// Shortest beam used, metres (below it a scanner sees itself or dust).
 const MIN_RANGE_M: f64 = 0.1;
 
-/// Runs `heading-jitter`: prints the measurement on stdout.
+/// Runs `pose-jitter`: prints the measurement on stdout.
 pub fn run(args: &JitterArgs) -> anyhow::Result<()> {
     if !(args.tolerance.is_finite() && args.tolerance >= 0.0) {
         anyhow::bail!(
@@ -103,24 +103,26 @@ pub fn run(args: &JitterArgs) -> anyhow::Result<()> {
     );
     let mut any = false;
     for gap in 1..=args.gaps {
-        let Some(j) = heading_jitter(&posed, gap) else {
+        let Some(j) = pose_jitter(&posed, gap) else {
             println!("gap {gap}: too few pairs aligned to measure");
             continue;
         };
         any = true;
         println!(
-            "gap {gap}: {} pairs aligned ({} refused); heading correction rms {:.3} deg; \
-             per-pose heading jitter {:.3} deg",
+            "gap {gap}: {} pairs aligned ({} refused); corrections rms {:.3} deg, {:.4} m; \
+             per-pose jitter {:.3} deg, {:.4} m per axis",
             j.pairs,
             j.refused,
-            j.correction_rms_rad.to_degrees(),
-            j.jitter_sd_rad().to_degrees()
+            j.heading_correction_rms_rad.to_degrees(),
+            j.position_correction_rms_m,
+            j.heading_sd_rad().to_degrees(),
+            j.position_sd_m()
         );
     }
     if any {
         println!(
-            "  a heading error of σ turns a relation d metres long by about 0.8·σ·d \
-             (0.3 deg at 15 m: 0.06 m)"
+            "  on a relation d metres long, a heading jitter of σ costs about 0.8·σ·d and a \
+             position jitter of σ about 1.8·σ"
         );
     }
     Ok(())

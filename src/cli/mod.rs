@@ -56,9 +56,9 @@ pub enum Command {
     /// Add seeded odometry drift to a corrected log, and write the reference relations that score
     /// a pose-corrected run on it (docs/scan-matching.md).
     Drift(Box<drift_cmd::DriftArgs>),
-    /// How far a trajectory's headings disagree with its own scans, pose by pose (scan-to-scan
-    /// ICP): the floor a reference's own jitter puts under every estimate scored against it.
-    HeadingJitter(jitter_cmd::JitterArgs),
+    /// How far a trajectory's poses disagree with its own scans, pose by pose (scan-to-scan ICP):
+    /// the floor a reference's own jitter puts under every estimate scored against it.
+    PoseJitter(jitter_cmd::JitterArgs),
 }
 
 /// Entry point of the binary.
@@ -73,7 +73,7 @@ pub fn main() -> ExitCode {
         Some(Command::Keys(args)) => keys_cmd::run(&args),
         Some(Command::EvalRelations(args)) => eval_cmd::run(&args),
         Some(Command::Drift(args)) => drift_cmd::run(&args),
-        Some(Command::HeadingJitter(args)) => jitter_cmd::run(&args),
+        Some(Command::PoseJitter(args)) => jitter_cmd::run(&args),
         None => station_cmd::run_station(&cli.station),
     };
     match result {

@@ -1,20 +1,24 @@
-//! How far a trajectory's headings disagree with its own scans, pose by pose
-//! (`rescue-station heading-jitter`).
+//! How far a trajectory's poses disagree with its own scans, pose by pose
+//! (`rescue-station pose-jitter`).
 //!
 //! Each scan is aligned onto the scan `gap` before it by point-to-line ICP
-//! ([`crate::mapping::icp`]), started at the relative pose the trajectory gives them; the heading
-//! ICP adds is the pair's *correction*. If every pose's heading carries an independent error `e_k` of standard deviation
-//! σ, the correction of the pair (k, k+g) is `e_k − e_{k+g}` plus ICP's own error, so the
-//! corrections of the pairs (k, k+g) and (k+g, k+2g), which share the pose k+g, have covariance
-//! `−σ²`: σ is measured without knowing ICP's own error, as long as that is independent from pair
-//! to pair. (A scan whose own points pull its heading one way, e.g. a scan distorted by the robot's
-//! motion during the sweep, counts as that pose's error: no single heading is right for it.)
+//! ([`crate::mapping::icp`]), started where the trajectory puts them; what ICP then does to the
+//! later pose (heading, and position in the map frame) is the pair's *correction*. If every pose
+//! carries an independent error `e_k` of standard deviation σ, the correction of the pair
+//! (k, k+g) is `e_k − e_{k+g}` plus ICP's own error, so the corrections of the pairs (k, k+g) and
+//! (k+g, k+2g), which share the pose k+g, have covariance `−σ²`: σ is measured without knowing
+//! ICP's own error, as long as that is independent from pair to pair. (A scan whose own points
+//! pull it one way, e.g. a scan distorted by the robot's motion during the sweep, counts as that
+//! pose's error: no single pose is right for it, and a trajectory that follows the scans exactly
+//! disagrees with the given one by just this σ.)
 //!
-//! Why it matters: a relation between two poses `d` metres apart is turned by the first pose's
-//! heading, so a heading error of σ costs about `0.8·σ·d` on it. A *reference* trajectory with
-//! heading jitter puts that floor under every estimate scored against it: on the Intel corrected
-//! log (the truth of the drift-added check) the jitter is 0.30–0.39°: the same jitter added to the
-//! exact poses scores 0.06–0.08 m on that check's far-apart pairs (docs/scan-matching.md).
+//! Why it matters: a *reference* trajectory with jitter puts a floor under every estimate scored
+//! against it that follows the scans. A relation between two poses `d` metres apart is turned by
+//! the first pose's heading, so a heading error of σ costs about `0.8·σ·d` on it; the positions'
+//! jitter adds about `1.8·σ` (two poses, two axes). On the Intel corrected log, the truth of the
+//! drift-added check, the heading jitters by 0.30–0.39° and the position by 1.2–1.4 cm per axis:
+//! the same jitter added to exact poses scores 0.021–0.026 m on that check's nearby pairs and
+//! 0.067–0.086 m on its far-apart pairs (docs/scan-matching.md).
 
 use crate::mapping::geometry::{Pose2, normalize_angle};
 use crate::mapping::icp::{IcpSettings, ReferenceScans};
@@ -40,7 +44,7 @@ pub struct PosedScan {
 
 /// The measurement for one gap.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct HeadingJitter {
+pub struct PoseJitter {
     /// Scans between the two of each pair (1: consecutive scans).
     pub gap: usize,
     /// Pairs ICP aligned.
@@ -49,33 +53,50 @@ pub struct HeadingJitter {
     /// length, or a correction beyond its limits).
     pub refused: usize,
     /// Root mean square of the heading corrections, radians.
-    pub correction_rms_rad: f64,
-    /// Pairs of aligned pairs that share a pose (the covariance's sample).
+    pub heading_correction_rms_rad: f64,
+    /// Root mean square of the position corrections (their length), metres.
+    pub position_correction_rms_m: f64,
+    /// Pairs of aligned pairs that share a pose (the covariances' sample).
     pub shared: usize,
-    /// Covariance of the corrections of the pairs that share a pose, rad².
-    pub shared_covariance_rad2: f64,
+    /// Covariance of the heading corrections of the pairs that share a pose, rad².
+    pub heading_covariance_rad2: f64,
+    /// Covariance of the position corrections (map frame) of the pairs that share a pose, summed
+    /// over x and y, m².
+    pub position_covariance_m2: f64,
 }
 
-impl HeadingJitter {
+impl PoseJitter {
     /// σ of each pose's own heading error, radians (0 when the covariance is not negative: no
     /// jitter to see).
-    pub fn jitter_sd_rad(&self) -> f64 {
-        (-self.shared_covariance_rad2).max(0.0).sqrt()
+    pub fn heading_sd_rad(&self) -> f64 {
+        (-self.heading_covariance_rad2).max(0.0).sqrt()
+    }
+
+    /// σ of each pose's own position error, per axis, metres (0 as for the heading).
+    pub fn position_sd_m(&self) -> f64 {
+        (-0.5 * self.position_covariance_m2).max(0.0).sqrt()
     }
 }
 
+/// What ICP moved the later pose of a pair by, map frame: x, y (metres) and heading (radians).
+type Correction = [f64; 3];
+
 /// Measures the jitter at `gap` (≥ 1) over `scans`, consecutive in time. `None` when fewer than
 /// 10 pairs sharing a pose were aligned: too little to say anything.
-pub fn heading_jitter(scans: &[PosedScan], gap: usize) -> Option<HeadingJitter> {
+///
+/// The position corrections are in the map frame: the earlier scan stays where the trajectory
+/// put it, so the later pose's correction holds the earlier pose's error with one sign and its own
+/// with the other, as the heading's does.
+pub fn pose_jitter(scans: &[PosedScan], gap: usize) -> Option<PoseJitter> {
     let gap = gap.max(1);
-    let corrections: Vec<Option<f64>> = scans
+    let corrections: Vec<Option<Correction>> = scans
         .iter()
         .zip(scans.iter().skip(gap))
         .map(|(a, b)| correction(a, b))
         .collect();
-    let aligned: Vec<f64> = corrections.iter().flatten().copied().collect();
+    let aligned: Vec<Correction> = corrections.iter().flatten().copied().collect();
     let pairs = aligned.len();
-    let shared_pairs: Vec<(f64, f64)> = corrections
+    let shared_pairs: Vec<(Correction, Correction)> = corrections
         .iter()
         .zip(corrections.iter().skip(gap))
         .filter_map(|(a, b)| Some(((*a)?, (*b)?)))
@@ -84,35 +105,45 @@ pub fn heading_jitter(scans: &[PosedScan], gap: usize) -> Option<HeadingJitter> 
     if shared < 10 {
         return None;
     }
-    let n = shared as f64;
-    let (ma, mb) = shared_pairs
-        .iter()
-        .fold((0.0, 0.0), |(x, y), &(a, b)| (x + a / n, y + b / n));
-    let covariance = shared_pairs
-        .iter()
-        .map(|&(a, b)| (a - ma) * (b - mb))
-        .sum::<f64>()
-        / n;
-    let rms = (aligned.iter().map(|c| c * c).sum::<f64>() / pairs.max(1) as f64).sqrt();
-    Some(HeadingJitter {
+    let covariance = |k: usize| {
+        let n = shared as f64;
+        let at = |c: &Correction| c.get(k).copied().unwrap_or(0.0);
+        let (ma, mb) = shared_pairs
+            .iter()
+            .fold((0.0, 0.0), |(x, y), (a, b)| (x + at(a) / n, y + at(b) / n));
+        shared_pairs
+            .iter()
+            .map(|(a, b)| (at(a) - ma) * (at(b) - mb))
+            .sum::<f64>()
+            / n
+    };
+    let mean_square =
+        |f: &dyn Fn(&Correction) -> f64| aligned.iter().map(f).sum::<f64>() / pairs.max(1) as f64;
+    Some(PoseJitter {
         gap,
         pairs,
         refused: corrections.len() - pairs,
-        correction_rms_rad: rms,
+        heading_correction_rms_rad: mean_square(&|&[_, _, t]| t * t).sqrt(),
+        position_correction_rms_m: mean_square(&|&[x, y, _]| x * x + y * y).sqrt(),
         shared,
-        shared_covariance_rad2: covariance,
+        heading_covariance_rad2: covariance(2),
+        position_covariance_m2: covariance(0) + covariance(1),
     })
 }
 
-/// The heading ICP adds to `later`'s pose when its points are aligned onto `earlier`'s.
-fn correction(earlier: &PosedScan, later: &PosedScan) -> Option<f64> {
+/// What ICP does to `later`'s pose when its points are aligned onto `earlier`'s.
+fn correction(earlier: &PosedScan, later: &PosedScan) -> Option<Correction> {
     if !(earlier.pose.is_finite() && later.pose.is_finite()) {
         return None;
     }
     let mut reference = ReferenceScans::default();
     reference.push(&earlier.points_in_sensor, &earlier.pose, 1);
     let r = reference.refine(&later.points_in_sensor, &later.pose, &ICP_SETTINGS)?;
-    Some(normalize_angle(r.pose.theta - later.pose.theta))
+    Some([
+        r.pose.x - later.pose.x,
+        r.pose.y - later.pose.y,
+        normalize_angle(r.pose.theta - later.pose.theta),
+    ])
 }
 
 #[cfg(test)]
@@ -166,52 +197,70 @@ mod tests {
             .collect()
     }
 
-    /// A lap of the room, 300 scans 4–5 cm and 1–2° apart, with each pose's heading off by an
-    /// independent error of σ `jitter_deg` (the positions are exact).
-    fn lap(jitter_deg: f64) -> Vec<PosedScan> {
+    /// Scans in [`lap`]: enough that the covariances' sampling error stays near 5 %.
+    const LAP_SCANS: u32 = 1200;
+
+    /// A lap of the room, scans 1–2 cm and 0.3° apart, with each pose off by independent errors:
+    /// σ `jitter_deg` in heading and `jitter_m` along each axis.
+    fn lap(jitter_deg: f64, jitter_m: f64) -> Vec<PosedScan> {
         let mut rng = SplitMix64::new(7);
-        (0..300)
+        (0..LAP_SCANS)
             .map(|k| {
-                let phase = f64::from(k) / 300.0 * std::f64::consts::TAU;
+                let phase = f64::from(k) / f64::from(LAP_SCANS) * std::f64::consts::TAU;
                 let truth = PLACE.compose(&Pose2::new(
                     7.0 + 3.5 * phase.cos(),
                     4.5 + 2.2 * phase.sin(),
                     phase + std::f64::consts::FRAC_PI_2,
                 ));
                 let points_in_sensor = points_from(&truth, &mut rng);
-                let error = jitter_deg.to_radians() * rng.normal();
+                let (ex, ey) = (jitter_m * rng.normal(), jitter_m * rng.normal());
+                let et = jitter_deg.to_radians() * rng.normal();
                 PosedScan {
                     points_in_sensor,
-                    pose: Pose2::new(truth.x, truth.y, normalize_angle(truth.theta + error)),
+                    pose: Pose2::new(
+                        truth.x + ex,
+                        truth.y + ey,
+                        normalize_angle(truth.theta + et),
+                    ),
                 }
             })
             .collect()
     }
 
     #[test]
-    fn the_jitter_added_to_exact_headings_is_found_at_every_gap() {
+    fn the_jitter_added_to_exact_poses_is_found_at_every_gap() {
         for gap in 1..=3 {
-            let clean = heading_jitter(&lap(0.0), gap).expect("enough pairs");
-            let noisy = heading_jitter(&lap(0.5), gap).expect("enough pairs");
+            let clean = pose_jitter(&lap(0.0, 0.0), gap).expect("enough pairs");
+            let noisy = pose_jitter(&lap(0.5, 0.01), gap).expect("enough pairs");
             assert!(
-                clean.pairs > 290 - gap && noisy.pairs > 290 - gap,
+                clean.pairs > 1190 - gap && noisy.pairs > 1190 - gap,
                 "{clean:?} {noisy:?}"
             );
-            assert!(clean.jitter_sd_rad().to_degrees() < 0.1, "{clean:?}");
-            let found = noisy.jitter_sd_rad().to_degrees();
+            assert!(clean.heading_sd_rad().to_degrees() < 0.1, "{clean:?}");
+            assert!(clean.position_sd_m() < 0.002, "{clean:?}");
+            let heading = noisy.heading_sd_rad().to_degrees();
             assert!(
-                (0.4..0.6).contains(&found),
-                "gap {gap}: {found:.3}° {noisy:?}"
+                (0.4..0.6).contains(&heading),
+                "gap {gap}: {heading:.3}° {noisy:?}"
+            );
+            let position = noisy.position_sd_m();
+            assert!(
+                (0.008..0.012).contains(&position),
+                "gap {gap}: {position:.4} m {noisy:?}"
             );
             // The corrections themselves carry two poses' errors and ICP's.
-            assert!(noisy.correction_rms_rad.to_degrees() > 0.6, "{noisy:?}");
+            assert!(
+                noisy.heading_correction_rms_rad.to_degrees() > 0.6,
+                "{noisy:?}"
+            );
+            assert!(noisy.position_correction_rms_m > 0.016, "{noisy:?}");
         }
     }
 
     #[test]
     fn too_few_scans_or_broken_poses_say_nothing() {
-        let lap = lap(0.0);
-        assert!(heading_jitter(lap.get(..8).unwrap_or_default(), 1).is_none());
+        let lap = lap(0.0, 0.0);
+        assert!(pose_jitter(lap.get(..8).unwrap_or_default(), 1).is_none());
         let broken: Vec<PosedScan> = lap
             .iter()
             .map(|s| PosedScan {
@@ -219,6 +268,6 @@ mod tests {
                 ..s.clone()
             })
             .collect();
-        assert!(heading_jitter(&broken, 1).is_none());
+        assert!(pose_jitter(&broken, 1).is_none());
     }
 }
