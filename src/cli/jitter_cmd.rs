@@ -10,7 +10,6 @@ use crate::logs::poses::read_poses;
 use crate::logs::{LogOptions, read_log};
 use crate::mapping::eval::DEFAULT_TOLERANCE_S;
 use crate::mapping::geometry::Pose2;
-use crate::mapping::icp::points_in_sensor;
 use crate::mapping::jitter::{PosedScan, pose_jitter};
 use crate::mapping::trajectory::TimedPose;
 
@@ -75,7 +74,7 @@ pub fn run(args: &JitterArgs) -> anyhow::Result<()> {
         };
         if let Some(pose) = pose {
             posed.push(PosedScan {
-                points_in_sensor: points_in_sensor(scan, MIN_RANGE_M, args.max_range),
+                points_in_sensor: scan.end_points_in_sensor(MIN_RANGE_M, args.max_range),
                 pose,
             });
         }

@@ -12,7 +12,6 @@
 use std::collections::{HashMap, VecDeque};
 
 use crate::mapping::geometry::{Pose2, normalize_angle};
-use crate::mapping::scan::LaserScan;
 use crate::mapping::scanmatch::matcher::solve3;
 
 /// One reference end point with the normal of the wall it lies on, map frame.
@@ -111,24 +110,6 @@ fn surfels(points_in_map: &[(f64, f64)]) -> Vec<Surfel> {
         out.push(Surfel { point: p, normal });
     }
     out
-}
-
-/// A scan's end points in its sensor frame, in scan order, for ranges in `[min_range, max_range)`
-/// (NaN, infinite and no-return readings are left out).
-pub fn points_in_sensor(scan: &LaserScan, min_range: f64, max_range: f64) -> Vec<(f64, f64)> {
-    scan.ranges
-        .iter()
-        .enumerate()
-        .filter_map(|(k, &r)| {
-            let r = f64::from(r);
-            if !(r >= min_range && r < max_range) {
-                return None;
-            }
-            let (s, c) = scan.beam_angle(k).sin_cos();
-            let p = (r * c, r * s);
-            (p.0.is_finite() && p.1.is_finite()).then_some(p)
-        })
-        .collect()
 }
 
 impl ReferenceScans {
@@ -257,6 +238,7 @@ impl ReferenceScans {
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
+    use crate::mapping::scan::LaserScan;
 
     /// A wall segment: its two ends, map frame.
     pub(crate) type Wall = ((f64, f64), (f64, f64));
@@ -332,11 +314,11 @@ pub(crate) mod tests {
         let b = Pose2::new(0.35, 0.04, 0.2);
         let mut reference = ReferenceScans::default();
         let sa = scan_at(&a, &walls);
-        reference.push(&points_in_sensor(&sa, 0.1, 20.0), &a, 1);
+        reference.push(&sa.end_points_in_sensor(0.1, 20.0), &a, 1);
         let sb = scan_at(&b, &walls);
         let guess = Pose2::new(b.x + 0.04, b.y - 0.03, b.theta + 0.02);
         let r = reference
-            .refine(&points_in_sensor(&sb, 0.1, 20.0), &guess, &settings())
+            .refine(&sb.end_points_in_sensor(0.1, 20.0), &guess, &settings())
             .expect("converges");
         assert!(
             (r.pose.x - b.x).hypot(r.pose.y - b.y) < 0.002,
@@ -351,7 +333,7 @@ pub(crate) mod tests {
     fn no_reference_and_strays_give_none() {
         let walls = room();
         let a = Pose2::new(0.0, 0.0, 0.0);
-        let pts = points_in_sensor(&scan_at(&a, &walls), 0.1, 20.0);
+        let pts = scan_at(&a, &walls).end_points_in_sensor(0.1, 20.0);
         let mut empty = ReferenceScans::default();
         assert!(empty.refine(&pts, &a, &settings()).is_none());
         let mut reference = ReferenceScans::default();

@@ -26,6 +26,26 @@ impl LaserScan {
     pub fn beam_angle(&self, k: usize) -> f64 {
         self.angle_min + self.angle_increment * k as f64
     }
+
+    /// The end points of the beams with ranges in `[min_range, max_range)`, in the sensor frame
+    /// and in scan order. NaN, infinite and no-return readings (e.g. 81.91 m in Carmen logs, above
+    /// any sensible `max_range`) are left out.
+    pub fn end_points_in_sensor(&self, min_range: f64, max_range: f64) -> Vec<(f64, f64)> {
+        self.ranges
+            .iter()
+            .enumerate()
+            .filter_map(|(k, &r)| {
+                let r = f64::from(r);
+                // NaN fails both comparisons.
+                if !(r >= min_range && r < max_range) {
+                    return None;
+                }
+                let (s, c) = self.beam_angle(k).sin_cos();
+                let p = (r * c, r * s);
+                (p.0.is_finite() && p.1.is_finite()).then_some(p)
+            })
+            .collect()
+    }
 }
 
 /// One wheel-odometry reading (optionally with a compass heading), robot pose in the odometry frame.

@@ -139,24 +139,9 @@ impl ScanMatcher {
     }
 
     /// The end points of the beams usable for matching, in the sensor frame: finite ranges in
-    /// `[min_range, max_range)`. The no-return value of a scanner (e.g. 81.91 m in Carmen logs) is
-    /// above any sensible `max_range`, so it is dropped here.
+    /// `[min_range, max_range)` (see [`LaserScan::end_points_in_sensor`]).
     pub fn points_in_sensor(&self, scan: &LaserScan) -> Vec<(f64, f64)> {
-        let (lo, hi) = (self.config.min_range, self.config.max_range);
-        scan.ranges
-            .iter()
-            .enumerate()
-            .filter_map(|(k, &r)| {
-                let r = f64::from(r);
-                // NaN fails both comparisons.
-                if !(r >= lo && r < hi) {
-                    return None;
-                }
-                let (s, c) = scan.beam_angle(k).sin_cos();
-                let p = (r * c, r * s);
-                (p.0.is_finite() && p.1.is_finite()).then_some(p)
-            })
-            .collect()
+        scan.end_points_in_sensor(self.config.min_range, self.config.max_range)
     }
 
     /// Aligns sensor-frame points to the map. `candidates` are initial guesses (the odometry
