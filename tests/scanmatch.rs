@@ -689,14 +689,18 @@ fn pose_jitter_measures_the_intel_reference_and_finds_added_jitter() {
             "found {f_deg}° {f_m} m against {e_deg}° {e_m} m"
         );
     }
-    let missing = station()
-        .args(["pose-jitter", "/nonexistent/log.clf"])
-        .output()
-        .unwrap();
-    let stderr = String::from_utf8_lossy(&missing.stderr);
-    assert!(
-        !missing.status.success() && stderr.contains("/nonexistent/log.clf"),
-        "{stderr}"
+    // What it cannot read fails, naming it.
+    let refused = |args: &[&std::ffi::OsStr], what: &[&str]| {
+        let out = station().arg("pose-jitter").args(args).output().unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !out.status.success() && what.iter().all(|w| stderr.contains(w)),
+            "{stderr}"
+        );
+    };
+    refused(
+        &["/nonexistent/log.clf".as_ref()],
+        &["/nonexistent/log.clf"],
     );
     let later: Vec<TimedPose> = jittered
         .iter()
@@ -706,30 +710,13 @@ fn pose_jitter_measures_the_intel_reference_and_finds_added_jitter() {
         })
         .collect();
     std::fs::write(&poses, format_poses(&later)).unwrap();
-    let unpaired = station()
-        .arg("pose-jitter")
-        .arg(&intel)
-        .arg("--poses")
-        .arg(&poses)
-        .output()
-        .unwrap();
-    let stderr = String::from_utf8_lossy(&unpaired.stderr);
-    assert!(
-        !unpaired.status.success()
-            && stderr.contains("jittered.txt")
-            && stderr.contains("none of the 910"),
-        "{stderr}"
+    refused(
+        &[intel.as_os_str(), "--poses".as_ref(), poses.as_os_str()],
+        &["jittered.txt", "none of the 910"],
     );
-    let bad = station()
-        .arg("pose-jitter")
-        .arg(&intel)
-        .args(["--gaps", "0"])
-        .output()
-        .unwrap();
-    let stderr = String::from_utf8_lossy(&bad.stderr);
-    assert!(
-        !bad.status.success() && stderr.contains("--gaps"),
-        "{stderr}"
+    refused(
+        &[intel.as_os_str(), "--gaps".as_ref(), "0".as_ref()],
+        &["--gaps"],
     );
 }
 
