@@ -4,7 +4,7 @@
 //! that point's neighbours in their own scan (Censi 2008, point-to-line ICP), with a robust
 //! (Cauchy) kernel, by Gauss–Newton from a guess. ICP only converges locally, so the guess must be
 //! good to a few centimetres. [`crate::mapping::jitter`] uses it to measure how far a trajectory's
-//! headings agree with its own scans.
+//! poses agree with its own scans.
 //!
 //! Tried as a refinement of `graph`'s grid matches (against the 10 previous scans) and not kept:
 //! chaining scan to scan drifts more than matching a local map (docs/scan-matching.md).
