@@ -656,6 +656,31 @@ fn pose_jitter_measures_the_intel_reference_and_finds_added_jitter() {
         "{reference:?}"
     );
     let tmp = tempfile::tempdir().unwrap();
+    // The same measurement as JSON, for scripts.
+    let json = tmp.path().join("jitter.json");
+    let again = pose_jitter_cli(&[
+        intel.as_os_str(),
+        "--gaps".as_ref(),
+        "2".as_ref(),
+        "--json".as_ref(),
+        json.as_os_str(),
+    ]);
+    assert_eq!(again, reference);
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(report["scans_with_pose"], 910, "{report}");
+    for (k, (deg, m)) in reference.iter().enumerate() {
+        let gap = &report["gaps"][k];
+        assert_eq!(gap["gap"], k + 1, "{report}");
+        assert!(
+            (gap["heading_jitter_deg"].as_f64().unwrap() - deg).abs() < 1e-3,
+            "{report}"
+        );
+        assert!(
+            (gap["position_jitter_m_per_axis"].as_f64().unwrap() - m).abs() < 1e-4,
+            "{report}"
+        );
+    }
     let mut rng = SplitMix64::new(3);
     let jittered: Vec<TimedPose> = scans(&intel)
         .iter()

@@ -4,7 +4,9 @@
 
 use std::path::PathBuf;
 
+use anyhow::Context;
 use clap::Args;
+use serde::Serialize;
 
 use crate::logs::poses::read_poses;
 use crate::logs::{LogOptions, read_log};
@@ -32,6 +34,31 @@ pub struct JitterArgs {
     /// Beams at or beyond this range (metres) are left out: far end points are sparse and noisy.
     #[arg(long, value_name = "METRES", default_value_t = 20.0)]
     pub max_range: f64,
+    /// Also write the measurement as JSON (one entry per gap; angles in degrees).
+    #[arg(long, value_name = "OUT.json")]
+    pub json: Option<PathBuf>,
+}
+
+/// One gap's measurement as `--json` writes it.
+#[derive(Debug, Serialize)]
+struct GapReport {
+    gap: usize,
+    pairs: usize,
+    refused: usize,
+    heading_correction_rms_deg: f64,
+    position_correction_rms_m: f64,
+    heading_jitter_deg: f64,
+    position_jitter_m_per_axis: f64,
+}
+
+/// What `--json` writes.
+#[derive(Debug, Serialize)]
+struct Report {
+    scans: usize,
+    scans_with_pose: usize,
+    max_range_m: f64,
+    /// Gaps with too few pairs aligned are left out.
+    gaps: Vec<GapReport>,
 }
 
 /// Shortest beam used, metres (below it a scanner sees itself or dust).
@@ -100,13 +127,21 @@ pub fn run(args: &JitterArgs) -> anyhow::Result<()> {
         total,
         args.max_range
     );
-    let mut any = false;
+    let mut gaps = Vec::new();
     for gap in 1..=args.gaps {
         let Some(j) = pose_jitter(&posed, gap) else {
             println!("gap {gap}: too few pairs aligned to measure");
             continue;
         };
-        any = true;
+        gaps.push(GapReport {
+            gap,
+            pairs: j.pairs,
+            refused: j.refused,
+            heading_correction_rms_deg: j.heading_correction_rms_rad.to_degrees(),
+            position_correction_rms_m: j.position_correction_rms_m,
+            heading_jitter_deg: j.heading_sd_rad().to_degrees(),
+            position_jitter_m_per_axis: j.position_sd_m(),
+        });
         println!(
             "gap {gap}: {} pairs aligned ({} refused); corrections rms {:.3} deg, {:.4} m; \
              per-pose jitter {:.3} deg, {:.4} m per axis",
@@ -118,11 +153,22 @@ pub fn run(args: &JitterArgs) -> anyhow::Result<()> {
             j.position_sd_m()
         );
     }
-    if any {
+    if !gaps.is_empty() {
         println!(
             "  on a relation d metres long, a heading jitter of σ costs about 0.8·σ·d and a \
              position jitter of σ about 1.8·σ"
         );
+    }
+    if let Some(json) = &args.json {
+        let report = Report {
+            scans: total,
+            scans_with_pose: posed.len(),
+            max_range_m: args.max_range,
+            gaps,
+        };
+        let text = serde_json::to_string_pretty(&report)?;
+        crate::session::fsutil::write_atomic(json, text.as_bytes())
+            .with_context(|| format!("cannot write {}", json.display()))?;
     }
     Ok(())
 }
