@@ -10,10 +10,8 @@ use serde::Serialize;
 
 use crate::logs::poses::read_poses;
 use crate::logs::{LogOptions, read_log};
-use crate::mapping::eval::DEFAULT_TOLERANCE_S;
-use crate::mapping::geometry::Pose2;
+use crate::mapping::eval::{DEFAULT_TOLERANCE_S, nearest};
 use crate::mapping::jitter::{PosedScan, pose_jitter};
-use crate::mapping::trajectory::TimedPose;
 
 /// Arguments of `pose-jitter`.
 #[derive(Debug, Args)]
@@ -96,7 +94,7 @@ pub fn run(args: &JitterArgs) -> anyhow::Result<()> {
     for scan in log.scans() {
         total += 1;
         let pose = match &poses {
-            Some(p) => pose_at(p, scan.timestamp, args.tolerance),
+            Some(p) => nearest(p, scan.timestamp, args.tolerance),
             None => Some(scan.sensor_pose_in_map),
         };
         if let Some(pose) = pose {
@@ -171,17 +169,4 @@ pub fn run(args: &JitterArgs) -> anyhow::Result<()> {
             .with_context(|| format!("cannot write {}", json.display()))?;
     }
     Ok(())
-}
-
-/// The pose nearest `t` among `poses` (sorted by time), if one is within `tolerance` seconds.
-fn pose_at(poses: &[TimedPose], t: f64, tolerance: f64) -> Option<Pose2> {
-    let k = poses.partition_point(|p| p.timestamp < t);
-    [k.checked_sub(1), Some(k)]
-        .into_iter()
-        .flatten()
-        .filter_map(|i| poses.get(i))
-        .map(|p| ((p.timestamp - t).abs(), p.pose))
-        .filter(|(d, _)| *d <= tolerance)
-        .min_by(|a, b| a.0.total_cmp(&b.0))
-        .map(|(_, pose)| pose)
 }

@@ -228,7 +228,7 @@ pub fn evaluate_relations(
 }
 
 /// The pose nearest in time to `t` in a time-sorted list, if within `tolerance_s`.
-fn nearest(sorted: &[TimedPose], t: f64, tolerance_s: f64) -> Option<Pose2> {
+pub fn nearest(sorted: &[TimedPose], t: f64, tolerance_s: f64) -> Option<Pose2> {
     let k = sorted.partition_point(|p| p.timestamp < t);
     let candidates = [k.checked_sub(1).and_then(|i| sorted.get(i)), sorted.get(k)];
     candidates

@@ -1,7 +1,7 @@
-//! Point-to-line ICP of a scan against the raw end points of other scans.
+//! Point-to-line ICP of a scan against the raw end points of another.
 //!
 //! Each end point of the scan is pulled onto the line through its nearest reference point and
-//! that point's neighbours in their own scan (Censi 2008, point-to-line ICP), with a robust
+//! that point's neighbours in the reference scan (Censi 2008, point-to-line ICP), with a robust
 //! (Cauchy) kernel, by Gauss–Newton from a guess. ICP only converges locally, so the guess must be
 //! good to a few centimetres. [`crate::mapping::jitter`] uses it to measure how far a trajectory's
 //! poses agree with its own scans.
@@ -9,7 +9,7 @@
 //! Tried as a refinement of `graph`'s grid matches (against the 10 previous scans) and not kept:
 //! chaining scan to scan drifts more than matching a local map (docs/scan-matching.md).
 
-use std::collections::{HashMap, VecDeque};
+use std::collections::HashMap;
 
 use crate::mapping::geometry::{Pose2, normalize_angle};
 use crate::mapping::scanmatch::matcher::solve3;
@@ -34,14 +34,12 @@ pub struct IcpSettings {
     pub max_turn_rad: f64,
 }
 
-/// Reference scans' end points with normals, and a hash of them for nearest-neighbour lookups.
+/// A reference scan's end points with normals, and a hash of them for nearest-neighbour lookups.
 #[derive(Clone, Debug, Default)]
-pub struct ReferenceScans {
-    scans: VecDeque<Vec<Surfel>>,
+pub struct ReferenceScan {
     /// Cell (of `CELL` metres) → indices into `flat`.
     index: HashMap<(i32, i32), Vec<u32>>,
     flat: Vec<Surfel>,
-    dirty: bool,
 }
 
 /// Hash cell size, metres: at least `max_distance`, so a 3×3 block holds every candidate.
@@ -112,34 +110,20 @@ fn surfels(points_in_map: &[(f64, f64)]) -> Vec<Surfel> {
     out
 }
 
-impl ReferenceScans {
-    /// Adds a scan's sensor-frame end points at `pose` (map frame), dropping the oldest scan
-    /// beyond `keep`.
-    pub fn push(&mut self, points_in_sensor: &[(f64, f64)], pose: &Pose2, keep: usize) {
+impl ReferenceScan {
+    /// The reference made of a scan's sensor-frame end points (in scan order) seen from `pose`
+    /// (map frame).
+    pub fn new(points_in_sensor: &[(f64, f64)], pose: &Pose2) -> Self {
         let in_map: Vec<(f64, f64)> = points_in_sensor
             .iter()
             .map(|&(x, y)| pose.transform_point(x, y))
             .collect();
-        self.scans.push_back(surfels(&in_map));
-        while self.scans.len() > keep.max(1) {
-            self.scans.pop_front();
+        let flat = surfels(&in_map);
+        let mut index: HashMap<(i32, i32), Vec<u32>> = HashMap::new();
+        for (k, s) in flat.iter().enumerate() {
+            index.entry(cell_of(s.point)).or_default().push(k as u32);
         }
-        self.dirty = true;
-    }
-
-    fn rebuild(&mut self) {
-        self.flat.clear();
-        self.index.clear();
-        for s in &self.scans {
-            self.flat.extend_from_slice(s);
-        }
-        for (k, s) in self.flat.iter().enumerate() {
-            self.index
-                .entry(cell_of(s.point))
-                .or_default()
-                .push(k as u32);
-        }
-        self.dirty = false;
+        Self { index, flat }
     }
 
     fn nearest(&self, p: (f64, f64), max_d2: f64) -> Option<&Surfel> {
@@ -164,18 +148,15 @@ impl ReferenceScans {
         best.map(|(_, s)| s)
     }
 
-    /// Refines `guess` (sensor pose, map frame) so that `points_in_sensor` lie on the recent
-    /// scans' walls. `None` when there is no reference yet, too few points find a wall, the
-    /// problem is degenerate, or the result strays beyond the settings' limits from the guess.
+    /// Refines `guess` (sensor pose, map frame) so that `points_in_sensor` lie on the reference
+    /// scan's walls. `None` when the reference is empty, too few points find a wall, the problem
+    /// is degenerate, or the result strays beyond the settings' limits from the guess.
     pub fn refine(
-        &mut self,
+        &self,
         points_in_sensor: &[(f64, f64)],
         guess: &Pose2,
         s: &IcpSettings,
     ) -> Option<IcpResult> {
-        if self.dirty {
-            self.rebuild();
-        }
         if self.flat.is_empty() {
             return None;
         }
@@ -312,9 +293,8 @@ pub(crate) mod tests {
         let walls = room();
         let a = Pose2::new(0.0, 0.0, 0.1);
         let b = Pose2::new(0.35, 0.04, 0.2);
-        let mut reference = ReferenceScans::default();
         let sa = scan_at(&a, &walls);
-        reference.push(&sa.end_points_in_sensor(0.1, 20.0), &a, 1);
+        let reference = ReferenceScan::new(&sa.end_points_in_sensor(0.1, 20.0), &a);
         let sb = scan_at(&b, &walls);
         let guess = Pose2::new(b.x + 0.04, b.y - 0.03, b.theta + 0.02);
         let r = reference
@@ -334,10 +314,9 @@ pub(crate) mod tests {
         let walls = room();
         let a = Pose2::new(0.0, 0.0, 0.0);
         let pts = scan_at(&a, &walls).end_points_in_sensor(0.1, 20.0);
-        let mut empty = ReferenceScans::default();
+        let empty = ReferenceScan::default();
         assert!(empty.refine(&pts, &a, &settings()).is_none());
-        let mut reference = ReferenceScans::default();
-        reference.push(&pts, &a, 1);
+        let reference = ReferenceScan::new(&pts, &a);
         let tight = IcpSettings {
             max_shift_m: 0.01,
             ..settings()

@@ -21,7 +21,7 @@
 //! 0.067–0.086 m on its far-apart pairs (docs/scan-matching.md).
 
 use crate::mapping::geometry::{Pose2, normalize_angle};
-use crate::mapping::icp::{IcpSettings, ReferenceScans};
+use crate::mapping::icp::{IcpSettings, ReferenceScan};
 
 /// What ICP is allowed to do to a pair: a robust kernel of 2 cm, and no more than 0.3 m or 6° of
 /// correction (beyond that the pair is refused: ICP found another wall, or the trajectory is
@@ -136,9 +136,11 @@ fn correction(earlier: &PosedScan, later: &PosedScan) -> Option<Correction> {
     if !(earlier.pose.is_finite() && later.pose.is_finite()) {
         return None;
     }
-    let mut reference = ReferenceScans::default();
-    reference.push(&earlier.points_in_sensor, &earlier.pose, 1);
-    let r = reference.refine(&later.points_in_sensor, &later.pose, &ICP_SETTINGS)?;
+    let r = ReferenceScan::new(&earlier.points_in_sensor, &earlier.pose).refine(
+        &later.points_in_sensor,
+        &later.pose,
+        &ICP_SETTINGS,
+    )?;
     Some([
         r.pose.x - later.pose.x,
         r.pose.y - later.pose.y,
