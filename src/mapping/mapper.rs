@@ -20,6 +20,11 @@
 //! it changed no cell on the four logs tried (synthetic, CSAIL at 3 m and 30 m, Intel; 3.45 M
 //! beams), but gives `cos` = 0.0 where `sin_cos` gives 6.1e-17 (e.g. heading 3π/4, beam −π/4), so
 //! it is not the seed's algorithm. With it the ratios were still 1.12–1.18.
+//! Profiled again on both binaries (18 Dec 2026, synthetic log): the loop takes 1.39 ns per cell
+//! here and 1.41 ns in the reference; outside it, 55 ns per beam here (`sincos` 15, the walk's
+//! set-up and tile crossings 34, the scan loop 6) against 32 ns there. `sin_cos` is already one
+//! `sincos` call (LLVM pairs the two), and glibc's result can only be had by calling it: a
+//! faster formula, however accurate, rounds differently somewhere.
 //!
 //! The cell loop is bound by branch mispredictions, not by the f64 add chain. In C, on the
 //! synthetic log: two beams walked in one loop took 0.53–0.57 s against 0.39–0.52 s for one at a
