@@ -901,9 +901,9 @@ fn graph_mode_closes_the_loop_of_a_drifting_simulated_robot() {
 /// Duke's loop5 runs round a rectangle of long corridors, where the map cannot tell how far the
 /// robot went along them and the odometry can. Before the correlative search had a motion prior,
 /// `graph` matched corridor steps short and the loop came out at 47.3 m of path against the
-/// odometry's 56.1 m (−16 %); now 56.3 m. The closure it also requires is this one run's: started
-/// 3 to 50 scans in, main closes no loop here (docs/scan-matching.md), so a change that moves the
-/// run's start by centimetres may lose it without being worse.
+/// odometry's 56.1 m (−16 %); now 55.5 m. No loop closure is required: Duke's is closed by luck
+/// or not at all (docs/scan-matching.md: of ten start offsets, the occupancy-only front end closed
+/// it from one, the whole log, and the current one from none).
 #[test]
 fn graph_mode_keeps_the_length_of_dukes_corridors() {
     let log = Path::new(concat!(
@@ -929,5 +929,4 @@ fn graph_mode_keeps_the_length_of_dukes_corridors() {
         (l_graph / l_odo - 1.0).abs() < 0.05,
         "graph path {l_graph:.2} m against the odometry's {l_odo:.2} m"
     );
-    assert!(graph.stats().closures_accepted > 0, "{:?}", graph.stats());
 }

@@ -172,7 +172,7 @@ impl LocalMaps {
             ..config
         };
         Ok(Self {
-            maps: vec![(ScanMatcher::new(config)?, 0)],
+            maps: vec![(ScanMatcher::for_local_map(config)?, 0)],
             config,
             scores: VecDeque::with_capacity(SCORE_HISTORY),
             refusals_in_a_row: 0,
@@ -206,7 +206,7 @@ impl LocalMaps {
             return false;
         }
         self.refusals_in_a_row = 0;
-        if let Ok(m) = ScanMatcher::new(self.config) {
+        if let Ok(m) = ScanMatcher::for_local_map(self.config) {
             self.maps = vec![(m, 0)];
         }
         self.scores.clear();
@@ -246,12 +246,12 @@ impl LocalMaps {
         }
         let oldest = self.maps.first().map_or(0, |(_, n)| *n);
         if self.maps.len() == 1 && oldest >= per / 2 {
-            if let Ok(m) = ScanMatcher::new(self.config) {
+            if let Ok(m) = ScanMatcher::for_local_map(self.config) {
                 self.maps.push((m, 0));
             }
         } else if oldest >= per && self.maps.len() > 1 {
             self.maps.remove(0);
-            if let Ok(m) = ScanMatcher::new(self.config) {
+            if let Ok(m) = ScanMatcher::for_local_map(self.config) {
                 self.maps.push((m, 0));
             }
         }

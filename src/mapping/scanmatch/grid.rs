@@ -7,6 +7,12 @@
 //!
 //! Reads and writes of one scan go through a `Window`: a dense table of the tiles around the
 //! sensor, looked up once per scan, so the per-cell cost is a shift and an index instead of a hash.
+//!
+//! A level can instead hold a likelihood field of the end points ([`ProbGrid::likelihood_field`]):
+//! each cell the largest `exp(−d²/2σ²)` over the end points inserted, `d` the distance from its
+//! centre, and no misses; never below what an unobserved cell reads. `graph`'s local maps use it on their coarse levels, where the correlative
+//! search runs: occupancy at 0.2 m scores a pose half a metre back in a corridor about as well as
+//! the right one, a field of the walls' end points much less so.
 
 use std::collections::HashMap;
 use std::hash::BuildHasherDefault;
@@ -111,6 +117,8 @@ pub(crate) struct ProbGrid {
     /// Number of the scan being inserted (1 for the first), also the clock of `born`.
     scan_stamp: u32,
     track_birth: bool,
+    /// A likelihood field of end points with this σ (cells) instead of occupancy.
+    field_sigma_cells: Option<f64>,
 }
 
 // A summary: the cells would flood any log that prints a station state.
@@ -143,6 +151,22 @@ impl ProbGrid {
             model,
             scan_stamp: 0,
             track_birth,
+            field_sigma_cells: None,
+        }
+    }
+
+    /// An empty level holding a likelihood field of the end points, σ `sigma_cells` cells (finite
+    /// and positive; see the module docs). Cells away from every end point read as never observed.
+    pub fn likelihood_field(resolution: f64, sigma_cells: f64) -> Self {
+        let model = UpdateModel {
+            hit: 0,
+            miss: 0,
+            clamp_free: 0,
+            clamp_occupied: 0,
+        };
+        Self {
+            field_sigma_cells: Some(sigma_cells),
+            ..Self::new(resolution, model, false)
         }
     }
 
@@ -234,12 +258,18 @@ impl ProbGrid {
     /// loses `miss` once (a cell already updated by this scan is left alone, so grazing beams do not
     /// erode walls). `sensor_in_map` and `ends_in_map` are map-frame points; `window` must come from
     /// [`ProbGrid::window`] around the sensor with a radius covering every end point.
+    /// On a likelihood-field level, raises the field around every end point instead (the sensor
+    /// is not used).
     pub fn insert(
         &mut self,
         window: &mut Window,
         sensor_in_map: (f64, f64),
         ends_in_map: &[(f64, f64)],
     ) {
+        if let Some(sigma) = self.field_sigma_cells {
+            self.insert_field(window, sigma, ends_in_map);
+            return;
+        }
         self.scan_stamp = self.scan_stamp.wrapping_add(1);
         if self.scan_stamp == 0 {
             // Wrapped after 4 billion scans: forget the stamps rather than skip a cell by mistake.
@@ -269,6 +299,79 @@ impl ProbGrid {
         }
     }
 
+    /// How far beyond its end points (cells) an insertion writes: the window given to
+    /// [`ProbGrid::insert`] must reach that far.
+    pub fn insert_margin_cells(&self) -> f64 {
+        self.field_sigma_cells
+            .map_or(0.0, |sigma| (3.0 * sigma).ceil())
+    }
+
+    /// The likelihood field's insertion: every cell within 3 σ of an end point takes the larger
+    /// of its value and `exp(−d²/2σ²)`.
+    fn insert_field(&mut self, window: &mut Window, sigma_cells: f64, ends_in_map: &[(f64, f64)]) {
+        self.scan_stamp = self.scan_stamp.wrapping_add(1);
+        let inv = 1.0 / self.resolution;
+        // σ is validated (≤ 4 cells), so the square stays small.
+        let reach = (3.0 * sigma_cells).ceil() as i32;
+        let (limit, two_var) = (
+            9.0 * sigma_cells * sigma_cells,
+            2.0 * sigma_cells * sigma_cells,
+        );
+        let mut last = None;
+        for &(ex, ey) in ends_in_map {
+            let (u, v) = (ex * inv, ey * inv);
+            let centre = cell_at(u, v);
+            for j in centre.j - reach..=centre.j + reach {
+                let dv = f64::from(j) + 0.5 - v;
+                for i in centre.i - reach..=centre.i + reach {
+                    let du = f64::from(i) + 0.5 - u;
+                    let d2 = du * du + dv * dv;
+                    if d2 > limit {
+                        continue;
+                    }
+                    let q = (-d2 / two_var).exp() as f32;
+                    if let Some((t, off)) = self.tile_for(window, CellIndex::new(i, j), &mut last)
+                        && let Some(p) = self
+                            .tiles
+                            .get_mut(t as usize)
+                            .and_then(|t| t.probability.get_mut(off))
+                        && q > *p
+                    {
+                        *p = q;
+                    }
+                }
+            }
+        }
+    }
+
+    /// The slot of a cell's tile (allocated on first touch) and the cell's offset in it; `None`
+    /// outside the window. `last` caches the previous cell's tile.
+    #[inline]
+    fn tile_for(
+        &mut self,
+        window: &mut Window,
+        cell: CellIndex,
+        last: &mut Option<(TileIndex, u32)>,
+    ) -> Option<(u32, usize)> {
+        let (tile, off) = cell.tile_and_offset();
+        let slot = match *last {
+            Some((t, slot)) if t == tile => slot,
+            _ => {
+                let k = window.slot_index(tile)?;
+                let slot = window.slots.get_mut(k)?;
+                if *slot == NO_TILE {
+                    let new_slot = u32::try_from(self.tiles.len()).ok()?;
+                    self.tiles.push(ProbTile::new(self.track_birth));
+                    self.lookup.insert(tile, new_slot);
+                    *slot = new_slot;
+                }
+                *last = Some((tile, *slot));
+                *slot
+            }
+        };
+        Some((slot, off))
+    }
+
     /// Adds `delta` to a cell's log-odds unless this scan already updated it.
     #[inline]
     fn update_cell(
@@ -278,27 +381,8 @@ impl ProbGrid {
         delta: i16,
         last: &mut Option<(TileIndex, u32)>,
     ) {
-        let (tile, off) = cell.tile_and_offset();
-        let slot = match *last {
-            Some((t, slot)) if t == tile => slot,
-            _ => {
-                let Some(k) = window.slot_index(tile) else {
-                    return;
-                };
-                let Some(slot) = window.slots.get_mut(k) else {
-                    return;
-                };
-                if *slot == NO_TILE {
-                    let Ok(new_slot) = u32::try_from(self.tiles.len()) else {
-                        return;
-                    };
-                    self.tiles.push(ProbTile::new(self.track_birth));
-                    self.lookup.insert(tile, new_slot);
-                    *slot = new_slot;
-                }
-                *last = Some((tile, *slot));
-                *slot
-            }
+        let Some((slot, off)) = self.tile_for(window, cell, last) else {
+            return;
         };
         let stamp = self.scan_stamp;
         let (lo, hi) = (-self.model.clamp_free, self.model.clamp_occupied);
@@ -390,6 +474,42 @@ mod tests {
         let w = g.window(-3.0, -3.0, 2.0).unwrap();
         assert!(g.probability(&w, CellIndex::new(-46, -31)) > 0.6);
         assert!(g.probability(&w, CellIndex::new(-35, -31)) < 0.45);
+    }
+
+    #[test]
+    fn a_likelihood_field_peaks_at_its_end_points_and_keeps_the_nearest() {
+        let sigma = 0.5;
+        let mut g = ProbGrid::likelihood_field(0.1, sigma);
+        assert_eq!(g.insert_margin_cells(), 2.0);
+        let mut w = g.window(0.0, 0.0, 2.0).unwrap();
+        // An end point at the centre of cell (10, 0), another a quarter cell off (−10, 3).
+        g.insert(&mut w, (0.05, 0.05), &[(1.05, 0.05), (-0.925, 0.35)]);
+        let w = g.window(0.0, 0.0, 2.0).unwrap();
+        let p = |i: i32, j: i32| f64::from(g.probability(&w, CellIndex::new(i, j)));
+        let expect = |d2: f64| (-d2 / (2.0 * sigma * sigma)).exp();
+        assert!((p(10, 0) - 1.0).abs() < 1e-6);
+        assert!((p(11, 0) - expect(1.0)).abs() < 1e-6);
+        // exp(−4) is below what an unobserved cell reads: the field never goes under that.
+        assert!(expect(2.0) < f64::from(UNKNOWN_PROBABILITY));
+        assert_eq!(
+            g.probability(&w, CellIndex::new(11, 1)),
+            UNKNOWN_PROBABILITY
+        );
+        assert!((p(-10, 3) - expect(0.25 * 0.25 + 0.0)).abs() < 1e-6);
+        // Beyond 3 σ nothing is written, and the path to the sensor is not touched (no misses).
+        assert_eq!(
+            g.probability(&w, CellIndex::new(12, 0)),
+            UNKNOWN_PROBABILITY
+        );
+        assert_eq!(g.probability(&w, CellIndex::new(5, 0)), UNKNOWN_PROBABILITY);
+        // A later end point farther away does not lower a cell; a nearer one raises it.
+        let mut w = g.window(0.0, 0.0, 2.0).unwrap();
+        g.insert(&mut w, (0.05, 0.05), &[(1.25, 0.05)]);
+        let w = g.window(0.0, 0.0, 2.0).unwrap();
+        let p = |i: i32, j: i32| f64::from(g.probability(&w, CellIndex::new(i, j)));
+        assert!((p(10, 0) - 1.0).abs() < 1e-6);
+        assert!((p(11, 0) - expect(1.0)).abs() < 1e-6);
+        assert!((p(12, 0) - 1.0).abs() < 1e-6);
     }
 
     #[test]

@@ -100,8 +100,18 @@ pub struct ScanMatcher {
 }
 
 impl ScanMatcher {
-    /// A matcher with an empty map.
+    /// A matcher with an empty map, occupancy on every level (`scan-match` mode).
     pub fn new(config: ScanMatchConfig) -> Result<Self, ScanMatchError> {
+        Self::with_fields_from(config, u32::MAX)
+    }
+
+    /// A matcher for `graph`'s local maps: from level `local_field_from_level` up, a likelihood
+    /// field of the end points instead of occupancy (see [`ScanMatchConfig::local_field_from_level`]).
+    pub fn for_local_map(config: ScanMatchConfig) -> Result<Self, ScanMatchError> {
+        Self::with_fields_from(config, config.local_field_from_level)
+    }
+
+    fn with_fields_from(config: ScanMatchConfig, first_field: u32) -> Result<Self, ScanMatchError> {
         config.validate()?;
         let model = UpdateModel {
             hit: fixed_point(config.hit_log_odds),
@@ -111,8 +121,12 @@ impl ScanMatcher {
         };
         let levels = (0..config.levels)
             .map(|k| {
+                let resolution = config.resolution * f64::from(1u32 << k);
+                if k >= first_field {
+                    return ProbGrid::likelihood_field(resolution, config.local_field_sigma_cells);
+                }
                 let track_birth = config.relocalize_every > 0 && k == config.search_level;
-                ProbGrid::new(config.resolution * f64::from(1u32 << k), model, track_birth)
+                ProbGrid::new(resolution, model, track_birth)
             })
             .collect();
         Ok(Self {
@@ -540,7 +554,8 @@ impl ScanMatcher {
             .collect();
         let mut inserted = false;
         for level in &mut self.levels {
-            let radius = self.config.max_range + 2.0 * level.resolution();
+            let radius =
+                self.config.max_range + (2.0 + level.insert_margin_cells()) * level.resolution();
             if let Some(mut window) = level.window(pose.x, pose.y, radius) {
                 level.insert(&mut window, (pose.x, pose.y), &ends);
                 inserted = true;

@@ -201,6 +201,17 @@ pub struct ScanMatchConfig {
     /// Scans per local map the front end matches against (two overlap; see [`frontend`]).
     /// Default 100.
     pub local_map_scans: u32,
+    /// The local maps' levels from this one up (0 is the finest, `resolution`; each next is twice
+    /// as coarse) hold a likelihood field of the scans' end points instead of occupancy: each cell
+    /// the largest `exp(−d²/2σ²)` of its distance `d` to an end point, σ `local_field_sigma_cells`
+    /// of the level's cells, and no misses. Default 1: the coarse levels, where the correlative
+    /// search runs (occupancy at 0.2 m scores a pose half a metre back in a corridor about as well
+    /// as the right one). The finest stays occupancy: the fusion's reference scan information
+    /// (`fusion::REFERENCE_INFORMATION`) was measured on it, and a field there cost the two-lap
+    /// test room its accuracy. `levels` or more: occupancy everywhere, as before 18 Dec 2026.
+    pub local_field_from_level: u32,
+    /// See `local_field_from_level`; cells of the level. Default 0.5.
+    pub local_field_sigma_cells: f64,
     /// A scan becomes a graph node once the sensor moved this far since the last node, metres (or
     /// turned `node_min_angle`); scans in between are attached to the last node. Default 0.02.
     pub node_min_distance: f64,
@@ -374,6 +385,8 @@ impl Default for ScanMatchConfig {
             relocalize_min_score: 0.6,
             relocalize_gain: 1.5,
             local_map_scans: 100,
+            local_field_from_level: 1,
+            local_field_sigma_cells: 0.5,
             node_min_distance: 0.02,
             node_min_angle: 0.01,
             odometry_sigma_m: 0.03,
@@ -571,6 +584,13 @@ impl ScanMatchConfig {
             f64::from(n),
             (2..=100_000).contains(&n),
             "2 to 100 000",
+        )?;
+        let f = self.local_field_sigma_cells;
+        check(
+            "local_field_sigma_cells",
+            f,
+            (0.1..=4.0).contains(&f),
+            "0.1 to 4 cells",
         )?;
         for (field, v) in [
             ("node_min_distance", self.node_min_distance),
