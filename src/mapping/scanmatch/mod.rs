@@ -1946,6 +1946,13 @@ mod tests {
             ),
             (
                 ScanMatchConfig {
+                    local_field_sigma_cells: 0.0,
+                    ..base
+                },
+                "local_field_sigma_cells",
+            ),
+            (
+                ScanMatchConfig {
                     translation_weight: -1.0,
                     ..base
                 },
