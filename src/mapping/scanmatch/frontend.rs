@@ -6,7 +6,8 @@
 //!   is the back end's business (a loop closure), not a pull on the current match. Two maps overlap
 //!   as in Cartographer: the older one (between half and all of `local_map_scans` scans) is matched
 //!   against, both receive the scan, and when the older one is full it is dropped and a fresh one
-//!   starts.
+//!   starts. Their finest level is occupancy; the coarser ones, where the correlative search runs,
+//!   hold likelihood fields of the end points (`local_field_from_level`).
 //! - **The refusal guard** ([`OdometryNoise`], [`judge`]): a match is compared with the odometry's
 //!   prediction. The odometry's expected error grows with the motion,
 //!   `σ_t = odometry_sigma_m + odometry_sigma_per_m·|Δt| + odometry_sigma_per_rad·|Δθ|` and

@@ -10,9 +10,10 @@
 //!
 //! A level can instead hold a likelihood field of the end points ([`ProbGrid::likelihood_field`]):
 //! each cell the largest `exp(−d²/2σ²)` over the end points inserted, `d` the distance from its
-//! centre, and no misses; never below what an unobserved cell reads. `graph`'s local maps use it on their coarse levels, where the correlative
-//! search runs: occupancy at 0.2 m scores a pose half a metre back in a corridor about as well as
-//! the right one, a field of the walls' end points much less so.
+//! centre, and no misses; never below what an unobserved cell reads. `graph`'s local maps use it
+//! on their coarse levels, where the correlative search runs: occupancy at 0.2 m scores a pose
+//! half a metre back in a corridor about as well as the right one, a field of the walls' end
+//! points much less so.
 
 use std::collections::HashMap;
 use std::hash::BuildHasherDefault;
