@@ -8,7 +8,7 @@
 //! Reads and writes of one scan go through a `Window`: a dense table of the tiles around the
 //! sensor, looked up once per scan, so the per-cell cost is a shift and an index instead of a hash.
 //!
-//! A level can instead hold a likelihood field of the end points ([`ProbGrid::likelihood_field`]):
+//! A level can instead hold a likelihood field of the end points (`ProbGrid::likelihood_field`):
 //! each cell the largest `exp(−d²/2σ²)` over the end points inserted, `d` the distance from its
 //! centre, and no misses; never below what an unobserved cell reads. `graph`'s local maps use it
 //! on their coarse levels, where the correlative search runs: occupancy at 0.2 m scores a pose
