@@ -16,9 +16,9 @@
 //! where `sᵢ` are the scan end points in the sensor frame, `T_ξ` maps them to the map frame, `M` is
 //! the level's occupancy probability interpolated bilinearly between cell centres (on `graph`'s
 //! coarse levels, the likelihood field of the end points: [`ScanMatcher::for_local_map`]), and
-//! `(t₀, θ₀)` the search result. Each step solves the damped 3×3 normal equations and is kept only if it lowers
-//! `E`; coarse levels widen the basin (a level of cell size `r` pulls from about `r` away), the
-//! finest gives the precision.
+//! `(t₀, θ₀)` the search result. Each step solves the damped 3×3 normal equations and is kept
+//! only if it lowers `E`; coarse levels widen the basin (a level of cell size `r` pulls from about
+//! `r` away), the finest gives the precision.
 
 use crate::mapping::geometry::{Pose2, normalize_angle};
 use crate::mapping::grid::CellIndex;
