@@ -107,7 +107,8 @@ impl ScanMatcher {
     }
 
     /// A matcher for `graph`'s local maps: from level `local_field_from_level` up, a likelihood
-    /// field of the end points instead of occupancy (see [`ScanMatchConfig::local_field_from_level`]).
+    /// field of the end points instead of occupancy
+    /// (see [`ScanMatchConfig::local_field_from_level`]).
     pub fn for_local_map(config: ScanMatchConfig) -> Result<Self, ScanMatchError> {
         Self::with_fields_from(config, config.local_field_from_level)
     }
