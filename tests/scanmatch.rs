@@ -762,15 +762,20 @@ fn graph_mode_is_not_worse_than_good_odometry() {
             "0",
         ],
     );
-    // Measured: odometry 0.0004 / 0.108 m, graph 0.0019 / 0.033 m (0.0043 / 0.046 m before the
-    // search's motion prior).
+    // Measured: odometry 0.0004 / 0.108 m, graph 0.0008 / 0.033 m (0.0020 / 0.036 m before the
+    // warm-up was mapped again on the odometry, 0.0043 / 0.046 m before the search's motion prior).
     assert!(
         s.graph_far <= s.odometry_far,
         "far-apart pairs no worse than the odometry: {s:?}"
     );
     assert!(
-        s.graph_near < 0.005,
-        "nearby pairs within a few millimetres of the odometry's: {s:?}"
+        s.graph_near < 0.0015,
+        "nearby pairs within a millimetre of the odometry's: {s:?}"
+    );
+    assert_eq!(
+        s.graph_stats["warm_up_replays"].as_u64(),
+        Some(1),
+        "the start is mapped again once the odometry proves better than the matcher: {s:?}"
     );
     let fused = s.graph_stats["scans_fused_with_odometry"].as_u64().unwrap();
     let matched = s.graph_stats["scans_matched"].as_u64().unwrap();

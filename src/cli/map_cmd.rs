@@ -96,6 +96,9 @@ pub struct CorrectionReport {
     /// `graph`: matched scans fused with the odometry, weighted by its error as learnt from the
     /// run.
     pub scans_fused_with_odometry: u64,
+    /// `graph`: 1 when the start of the run was mapped again, fused with the odometry, once its
+    /// error was known (the odometry proved better than the matcher).
+    pub warm_up_replays: u64,
 }
 
 impl CorrectionReport {
@@ -122,6 +125,7 @@ impl CorrectionReport {
             graph_nodes: c.graph_nodes,
             grid_rebuilds: c.grid_rebuilds,
             scans_fused_with_odometry: c.fused_with_odometry,
+            warm_up_replays: c.warm_up_replays,
         }
     }
 }

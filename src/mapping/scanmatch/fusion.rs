@@ -452,6 +452,26 @@ impl OdometryQuality {
         self.steps.len()
     }
 
+    /// How much the fusion leans on the odometry over the recorded steps: the median of the
+    /// odometry's weight in translation and in heading (0: the match decides, 1: the odometry);
+    /// `None` until the estimate exists.
+    pub fn odometry_weight(&self, c: &ScanMatchConfig) -> Option<(f64, f64)> {
+        self.fitted?;
+        let mut t = Vec::with_capacity(self.steps.len());
+        let mut h = Vec::with_capacity(self.steps.len());
+        for s in &self.steps {
+            let o = self.noise(&s.motion, c)?;
+            let (ot, oh) = (o.sigma_m.powi(2), o.sigma_rad.powi(2));
+            t.push(s.match_var.0 / (s.match_var.0 + ot).max(1e-18));
+            h.push(s.match_var.1 / (s.match_var.1 + oh).max(1e-18));
+        }
+        let median = |v: &mut Vec<f64>| {
+            v.sort_by(f64::total_cmp);
+            v.get(v.len() / 2).copied()
+        };
+        Some((median(&mut t)?, median(&mut h)?))
+    }
+
     /// True when no step is recorded.
     pub fn is_empty(&self) -> bool {
         self.steps.is_empty()

@@ -46,6 +46,10 @@ pub use matcher::{MatchResult, ScanMatcher};
 pub use predict::{Prediction, Predictor};
 use slam::GraphSlam;
 
+/// The warm-up is mapped again (see `warm_up_replay_odometry_weight`) only when it holds at most
+/// this many scans: about 0.7 s of matching on the thread that inserts.
+const WARM_UP_REPLAY_MAX_SCANS: usize = 300;
+
 /// Which pose the mapper inserts a scan at.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -349,6 +353,12 @@ pub struct ScanMatchConfig {
     pub closure_outlier_chi2: f64,
     /// Largest number of Levenberg–Marquardt steps per optimisation. Default 20.
     pub optimize_iterations: u32,
+    /// Once the odometry's error is first known, the scans so far are mapped again fused with it
+    /// when the fusion leans on the odometry at least this much: the median weight it gives the
+    /// odometry over the steps seen, the lower of translation and heading (0 to 1; above 1
+    /// never). Default 0.8: Intel with 0.1 % or 1 % drift added gives 0.98, with 10 % 0.1, CSAIL
+    /// 0.02.
+    pub warm_up_replay_odometry_weight: f64,
 }
 
 impl Default for ScanMatchConfig {
@@ -433,6 +443,7 @@ impl Default for ScanMatchConfig {
             closure_kernel: 4.0,
             closure_outlier_chi2: 100.0,
             optimize_iterations: 20,
+            warm_up_replay_odometry_weight: 0.8,
         }
     }
 }
@@ -698,6 +709,13 @@ impl ScanMatchConfig {
             am >= a && am <= std::f64::consts::PI,
             "closure_angle_rad to π",
         )?;
+        let w = self.warm_up_replay_odometry_weight;
+        check(
+            "warm_up_replay_odometry_weight",
+            w,
+            (0.0..=1e4).contains(&w),
+            "0 to 1 (above 1: never)",
+        )?;
         let mr = self.closure_max_range;
         check(
             "closure_max_range",
@@ -826,6 +844,10 @@ pub struct CorrectionStats {
     /// matched (before the odometry's error was learnt, or bridging a stalled odometry).
     #[serde(default)]
     pub fused_with_odometry: u64,
+    /// `graph`: times the start of the run was mapped again once the odometry's error was known
+    /// (0 or 1; see `warm_up_replay_odometry_weight`).
+    #[serde(default)]
+    pub warm_up_replays: u64,
 }
 
 impl CorrectionStats {
@@ -872,6 +894,13 @@ struct GraphState {
     carried: OdometryNoise,
     /// `slam.generation()` the belief grid was last built at.
     grid_built_at: u64,
+    /// The warm-up has been mapped again with the odometry's error known (see
+    /// [`CorrectedMapper::replay_warm_up`]).
+    warm_up_replayed: bool,
+    /// The warm-up is being mapped again: its steps are in `odometry_quality` already.
+    replaying: bool,
+    /// Bumped when the warm-up is mapped again: a redraw from before belongs to another graph.
+    epoch: u64,
 }
 
 /// A redraw of the belief grid from optimised poses, detached from its [`CorrectedMapper`] so it
@@ -883,6 +912,7 @@ pub struct RebuildJob {
     scans: Vec<(Pose2, Arc<LaserScan>)>,
     scans_taken: usize,
     generation: u64,
+    epoch: u64,
 }
 
 /// The outcome of a [`RebuildJob`], for [`CorrectedMapper::install`].
@@ -891,6 +921,7 @@ pub struct RebuiltGrid {
     mapper: Mapper,
     scans_taken: usize,
     generation: u64,
+    epoch: u64,
 }
 
 impl RebuildJob {
@@ -904,6 +935,7 @@ impl RebuildJob {
             mapper,
             scans_taken: self.scans_taken,
             generation: self.generation,
+            epoch: self.epoch,
         }
     }
 }
@@ -945,6 +977,9 @@ impl CorrectedMapper {
                     odometry_quality: fusion::OdometryQuality::new(),
                     carried: OdometryNoise::ZERO,
                     grid_built_at: 0,
+                    warm_up_replayed: false,
+                    replaying: false,
+                    epoch: 0,
                 };
                 (None, Some(Box::new(state)))
             }
@@ -1062,6 +1097,7 @@ impl CorrectedMapper {
             scans,
             scans_taken: g.scans.len(),
             generation: g.slam.generation(),
+            epoch: g.epoch,
         })
     }
 
@@ -1069,17 +1105,18 @@ impl CorrectedMapper {
     /// [`CorrectedMapper::rebuild_job`]. Scans inserted since the job was taken are drawn into it
     /// too, at their current poses, so nothing is lost; if the graph moved again meanwhile,
     /// [`CorrectedMapper::needs_rebuild`] stays true. A grid from a job of another run (more scans
-    /// than this mapper has, other settings) or older than the grid in place is refused and
-    /// `false` returned.
+    /// than this mapper has, other settings), from before the warm-up was mapped again, or older
+    /// than the grid in place is refused and `false` returned.
     pub fn install(&mut self, rebuilt: RebuiltGrid) -> bool {
         let Some(g) = self.graph.as_mut() else {
             return false;
         };
-        // Another run's grid, or one older than the grid it would replace (a redraw that was
-        // still out when a newer one was installed).
+        // Another run's (or graph's) grid, or one older than the grid it would replace (a redraw
+        // that was still out when a newer one was installed).
         if rebuilt.scans_taken > g.scans.len()
             || *rebuilt.mapper.config() != *self.mapper.config()
             || rebuilt.generation < g.grid_built_at
+            || rebuilt.epoch != g.epoch
         {
             return false;
         }
@@ -1145,7 +1182,8 @@ impl CorrectedMapper {
         let input = scan.sensor_pose_in_map;
         let prediction = self.predict(scan);
         if self.graph.is_some() {
-            return self.insert_graph(scan, &prediction);
+            let outcome = self.insert_graph(scan, &prediction);
+            return self.replay_warm_up(outcome);
         }
         let Some(matcher) = self.matcher.as_mut() else {
             let insert = self.mapper.insert_scan(scan);
@@ -1226,6 +1264,66 @@ impl CorrectedMapper {
         ScanOutcome { pose, kind, insert }
     }
 
+    /// `graph` mode, once the odometry's error is first known ([`fusion::MIN_STEPS`] fresh steps):
+    /// if the fusion then leans on the odometry (`warm_up_replay_odometry_weight`), maps the scans
+    /// so far again from scratch (local maps, graph, belief grid), now fused with it. Until then
+    /// each match was taken as it was, so the start of a run followed the matcher even on a robot
+    /// whose odometry is far better. Where the matcher is the better guide the replay would change
+    /// little and is skipped, and so is a start of over [`WARM_UP_REPLAY_MAX_SCANS`] scans (a
+    /// robot that stood still for minutes): the replay runs on the thread that inserts. Returns
+    /// the outcome of the last scan as mapped again.
+    fn replay_warm_up(&mut self, outcome: ScanOutcome) -> ScanOutcome {
+        let Some(g) = self.graph.as_mut() else {
+            return outcome;
+        };
+        if g.warm_up_replayed || g.odometry_quality.len() < fusion::MIN_STEPS {
+            return outcome;
+        }
+        g.warm_up_replayed = true;
+        let cfg = *g.slam.config();
+        let leans_on_odometry = g
+            .odometry_quality
+            .odometry_weight(&cfg)
+            .is_some_and(|(t, h)| t.min(h) >= cfg.warm_up_replay_odometry_weight);
+        if !leans_on_odometry || g.scans.len() > WARM_UP_REPLAY_MAX_SCANS {
+            return outcome;
+        }
+        let Ok(local) = LocalMaps::new(cfg) else {
+            return outcome;
+        };
+        let scans = std::mem::take(&mut g.scans);
+        g.local = local;
+        g.slam = GraphSlam::new(cfg);
+        g.previous_local = None;
+        g.carried = OdometryNoise::ZERO;
+        g.grid_built_at = 0;
+        g.replaying = true;
+        g.epoch += 1;
+        let Ok(mut fresh) = Mapper::new(*self.mapper.config()) else {
+            return outcome;
+        };
+        fresh.raise_version(self.mapper.grid().version());
+        self.mapper = fresh;
+        self.grid_generation += 1;
+        self.predictor = Predictor::new();
+        let kept = self.stats;
+        self.stats = CorrectionStats {
+            scans: kept.scans,
+            grid_rebuilds: kept.grid_rebuilds + 1,
+            warm_up_replays: kept.warm_up_replays + 1,
+            ..CorrectionStats::default()
+        };
+        let mut last = outcome;
+        for scan in &scans {
+            let prediction = self.predict(scan);
+            last = self.insert_graph(scan, &prediction);
+        }
+        if let Some(g) = self.graph.as_mut() {
+            g.replaying = false;
+        }
+        last
+    }
+
     /// `graph` mode: front end (local maps, guard), back end (pose graph), belief grid.
     fn insert_graph(&mut self, scan: &LaserScan, prediction: &Prediction) -> ScanOutcome {
         let input = scan.sensor_pose_in_map;
@@ -1299,8 +1397,10 @@ impl CorrectedMapper {
                                 g.local.accepted(m.score);
                                 let pose = if fresh {
                                     let info = m.translation_information;
-                                    g.odometry_quality
-                                        .observe(&prev, &primary, &m.pose, &info, &cfg);
+                                    if !g.replaying {
+                                        g.odometry_quality
+                                            .observe(&prev, &primary, &m.pose, &info, &cfg);
+                                    }
                                     let f = g
                                         .odometry_quality
                                         .fuse(&prev, &primary, &m.pose, &info, &cfg);
@@ -1726,6 +1826,56 @@ mod tests {
     }
 
     #[test]
+    fn with_exact_odometry_the_warm_up_is_mapped_again_on_the_odometry() {
+        // The two-lap room driven with exact odometry: until the odometry's error is known the
+        // matches are taken as they are (range noise ±1 cm), then the start is mapped again.
+        let run = |weight: f64| {
+            let config = ScanMatchConfig {
+                warm_up_replay_odometry_weight: weight,
+                ..ScanMatchConfig::default()
+            };
+            let mut mapper =
+                CorrectedMapper::new(mapper_config(), PoseCorrection::Graph, config).unwrap();
+            let mut truth_path = Vec::new();
+            let mut early_job = None;
+            for (k, (truth, _, scan)) in laps(60).into_iter().enumerate() {
+                let scan = LaserScan {
+                    sensor_pose_in_map: truth,
+                    ..scan
+                };
+                mapper.insert_scan(&scan);
+                truth_path.push(truth);
+                if k == 5 {
+                    early_job = mapper.rebuild_job();
+                }
+            }
+            let trajectory = mapper.trajectory().unwrap();
+            // Error of each step against the truth, over the warm-up (the first 20 steps).
+            let steps: Vec<f64> = trajectory
+                .windows(2)
+                .zip(truth_path.windows(2))
+                .take(fusion::MIN_STEPS)
+                .map(|(p, t)| {
+                    let e = t[0].between(&t[1]).between(&p[0].pose.between(&p[1].pose));
+                    e.x.hypot(e.y)
+                })
+                .collect();
+            let mean = steps.iter().sum::<f64>() / steps.len() as f64;
+            (mapper, mean, early_job.unwrap())
+        };
+        let (mut replayed, replayed_error, early) = run(0.8);
+        let (kept, kept_error, _) = run(2.0);
+        assert_eq!(replayed.stats().warm_up_replays, 1);
+        assert_eq!(kept.stats().warm_up_replays, 0);
+        assert!(
+            replayed_error < 0.5 * kept_error && replayed_error < 0.001,
+            "warm-up steps off by {replayed_error} m mapped again, {kept_error} m as matched"
+        );
+        // A redraw taken out before the replay belongs to the graph it replaced.
+        assert!(!replayed.install(early.run()));
+    }
+
+    #[test]
     fn graph_mode_closes_the_loop_and_redraws_the_map_from_the_optimised_poses() {
         let (truth, odo, mapper) = graph_run();
         let stats = *mapper.stats();
@@ -1950,6 +2100,13 @@ mod tests {
                     ..base
                 },
                 "local_field_sigma_cells",
+            ),
+            (
+                ScanMatchConfig {
+                    warm_up_replay_odometry_weight: f64::NAN,
+                    ..base
+                },
+                "warm_up_replay_odometry_weight",
             ),
             (
                 ScanMatchConfig {
