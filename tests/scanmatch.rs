@@ -538,6 +538,12 @@ struct DriftScores {
 /// the reference relations, `map --pose-correction none|graph` maps it, `eval-relations` scores
 /// both against the corrected poses, nearby and far-apart pairs.
 fn drift_and_score(intel: &Path, drift_args: &[&str]) -> DriftScores {
+    drift_and_score_from(intel, drift_args, 0)
+}
+
+/// [`drift_and_score`] with the drifted log's first `skip` scans left out, as if the robot had
+/// been switched on there.
+fn drift_and_score_from(intel: &Path, drift_args: &[&str], skip: usize) -> DriftScores {
     let tmp = tempfile::tempdir().unwrap();
     let p = |n: &str| tmp.path().join(n);
     let out = station()
@@ -558,6 +564,20 @@ fn drift_and_score(intel: &Path, drift_args: &[&str]) -> DriftScores {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
+    if skip > 0 {
+        let drifted = std::fs::read_to_string(p("drifted.clf")).unwrap();
+        let mut scans = 0;
+        let kept: String = drifted
+            .lines()
+            .filter(|l| {
+                let scan = l.starts_with("FLASER");
+                scans += usize::from(scan);
+                !scan || scans > skip
+            })
+            .map(|l| format!("{l}\n"))
+            .collect();
+        std::fs::write(p("drifted.clf"), kept).unwrap();
+    }
     let score = |poses: &Path, rel: &str| {
         let (stdout, report) = eval_cli(poses, &p(rel), &p("r.json"));
         eprintln!("{} / {rel}: {stdout}", poses.display());
@@ -612,6 +632,22 @@ fn graph_mode_removes_drift_added_to_the_corrected_intel_log() {
     assert!(
         s.graph_far < INTEL_FAR_BOUND_M && s.graph_far * 20.0 < s.odometry_far,
         "far-apart pairs: {s:?}"
+    );
+}
+
+/// Started 10 scans in, the drift seed 1 has a turn in place (scan 761) matched 8° off.
+/// Every closure after it was onto nodes after the turn, and each one shrank the heading window
+/// of the next search back to its 3° base, so the heading stayed 12–15° off to the end of the log
+/// (far-apart pairs 0.544 m). The heading window against an old part of the map now grows with
+/// the travel since a closure whose loop took that part in.
+#[test]
+fn graph_mode_recovers_a_heading_lost_at_a_turn_in_place() {
+    let Some(intel) = intel() else { return };
+    let s = drift_and_score_from(&intel, &[], 10);
+    // Measured: 0.0299 / 0.222 m (0.0300 / 0.544 m before).
+    assert!(
+        s.graph_near < INTEL_NEAR_BOUND_M && s.graph_far < INTEL_FAR_BOUND_M,
+        "{s:?}"
     );
 }
 

@@ -10,7 +10,8 @@
 //! - **Loop closures**: every `closure_every` nodes the newest node is matched against the older
 //!   nodes (at least `closure_min_travel_m` of travel behind it) that lie near its current estimate,
 //!   one chain of consecutive nodes at a time, with the branch-and-bound search of [`super::closure`]
-//!   in a window that grows with the distance travelled since the last accepted closure. A match is
+//!   in a window that grows with the distance travelled since the last accepted closure (the
+//!   heading window: since the last one whose loop took in that chain's part of the run). A match is
 //!   a *candidate*; it becomes a closure edge (robust kernel) only once verified: its score clears
 //!   `closure_min_score`, and either it agrees with the map as it is (the implied correction is
 //!   within `closure_agree_*`: a revisit that confirms the map) or a second candidate found later,
@@ -82,6 +83,8 @@ pub struct GraphSlam {
     scans: Vec<(usize, Pose2)>,
     /// Front-end travel at the last accepted closure (or the start).
     travel_at_closure: f64,
+    /// Accepted closures as (anchor's travel, query's travel), in the order accepted.
+    closed: Vec<(f64, f64)>,
     /// Travel of the latest scan.
     travel: f64,
     last_local: Option<Pose2>,
@@ -114,6 +117,7 @@ impl GraphSlam {
             nodes: Vec::new(),
             scans: Vec::new(),
             travel_at_closure: 0.0,
+            closed: Vec::new(),
             travel: 0.0,
             last_local: None,
             nodes_since_search: 0,
@@ -230,14 +234,30 @@ impl GraphSlam {
         self.graph.add_node(pose)
     }
 
-    /// The search window for a node: grows with the travel since the last accepted closure.
-    fn window(&self, travel: f64) -> (f64, f64) {
+    /// Half-width of the translation window for a node at `travel`: grows with the travel since
+    /// the last accepted closure.
+    fn translation_window(&self, travel: f64) -> f64 {
         let c = &self.config;
         let since = (travel - self.travel_at_closure).max(0.0);
-        (
-            (c.closure_window_m + c.closure_window_per_m * since).min(c.closure_window_max_m),
-            (c.closure_angle_rad + c.closure_angle_per_m * since).min(c.closure_angle_max_rad),
-        )
+        (c.closure_window_m + c.closure_window_per_m * since).min(c.closure_window_max_m)
+    }
+
+    /// Half-width of the heading window for a node at `travel` against old nodes up to
+    /// `old_travel`: grows with the travel since the last accepted closure whose loop took in
+    /// that part of the run (its anchor at or before it). A small loop closed since then, away
+    /// from it, says nothing of a heading lost against it: a turn in place matched 8° off on
+    /// the Intel drift check kept its error to the end of the log, as every later closure was
+    /// onto nodes after the turn and kept the heading window at its 3° base.
+    fn angle_window(&self, travel: f64, old_travel: f64) -> f64 {
+        let c = &self.config;
+        let closed_at = self
+            .closed
+            .iter()
+            .filter(|&&(anchor, _)| anchor <= old_travel)
+            .map(|&(_, query)| query)
+            .fold(0.0, f64::max);
+        let since = (travel - closed_at).max(0.0);
+        (c.closure_angle_rad + c.closure_angle_per_m * since).min(c.closure_angle_max_rad)
     }
 
     /// Runs one closure search for `query`, then accepts, keeps pending or rejects.
@@ -352,7 +372,7 @@ impl GraphSlam {
         let c = &self.config;
         let q = self.nodes.get(query)?;
         let q_pose = self.graph.pose(query)?;
-        let (lin, ang) = self.window(q.travel);
+        let lin = self.translation_window(q.travel);
         let reach = lin + c.closure_reach_m;
         // Old nodes near the query's estimate.
         let near: Vec<(usize, f64)> = self
@@ -391,6 +411,11 @@ impl GraphSlam {
             let mut members = chain.clone();
             members.sort_by(|a, b| a.1.total_cmp(&b.1));
             members.truncate(c.closure_nodes.max(1) as usize);
+            let newest = members
+                .iter()
+                .filter_map(|&(k, _)| Some(self.nodes.get(k)?.travel))
+                .fold(0.0, f64::max);
+            let ang = self.angle_window(q.travel, newest);
             // Only the old points the query's can reach: the field stays a few hundred thousand
             // cells whatever the extent of the old scans.
             let half = c.closure_max_range + lin + 3.0 * c.closure_field_sigma_m;
@@ -523,6 +548,16 @@ impl GraphSlam {
                 .count() as u64,
         );
         self.stats.closures_accepted += accepted;
+        for c in batch {
+            let disowned = outliers
+                .iter()
+                .any(|o| c.query == o.to && c.anchor == o.from);
+            if !disowned
+                && let (Some(a), Some(q)) = (self.nodes.get(c.anchor), self.nodes.get(c.query))
+            {
+                self.closed.push((a.travel, q.travel));
+            }
+        }
         if accepted > 0
             && let Some(last) = self.nodes.last()
         {
