@@ -491,6 +491,18 @@ impl OdometryQuality {
         })
     }
 
+    /// The error of the odometry's own, uncorrected account of a step over `motion`: the
+    /// estimated error ([`OdometryQuality::noise`]) with the calibration's correction added, as
+    /// the step it is taken for has not had it. `None` until [`MIN_STEPS`] steps are recorded.
+    pub fn uncalibrated_noise(&self, motion: &Pose2, c: &ScanMatchConfig) -> Option<OdometryNoise> {
+        let n = self.noise(motion, c)?;
+        let k = self.calibration.correction(motion);
+        Some(OdometryNoise {
+            sigma_m: n.sigma_m.hypot(k.x.hypot(k.y)),
+            sigma_rad: n.sigma_rad.hypot(normalize_angle(k.theta)),
+        })
+    }
+
     /// Fuses the match with the odometry's account of the step (see the module docs). Until the
     /// estimate exists, the match is taken as it is, with the matched step's configured error.
     pub fn fuse(

@@ -1443,12 +1443,22 @@ impl CorrectedMapper {
                     odometry: false,
                 }
             }
-            // Every other kind takes the prediction (`local == primary`).
-            _ => slam::StepQuality {
-                sigma_m: odometry_noise.sigma_m,
-                sigma_rad: odometry_noise.sigma_rad,
-                odometry: true,
-            },
+            // Every other kind takes the prediction (`local == primary`). Its edge has the
+            // odometry's error as learnt from the run, once that is known: with the configured
+            // (generous) one, a refused step of a precise odometry was the weak link the closures
+            // bent the graph at (steps 3.5 cm off on Intel with 0.1 % drift).
+            _ => {
+                let motion = previous.map_or(Pose2::default(), |p| p.between(&primary));
+                let learnt = fresh
+                    .then(|| g.odometry_quality.uncalibrated_noise(&motion, &cfg))
+                    .flatten();
+                let n = learnt.unwrap_or(odometry_noise);
+                slam::StepQuality {
+                    sigma_m: n.sigma_m,
+                    sigma_rad: n.sigma_rad,
+                    odometry: true,
+                }
+            }
         };
         match kind {
             CorrectionKind::Matched { .. } => self.stats.matched += 1,
@@ -1873,6 +1883,47 @@ mod tests {
         );
         // A redraw taken out before the replay belongs to the graph it replaced.
         assert!(!replayed.install(early.run()));
+    }
+
+    #[test]
+    fn a_refused_step_of_good_odometry_keeps_the_learnt_error_in_the_graph() {
+        // Exact odometry around the room; scan 40 was taken 1.2 m away and turned by 40°.
+        let mut m = graph_mapper();
+        let mut step = None;
+        let mut previous: Option<Pose2> = None;
+        for (k, (truth, _, scan)) in laps(60).into_iter().enumerate() {
+            let scan = if k == 40 {
+                let away = Pose2::new(truth.x - 0.8, truth.y + 0.9, truth.theta + 0.7);
+                scan_from(&away, truth, 500, scan.timestamp)
+            } else {
+                LaserScan {
+                    sensor_pose_in_map: truth,
+                    ..scan
+                }
+            };
+            let o = m.insert_scan(&scan);
+            if k == 40 {
+                assert!(matches!(o.kind, CorrectionKind::Refused { .. }), "{o:?}");
+                step = previous.map(|p| p.between(&truth));
+            }
+            previous = Some(truth);
+        }
+        let step = step.unwrap();
+        let edges: Vec<_> = m
+            .pose_graph()
+            .unwrap()
+            .edges()
+            .iter()
+            .filter(|e| e.kind == graph::EdgeKind::Odometry)
+            .collect();
+        assert_eq!(edges.len(), 1, "{:?}", m.stats());
+        // σ from the edge's information; the configured odometry error is generous on purpose.
+        let sigma = 1.0 / edges[0].information[0][0].sqrt();
+        let configured = OdometryNoise::of(&step, &ScanMatchConfig::default()).sigma_m;
+        assert!(
+            sigma < 0.1 * configured,
+            "the refused step's edge: σ {sigma} m, configured {configured} m"
+        );
     }
 
     #[test]
