@@ -1288,7 +1288,9 @@ impl CorrectedMapper {
         if !leans_on_odometry || g.scans.len() > WARM_UP_REPLAY_MAX_SCANS {
             return outcome;
         }
-        let Ok(local) = LocalMaps::new(cfg) else {
+        // Both made before anything is taken apart, so a failure leaves the run as it was.
+        let (Ok(local), Ok(mut fresh)) = (LocalMaps::new(cfg), Mapper::new(*self.mapper.config()))
+        else {
             return outcome;
         };
         let scans = std::mem::take(&mut g.scans);
@@ -1299,9 +1301,6 @@ impl CorrectedMapper {
         g.grid_built_at = 0;
         g.replaying = true;
         g.epoch += 1;
-        let Ok(mut fresh) = Mapper::new(*self.mapper.config()) else {
-            return outcome;
-        };
         fresh.raise_version(self.mapper.grid().version());
         self.mapper = fresh;
         self.grid_generation += 1;
@@ -1309,6 +1308,8 @@ impl CorrectedMapper {
         let kept = self.stats;
         self.stats = CorrectionStats {
             scans: kept.scans,
+            // Scans with absurd poses are not kept, so not mapped again: their count stays.
+            rejected: kept.rejected,
             grid_rebuilds: kept.grid_rebuilds + 1,
             warm_up_replays: kept.warm_up_replays + 1,
             ..CorrectionStats::default()
