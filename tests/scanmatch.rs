@@ -798,8 +798,9 @@ fn graph_mode_is_not_worse_than_good_odometry() {
             "0",
         ],
     );
-    // Measured: odometry 0.0004 / 0.108 m, graph 0.0008 / 0.033 m (0.0020 / 0.036 m before the
-    // warm-up was mapped again on the odometry, 0.0043 / 0.046 m before the search's motion prior).
+    // Measured: odometry 0.0004 / 0.108 m, graph 0.0008 / 0.029 m (0.0020 / 0.036 m before the
+    // warm-up was mapped again on the odometry and refused steps kept its learnt error, 0.0043 /
+    // 0.046 m before the search's motion prior).
     assert!(
         s.graph_far <= s.odometry_far,
         "far-apart pairs no worse than the odometry: {s:?}"
