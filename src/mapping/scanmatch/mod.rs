@@ -47,8 +47,10 @@ pub use predict::{Prediction, Predictor};
 use slam::GraphSlam;
 
 /// The warm-up is mapped again (see `warm_up_replay_odometry_weight`) only when it holds at most
-/// this many scans: about 0.7 s of matching on the thread that inserts.
-const WARM_UP_REPLAY_MAX_SCANS: usize = 300;
+/// this many scans: about 0.3 s of matching on the thread that inserts, which live is the
+/// fallback worker, holding the station's lock. The 20 fresh steps of a robot that drives off
+/// take 20–40 scans; more means it stood still first, and those scans gain nothing from it.
+const WARM_UP_REPLAY_MAX_SCANS: usize = 100;
 
 /// Which pose the mapper inserts a scan at.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
