@@ -839,15 +839,73 @@ fn the_station_can_scan_match_a_scans_only_robot() {
     assert!(l.grid().census().occupied > 20);
 }
 
-/// `graph` on a live link without the network: the station state fed the scans of a drifting
-/// loop, its redraws on the rebuild thread as the link's worker runs them.
+/// A robot whose odometry is near exact: `graph` maps the start of its run again on the
+/// odometry once it knows that, and the live layer's path follows (it used to keep the warm-up's
+/// poses as first matched, off the map drawn again).
 #[test]
-fn graph_fallback_redraws_off_the_lock_and_ends_as_the_offline_mapper_does() {
-    use rescue_station::link::fallback::Rebuilder;
-    use rescue_station::link::protocol::{RobotInfo, SensorInfo, encode};
-    use rescue_station::link::station::{LayerId, StationState};
+fn graph_fallback_path_follows_the_warm_up_mapped_again() {
+    use rescue_station::link::station::StationState;
     use rescue_station::mapping::scanmatch::{CorrectedMapper, PoseCorrection, ScanMatchConfig};
-    let info = encode(&RobotInfo {
+    let t0 = Instant::now();
+    let mut st = StationState::new(StationConfig {
+        fallback: FallbackPolicy::Always,
+        pose_correction: PoseCorrection::Graph,
+        ..StationConfig::default()
+    });
+    let mut offline = CorrectedMapper::new(
+        MapperConfig::default(),
+        PoseCorrection::Graph,
+        ScanMatchConfig::default(),
+    )
+    .unwrap();
+    st.on_sample("g", Stream::Info, &scans_only_pb9_info(), t0);
+    let mut world = common::precise_loop();
+    let mut seq = 0;
+    // Until the warm-up is mapped again, and a little after; no redraws are exchanged, so the
+    // path can only come from the layer itself.
+    let mut after = 0;
+    while world.time() < 300.0 && after < 10 {
+        let Some(frame) = world.step() else {
+            continue;
+        };
+        let now = t0 + Duration::from_secs_f64(world.time());
+        let msg = ScanMsg::from_scan(1, seq, &frame.scan);
+        seq += 1;
+        offline.insert_scan(&msg.to_scan());
+        st.on_scan("g", msg, now);
+        if offline.stats().warm_up_replays > 0 {
+            after += 1;
+        }
+    }
+    let layer = st
+        .robot("g")
+        .unwrap()
+        .current_layer(LayerKind::Fallback)
+        .unwrap();
+    assert_eq!(
+        layer.fallback_correction().unwrap().warm_up_replays,
+        1,
+        "{:?}",
+        layer.fallback_correction()
+    );
+    assert_eq!(
+        offline.stats().closures_accepted,
+        0,
+        "{:?}",
+        offline.stats()
+    );
+    // Without a closure no pose moved since the replay: the path is the mapper's poses.
+    assert_eq!(
+        layer.corrected_path().unwrap().poses(),
+        offline.trajectory().unwrap().as_slice()
+    );
+    assert_eq!(layer.corrected_path().unwrap().len(), seq as usize);
+}
+
+/// The info frame of a scans-only simulated PB9-11 robot `g`, for a station state fed by hand.
+fn scans_only_pb9_info() -> Vec<u8> {
+    use rescue_station::link::protocol::{RobotInfo, SensorInfo, encode};
+    encode(&RobotInfo {
         robot_id: "g".into(),
         name: "robot g".into(),
         simulated: true,
@@ -866,7 +924,17 @@ fn graph_fallback_redraws_off_the_lock_and_ends_as_the_offline_mapper_does() {
         mapper: None,
         software: "test".into(),
     })
-    .unwrap();
+    .unwrap()
+}
+
+/// `graph` on a live link without the network: the station state fed the scans of a drifting
+/// loop, its redraws on the rebuild thread as the link's worker runs them.
+#[test]
+fn graph_fallback_redraws_off_the_lock_and_ends_as_the_offline_mapper_does() {
+    use rescue_station::link::fallback::Rebuilder;
+    use rescue_station::link::station::{LayerId, StationState};
+    use rescue_station::mapping::scanmatch::{CorrectedMapper, PoseCorrection, ScanMatchConfig};
+    let info = scans_only_pb9_info();
     let t0 = Instant::now();
     let mut st = StationState::new(StationConfig {
         fallback: FallbackPolicy::Always,

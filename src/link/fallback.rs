@@ -70,9 +70,15 @@ impl FallbackLayer {
 
     /// Corrects and maps one scan.
     pub fn insert_scan(&mut self, scan: &LaserScan) -> ScanOutcome {
+        let generation = self.mapper.grid_generation();
         let outcome = self.mapper.insert_scan(scan);
-        // A scan the mapper refused (an absurd pose) is not on the path, as it is not in the map.
-        if self.mapper.mode() != PoseCorrection::None && outcome.insert.scans_rejected == 0 {
+        if self.mapper.grid_generation() != generation {
+            // The mapper drew its map again while inserting (`graph` mapping its warm-up again):
+            // the path is its poses again, this scan's with them.
+            self.path_from_graph();
+        } else if self.mapper.mode() != PoseCorrection::None && outcome.insert.scans_rejected == 0 {
+            // A scan the mapper refused (an absurd pose) is not on the path, as it is not in the
+            // map.
             self.path.push(scan.timestamp, outcome.pose);
         }
         outcome

@@ -570,8 +570,14 @@ impl Replay {
             let Some(scan) = self.log.scans.get(self.next) else {
                 break;
             };
+            let generation = self.mapper.grid_generation();
             let outcome = self.mapper.insert_scan(scan);
-            self.path.push(scan.timestamp, outcome.pose);
+            if self.mapper.grid_generation() == generation {
+                self.path.push(scan.timestamp, outcome.pose);
+            } else {
+                // `graph` mapped its warm-up again: the path is its poses again.
+                self.path_from_graph();
+            }
             self.next += 1;
             report.inserted += 1;
             if started.elapsed() >= budget {

@@ -54,10 +54,31 @@ pub fn frames_for(h: &mut Harness<'_, StationApp>, d: Duration) {
 
 /// A simulated robot with its odometry drift turned up, round the yellow arena's loop.
 pub fn drifting_loop() -> rescue_station::sim::robot::SimWorld {
+    loop_with(rescue_station::sim::robot::OdometryModel {
+        translation_noise: 0.1,
+        rotation_noise: 0.1,
+        turn_slip: 0.1,
+        compass_noise_rad: 10f64.to_radians(),
+        ..Default::default()
+    })
+}
+
+/// The same loop with near-exact odometry (0.1 % noise, no slip, a 0.01° compass).
+pub fn precise_loop() -> rescue_station::sim::robot::SimWorld {
+    loop_with(rescue_station::sim::robot::OdometryModel {
+        translation_noise: 0.001,
+        rotation_noise: 0.001,
+        turn_slip: 0.0,
+        compass_noise_rad: 0.01f64.to_radians(),
+        ..Default::default()
+    })
+}
+
+fn loop_with(
+    odometry: rescue_station::sim::robot::OdometryModel,
+) -> rescue_station::sim::robot::SimWorld {
     use rescue_station::sim::Arena;
-    use rescue_station::sim::robot::{
-        ManualLimits, OdometryModel, PilotKind, SensorModel, SimWorld, WorldParams,
-    };
+    use rescue_station::sim::robot::{ManualLimits, PilotKind, SensorModel, SimWorld, WorldParams};
     SimWorld::new(
         Arena::yellow(),
         WorldParams {
@@ -66,13 +87,7 @@ pub fn drifting_loop() -> rescue_station::sim::robot::SimWorld {
             pilot: PilotKind::Route,
             mapper: None,
             sensor: SensorModel::hokuyo_pb9_11(),
-            odometry: OdometryModel {
-                translation_noise: 0.1,
-                rotation_noise: 0.1,
-                turn_slip: 0.1,
-                compass_noise_rad: 10f64.to_radians(),
-                ..OdometryModel::default()
-            },
+            odometry,
             clock_origin_unix: 0.0,
             manual: ManualLimits::default(),
         },
