@@ -844,21 +844,8 @@ fn the_station_can_scan_match_a_scans_only_robot() {
 /// poses as first matched, off the map drawn again).
 #[test]
 fn graph_fallback_path_follows_the_warm_up_mapped_again() {
-    use rescue_station::link::station::StationState;
-    use rescue_station::mapping::scanmatch::{CorrectedMapper, PoseCorrection, ScanMatchConfig};
     let t0 = Instant::now();
-    let mut st = StationState::new(StationConfig {
-        fallback: FallbackPolicy::Always,
-        pose_correction: PoseCorrection::Graph,
-        ..StationConfig::default()
-    });
-    let mut offline = CorrectedMapper::new(
-        MapperConfig::default(),
-        PoseCorrection::Graph,
-        ScanMatchConfig::default(),
-    )
-    .unwrap();
-    st.on_sample("g", Stream::Info, &scans_only_pb9_info(), t0);
+    let (mut st, mut offline) = graph_station(t0);
     let mut world = common::precise_loop();
     let mut seq = 0;
     // Until the warm-up is mapped again, and a little after; no redraws are exchanged, so the
@@ -902,6 +889,31 @@ fn graph_fallback_path_follows_the_warm_up_mapped_again() {
     assert_eq!(layer.corrected_path().unwrap().len(), seq as usize);
 }
 
+/// A station state whose fallback mapper runs `graph`, told of the scans-only robot `g` at `t0`,
+/// and an offline `graph` mapper to feed the same scans.
+fn graph_station(
+    t0: Instant,
+) -> (
+    rescue_station::link::station::StationState,
+    rescue_station::mapping::scanmatch::CorrectedMapper,
+) {
+    use rescue_station::link::station::StationState;
+    use rescue_station::mapping::scanmatch::{CorrectedMapper, PoseCorrection, ScanMatchConfig};
+    let mut st = StationState::new(StationConfig {
+        fallback: FallbackPolicy::Always,
+        pose_correction: PoseCorrection::Graph,
+        ..StationConfig::default()
+    });
+    let offline = CorrectedMapper::new(
+        MapperConfig::default(),
+        PoseCorrection::Graph,
+        ScanMatchConfig::default(),
+    )
+    .unwrap();
+    st.on_sample("g", Stream::Info, &scans_only_pb9_info(), t0);
+    (st, offline)
+}
+
 /// The info frame of a scans-only simulated PB9-11 robot `g`, for a station state fed by hand.
 fn scans_only_pb9_info() -> Vec<u8> {
     use rescue_station::link::protocol::{RobotInfo, SensorInfo, encode};
@@ -933,22 +945,9 @@ fn scans_only_pb9_info() -> Vec<u8> {
 fn graph_fallback_redraws_off_the_lock_and_ends_as_the_offline_mapper_does() {
     use rescue_station::link::fallback::Rebuilder;
     use rescue_station::link::station::{LayerId, StationState};
-    use rescue_station::mapping::scanmatch::{CorrectedMapper, PoseCorrection, ScanMatchConfig};
-    let info = scans_only_pb9_info();
     let t0 = Instant::now();
-    let mut st = StationState::new(StationConfig {
-        fallback: FallbackPolicy::Always,
-        pose_correction: PoseCorrection::Graph,
-        ..StationConfig::default()
-    });
-    let mut offline = CorrectedMapper::new(
-        MapperConfig::default(),
-        PoseCorrection::Graph,
-        ScanMatchConfig::default(),
-    )
-    .unwrap();
+    let (mut st, mut offline) = graph_station(t0);
     let mut rebuilds = Rebuilder::<(String, LayerId)>::start();
-    st.on_sample("g", Stream::Info, &info, t0);
     let mut world = common::drifting_loop();
     let mut scans = Vec::new();
     let (mut seq, mut installs, mut generations) = (0, 0, Vec::new());
