@@ -862,4 +862,77 @@ mod tests {
         let e = ReplayLoader::start_recording(garbage).wait().unwrap_err();
         assert!(e.to_string().contains("bad.mcap"), "{e}");
     }
+
+    #[test]
+    fn graph_replay_path_follows_the_warm_up_mapped_again() {
+        use crate::mapping::scanmatch::{CorrectedMapper, ScanMatchConfig};
+        use crate::sim::Arena;
+        use crate::sim::robot::{
+            ManualLimits, OdometryModel, PilotKind, SensorModel, SimWorld, WorldParams,
+        };
+        // A simulated PB9-11 with near-exact odometry: `graph` maps its warm-up again.
+        let mut world = SimWorld::new(
+            Arena::yellow(),
+            WorldParams {
+                speed: 0.3,
+                seed: 7,
+                pilot: PilotKind::Route,
+                mapper: None,
+                sensor: SensorModel::hokuyo_pb9_11(),
+                odometry: OdometryModel {
+                    translation_noise: 0.001,
+                    rotation_noise: 0.001,
+                    turn_slip: 0.0,
+                    compass_noise_rad: 0.01f64.to_radians(),
+                    ..OdometryModel::default()
+                },
+                clock_origin_unix: 0.0,
+                manual: ManualLimits::default(),
+            },
+        )
+        .unwrap();
+        let mut scans = Vec::new();
+        while world.time() < 120.0 {
+            if let Some(frame) = world.step() {
+                scans.push(frame.scan);
+            }
+        }
+        let mut r = Replay::new(
+            Arc::new(ReplayLog::from_scans(
+                "precise",
+                "precise.log",
+                scans.clone(),
+            )),
+            MapperConfig::default(),
+        )
+        .unwrap();
+        r.set_pose_correction(PoseCorrection::Graph);
+        r.play();
+        // A second of log at a time, until a few seconds after the replay.
+        let mut after = 0;
+        while after < 3 && !r.at_end() {
+            r.advance(1.0, Duration::from_secs(10));
+            if r.correction_stats().warm_up_replays > 0 {
+                after += 1;
+            }
+        }
+        assert_eq!(
+            after,
+            3,
+            "the warm-up was mapped again: {:?}",
+            r.correction_stats()
+        );
+        assert_eq!(r.correction_stats().closures_accepted, 0);
+        // No pose moved since: the path shown is the mapper's poses.
+        let mut offline = CorrectedMapper::new(
+            MapperConfig::default(),
+            PoseCorrection::Graph,
+            ScanMatchConfig::default(),
+        )
+        .unwrap();
+        for scan in scans.iter().take(r.scans_inserted()) {
+            offline.insert_scan(scan);
+        }
+        assert_eq!(r.path().poses(), offline.trajectory().unwrap().as_slice());
+    }
 }
