@@ -145,9 +145,10 @@ fn csail_scan_matching_stays_within_its_regression_bound() {
     );
 }
 
-/// `graph`'s bound on CSAIL's mean translational relation error, metres (measured 0.034 m; the
-/// issue's target of 0.010 m is not reached, see docs/scan-matching.md).
-const GRAPH_CSAIL_BOUND_M: f64 = 0.04;
+/// `graph`'s bound on CSAIL's mean translational relation error, metres (measured 0.0305 m, and
+/// 0.030–0.031 m started 10–30 scans in; 0.034–0.036 m before odometry glitches were left to the
+/// match; the target of 0.010 m is not reached, see docs/scan-matching.md).
+const GRAPH_CSAIL_BOUND_M: f64 = 0.034;
 /// `graph`'s bounds on the drift-added Intel log (seed 1, the 10 % / 3 % drift), metres:
 /// nearby pairs (measured 0.031 m; 0.038 m before the search's motion prior; the drifted odometry
 /// 0.045 m) and far-apart pairs (measured 0.20 m; 0.23 m searching every 5 nodes; 0.40 m before
@@ -466,6 +467,11 @@ fn graph_mode_on_csail_writes_the_optimised_trajectory_and_its_counts() {
     );
     let _ = n("closures_rejected");
     assert!(n("optimizations") > 0 && n("graph_nodes") > 0, "{s}");
+    // Its odometry is sampled off the scans' times: some steps are glitches the match decides.
+    assert!(
+        n("odometry_glitches") > 0 && n("odometry_glitches") < n("scans_fused_with_odometry"),
+        "{s}"
+    );
 
     let text = std::fs::read_to_string(&poses).unwrap();
     assert_eq!(parse_poses(&text, "poses.txt").unwrap().len(), 1988);

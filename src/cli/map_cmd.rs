@@ -96,6 +96,8 @@ pub struct CorrectionReport {
     /// `graph`: matched scans fused with the odometry, weighted by its error as learnt from the
     /// run.
     pub scans_fused_with_odometry: u64,
+    /// `graph`: fused steps whose odometry was taken for a glitch (see `CorrectionStats`).
+    pub odometry_glitches: u64,
     /// `graph`: 1 when the start of the run was mapped again, fused with the odometry, once its
     /// error was known (the odometry proved better than the matcher).
     pub warm_up_replays: u64,
@@ -125,6 +127,7 @@ impl CorrectionReport {
             graph_nodes: c.graph_nodes,
             grid_rebuilds: c.grid_rebuilds,
             scans_fused_with_odometry: c.fused_with_odometry,
+            odometry_glitches: c.odometry_glitches,
             warm_up_replays: c.warm_up_replays,
         }
     }

@@ -37,6 +37,15 @@
 //!   the match (translation in the map frame with both covariances, heading separately), and its
 //!   pose-graph edge gets the fused σ. A residual beyond three σ of both errors together is an
 //!   odometry slip: the odometry's variance grows to explain it, and the match wins.
+//! - **Glitches.** A slip grows the odometry's variance only to the edge of three σ, so where the
+//!   match's own error is large (few beams, a corridor) the odometry still has most of the say.
+//!   That is right for a matcher error, wrong for an odometry sampled off the scan's time
+//!   (mit-csail.clf: a step of 0.37 m where the robot moved 0.23 m, the next one short by as
+//!   much). The constant-velocity guess tells them apart: when the match lies within
+//!   [`VELOCITY_BACKS_MATCH`] of the residual from it, and the odometry misses it by more than
+//!   [`ODOMETRY_MISSES_VELOCITY`] times its typical miss of the matches, the odometry's variance
+//!   grows to the whole residual, and the match decides. On a robot whose odometry is good the
+//!   match lies near the odometry and the rule never fires.
 //!
 //! Good odometry keeps the trajectory on the odometry; poor odometry leaves it to the matcher, as
 //! before.
@@ -64,6 +73,12 @@ pub const MAX_ANISOTROPY: f64 = 400.0;
 /// A step whose residual is beyond this χ² (3 σ) of the odometry's and matcher's errors together
 /// is an odometry slip (see [`OdometryQuality::fuse`]).
 const OUTLIER_Z2: f64 = 9.0;
+/// A slip is an odometry glitch when the match lies within this fraction of the residual from
+/// the constant-velocity guess (see the module docs).
+pub const VELOCITY_BACKS_MATCH: f64 = 0.5;
+/// ... and the odometry misses that guess by more than this many times the median miss of the
+/// recent matches (how well constant velocity predicts this robot at this scan rate).
+pub const ODOMETRY_MISSES_VELOCITY: f64 = 4.0;
 /// Median of `r²/σ²` for a 1-D Gaussian (χ² with 1 degree of freedom).
 const MEDIAN_CHI2_1: f64 = 0.454_936_423_119_572_8;
 
@@ -85,6 +100,8 @@ pub struct Fused {
     pub noise: OdometryNoise,
     /// The weight the match got, translation and heading (1: the match as it is).
     pub match_weight: (f64, f64),
+    /// The odometry's translation was taken for a glitch (see the module docs).
+    pub glitch: bool,
 }
 
 /// One fresh step as observed: the odometry's motion and the match's residual from it.
@@ -298,6 +315,9 @@ pub struct OdometryQuality {
     calibration: Calibration,
     /// The fit over `steps`, once there are [`MIN_STEPS`] of them.
     fitted: Option<(VarianceModel, VarianceModel)>,
+    /// How far the constant-velocity guess was from each accepted match, metres (the latest, at
+    /// most [`WINDOW`]).
+    velocity_misses: VecDeque<f64>,
 }
 
 impl OdometryQuality {
@@ -309,13 +329,14 @@ impl OdometryQuality {
     /// Records an accepted match of a fresh odometry step (`previous` the previous scan's pose,
     /// `odometry` the odometry's account of this one, `matched` the match, `information` its
     /// [`MatchResult::translation_information`](super::MatchResult::translation_information))
-    /// and refits.
+    /// and refits. `velocity` is the constant-velocity guess for the scan, if one was made.
     pub fn observe(
         &mut self,
         previous: &Pose2,
         odometry: &Pose2,
         matched: &Pose2,
         information: &[[f64; 2]; 2],
+        velocity: Option<&Pose2>,
         c: &ScanMatchConfig,
     ) {
         let motion = previous.between(odometry);
@@ -337,6 +358,15 @@ impl OdometryQuality {
         // Standing still, both agree on nothing: such steps would only pull the medians down.
         if step.d() < c.node_min_distance && step.turn().abs() < c.node_min_angle {
             return;
+        }
+        if let Some(miss) = velocity
+            .map(|v| distance(matched, v))
+            .filter(|m| m.is_finite())
+        {
+            if self.velocity_misses.len() >= WINDOW {
+                self.velocity_misses.pop_front();
+            }
+            self.velocity_misses.push_back(miss);
         }
         if self.steps.len() >= WINDOW {
             self.steps.pop_front();
@@ -511,6 +541,7 @@ impl OdometryQuality {
         odometry: &Pose2,
         matched: &Pose2,
         information: &[[f64; 2]; 2],
+        velocity: Option<&Pose2>,
         c: &ScanMatchConfig,
     ) -> Fused {
         let m = scaled(
@@ -524,6 +555,7 @@ impl OdometryQuality {
                 pose: *matched,
                 noise: m,
                 match_weight: (1.0, 1.0),
+                glitch: false,
             };
         };
         // Translation, map frame: Σ_o = σ_o²·I, Σ_m from the match's shape; W = Σ_o (Σ_o + Σ_m)⁻¹.
@@ -531,10 +563,11 @@ impl OdometryQuality {
         let (rx, ry) = (matched.x - odometry.x, matched.y - odometry.y);
         let sum_with = |ot2: f64| [[ot2 + sm[0][0], sm[0][1]], [sm[1][0], ot2 + sm[1][1]]];
         let mut ot2 = o.sigma_m.powi(2);
+        let mut glitch = false;
         // A residual beyond three σ of both errors together means one of them is an outlier. The
         // guard has already found the match plausible and the match's own shape is in Σ_m: it is
         // the odometry that slipped, so its variance grows to explain the residual (a Huber-like
-        // kernel on the odometry's side).
+        // kernel on the odometry's side), all of it when constant velocity backs the match.
         {
             let sum = sum_with(ot2);
             let det = sum[0][0] * sum[1][1] - sum[0][1] * sum[1][0];
@@ -543,6 +576,10 @@ impl OdometryQuality {
                     (sum[1][1] * rx * rx - 2.0 * sum[0][1] * rx * ry + sum[0][0] * ry * ry) / det;
                 if z2 > OUTLIER_Z2 {
                     ot2 *= z2 / OUTLIER_Z2;
+                    glitch = self.odometry_glitched(odometry, matched, velocity);
+                    if glitch {
+                        ot2 = ot2.max(0.5 * (rx * rx + ry * ry));
+                    }
                 }
             }
         }
@@ -587,8 +624,37 @@ impl OdometryQuality {
                 sigma_rad: (or2 * mr2 / (or2 + mr2).max(1e-18)).sqrt(),
             },
             match_weight: (wt, wr),
+            glitch,
         }
     }
+
+    /// Whether an odometry pose that slipped from `matched` is a glitch: the constant-velocity
+    /// guess backs the match, and the odometry misses that guess by far more than usual.
+    fn odometry_glitched(
+        &self,
+        odometry: &Pose2,
+        matched: &Pose2,
+        velocity: Option<&Pose2>,
+    ) -> bool {
+        let Some(v) = velocity else {
+            return false;
+        };
+        if self.velocity_misses.len() < MIN_STEPS {
+            return false;
+        }
+        let mut misses: Vec<f64> = self.velocity_misses.iter().copied().collect();
+        misses.sort_by(f64::total_cmp);
+        let Some(&typical) = misses.get(misses.len() / 2) else {
+            return false;
+        };
+        distance(matched, v) < VELOCITY_BACKS_MATCH * distance(matched, odometry)
+            && distance(odometry, v) > ODOMETRY_MISSES_VELOCITY * typical
+    }
+}
+
+/// Distance between two poses' positions, metres.
+fn distance(a: &Pose2, b: &Pose2) -> f64 {
+    (a.x - b.x).hypot(a.y - b.y)
 }
 
 /// The scan information (the larger eigenvalue of `translation_information`, summed over the
@@ -693,7 +759,7 @@ mod tests {
                 match_error_m * jitter(i + 29),
                 0.0,
             ));
-            q.observe(&previous, &odometry, &matched, &ISOTROPIC, &c);
+            q.observe(&previous, &odometry, &matched, &ISOTROPIC, None, &c);
             previous = truth;
         }
         (q, c)
@@ -710,7 +776,7 @@ mod tests {
         let previous = Pose2::default();
         let odometry = Pose2::new(0.5, 0.0, 0.0);
         let matched = Pose2::new(0.45, 0.03, 0.0);
-        let fused = q.fuse(&previous, &odometry, &matched, &ISOTROPIC, &c);
+        let fused = q.fuse(&previous, &odometry, &matched, &ISOTROPIC, None, &c);
         assert!(fused.match_weight.0 < 0.1, "{fused:?}");
         assert!((fused.pose.x - 0.5).abs() < 0.005, "{fused:?}");
         assert!(fused.noise.sigma_m < matched_noise(&odometry, &c).sigma_m);
@@ -729,6 +795,7 @@ mod tests {
             &Pose2::new(0.5, 0.0, 0.0),
             &Pose2::new(0.4, 0.05, 0.0),
             &ISOTROPIC,
+            None,
             &c,
         );
         assert!(fused.match_weight.0 > 0.8, "{fused:?}");
@@ -746,7 +813,7 @@ mod tests {
             let truth = previous.compose(&step);
             let odometry = previous.compose(&Pose2::new(0.5 * 1.03, 0.0, 0.11));
             let matched = truth.compose(&Pose2::new(0.005 * jitter(i), 0.005 * jitter(i + 3), 0.0));
-            q.observe(&previous, &odometry, &matched, &ISOTROPIC, &c);
+            q.observe(&previous, &odometry, &matched, &ISOTROPIC, None, &c);
             previous = truth;
         }
         let k = q.calibration();
@@ -755,12 +822,57 @@ mod tests {
         // The next step: the fused pose follows the calibrated odometry, i.e. the truth.
         let odometry = previous.compose(&Pose2::new(0.5 * 1.03, 0.0, 0.11));
         let truth = previous.compose(&step);
-        let fused = q.fuse(&previous, &odometry, &truth, &ISOTROPIC, &c);
+        let fused = q.fuse(&previous, &odometry, &truth, &ISOTROPIC, None, &c);
         let e = truth.between(&fused.pose);
         assert!(e.x.hypot(e.y) < 0.003 && e.theta.abs() < 0.002, "{e:?}");
         // Good odometry is not "corrected" by the matcher's noise.
         let (q, _) = run(0.001, 0.02);
         assert_eq!(q.calibration(), Calibration::default());
+    }
+
+    #[test]
+    fn an_odometry_glitch_that_constant_velocity_exposes_is_left_to_the_match() {
+        // Good odometry (1 mm), matches good to 1 cm, constant velocity that predicts them to
+        // about 1 cm: steps of 0.23 m at a steady speed.
+        let c = ScanMatchConfig::default();
+        let mut q = OdometryQuality::new();
+        let mut previous = Pose2::default();
+        let step = Pose2::new(0.23, 0.0, 0.0);
+        let off = |p: &Pose2, sigma: f64, i: usize| {
+            p.compose(&Pose2::new(sigma * jitter(i), sigma * jitter(i + 7), 0.0))
+        };
+        for i in 0..100 {
+            let truth = previous.compose(&step);
+            let (odometry, matched) = (off(&truth, 0.001, i), off(&truth, 0.01, i + 13));
+            let velocity = off(&truth, 0.005, i + 41);
+            q.observe(
+                &previous,
+                &odometry,
+                &matched,
+                &ISOTROPIC,
+                Some(&velocity),
+                &c,
+            );
+            previous = truth;
+        }
+        // The odometry, sampled off the scan's time, reads 0.37 m; the match and constant
+        // velocity agree on 0.23 m.
+        let truth = previous.compose(&step);
+        let odometry = previous.compose(&Pose2::new(0.37, 0.0, 0.0));
+        let glitched = q.fuse(&previous, &odometry, &truth, &ISOTROPIC, Some(&truth), &c);
+        assert!(glitched.glitch, "{glitched:?}");
+        assert!(distance(&glitched.pose, &truth) < 0.01, "{glitched:?}");
+        // Without constant velocity's word the slip grows the odometry's variance only to 3 σ,
+        // and the odometry keeps most of its say.
+        let slipped = q.fuse(&previous, &odometry, &truth, &ISOTROPIC, None, &c);
+        assert!(!slipped.glitch, "{slipped:?}");
+        assert!(distance(&slipped.pose, &truth) > 0.05, "{slipped:?}");
+        // A match 0.14 m off good odometry that constant velocity does not back is a matcher
+        // error: the odometry keeps the step.
+        let wrong = truth.compose(&Pose2::new(-0.14, 0.0, 0.0));
+        let kept = q.fuse(&previous, &truth, &wrong, &ISOTROPIC, Some(&truth), &c);
+        assert!(!kept.glitch, "{kept:?}");
+        assert!(distance(&kept.pose, &truth) < 0.01, "{kept:?}");
     }
 
     #[test]
@@ -773,11 +885,11 @@ mod tests {
             Pose2::new(0.45, 0.01, 0.01),
         );
         for _ in 1..MIN_STEPS {
-            q.observe(&p, &o, &m, &ISOTROPIC, &c);
+            q.observe(&p, &o, &m, &ISOTROPIC, None, &c);
         }
         assert_eq!(q.noise(&o, &c), None);
-        assert_eq!(q.fuse(&p, &o, &m, &ISOTROPIC, &c).pose, m);
-        q.observe(&p, &o, &m, &ISOTROPIC, &c);
+        assert_eq!(q.fuse(&p, &o, &m, &ISOTROPIC, None, &c).pose, m);
+        q.observe(&p, &o, &m, &ISOTROPIC, None, &c);
         assert!(q.noise(&o, &c).is_some());
     }
 }

@@ -846,6 +846,10 @@ pub struct CorrectionStats {
     /// matched (before the odometry's error was learnt, or bridging a stalled odometry).
     #[serde(default)]
     pub fused_with_odometry: u64,
+    /// `graph`: fused steps whose odometry translation was taken for a glitch, the match deciding
+    /// (constant velocity backed it; see [`fusion`]).
+    #[serde(default)]
+    pub odometry_glitches: u64,
     /// `graph`: times the start of the run was mapped again once the odometry's error was known
     /// (0 or 1; see `warm_up_replay_odometry_weight`).
     #[serde(default)]
@@ -1400,15 +1404,20 @@ impl CorrectedMapper {
                                 g.local.accepted(m.score);
                                 let pose = if fresh {
                                     let info = m.translation_information;
+                                    let velocity = prediction.velocity();
                                     if !g.replaying {
-                                        g.odometry_quality
-                                            .observe(&prev, &primary, &m.pose, &info, &cfg);
+                                        g.odometry_quality.observe(
+                                            &prev, &primary, &m.pose, &info, velocity, &cfg,
+                                        );
                                     }
                                     let f = g
                                         .odometry_quality
-                                        .fuse(&prev, &primary, &m.pose, &info, &cfg);
+                                        .fuse(&prev, &primary, &m.pose, &info, velocity, &cfg);
                                     if f.match_weight != (1.0, 1.0) {
                                         self.stats.fused_with_odometry += 1;
+                                    }
+                                    if f.glitch {
+                                        self.stats.odometry_glitches += 1;
                                     }
                                     fused_noise = Some(f.noise);
                                     f.pose

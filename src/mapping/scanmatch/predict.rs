@@ -43,6 +43,12 @@ impl Prediction {
         self.candidates.first().copied().unwrap_or_default()
     }
 
+    /// The constant-velocity guess, when it is offered beside the odometry's accounts of the
+    /// motion (not while the odometry is stalled: then every candidate counts as one).
+    pub fn velocity(&self) -> Option<&Pose2> {
+        self.candidates.get(self.odometry_accounts)
+    }
+
     /// The candidates a match is judged against (see [`Prediction::odometry_accounts`]).
     pub fn judged(&self) -> &[Pose2] {
         let n = self
