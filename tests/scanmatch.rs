@@ -145,8 +145,8 @@ fn csail_scan_matching_stays_within_its_regression_bound() {
     );
 }
 
-/// `graph`'s bound on CSAIL's mean translational relation error, metres (measured 0.0305 m, and
-/// 0.030–0.031 m started 10–30 scans in; 0.034–0.036 m before odometry glitches were left to the
+/// `graph`'s bound on CSAIL's mean translational relation error, metres (measured 0.0317 m, and
+/// 0.030–0.032 m started 10–30 scans in; 0.034–0.036 m before odometry glitches were left to the
 /// match; the target of 0.010 m is not reached, see docs/scan-matching.md).
 const GRAPH_CSAIL_BOUND_M: f64 = 0.034;
 /// `graph`'s bounds on the drift-added Intel log (seed 1, the 10 % / 3 % drift), metres:

@@ -43,9 +43,15 @@
 //!   (mit-csail.clf: a step of 0.37 m where the robot moved 0.23 m, the next one short by as
 //!   much). The constant-velocity guess tells them apart: when the match lies within
 //!   [`VELOCITY_BACKS_MATCH`] of the residual from it, and the odometry misses it by more than
-//!   [`ODOMETRY_MISSES_VELOCITY`] times its typical miss of the matches, the odometry's variance
-//!   grows to the whole residual, and the match decides. On a robot whose odometry is good the
-//!   match lies near the odometry and the rule never fires.
+//!   [`ODOMETRY_MISSES_VELOCITY`] times its own typical miss of it, the odometry's variance grows
+//!   to the whole residual, and the match decides. Only a firm match may overrule the odometry so:
+//!   one whose scan pins the pose at least as well as a typical Intel scan
+//!   ([`REFERENCE_INFORMATION`]), in every direction (`PINNED_RATIO`); the simulated PB9-11's 91
+//!   beams to 4 m never do, and on them the rule cost a drifting loop its closure. On a robot whose odometry is good the match
+//!   lies near the odometry and the rule never fires. The odometry's miss is measured against its
+//!   own usual one, not the match's: the guess carries the previous steps forward, so where the
+//!   matcher errs the same way step after step (short in Duke's corridors) the guess errs with
+//!   it and would back it.
 //!
 //! Good odometry keeps the trajectory on the odometry; poor odometry leaves it to the matcher, as
 //! before.
@@ -76,9 +82,12 @@ const OUTLIER_Z2: f64 = 9.0;
 /// A slip is an odometry glitch when the match lies within this fraction of the residual from
 /// the constant-velocity guess (see the module docs).
 pub const VELOCITY_BACKS_MATCH: f64 = 0.5;
-/// ... and the odometry misses that guess by more than this many times the median miss of the
-/// recent matches (how well constant velocity predicts this robot at this scan rate).
+/// ... and the odometry misses that guess by more than this many times its median miss of it
+/// over the recent steps (how well constant velocity and this odometry agree, at this scan rate).
 pub const ODOMETRY_MISSES_VELOCITY: f64 = 4.0;
+/// A match pins the translation in every direction when its variance along the weakest is at most
+/// this many times that along the firmest.
+const PINNED_RATIO: f64 = 4.0;
 /// Median of `r²/σ²` for a 1-D Gaussian (χ² with 1 degree of freedom).
 const MEDIAN_CHI2_1: f64 = 0.454_936_423_119_572_8;
 
@@ -315,8 +324,8 @@ pub struct OdometryQuality {
     calibration: Calibration,
     /// The fit over `steps`, once there are [`MIN_STEPS`] of them.
     fitted: Option<(VarianceModel, VarianceModel)>,
-    /// How far the constant-velocity guess was from each accepted match, metres (the latest, at
-    /// most [`WINDOW`]).
+    /// How far the odometry was from the constant-velocity guess at each accepted match, metres
+    /// (the latest, at most [`WINDOW`]).
     velocity_misses: VecDeque<f64>,
 }
 
@@ -349,7 +358,7 @@ impl OdometryQuality {
             motion,
             residual: odometry.between(matched),
             firm: (cs * fx - sn * fy, sn * fx + cs * fy),
-            pinned: shape.ratio <= 4.0,
+            pinned: shape.ratio <= PINNED_RATIO,
             match_var: (m.sigma_m.powi(2), m.sigma_rad.powi(2)),
         };
         if !(step.residual.is_finite() && motion.is_finite()) {
@@ -360,7 +369,7 @@ impl OdometryQuality {
             return;
         }
         if let Some(miss) = velocity
-            .map(|v| distance(matched, v))
+            .map(|v| distance(odometry, v))
             .filter(|m| m.is_finite())
         {
             if self.velocity_misses.len() >= WINDOW {
@@ -576,7 +585,9 @@ impl OdometryQuality {
                     (sum[1][1] * rx * rx - 2.0 * sum[0][1] * rx * ry + sum[0][0] * ry * ry) / det;
                 if z2 > OUTLIER_Z2 {
                     ot2 *= z2 / OUTLIER_Z2;
-                    glitch = self.odometry_glitched(odometry, matched, velocity);
+                    let shape = MatchShape::of(information);
+                    let firm = shape.strong >= REFERENCE_INFORMATION && shape.ratio <= PINNED_RATIO;
+                    glitch = firm && self.odometry_glitched(odometry, matched, velocity);
                     if glitch {
                         ot2 = ot2.max(0.5 * (rx * rx + ry * ry));
                     }
