@@ -320,6 +320,38 @@ fn eval_relations_on_a_hand_made_case_and_bad_input() {
 }
 
 #[test]
+fn eval_relations_into_a_reader_that_has_gone_ends_quietly() {
+    // `eval-relations … | head -1`: the reader closes the pipe; the report used to panic.
+    let tmp = tempfile::tempdir().unwrap();
+    let (poses, relations, json) = (
+        tmp.path().join("poses.txt"),
+        tmp.path().join("hand.relations"),
+        tmp.path().join("r.json"),
+    );
+    std::fs::write(&poses, "0.0 0 0 0\n1.0 1 0 0\n").unwrap();
+    std::fs::write(&relations, "0.0 1.0 1.0 0 0 0 0 0\n").unwrap();
+    let mut child = station()
+        .arg("eval-relations")
+        .args([&poses, &relations])
+        .arg("--json")
+        .arg(&json)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Closed before the command has read its files, so its first line meets a broken pipe.
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+    // The file it was asked for is written all the same.
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(report["used"], 1);
+}
+
+#[test]
 fn pose_correction_on_a_live_link_is_refused_with_a_reason() {
     // Every mode works on a live robot's fallback map (tests/link.rs maps the simulated robot
     // with scan-match and graph, tests/ros2.rs a ROS 2 robot); the rest is refused with a reason.

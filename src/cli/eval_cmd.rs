@@ -49,22 +49,37 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
             args.tolerance
         );
     }
+    // The file first: a reader of the text that leaves early (`| head`) ends the printing.
+    if let Some(json) = &args.json {
+        let text = serde_json::to_string_pretty(&report)?;
+        crate::session::fsutil::write_atomic(json, text.as_bytes())
+            .with_context(|| format!("cannot write {}", json.display()))?;
+    }
     let t = &report.translation_m;
     let r = &report.rotation_deg;
-    println!(
+    outln!(
         "relations: {} used of {} ({} without a pose within {} s)",
-        report.used, report.relations, report.unmatched, args.tolerance
-    );
-    println!(
+        report.used,
+        report.relations,
+        report.unmatched,
+        args.tolerance
+    )?;
+    outln!(
         "translation error: {:.4} ± {:.4} m (max {:.4} m, mean square {:.6} m²)",
-        t.mean, t.std, t.max, t.mean_square
-    );
-    println!(
+        t.mean,
+        t.std,
+        t.max,
+        t.mean_square
+    )?;
+    outln!(
         "rotation error:    {:.3} ± {:.3} deg (max {:.3} deg, mean square {:.4} deg²)",
-        r.mean, r.std, r.max, r.mean_square
-    );
+        r.mean,
+        r.std,
+        r.max,
+        r.mean_square
+    )?;
     if let Some(s) = &report.straight_sideways {
-        println!(
+        outln!(
             "straight relations: {} (turn < {:.1} deg, ≥ {} m forward, ≤ {} s); sideways motion σ {:.4} m \
              in the reference, {:.4} m in the estimate",
             s.relations,
@@ -73,18 +88,13 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<()> {
             STRAIGHT_MAX_SECONDS,
             s.reference_sd_m,
             s.estimate_sd_m
-        );
+        )?;
         if s.reference_looks_noisy() {
-            println!(
+            outln!(
                 "  the reference moves sideways while driving straight and the estimate does not: most \
                  likely noise of the reference, which no trajectory can match more closely"
-            );
+            )?;
         }
-    }
-    if let Some(json) = &args.json {
-        let text = serde_json::to_string_pretty(&report)?;
-        crate::session::fsutil::write_atomic(json, text.as_bytes())
-            .with_context(|| format!("cannot write {}", json.display()))?;
     }
     Ok(())
 }

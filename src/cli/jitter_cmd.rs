@@ -119,16 +119,16 @@ pub fn run(args: &JitterArgs) -> anyhow::Result<()> {
         .poses
         .as_ref()
         .map_or_else(|| "the log's own".to_owned(), |p| p.display().to_string());
-    println!(
+    outln!(
         "scans: {} with a pose of {} ({source} poses); beams {MIN_RANGE_M}–{} m",
         posed.len(),
         total,
         args.max_range
-    );
+    )?;
     let mut gaps = Vec::new();
     for gap in 1..=args.gaps {
         let Some(j) = pose_jitter(&posed, gap) else {
-            println!("gap {gap}: too few pairs aligned to measure");
+            outln!("gap {gap}: too few pairs aligned to measure")?;
             continue;
         };
         gaps.push(GapReport {
@@ -140,7 +140,7 @@ pub fn run(args: &JitterArgs) -> anyhow::Result<()> {
             heading_jitter_deg: j.heading_sd_rad().to_degrees(),
             position_jitter_m_per_axis: j.position_sd_m(),
         });
-        println!(
+        outln!(
             "gap {gap}: {} pairs aligned ({} refused); corrections rms {:.3} deg, {:.4} m; \
              per-pose jitter {:.3} deg, {:.4} m per axis",
             j.pairs,
@@ -149,13 +149,13 @@ pub fn run(args: &JitterArgs) -> anyhow::Result<()> {
             j.position_correction_rms_m,
             j.heading_sd_rad().to_degrees(),
             j.position_sd_m()
-        );
+        )?;
     }
     if !gaps.is_empty() {
-        println!(
+        outln!(
             "  on a relation d metres long, a heading jitter of σ costs about 0.8·σ·d and a \
              position jitter of σ about 1.8·σ"
-        );
+        )?;
     }
     if let Some(json) = &args.json {
         let report = Report {

@@ -137,18 +137,18 @@ pub fn run(args: &KeysArgs) -> anyhow::Result<()> {
         KeysCommand::Init { dir, mission, days } => {
             let ca = keys::init(dir, mission.as_deref(), *days)
                 .with_context(|| format!("cannot create a mission in {}", dir.display()))?;
-            println!(
+            outln!(
                 "mission {:?}: CA {} (valid until {})\n  {}\n  {} (private: keep it with the mission lead, never on a robot)",
                 ca.mission,
                 ca.cert.fingerprint,
                 ca.cert.expires(),
                 dir.join(keys::CA_CERT_FILE).display(),
                 dir.join(keys::CA_KEY_FILE).display()
-            );
-            println!(
+            )?;
+            outln!(
                 "next: rescue-station keys add {0} --robot ID, rescue-station keys add {0} --station NAME",
                 dir.display()
-            );
+            )?;
             Ok(())
         }
         KeysCommand::Add {
@@ -164,19 +164,22 @@ pub fn run(args: &KeysArgs) -> anyhow::Result<()> {
             };
             let cert = keys::add(dir, &identity, *days)
                 .with_context(|| format!("cannot add {identity} to {}", dir.display()))?;
-            println!(
+            outln!(
                 "{identity} ({}), valid until {}\n  {}\n  {} (private, mode 0600)",
                 identity.role().label(),
                 cert.expires(),
                 identity.cert_path(dir).display(),
                 identity.key_path(dir).display()
-            );
+            )?;
             Ok(())
         }
         KeysCommand::List { dir } => {
             let l = keys::list(dir)
                 .with_context(|| format!("cannot read the mission in {}", dir.display()))?;
-            print!("{}", format_listing(&l));
+            std::io::Write::write_all(
+                &mut std::io::stdout().lock(),
+                format_listing(&l).as_bytes(),
+            )?;
             Ok(())
         }
     }

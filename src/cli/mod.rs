@@ -2,6 +2,16 @@
 //!
 //! Errors are reported here, once, with their context chain (`anyhow` at the edge).
 
+/// `println!` for a command's report on standard output, returning the write's error instead of
+/// panicking on it: a reader that has gone (`eval-relations … | head -1`) ends the command
+/// quietly ([`main`] lets a broken pipe pass).
+macro_rules! outln {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        writeln!(std::io::stdout().lock(), $($arg)*)
+    }};
+}
+
 mod drift_cmd;
 mod eval_cmd;
 mod export_cmd;
@@ -78,11 +88,21 @@ pub fn main() -> ExitCode {
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
+        // The reader of standard output went away (`| head`): what it wanted it has.
+        Err(e) if is_broken_pipe(&e) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e:#}");
             ExitCode::FAILURE
         }
     }
+}
+
+/// Whether an error comes from writing to a pipe whose reader has gone.
+fn is_broken_pipe(e: &anyhow::Error) -> bool {
+    e.chain().any(|c| {
+        c.downcast_ref::<std::io::Error>()
+            .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe)
+    })
 }
 
 fn init_tracing() {
