@@ -47,8 +47,8 @@
 //!   to the whole residual, and the match decides. Only a firm match may overrule the odometry so:
 //!   one whose scan pins the pose at least as well as a typical Intel scan
 //!   ([`REFERENCE_INFORMATION`]), in every direction (`PINNED_RATIO`); the simulated PB9-11's 91
-//!   beams to 4 m never do, and on them the rule cost a drifting loop its closure. On a robot whose odometry is good the match
-//!   lies near the odometry and the rule never fires. The odometry's miss is measured against its
+//!   beams to 4 m never do, and on them the rule cost a drifting loop its closure. On a robot
+//!   whose odometry is good the match lies near the odometry and the rule never fires. The odometry's miss is measured against its
 //!   own usual one, not the match's: the guess carries the previous steps forward, so where the
 //!   matcher errs the same way step after step (short in Duke's corridors) the guess errs with
 //!   it and would back it.
