@@ -673,6 +673,21 @@ fn graph_mode_removes_drift_added_to_the_corrected_intel_log() {
     );
 }
 
+/// The same check on scans re-cast from the corrected poses (`drift --recast`), whose truth is
+/// exact: the nearby pairs come out below the 0.021–0.026 m that the reference's own jitter
+/// costs a trajectory on the real scans (docs/scan-matching.md; seed 1: 0.018 m against 0.029 m).
+#[test]
+fn graph_mode_on_recast_intel_scans_is_scored_against_an_exact_truth() {
+    let Some(intel) = intel() else { return };
+    let s = drift_and_score(&intel, &["--recast"]);
+    assert!(s.odometry_far > 0.5, "the drift is real: {s:?}");
+    assert!(s.graph_near < 0.024, "nearby pairs: {s:?}");
+    assert!(
+        s.graph_far < INTEL_FAR_BOUND_M && s.graph_far * 20.0 < s.odometry_far,
+        "far-apart pairs: {s:?}"
+    );
+}
+
 /// Started 10 scans in, the drift seed 1 has a turn in place (scan 761) matched 8° off.
 /// Every closure after it was onto nodes after the turn, and each one shrank the heading window
 /// of the next search back to its 3° base, so the heading stayed 12–15° off to the end of the log

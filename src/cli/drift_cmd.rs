@@ -11,6 +11,7 @@ use crate::logs::writer::format_carmen;
 use crate::logs::{LogOptions, read_log};
 use crate::mapping::drift::{DriftModel, add_drift, far_relations, nearby_relations};
 use crate::mapping::eval::format_relations;
+use crate::mapping::recast::{RecastSettings, recast_scans};
 use crate::mapping::scan::LaserScan;
 use crate::mapping::trajectory::TimedPose;
 use crate::session::fsutil::write_atomic;
@@ -53,6 +54,19 @@ pub struct DriftArgs {
     /// Number of far-apart pairs.
     #[arg(long, default_value_t = 1000)]
     pub far_count: usize,
+    /// Cast every scan again from its corrected pose, through a world made of the log's own end
+    /// points, so that the poses are exactly right for the scans (`mapping::recast`): the check
+    /// then scores the method, not the disagreement between the reference and its scans.
+    #[arg(long)]
+    pub recast: bool,
+    /// With `--recast`: σ of the noise added to each re-cast range, metres.
+    #[arg(
+        long,
+        value_name = "METRES",
+        default_value_t = 0.01,
+        requires = "recast"
+    )]
+    pub recast_noise: f64,
 }
 
 /// Runs `drift`.
@@ -74,14 +88,31 @@ pub fn run(args: &DriftArgs) -> anyhow::Result<()> {
     }
     // The log's errors name the file and line already.
     let log = read_log(&args.log, LogOptions::default())?;
-    let scans: Vec<LaserScan> = log.scans().cloned().collect();
+    let mut scans: Vec<LaserScan> = log.scans().cloned().collect();
     if scans.is_empty() {
         anyhow::bail!("{} holds no laser scans", args.log.display());
     }
+    if args.recast {
+        let settings = RecastSettings {
+            range_noise_m: args.recast_noise,
+            seed: args.seed,
+            ..RecastSettings::default()
+        };
+        scans = recast_scans(&scans, &settings)
+            .with_context(|| format!("cannot re-cast the scans of {}", args.log.display()))?;
+    }
     let drifted = add_drift(&scans, &model);
+    let recast = if args.recast {
+        format!(
+            ";\nscans re-cast from the corrected poses through the log's own map, range noise {} m",
+            args.recast_noise
+        )
+    } else {
+        String::new()
+    };
     let header = format!(
         "{} with odometry drift added by rescue-station drift:\n\
-         translation noise {}, rotation noise {}, rotation scale error {}, seed {}",
+         translation noise {}, rotation noise {}, rotation scale error {}, seed {}{recast}",
         args.log.display(),
         model.translation_noise,
         model.rotation_noise,

@@ -14,6 +14,7 @@ pub mod mapper;
 pub mod occupancy;
 pub mod odometry;
 pub mod pyramid;
+pub mod recast;
 pub mod render;
 pub mod routes;
 pub mod scan;
