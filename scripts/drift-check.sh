@@ -3,12 +3,15 @@
 # on runs it was not tuned on.
 #
 #   scripts/drift-check.sh [--seeds "5 6 ... 16"] [--binary PATH] [--scan-match-config FILE]
-#                          [--little] [--jobs 2]
+#                          [--little] [--recast] [--jobs 2]
 #
 # For each seed: `rescue-station drift` adds the issue's drift (10 % noise, 3 % turn scale) to the
 # corrected Intel log (`--little`: 0.1 % noise and no scale error instead), `map --pose-correction
 # graph` maps it, and `eval-relations` scores the trajectory on the nearby pairs (target ≤ 0.03 m)
 # and on 1000 random far-apart pairs (target ≤ 0.10 m), and the drifted odometry the same way.
+# `--recast`: the scans are cast again from the corrected poses through the log's own map
+# (`drift --recast`), so that the truth is exact and the score is the method's alone, not the
+# reference's disagreement with its scans (docs/scan-matching.md).
 # Prints one line per seed, then the means.
 # The drifted logs are kept in target/drift-check (a seed gives the same log everywhere).
 #
@@ -26,6 +29,7 @@ seeds="5 6 7 8 9 10 11 12 13 14 15 16"
 binary=""
 config=""
 little=0
+recast=0
 jobs=2
 
 while [[ $# -gt 0 ]]; do
@@ -34,8 +38,9 @@ while [[ $# -gt 0 ]]; do
     --binary) binary="$2"; shift 2 ;;
     --scan-match-config) config="$2"; shift 2 ;;
     --little) little=1; shift ;;
+    --recast) recast=1; shift ;;
     --jobs) jobs="$2"; shift 2 ;;
-    -h|--help) sed -n '2,19p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,22p' "$0"; exit 0 ;;
     *) echo "unknown argument $1 (see --help)" >&2; exit 2 ;;
   esac
 done
@@ -51,15 +56,17 @@ fi
 mkdir -p "$work"
 kind="issue"
 [[ $little -eq 1 ]] && kind="little"
+[[ $recast -eq 1 ]] && kind="recast-$kind"
 run_id="$$"
 
 one() {
   local seed="$1"
   local base="$work/$kind-$seed"
   local drift_args=() map_args=()
-  if [[ "$kind" == little ]]; then
+  if [[ "$kind" == *little ]]; then
     drift_args=(--translation-noise 0.001 --rotation-noise 0.001 --rotation-scale-error 0)
   fi
+  [[ "$kind" == recast-* ]] && drift_args+=(--recast)
   [[ -n "$config" ]] && map_args=(--scan-match-config "$config")
   if [[ ! -f "$base.clf" ]]; then
     "$binary" drift "$log" --out "$base.clf.part" --near-relations "$base.near" \
