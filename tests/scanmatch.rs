@@ -688,6 +688,33 @@ fn graph_mode_on_recast_intel_scans_is_scored_against_an_exact_truth() {
     );
 }
 
+/// An absurd `--recast-noise` is refused by its flag's name, before anything is read or written.
+#[test]
+fn drift_refuses_an_absurd_recast_noise_by_name() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("drifted.clf");
+    let run = station()
+        .arg("drift")
+        .arg(tmp.path().join("absent.clf"))
+        .arg("--out")
+        .arg(&out)
+        .args(["--recast", "--recast-noise", "5"])
+        .output()
+        .unwrap();
+    assert!(!run.status.success());
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(
+        stderr.contains("--recast-noise must be 0 to 1 metres, got 5"),
+        "{stderr}"
+    );
+    assert_eq!(
+        stderr.matches("--recast-noise").count(),
+        1,
+        "said once: {stderr}"
+    );
+    assert!(!out.exists());
+}
+
 /// Started 10 scans in, the drift seed 1 has a turn in place (scan 761) matched 8° off.
 /// Every closure after it was onto nodes after the turn, and each one shrank the heading window
 /// of the next search back to its 3° base, so the heading stayed 12–15° off to the end of the log

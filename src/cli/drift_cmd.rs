@@ -86,6 +86,12 @@ pub fn run(args: &DriftArgs) -> anyhow::Result<()> {
             anyhow::bail!("{flag} must be a finite number of metres > 0, got {value}");
         }
     }
+    if !(args.recast_noise.is_finite() && (0.0..=1.0).contains(&args.recast_noise)) {
+        anyhow::bail!(
+            "--recast-noise must be 0 to 1 metres, got {}",
+            args.recast_noise
+        );
+    }
     // The log's errors name the file and line already.
     let log = read_log(&args.log, LogOptions::default())?;
     let mut scans: Vec<LaserScan> = log.scans().cloned().collect();
