@@ -43,7 +43,7 @@ impl Default for RecastSettings {
     }
 }
 
-/// Largest world rasterised, cells (150 MB of counts and walls): 7000 × 7000 at 5 cm is 350 m
+/// Largest world rasterised, cells (100 MB of end-point counts): 7000 × 7000 at 5 cm is 350 m
 /// square.
 pub const MAX_CELLS: usize = 50_000_000;
 
@@ -106,13 +106,14 @@ impl RecastSettings {
     }
 }
 
-/// The world: a dense grid of wall cells.
+/// The world: a dense grid of end-point counts; a cell with `min_hits` or more is a wall.
 struct World {
     origin: (f64, f64),
     resolution: f64,
     width: usize,
     height: usize,
-    wall: Vec<bool>,
+    hits: Vec<u16>,
+    min_hits: u32,
 }
 
 impl World {
@@ -174,10 +175,8 @@ impl World {
             resolution: s.resolution,
             width,
             height,
-            wall: hits
-                .into_iter()
-                .map(|h| u32::from(h) >= s.min_hits)
-                .collect(),
+            hits,
+            min_hits: s.min_hits,
         })
     }
 
@@ -185,7 +184,8 @@ impl World {
         if i < 0 || j < 0 || i as usize >= self.width || j as usize >= self.height {
             return None;
         }
-        self.wall.get(j as usize * self.width + i as usize).copied()
+        let hits = self.hits.get(j as usize * self.width + i as usize)?;
+        Some(u32::from(*hits) >= self.min_hits)
     }
 
     /// Distance from `from` along the unit direction `dir` at which the ray enters the first wall
