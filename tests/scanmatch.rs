@@ -674,16 +674,17 @@ fn graph_mode_removes_drift_added_to_the_corrected_intel_log() {
 }
 
 /// The same check on scans re-cast from the corrected poses (`drift --recast`), whose truth is
-/// exact: the nearby pairs come out below the 0.021–0.026 m that the reference's own jitter
-/// costs a trajectory on the real scans (docs/scan-matching.md; seed 1: 0.018 m against 0.029 m).
+/// exact: the nearby pairs come out well below the 0.021–0.026 m that the reference's own jitter
+/// costs a trajectory on the real scans (docs/scan-matching.md; seed 1: 0.012 m against 0.027 m,
+/// far-apart pairs 0.16 m; before the fusion learnt the matcher's error, 0.018 m).
 #[test]
 fn graph_mode_on_recast_intel_scans_is_scored_against_an_exact_truth() {
     let Some(intel) = intel() else { return };
     let s = drift_and_score(&intel, &["--recast"]);
     assert!(s.odometry_far > 0.5, "the drift is real: {s:?}");
-    assert!(s.graph_near < 0.024, "nearby pairs: {s:?}");
+    assert!(s.graph_near < 0.016, "nearby pairs: {s:?}");
     assert!(
-        s.graph_far < INTEL_FAR_BOUND_M && s.graph_far * 20.0 < s.odometry_far,
+        s.graph_far < 0.2 && s.graph_far * 20.0 < s.odometry_far,
         "far-apart pairs: {s:?}"
     );
 }

@@ -33,6 +33,21 @@
 //!   the previous estimate (the first is the configured model scaled by the median ratio), and the
 //!   fit is then rescaled so that its median matches the residuals' (the matcher's errors have
 //!   heavy tails, and a mean would count them as the odometry's).
+//! - **The matcher's own error.** The configured growth with the step (`matched_sigma_per_m`,
+//!   `matched_sigma_rad_per_rad`) is a cautious bound, and it is what the odometry's fit, the
+//!   slip test below and the guard use. The weights of the fusion use the matcher's error as
+//!   the run shows it: the step-independent terms (`matched_sigma_m`, `matched_sigma_rad`,
+//!   scaled by the scan's information as above) times a learnt factor. The factor is taken
+//!   where the odometry cannot err much: the steps whose fitted odometry variance is at most
+//!   [`ODOMETRY_SHARE`] of that matcher variance (a turn in place for the translation, a straight
+//!   drive for the heading, every step of a good odometry). It is the factor at which their
+//!   residuals, against both errors together, have a Gaussian's median, within
+//!   [`MIN_MATCHER_SCALE`] ..= [`MAX_MATCHER_SCALE`]; 1 when fewer than [`MIN_STEPS`] such steps
+//!   are in the window. On the re-cast Intel scans (exact truth) the matcher's step error
+//!   hardly grows with the step (median 7 mm at turns in place, 8 mm on 0.5 m and longer
+//!   drives; 3.3 mrad whether turning or not), where the configured model says 11 and 30 mm,
+//!   5 and 15 mrad: with it, a poor odometry kept a tenth of the weight of every drive and
+//!   every turn, and its noise went into the map.
 //! - **Fusion.** The step is the information-weighted mean of the calibrated odometry's pose and
 //!   the match (translation in the map frame with both covariances, heading separately), and its
 //!   pose-graph edge gets the fused σ. A residual beyond three σ of both errors together is an
@@ -71,8 +86,10 @@ pub const MIN_STEPS: usize = 20;
 const CALIBRATION_MIN_DISTANCE: f64 = 0.05;
 /// Turns smaller than this do not count for the turn calibration, radians.
 const CALIBRATION_MIN_TURN: f64 = 0.02;
-/// The estimated odometry error is at least this fraction of the configured model.
-pub const MIN_FRACTION: f64 = 0.01;
+/// The estimated odometry error is at least this fraction of the configured model (0.3 %: the
+/// drift check's good odometry, 0.1 % per step, is then believed to about its own error; at 1 %
+/// the matcher's learnt error outweighed it).
+pub const MIN_FRACTION: f64 = 0.003;
 /// The matcher's translation variance along the direction a scan pins least is at most this many
 /// times the configured one (a corridor pins nothing along itself; the odometry then decides).
 pub const MAX_ANISOTROPY: f64 = 400.0;
@@ -88,6 +105,14 @@ pub const ODOMETRY_MISSES_VELOCITY: f64 = 4.0;
 /// A match pins the translation in every direction when its variance along the weakest is at most
 /// this many times that along the firmest.
 const PINNED_RATIO: f64 = 4.0;
+/// The matcher's learnt error is at least this fraction of its configured step-independent
+/// terms (σ ratio).
+pub const MIN_MATCHER_SCALE: f64 = 0.25;
+/// ... and at most this multiple.
+pub const MAX_MATCHER_SCALE: f64 = 4.0;
+/// Steps whose fitted odometry variance is at most this fraction of the matcher's
+/// step-independent variance measure the matcher's own error.
+const ODOMETRY_SHARE: f64 = 0.25;
 /// Median of `r²/σ²` for a 1-D Gaussian (χ² with 1 degree of freedom).
 const MEDIAN_CHI2_1: f64 = 0.454_936_423_119_572_8;
 
@@ -97,6 +122,14 @@ pub fn matched_noise(motion: &Pose2, c: &ScanMatchConfig) -> OdometryNoise {
         sigma_m: c.matched_sigma_m + c.matched_sigma_per_m * motion.x.hypot(motion.y),
         sigma_rad: c.matched_sigma_rad
             + c.matched_sigma_rad_per_rad * normalize_angle(motion.theta).abs(),
+    }
+}
+
+/// The configured error of a matched step without its growth with the step.
+fn flat_noise(c: &ScanMatchConfig) -> OdometryNoise {
+    OdometryNoise {
+        sigma_m: c.matched_sigma_m,
+        sigma_rad: c.matched_sigma_rad,
     }
 }
 
@@ -127,6 +160,8 @@ struct Step {
     pinned: bool,
     /// The matcher's configured variances at this step, translation (per component) and heading.
     match_var: (f64, f64),
+    /// The same without the growth with the step (`matched_sigma_m`, `matched_sigma_rad`).
+    flat_var: (f64, f64),
 }
 
 impl Step {
@@ -324,6 +359,9 @@ pub struct OdometryQuality {
     calibration: Calibration,
     /// The fit over `steps`, once there are [`MIN_STEPS`] of them.
     fitted: Option<(VarianceModel, VarianceModel)>,
+    /// The matcher's error relative to its configured step-independent terms, translation and
+    /// heading (σ ratios), from the same fit.
+    matcher_scale: Option<(f64, f64)>,
     /// How far the odometry was from the constant-velocity guess at each accepted match, metres
     /// (the latest, at most [`WINDOW`]).
     velocity_misses: VecDeque<f64>,
@@ -360,6 +398,10 @@ impl OdometryQuality {
             firm: (cs * fx - sn * fy, sn * fx + cs * fy),
             pinned: shape.ratio <= PINNED_RATIO,
             match_var: (m.sigma_m.powi(2), m.sigma_rad.powi(2)),
+            flat_var: {
+                let f = scaled(flat_noise(c), shape.strong);
+                (f.sigma_m.powi(2), f.sigma_rad.powi(2))
+            },
         };
         if !(step.residual.is_finite() && motion.is_finite()) {
             return;
@@ -382,7 +424,17 @@ impl OdometryQuality {
         }
         self.steps.push_back(step);
         self.calibration = Calibration::of(&self.steps);
-        self.fitted = (self.steps.len() >= MIN_STEPS).then(|| self.fit(c));
+        let fit = (self.steps.len() >= MIN_STEPS).then(|| self.fit(c));
+        self.fitted = fit.map(|(t, h, _)| (t, h));
+        self.matcher_scale = fit.map(|(_, _, k)| k);
+    }
+
+    /// The matcher's error relative to its configured step-independent terms
+    /// (`matched_sigma_m`, `matched_sigma_rad`), translation and heading (σ ratios,
+    /// [`MIN_MATCHER_SCALE`] ..= [`MAX_MATCHER_SCALE`]; see the module docs); 1 until the
+    /// estimate exists.
+    pub fn matcher_scale(&self) -> (f64, f64) {
+        self.matcher_scale.unwrap_or((1.0, 1.0))
     }
 
     /// The odometry's systematic error as estimated so far (zero until [`MIN_STEPS`] steps).
@@ -410,8 +462,84 @@ impl OdometryQuality {
             .collect()
     }
 
-    /// Fits both models (see the module docs).
-    fn fit(&self, c: &ScanMatchConfig) -> (VarianceModel, VarianceModel) {
+    /// Fits both odometry models and the matcher's scale (see the module docs).
+    fn fit(&self, c: &ScanMatchConfig) -> (VarianceModel, VarianceModel, (f64, f64)) {
+        let (t, h) = self.fit_odometry(c);
+        let scale = (
+            self.matcher_scale_of(&t, c, true),
+            self.matcher_scale_of(&h, c, false),
+        );
+        (t, h, scale)
+    }
+
+    /// The matcher's σ relative to its step-independent configured one, in translation or
+    /// heading, given the odometry's fitted model: the factor at which the residuals of the
+    /// steps where the odometry's share is small (at most [`ODOMETRY_SHARE`] of that matcher
+    /// variance) have the median a Gaussian's would. Its excess over the configured error is
+    /// mostly in the odometry's fit already (which is against the configured matcher), so above
+    /// 1 it shows only where the odometry is good, and there the odometry decides anyway.
+    fn matcher_scale_of(
+        &self,
+        model: &VarianceModel,
+        c: &ScanMatchConfig,
+        translation: bool,
+    ) -> f64 {
+        let floor = |motion: &Pose2| {
+            let f = OdometryNoise::of(motion, c);
+            MIN_FRACTION * if translation { f.sigma_m } else { f.sigma_rad }
+        };
+        // (residual², step-independent matcher variance, odometry variance) of the qualifying
+        // steps.
+        let rows: Vec<(f64, f64, f64)> = self
+            .steps
+            .iter()
+            .filter_map(|s| {
+                let k = self.calibration.correction(&s.motion);
+                let (d, theta) = (s.d(), s.turn().abs());
+                let (r2, mv, ov) = if translation {
+                    let (rx, ry) = (s.residual.x - k.x, s.residual.y - k.y);
+                    let along = rx * s.firm.0 + ry * s.firm.1;
+                    (along * along, s.flat_var.0, model.at(d, theta))
+                } else {
+                    let r = normalize_angle(s.residual.theta - k.theta);
+                    (r * r, s.flat_var.1, model.at(theta, d))
+                };
+                let ov = ov.max(floor(&s.motion).powi(2));
+                (ov <= ODOMETRY_SHARE * mv && r2.is_finite()).then_some((r2, mv, ov))
+            })
+            .collect();
+        if rows.len() < MIN_STEPS {
+            return 1.0;
+        }
+        // The median of r²/(k²·σ_m² + σ_o²) falls as k grows: bisect for MEDIAN_CHI2_1.
+        let median_at = |k2: f64| {
+            let mut z: Vec<f64> = rows
+                .iter()
+                .map(|(r2, mv, ov)| r2 / (k2 * mv + ov).max(1e-30))
+                .collect();
+            z.sort_by(f64::total_cmp);
+            z.get(z.len() / 2).copied().unwrap_or(0.0)
+        };
+        let (mut lo, mut hi) = (MIN_MATCHER_SCALE.powi(2), MAX_MATCHER_SCALE.powi(2));
+        if median_at(hi) >= MEDIAN_CHI2_1 {
+            return MAX_MATCHER_SCALE;
+        }
+        if median_at(lo) <= MEDIAN_CHI2_1 {
+            return MIN_MATCHER_SCALE;
+        }
+        for _ in 0..30 {
+            let mid = 0.5 * (lo + hi);
+            if median_at(mid) > MEDIAN_CHI2_1 {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        (0.5 * (lo + hi)).sqrt()
+    }
+
+    /// Fits both odometry models, against the matcher's configured error.
+    fn fit_odometry(&self, c: &ScanMatchConfig) -> (VarianceModel, VarianceModel) {
         let samples = self.samples();
         // The model's inputs for one step: (u₁, u₂, odometry variance draw, matcher variance).
         let pick = |s: &Sample, translation: bool| {
@@ -498,11 +626,13 @@ impl OdometryQuality {
         self.fitted?;
         let mut t = Vec::with_capacity(self.steps.len());
         let mut h = Vec::with_capacity(self.steps.len());
+        let (kt, kh) = self.matcher_scale();
         for s in &self.steps {
             let o = self.noise(&s.motion, c)?;
             let (ot, oh) = (o.sigma_m.powi(2), o.sigma_rad.powi(2));
-            t.push(s.match_var.0 / (s.match_var.0 + ot).max(1e-18));
-            h.push(s.match_var.1 / (s.match_var.1 + oh).max(1e-18));
+            let (mt, mh) = (s.flat_var.0 * kt * kt, s.flat_var.1 * kh * kh);
+            t.push(mt / (mt + ot).max(1e-18));
+            h.push(mh / (mh + oh).max(1e-18));
         }
         let median = |v: &mut Vec<f64>| {
             v.sort_by(f64::total_cmp);
@@ -553,10 +683,20 @@ impl OdometryQuality {
         velocity: Option<&Pose2>,
         c: &ScanMatchConfig,
     ) -> Fused {
-        let m = scaled(
+        let configured = scaled(
             matched_noise(&previous.between(matched), c),
             MatchShape::of(information).strong,
         );
+        let m = match self.matcher_scale {
+            Some((kt, kh)) => {
+                let f = scaled(flat_noise(c), MatchShape::of(information).strong);
+                OdometryNoise {
+                    sigma_m: f.sigma_m * kt,
+                    sigma_rad: f.sigma_rad * kh,
+                }
+            }
+            None => configured,
+        };
         let motion = previous.between(odometry);
         let odometry = &odometry.compose(&self.calibration.correction(&motion));
         let Some(o) = self.noise(&motion, c) else {
@@ -570,15 +710,21 @@ impl OdometryQuality {
         // Translation, map frame: Σ_o = σ_o²·I, Σ_m from the match's shape; W = Σ_o (Σ_o + Σ_m)⁻¹.
         let sm = MatchShape::of(information).covariance(m.sigma_m.powi(2));
         let (rx, ry) = (matched.x - odometry.x, matched.y - odometry.y);
-        let sum_with = |ot2: f64| [[ot2 + sm[0][0], sm[0][1]], [sm[1][0], ot2 + sm[1][1]]];
+        let sum_with =
+            |ot2: f64, sm: &[[f64; 2]; 2]| [[ot2 + sm[0][0], sm[0][1]], [sm[1][0], ot2 + sm[1][1]]];
         let mut ot2 = o.sigma_m.powi(2);
         let mut glitch = false;
         // A residual beyond three σ of both errors together means one of them is an outlier. The
         // guard has already found the match plausible and the match's own shape is in Σ_m: it is
         // the odometry that slipped, so its variance grows to explain the residual (a Huber-like
-        // kernel on the odometry's side), all of it when constant velocity backs the match.
+        // kernel on the odometry's side), all of it when constant velocity backs the match. The
+        // test is against the configured matcher error: the matcher's tails are heavier than the
+        // learnt σ, which describes its typical step, and on a good odometry they would slip it.
         {
-            let sum = sum_with(ot2);
+            let sum = sum_with(
+                ot2,
+                &MatchShape::of(information).covariance(configured.sigma_m.powi(2)),
+            );
             let det = sum[0][0] * sum[1][1] - sum[0][1] * sum[1][0];
             if det > 1e-30 {
                 let z2 =
@@ -594,7 +740,7 @@ impl OdometryQuality {
                 }
             }
         }
-        let sum = sum_with(ot2);
+        let sum = sum_with(ot2, &sm);
         let det = sum[0][0] * sum[1][1] - sum[0][1] * sum[1][0];
         let (wx, wy, fused_trace) = if det > 1e-30 {
             let inv = [
@@ -613,7 +759,7 @@ impl OdometryQuality {
         };
         let (mut or2, mr2) = (o.sigma_rad.powi(2), m.sigma_rad.powi(2));
         let rt2 = normalize_angle(matched.theta - odometry.theta).powi(2);
-        let z2 = rt2 / (or2 + mr2).max(1e-18);
+        let z2 = rt2 / (or2 + configured.sigma_rad.powi(2)).max(1e-18);
         if z2 > OUTLIER_Z2 {
             or2 *= z2 / OUTLIER_Z2;
         }
@@ -884,6 +1030,82 @@ mod tests {
         let kept = q.fuse(&previous, &truth, &wrong, &ISOTROPIC, Some(&truth), &c);
         assert!(!kept.glitch, "{kept:?}");
         assert!(distance(&kept.pose, &truth) < 0.01, "{kept:?}");
+    }
+
+    /// Poor odometry (10 % of every step and turn) and a matcher with `match_m` / `match_rad` of
+    /// error, on steps like Intel's: two 0.8 m drives (turning 0.01 rad) to every half-radian
+    /// turn in place (that moves 3 cm).
+    fn run_mixed(match_m: f64, match_rad: f64) -> (OdometryQuality, ScanMatchConfig, Pose2) {
+        let c = ScanMatchConfig::default();
+        let mut q = OdometryQuality::new();
+        let mut rng = crate::mapping::drift::SplitMix64::new(13);
+        let mut previous = Pose2::default();
+        for i in 0..200 {
+            let step = if i % 3 == 0 {
+                Pose2::new(0.03, 0.0, 0.5)
+            } else {
+                Pose2::new(0.8, 0.0, 0.1)
+            };
+            let truth = previous.compose(&step);
+            let d = step.x.hypot(step.y);
+            let odometry = previous.compose(&Pose2::new(
+                step.x + 0.1 * d * rng.normal(),
+                step.y + 0.1 * d * rng.normal(),
+                step.theta + 0.1 * step.theta.abs() * rng.normal(),
+            ));
+            let matched = truth.compose(&Pose2::new(
+                match_m * rng.normal(),
+                match_m * rng.normal(),
+                match_rad * rng.normal(),
+            ));
+            q.observe(&previous, &odometry, &matched, &ISOTROPIC, None, &c);
+            previous = truth;
+        }
+        (q, c, previous)
+    }
+
+    #[test]
+    fn the_matchers_own_error_is_learnt_where_the_odometry_cannot_err() {
+        // The matcher is 2.5 times better than configured (1 cm): the turns in place, where the
+        // odometry's translation error is 3 mm, show it. No step shows its heading error alone
+        // (every drive turns a little), so that stays as configured.
+        let (q, c, previous) = run_mixed(0.004, 0.002);
+        let (kt, kh) = q.matcher_scale();
+        assert!((kt - 0.4).abs() < 0.1, "{kt}");
+        assert_eq!(kh, 1.0);
+        // So a poor odometry gets its due share of a drive, under 1 % (σ 0.4 cm against 8 cm),
+        // not the 10 % the configured 1 cm + 2 cm/m would give it.
+        let odometry = previous.compose(&Pose2::new(0.8, 0.0, 0.1));
+        let matched = previous.compose(&Pose2::new(0.75, 0.03, 0.1));
+        let fused = q.fuse(&previous, &odometry, &matched, &ISOTROPIC, None, &c);
+        assert!(fused.match_weight.0 > 0.97, "{fused:?}");
+        // A matcher worse than configured: its excess at the turns is taken for the odometry's
+        // (the odometry's fit is against the configured matcher), the scale stays 1, and the
+        // odometry keeps more of its say.
+        let (worse, _, _) = run_mixed(0.02, 0.002);
+        assert_eq!(worse.matcher_scale(), (1.0, 1.0));
+        let leaned = worse.fuse(&previous, &odometry, &matched, &ISOTROPIC, None, &c);
+        assert!(leaned.match_weight.0 < fused.match_weight.0, "{leaned:?}");
+        // Good odometry: every step shows the matcher alone, and its scale is learnt either way
+        // (1 cm configured without the growth with the step), while the odometry keeps the step.
+        let (worse, _) = run(0.001, 0.02);
+        assert!(
+            (worse.matcher_scale().0 - 2.0).abs() < 0.5,
+            "{:?}",
+            worse.matcher_scale()
+        );
+        let (q, c) = run(0.001, 0.004);
+        let (kt, _) = q.matcher_scale();
+        assert!((kt - 0.4).abs() < 0.1, "{kt}");
+        let fused = q.fuse(
+            &Pose2::default(),
+            &Pose2::new(0.5, 0.0, 0.0),
+            &Pose2::new(0.49, 0.005, 0.0),
+            &ISOTROPIC,
+            None,
+            &c,
+        );
+        assert!(fused.match_weight.0 < 0.1, "{fused:?}");
     }
 
     #[test]
