@@ -19,7 +19,9 @@ use rescue_station::mapping::eval::{
 use rescue_station::mapping::geometry::Pose2;
 use rescue_station::mapping::mapper::MapperConfig;
 use rescue_station::mapping::scan::LaserScan;
-use rescue_station::mapping::scanmatch::{CorrectedMapper, PoseCorrection, ScanMatchConfig};
+use rescue_station::mapping::scanmatch::{
+    CorrectedMapper, PoseCorrection, ScanMatchConfig, fusion,
+};
 use rescue_station::mapping::trajectory::{TimedPose, Trajectory};
 
 fn csail() -> Option<PathBuf> {
@@ -683,6 +685,14 @@ fn graph_mode_on_recast_intel_scans_is_scored_against_an_exact_truth() {
     let s = drift_and_score(&intel, &["--recast"]);
     assert!(s.odometry_far > 0.5, "the drift is real: {s:?}");
     assert!(s.graph_near < 0.016, "nearby pairs: {s:?}");
+    // Re-cast with 1 cm of range noise, the scans pin the pose better than the matcher's
+    // configured error: the fusion learns so (seed 1: 0.55 in translation).
+    let scale = &s.graph_stats["fusion_matcher_scale"];
+    let translation = scale[0].as_f64().expect("a learnt matcher scale");
+    assert!(
+        (fusion::MIN_MATCHER_SCALE..0.8).contains(&translation),
+        "{scale}"
+    );
     assert!(
         s.graph_far < 0.2 && s.graph_far * 20.0 < s.odometry_far,
         "far-apart pairs: {s:?}"

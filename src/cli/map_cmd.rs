@@ -101,6 +101,10 @@ pub struct CorrectionReport {
     /// `graph`: 1 when the start of the run was mapped again, fused with the odometry, once its
     /// error was known (the odometry proved better than the matcher).
     pub warm_up_replays: u64,
+    /// `graph`: the matcher's error as the fusion last learnt it, relative to the configured
+    /// `matched_sigma_m` and `matched_sigma_rad`: `[translation, heading]`, or null before it
+    /// was learnt (below 1: the scans pin the pose better than configured).
+    pub fusion_matcher_scale: Option<[f64; 2]>,
 }
 
 impl CorrectionReport {
@@ -129,6 +133,7 @@ impl CorrectionReport {
             scans_fused_with_odometry: c.fused_with_odometry,
             odometry_glitches: c.odometry_glitches,
             warm_up_replays: c.warm_up_replays,
+            fusion_matcher_scale: c.fusion_matcher_scale,
         }
     }
 }

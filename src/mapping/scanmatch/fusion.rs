@@ -437,6 +437,11 @@ impl OdometryQuality {
         self.matcher_scale.unwrap_or((1.0, 1.0))
     }
 
+    /// [`OdometryQuality::matcher_scale`], `None` until it is learnt.
+    pub fn learnt_matcher_scale(&self) -> Option<(f64, f64)> {
+        self.matcher_scale
+    }
+
     /// The odometry's systematic error as estimated so far (zero until [`MIN_STEPS`] steps).
     pub fn calibration(&self) -> Calibration {
         self.calibration

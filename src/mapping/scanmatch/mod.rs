@@ -804,7 +804,7 @@ pub struct ScanOutcome {
 }
 
 /// Counts over a run.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct CorrectionStats {
     /// Scans seen.
     pub scans: u64,
@@ -854,6 +854,11 @@ pub struct CorrectionStats {
     /// (0 or 1; see `warm_up_replay_odometry_weight`).
     #[serde(default)]
     pub warm_up_replays: u64,
+    /// `graph`: the matcher's error as the fusion last learnt it, relative to the configured
+    /// `matched_sigma_m` and `matched_sigma_rad` (translation, heading; see [`fusion`]); `None`
+    /// until it is learnt.
+    #[serde(default)]
+    pub fusion_matcher_scale: Option<[f64; 2]>,
 }
 
 impl CorrectionStats {
@@ -1419,6 +1424,10 @@ impl CorrectedMapper {
                                     if f.glitch {
                                         self.stats.odometry_glitches += 1;
                                     }
+                                    self.stats.fusion_matcher_scale = g
+                                        .odometry_quality
+                                        .learnt_matcher_scale()
+                                        .map(|(t, h)| [t, h]);
                                     fused_noise = Some(f.noise);
                                     f.pose
                                 } else {
