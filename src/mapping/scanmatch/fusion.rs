@@ -112,7 +112,7 @@ pub const MIN_MATCHER_SCALE: f64 = 0.25;
 pub const MAX_MATCHER_SCALE: f64 = 4.0;
 /// Steps whose fitted odometry variance is at most this fraction of the matcher's
 /// step-independent variance measure the matcher's own error.
-const ODOMETRY_SHARE: f64 = 0.25;
+pub const ODOMETRY_SHARE: f64 = 0.25;
 /// Median of `r²/σ²` for a 1-D Gaussian (χ² with 1 degree of freedom).
 const MEDIAN_CHI2_1: f64 = 0.454_936_423_119_572_8;
 
