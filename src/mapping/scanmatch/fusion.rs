@@ -766,7 +766,12 @@ impl OdometryQuality {
         let rt2 = normalize_angle(matched.theta - odometry.theta).powi(2);
         let z2 = rt2 / (or2 + configured.sigma_rad.powi(2)).max(1e-18);
         if z2 > OUTLIER_Z2 {
-            or2 *= z2 / OUTLIER_Z2;
+            // The heading's variance grows at least to where the residual is at three σ: scaled
+            // alone, the tiny variance of an odometry that has only been seen driving straight
+            // would stay tiny at its first turn, take the turn (3-6° off on the drift)
+            // and give the graph an edge too firm to bend. (In translation the same costs a good
+            // odometry its accuracy: the matcher's tails there would slip it.)
+            or2 = (or2 * z2 / OUTLIER_Z2).max(rt2 / OUTLIER_Z2 - configured.sigma_rad.powi(2));
         }
         let wr = or2 / (or2 + mr2).max(1e-18);
         let pose = Pose2::new(
@@ -1111,6 +1116,39 @@ mod tests {
             &c,
         );
         assert!(fused.match_weight.0 < 0.1, "{fused:?}");
+    }
+
+    #[test]
+    fn a_first_turn_after_straight_driving_is_not_left_to_the_odometry() {
+        // Good odometry seen only driving straight: its heading error there is nil, so its
+        // learnt heading error at a turn is the floor. The first turn reads 3° too far, and the
+        // match (2 mrad of error on the drives) has it right.
+        let c = ScanMatchConfig::default();
+        let mut q = OdometryQuality::new();
+        let mut rng = crate::mapping::drift::SplitMix64::new(5);
+        let mut previous = Pose2::default();
+        for _ in 0..60 {
+            let truth = previous.compose(&Pose2::new(0.5, 0.0, 0.0));
+            let odometry = truth.compose(&Pose2::new(0.001 * rng.normal(), 0.0, 0.0));
+            let matched = truth.compose(&Pose2::new(
+                0.004 * rng.normal(),
+                0.004 * rng.normal(),
+                0.002 * rng.normal(),
+            ));
+            q.observe(&previous, &odometry, &matched, &ISOTROPIC, None, &c);
+            previous = truth;
+        }
+        let truth = previous.compose(&Pose2::new(0.0, 0.0, 0.5));
+        let odometry = previous.compose(&Pose2::new(0.0, 0.0, 0.5 + 3f64.to_radians()));
+        let fused = q.fuse(&previous, &odometry, &truth, &ISOTROPIC, None, &c);
+        let off = normalize_angle(fused.pose.theta - truth.theta).abs();
+        assert!(
+            off < 0.5f64.to_radians(),
+            "{}° off: {fused:?}",
+            off.to_degrees()
+        );
+        // And the graph edge is not so firm that the closures could not bend it.
+        assert!(fused.noise.sigma_rad > 0.001, "{fused:?}");
     }
 
     #[test]
