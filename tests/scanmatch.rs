@@ -686,7 +686,7 @@ fn graph_mode_on_recast_intel_scans_is_scored_against_an_exact_truth() {
     assert!(s.odometry_far > 0.5, "the drift is real: {s:?}");
     assert!(s.graph_near < 0.016, "nearby pairs: {s:?}");
     // Re-cast with 1 cm of range noise, the scans pin the pose better than the matcher's
-    // configured error: the fusion learns so (seed 1: 0.55 in translation).
+    // configured error: the fusion learns so (seed 1: 0.62 in translation).
     let scale = &s.graph_stats["fusion_matcher_scale"];
     let translation = scale[0].as_f64().expect("a learnt matcher scale");
     assert!(

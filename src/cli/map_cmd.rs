@@ -164,6 +164,11 @@ pub fn describe_correction(c: &CorrectionStats) -> String {
             c.optimizations
         );
     }
+    if let Some([t, h]) = c.fusion_matcher_scale {
+        s += &format!(
+            "; matcher error learnt: {t:.2} × matched_sigma_m, {h:.2} × matched_sigma_rad"
+        );
+    }
     s
 }
 
