@@ -471,8 +471,8 @@ impl OdometryQuality {
     fn fit(&self, c: &ScanMatchConfig) -> (VarianceModel, VarianceModel, (f64, f64)) {
         let (t, h) = self.fit_odometry(c);
         let scale = (
-            self.matcher_scale_of(&t, c, true),
-            self.matcher_scale_of(&h, c, false),
+            self.matcher_scale_of(&t, &h, c, true),
+            self.matcher_scale_of(&t, &h, c, false),
         );
         (t, h, scale)
     }
@@ -485,14 +485,11 @@ impl OdometryQuality {
     /// 1 it shows only where the odometry is good, and there the odometry decides anyway.
     fn matcher_scale_of(
         &self,
-        model: &VarianceModel,
+        t: &VarianceModel,
+        h: &VarianceModel,
         c: &ScanMatchConfig,
         translation: bool,
     ) -> f64 {
-        let floor = |motion: &Pose2| {
-            let f = OdometryNoise::of(motion, c);
-            MIN_FRACTION * if translation { f.sigma_m } else { f.sigma_rad }
-        };
         // (residual², step-independent matcher variance, odometry variance) of the qualifying
         // steps.
         let rows: Vec<(f64, f64, f64)> = self
@@ -500,30 +497,33 @@ impl OdometryQuality {
             .iter()
             .filter_map(|s| {
                 let k = self.calibration.correction(&s.motion);
-                let (d, theta) = (s.d(), s.turn().abs());
+                let o = floored_noise(t, h, &s.motion, c);
                 let (r2, mv, ov) = if translation {
                     let (rx, ry) = (s.residual.x - k.x, s.residual.y - k.y);
                     let along = rx * s.firm.0 + ry * s.firm.1;
-                    (along * along, s.flat_var.0, model.at(d, theta))
+                    (along * along, s.flat_var.0, o.sigma_m.powi(2))
                 } else {
                     let r = normalize_angle(s.residual.theta - k.theta);
-                    (r * r, s.flat_var.1, model.at(theta, d))
+                    (r * r, s.flat_var.1, o.sigma_rad.powi(2))
                 };
-                let ov = ov.max(floor(&s.motion).powi(2));
                 (ov <= ODOMETRY_SHARE * mv && r2.is_finite()).then_some((r2, mv, ov))
             })
             .collect();
         if rows.len() < MIN_STEPS {
             return 1.0;
         }
-        // The median of r²/(k²·σ_m² + σ_o²) falls as k grows: bisect for MEDIAN_CHI2_1.
-        let median_at = |k2: f64| {
-            let mut z: Vec<f64> = rows
-                .iter()
-                .map(|(r2, mv, ov)| r2 / (k2 * mv + ov).max(1e-30))
-                .collect();
-            z.sort_by(f64::total_cmp);
-            z.get(z.len() / 2).copied().unwrap_or(0.0)
+        // The median of r²/(k²·σ_m² + σ_o²) falls as k grows: bisect for MEDIAN_CHI2_1. Once per
+        // scan, 32 medians: selected, not sorted.
+        let mut z = Vec::with_capacity(rows.len());
+        let mut median_at = |k2: f64| {
+            z.clear();
+            z.extend(
+                rows.iter()
+                    .map(|(r2, mv, ov)| r2 / (k2 * mv + ov).max(1e-30)),
+            );
+            let mid = z.len() / 2;
+            z.select_nth_unstable_by(mid, f64::total_cmp);
+            z.get(mid).copied().unwrap_or(0.0)
         };
         let (mut lo, mut hi) = (MIN_MATCHER_SCALE.powi(2), MAX_MATCHER_SCALE.powi(2));
         if median_at(hi) >= MEDIAN_CHI2_1 {
@@ -655,14 +655,8 @@ impl OdometryQuality {
     /// recorded. Never below [`MIN_FRACTION`] of the configured model: the odometry is never
     /// believed exact.
     pub fn noise(&self, motion: &Pose2, c: &ScanMatchConfig) -> Option<OdometryNoise> {
-        let (t, h) = self.fitted?;
-        let d = motion.x.hypot(motion.y);
-        let theta = normalize_angle(motion.theta).abs();
-        let floor = OdometryNoise::of(motion, c);
-        Some(OdometryNoise {
-            sigma_m: t.at(d, theta).sqrt().max(MIN_FRACTION * floor.sigma_m),
-            sigma_rad: h.at(theta, d).sqrt().max(MIN_FRACTION * floor.sigma_rad),
-        })
+        let (t, h) = self.fitted.as_ref()?;
+        Some(floored_noise(t, h, motion, c))
     }
 
     /// The error of the odometry's own, uncorrected account of a step over `motion`: the
@@ -688,13 +682,11 @@ impl OdometryQuality {
         velocity: Option<&Pose2>,
         c: &ScanMatchConfig,
     ) -> Fused {
-        let configured = scaled(
-            matched_noise(&previous.between(matched), c),
-            MatchShape::of(information).strong,
-        );
+        let shape = MatchShape::of(information);
+        let configured = scaled(matched_noise(&previous.between(matched), c), shape.strong);
         let m = match self.matcher_scale {
             Some((kt, kh)) => {
-                let f = scaled(flat_noise(c), MatchShape::of(information).strong);
+                let f = scaled(flat_noise(c), shape.strong);
                 OdometryNoise {
                     sigma_m: f.sigma_m * kt,
                     sigma_rad: f.sigma_rad * kh,
@@ -713,7 +705,7 @@ impl OdometryQuality {
             };
         };
         // Translation, map frame: Σ_o = σ_o²·I, Σ_m from the match's shape; W = Σ_o (Σ_o + Σ_m)⁻¹.
-        let sm = MatchShape::of(information).covariance(m.sigma_m.powi(2));
+        let sm = shape.covariance(m.sigma_m.powi(2));
         let (rx, ry) = (matched.x - odometry.x, matched.y - odometry.y);
         let sum_with =
             |ot2: f64, sm: &[[f64; 2]; 2]| [[ot2 + sm[0][0], sm[0][1]], [sm[1][0], ot2 + sm[1][1]]];
@@ -726,17 +718,13 @@ impl OdometryQuality {
         // test is against the configured matcher error: the matcher's tails are heavier than the
         // learnt σ, which describes its typical step, and on a good odometry they would slip it.
         {
-            let sum = sum_with(
-                ot2,
-                &MatchShape::of(information).covariance(configured.sigma_m.powi(2)),
-            );
+            let sum = sum_with(ot2, &shape.covariance(configured.sigma_m.powi(2)));
             let det = sum[0][0] * sum[1][1] - sum[0][1] * sum[1][0];
             if det > 1e-30 {
                 let z2 =
                     (sum[1][1] * rx * rx - 2.0 * sum[0][1] * rx * ry + sum[0][0] * ry * ry) / det;
                 if z2 > OUTLIER_Z2 {
                     ot2 *= z2 / OUTLIER_Z2;
-                    let shape = MatchShape::of(information);
                     let firm = shape.strong >= REFERENCE_INFORMATION && shape.ratio <= PINNED_RATIO;
                     glitch = firm && self.odometry_glitched(odometry, matched, velocity);
                     if glitch {
@@ -816,6 +804,23 @@ impl OdometryQuality {
         };
         distance(matched, v) < VELOCITY_BACKS_MATCH * distance(matched, odometry)
             && distance(odometry, v) > ODOMETRY_MISSES_VELOCITY * typical
+    }
+}
+
+/// The odometry's error over `motion` by the fitted models `t` (translation) and `h` (heading),
+/// never below [`MIN_FRACTION`] of the configured model.
+fn floored_noise(
+    t: &VarianceModel,
+    h: &VarianceModel,
+    motion: &Pose2,
+    c: &ScanMatchConfig,
+) -> OdometryNoise {
+    let d = motion.x.hypot(motion.y);
+    let theta = normalize_angle(motion.theta).abs();
+    let floor = OdometryNoise::of(motion, c);
+    OdometryNoise {
+        sigma_m: t.at(d, theta).sqrt().max(MIN_FRACTION * floor.sigma_m),
+        sigma_rad: h.at(theta, d).sqrt().max(MIN_FRACTION * floor.sigma_rad),
     }
 }
 
