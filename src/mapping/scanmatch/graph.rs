@@ -276,20 +276,7 @@ impl PoseGraph {
         if n < 2 || self.edges.is_empty() {
             return report;
         }
-        let m = n - 1;
-        let var = |node: usize| node.checked_sub(1);
-        let mut adjacency: Vec<Vec<usize>> = vec![Vec::new(); m];
-        for e in &self.edges {
-            if let (Some(a), Some(b)) = (var(e.from), var(e.to)) {
-                if let Some(l) = adjacency.get_mut(a) {
-                    l.push(b);
-                }
-                if let Some(l) = adjacency.get_mut(b) {
-                    l.push(a);
-                }
-            }
-        }
-        let symbolic = Symbolic::minimum_degree(&adjacency);
+        let symbolic = self.symbolic();
         let mut cost = initial;
         let mut lambda = 1e-5;
         let mut solved_once = false;
@@ -344,6 +331,88 @@ impl PoseGraph {
         report.final_cost = cost;
         report.solved = solved_once;
         report
+    }
+
+    /// The elimination order and factor structure of the current edges (node 0 is fixed: variable
+    /// `v` is node `v + 1`).
+    fn symbolic(&self) -> Symbolic {
+        let m = self.poses.len().saturating_sub(1);
+        let var = |node: usize| node.checked_sub(1);
+        let mut adjacency: Vec<Vec<usize>> = vec![Vec::new(); m];
+        for e in &self.edges {
+            if let (Some(a), Some(b)) = (var(e.from), var(e.to)) {
+                if let Some(l) = adjacency.get_mut(a) {
+                    l.push(b);
+                }
+                if let Some(l) = adjacency.get_mut(b) {
+                    l.push(a);
+                }
+            }
+        }
+        Symbolic::minimum_degree(&adjacency)
+    }
+
+    /// The covariance of every node's pose (x, y, θ in the map frame) relative to node 0, which
+    /// defines the map frame and has none: the diagonal blocks of the inverse of the Gauss–Newton
+    /// system at the current poses, robust weights included. That is how far the graph itself
+    /// believes each pose may be off, given its edges' stated errors.
+    ///
+    /// Computed from the sparse factor by the Takahashi recursion (Takahashi, Fagan and Chen 1973):
+    /// only the blocks in the factor's pattern are formed, so it costs about one factorisation.
+    /// `None` when the system is singular (a node no edge ties down).
+    pub fn marginal_covariances(&self) -> Option<Vec<Mat3>> {
+        let n = self.poses.len();
+        if n == 0 {
+            return None;
+        }
+        let mut out = vec![ZERO3; n];
+        if n == 1 {
+            return Some(out);
+        }
+        let sym = self.symbolic();
+        let (diag, off, _) = self.normal_equations(&sym);
+        let (lkk, l) = sym.factor(&diag, &off)?;
+        let m = sym.order.len();
+        // Σ = H⁻¹ with H = L̃ D L̃ᵀ (L̃_rk = L_rk L_kk⁻¹, D_k = L_kk L_kkᵀ), column by column from
+        // the last: Σ_rk = −Σ_{s∈S(k)} Σ_rs L̃_sk and Σ_kk = D_k⁻¹ − Σ_{r∈S(k)} L̃_rkᵀ Σ_rk.
+        let mut sig_diag = vec![ZERO3; m];
+        let mut sig_off: Vec<Vec<Mat3>> = sym.cols.iter().map(|c| vec![ZERO3; c.len()]).collect();
+        for k in (0..m).rev() {
+            let inv_l = lower_inverse(lkk.get(k)?);
+            let rows = sym.cols.get(k)?;
+            let unit: Vec<Mat3> = l.get(k)?.iter().map(|b| mul(b, &inv_l)).collect();
+            // Σ_rs for two later positions r, s of column k (both already known).
+            let block = |r: usize, s: usize, sd: &[Mat3], so: &[Vec<Mat3>]| -> Option<Mat3> {
+                match r.cmp(&s) {
+                    std::cmp::Ordering::Equal => sd.get(r).copied(),
+                    std::cmp::Ordering::Greater => so.get(s)?.get(sym.find(s, r)?).copied(),
+                    std::cmp::Ordering::Less => Some(transpose(so.get(r)?.get(sym.find(r, s)?)?)),
+                }
+            };
+            let mut column = vec![ZERO3; rows.len()];
+            for (i, &r) in rows.iter().enumerate() {
+                let mut acc = ZERO3;
+                for (j, &s2) in rows.iter().enumerate() {
+                    let srs = block(r, s2, &sig_diag, &sig_off)?;
+                    add_to(&mut acc, &mul(&srs, unit.get(j)?));
+                }
+                *column.get_mut(i)? = scale3(&acc, -1.0);
+            }
+            let mut skk = mul_t(&inv_l, &inv_l);
+            for (u, srk) in unit.iter().zip(&column) {
+                sub_from(&mut skk, &mul_t(u, srk));
+            }
+            *sig_diag.get_mut(k)? = skk;
+            *sig_off.get_mut(k)? = column;
+        }
+        for (k, &v) in sym.order.iter().enumerate() {
+            *out.get_mut(v + 1)? = *sig_diag.get(k)?;
+        }
+        out.iter()
+            .flatten()
+            .flatten()
+            .all(|v| v.is_finite())
+            .then_some(out)
     }
 
     /// The Gauss–Newton system at the current poses (robust weights included), in the symbolic
@@ -489,10 +558,9 @@ impl Symbolic {
         self.cols.get(col)?.binary_search(&row).ok()
     }
 
-    /// Solves `H x = g` where `H` is given by its diagonal blocks and lower blocks (in this
-    /// structure's positions) and `g` per position; returns `x` per variable. `None` when `H` is
-    /// not positive definite.
-    fn solve(&self, diag: &[Mat3], off: &[Vec<Mat3>], g: &[[f64; 3]]) -> Option<Vec<[f64; 3]>> {
+    /// The block Cholesky factor `H = L Lᵀ` of `H` given as in [`Symbolic::solve`]: the diagonal
+    /// blocks `L_kk` and the lower blocks per column. `None` when `H` is not positive definite.
+    fn factor(&self, diag: &[Mat3], off: &[Vec<Mat3>]) -> Option<(Vec<Mat3>, Vec<Vec<Mat3>>)> {
         let m = self.order.len();
         let mut d = diag.to_vec();
         let mut l: Vec<Vec<Mat3>> = off.to_vec();
@@ -523,6 +591,15 @@ impl Symbolic {
                 }
             }
         }
+        Some((lkk, l))
+    }
+
+    /// Solves `H x = g` where `H` is given by its diagonal blocks and lower blocks (in this
+    /// structure's positions) and `g` per position; returns `x` per variable. `None` when `H` is
+    /// not positive definite.
+    fn solve(&self, diag: &[Mat3], off: &[Vec<Mat3>], g: &[[f64; 3]]) -> Option<Vec<[f64; 3]>> {
+        let m = self.order.len();
+        let (lkk, l) = self.factor(diag, off)?;
         // Forward: L y = g.
         let mut y: Vec<[f64; 3]> = g.to_vec();
         for k in 0..m {
@@ -666,6 +743,16 @@ fn upper_solve_lt(l: &Mat3, b: &[f64; 3]) -> [f64; 3] {
     let x1 = (b[1] - l[2][1] * x2) / l[1][1];
     let x0 = (b[0] - l[1][0] * x1 - l[2][0] * x2) / l[0][0];
     [x0, x1, x2]
+}
+
+/// `L⁻¹` of a lower triangular `L` (lower triangular too).
+fn lower_inverse(l: &Mat3) -> Mat3 {
+    let cols = [
+        lower_solve(l, &[1.0, 0.0, 0.0]),
+        lower_solve(l, &[0.0, 1.0, 0.0]),
+        lower_solve(l, &[0.0, 0.0, 1.0]),
+    ];
+    transpose(&cols)
 }
 
 /// `A L⁻ᵀ`: each row `r` of the result solves `L rᵀ = (row of A)ᵀ`.
@@ -812,6 +899,77 @@ mod tests {
         // A singular system is refused.
         let zero = vec![ZERO3; n];
         assert!(sym.solve(&zero, &off, &g_pos).is_none());
+    }
+
+    #[test]
+    fn marginal_covariances_are_the_diagonal_blocks_of_the_inverse() {
+        let (truth, mut g) = square_run(0.02, 5);
+        for k in [40, 52, 63, 75] {
+            let z = truth[k - 40].between(&truth[k]);
+            g.add_edge(Edge::diagonal(
+                k - 40,
+                k,
+                z,
+                0.03,
+                0.01,
+                Kernel::Cauchy(4.0),
+                EdgeKind::Loop,
+            ));
+        }
+        g.optimize(&OptimizeConfig::default());
+        let cov = g.marginal_covariances().unwrap();
+        assert_eq!(cov.len(), g.len());
+        assert_eq!(cov[0], ZERO3, "node 0 defines the map frame");
+        // Column by column of H⁻¹ through the (dense-checked) solver.
+        let sym = g.symbolic();
+        let (diag, off, _) = g.normal_equations(&sym);
+        let m = sym.order.len();
+        for node in [1, 17, 40, 58, 80] {
+            let v = node - 1;
+            for a in 0..3 {
+                let mut e = vec![[0.0; 3]; m];
+                e[sym.pos[v]][a] = 1.0;
+                let x = sym.solve(&diag, &off, &e).unwrap();
+                for b in 0..3 {
+                    let want = x[v][b];
+                    let got = cov[node][b][a];
+                    assert!(
+                        (got - want).abs() <= 1e-9 * want.abs().max(1e-6),
+                        "node {node} ({b},{a}): {got} against {want}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_closed_loop_is_surer_than_an_open_one() {
+        let sigma = |c: &Mat3| (c[0][0] + c[1][1]).sqrt();
+        let (_, mut g) = square_run(0.0, 1);
+        let open = g.marginal_covariances().unwrap();
+        // Open chain: along the first side the error grows with every step. (Round a corner it
+        // need not: a heading error moves a pose less as the path comes back towards the start.)
+        assert!(open[..10].windows(2).all(|w| sigma(&w[1]) > sigma(&w[0])));
+        assert!(sigma(&open[80]) > sigma(&open[40]));
+        // Closing the first lap back onto the start (a closure that agrees with the poses, so that
+        // its kernel takes it at full weight).
+        let z = g.poses()[0].between(&g.poses()[40]);
+        g.add_edge(Edge::diagonal(
+            0,
+            40,
+            z,
+            0.03,
+            0.01,
+            Kernel::Cauchy(4.0),
+            EdgeKind::Loop,
+        ));
+        let closed = g.marginal_covariances().unwrap();
+        assert!(sigma(&closed[40]) < 0.2 * sigma(&open[40]));
+        // Halfway round the lap is where the closed loop is least sure.
+        let worst = (1..=40).max_by(|&a, &b| sigma(&closed[a]).total_cmp(&sigma(&closed[b])));
+        assert!(worst.is_some_and(|w| (15..=25).contains(&w)), "{worst:?}");
+        // The second lap, never closed, grows again from there.
+        assert!(sigma(&closed[80]) > sigma(&closed[50]));
     }
 
     /// A square loop driven twice, odometry with drift, closure edges back to the first lap.
