@@ -274,6 +274,39 @@ fn map_without_correction_writes_the_logged_poses() {
     }
 }
 
+/// `--pose-sigmas-out` is the pose graph's account: without `graph` there is none, and the run
+/// says so instead of writing a file of zeros.
+#[test]
+fn pose_sigmas_need_the_pose_graph() {
+    let tmp = tempfile::tempdir().unwrap();
+    let log = tmp.path().join("short.clf");
+    let mut text = String::new();
+    for k in 0..5 {
+        let ranges = vec!["2.0"; 181].join(" ");
+        let x = 0.1 * f64::from(k);
+        text.push_str(&format!(
+            "FLASER 181 {ranges} {x} 0 0 {x} 0 0 {t} host {t}\n",
+            t = f64::from(k)
+        ));
+    }
+    std::fs::write(&log, text).unwrap();
+    let sigmas = tmp.path().join("sigmas.txt");
+    let out = station()
+        .arg("map")
+        .arg(&log)
+        .arg("--pose-sigmas-out")
+        .arg(&sigmas)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("--pose-sigmas-out needs --pose-correction graph on a log"),
+        "{err}"
+    );
+    assert!(!sigmas.exists());
+}
+
 #[test]
 fn eval_relations_on_a_hand_made_case_and_bad_input() {
     let tmp = tempfile::tempdir().unwrap();
@@ -565,13 +598,38 @@ fn intel() -> Option<PathBuf> {
 }
 
 /// Mean translational errors of one drift-added run, metres.
-#[derive(Debug)]
 struct DriftScores {
     odometry_near: f64,
     odometry_far: f64,
     graph_near: f64,
     graph_far: f64,
     graph_stats: serde_json::Value,
+    /// `graph`'s positions, and `--pose-sigmas-out`'s position σ of each, per scan.
+    graph_positions: Vec<(f64, f64)>,
+    graph_sigmas: Vec<f64>,
+}
+
+impl std::fmt::Debug for DriftScores {
+    // The per-scan columns would drown the figures in an assertion message.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("DriftScores")
+            .field("odometry_near", &self.odometry_near)
+            .field("odometry_far", &self.odometry_far)
+            .field("graph_near", &self.graph_near)
+            .field("graph_far", &self.graph_far)
+            .field("graph_stats", &self.graph_stats)
+            .finish_non_exhaustive()
+    }
+}
+
+/// The numeric columns of each non-comment line of a text file.
+fn columns(path: &Path) -> Vec<Vec<f64>> {
+    std::fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .filter(|l| !l.starts_with('#'))
+        .map(|l| l.split_whitespace().map(|v| v.parse().unwrap()).collect())
+        .collect()
 }
 
 /// The drift-added Intel check end to end: `drift` (with `drift_args`) writes the drifted log and
@@ -633,6 +691,14 @@ fn drift_and_score_from(intel: &Path, drift_args: &[&str], skip: usize) -> Drift
             .arg(&poses)
             .arg("--stats-json")
             .arg(p(&format!("{mode}.json")))
+            .args(if mode == "graph" {
+                vec![
+                    std::ffi::OsString::from("--pose-sigmas-out"),
+                    p("sigmas.txt").into(),
+                ]
+            } else {
+                vec![]
+            })
             .output()
             .unwrap();
         assert!(
@@ -649,8 +715,16 @@ fn drift_and_score_from(intel: &Path, drift_args: &[&str], skip: usize) -> Drift
         graph_near: score(&p("graph.txt"), "near.relations"),
         graph_far: score(&p("graph.txt"), "far.relations"),
         graph_stats,
+        graph_positions: columns(&p("graph.txt"))
+            .iter()
+            .map(|c| (c[1], c[2]))
+            .collect(),
+        graph_sigmas: columns(&p("sigmas.txt")).iter().map(|c| c[1]).collect(),
     };
-    eprintln!("{drift_args:?}: {scores:?}");
+    eprintln!(
+        "{drift_args:?}: near {} / {} m, far {} / {} m (odometry / graph)",
+        scores.odometry_near, scores.graph_near, scores.odometry_far, scores.graph_far
+    );
     scores
 }
 
@@ -697,6 +771,45 @@ fn graph_mode_on_recast_intel_scans_is_scored_against_an_exact_truth() {
         s.graph_far < 0.2 && s.graph_far * 20.0 < s.odometry_far,
         "far-apart pairs: {s:?}"
     );
+    // The pose graph's own σ against the exact truth (the corrected poses, and the drifted log
+    // starts where they do): larger where the error is larger, and 3σ holds most poses. It is the
+    // graph's belief, so a mistake the graph does not know of escapes it: seed 1 has one (its
+    // poses near the start are 0.12 m off with σ under 3 cm), 66 % within 3σ and the least sure
+    // third 1.4× the error of the surest. Seeds 2–13: 89–100 % within 3σ in 10 of 11 runs
+    // (docs/scan-matching.md).
+    let tmp = tempfile::tempdir().unwrap();
+    let truth_file = tmp.path().join("truth.txt");
+    let out = station()
+        .arg("map")
+        .arg(&intel)
+        .arg("--poses-out")
+        .arg(&truth_file)
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let truth = columns(&truth_file);
+    assert_eq!(truth.len(), s.graph_sigmas.len());
+    let mut rows: Vec<(f64, f64)> = truth
+        .iter()
+        .zip(&s.graph_positions)
+        .zip(&s.graph_sigmas)
+        .map(|((t, g), &sigma)| (sigma, (g.0 - t[1]).hypot(g.1 - t[2])))
+        .collect();
+    let within = rows.iter().filter(|(sigma, e)| *e <= 3.0 * sigma).count();
+    assert!(
+        within as f64 >= 0.6 * rows.len() as f64,
+        "{within} of {} poses within 3σ",
+        rows.len()
+    );
+    rows.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let third = rows.len() / 3;
+    let mean = |r: &[(f64, f64)]| r.iter().map(|x| x.1).sum::<f64>() / r.len() as f64;
+    let (surest, least) = (mean(&rows[..third]), mean(&rows[2 * third..]));
+    eprintln!(
+        "re-cast: {within} of {} within 3σ; true error {surest:.3} m where surest, {least:.3} m where least sure",
+        rows.len()
+    );
+    assert!(least > 1.2 * surest, "{surest} against {least}");
 }
 
 /// An absurd `--recast-noise` is refused by its flag's name, before anything is read or written.

@@ -328,6 +328,11 @@ pub struct MapArgs {
     /// Write the same trajectory in the TUM format (`t x y z qx qy qz qw`).
     #[arg(long, value_name = "FILE")]
     pub trajectory_tum: Option<PathBuf>,
+    /// `graph`: write how far each pose may be off as the optimised pose graph believes it,
+    /// relative to the start: `timestamp sigma_position_m sigma_heading_deg` per scan (one
+    /// standard deviation; the position's along the direction it is least sure of).
+    #[arg(long, value_name = "FILE")]
+    pub pose_sigmas_out: Option<PathBuf>,
 }
 
 /// Arguments of `record`.

@@ -270,6 +270,7 @@ pub fn map_recording(args: &MapArgs, path: &Path) -> anyhow::Result<()> {
         tracing::info!("{}", super::map_cmd::describe_correction(&correction));
     }
     super::map_cmd::write_trajectories(&traj, args)?;
+    super::map_cmd::write_pose_sigmas(args, &traj, &mapper)?;
     let mapper = mapper.into_mapper();
     let grid = mapper.grid();
     let census = grid.census();

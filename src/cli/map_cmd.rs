@@ -188,6 +188,16 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
             args.pose_correction
         );
     }
+    if args.pose_sigmas_out.is_some()
+        && (!from_file || args.pose_correction != PoseCorrection::Graph)
+    {
+        // Said before the run, not after it: only the pose graph keeps an account of its error.
+        anyhow::bail!(
+            "--pose-sigmas-out needs --pose-correction graph on a log or recording (`{}` keeps no \
+             account of its error)",
+            args.pose_correction
+        );
+    }
     let log = match &args.log {
         Some(log) if args.link.is_set() => {
             anyhow::bail!(
@@ -263,6 +273,7 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
     if let Some(optimised) = mapper.trajectory() {
         path = optimised.into_iter().collect();
     }
+    write_pose_sigmas(args, &path, &mapper)?;
     let malformed = reader.stats().skipped_malformed;
     if malformed > 0 {
         tracing::warn!("skipped {malformed} malformed lines in {}", log.display());
@@ -368,6 +379,37 @@ pub fn write_trajectories(path: &Trajectory, args: &MapArgs) -> anyhow::Result<(
         }
     }
     Ok(())
+}
+
+/// Writes `--pose-sigmas-out` (if asked): one line per pose of `path`, with its σ from the
+/// pose graph of `mapper` (a finished `graph` run).
+pub fn write_pose_sigmas(
+    args: &MapArgs,
+    path: &Trajectory,
+    mapper: &crate::mapping::scanmatch::CorrectedMapper,
+) -> anyhow::Result<()> {
+    let Some(file) = &args.pose_sigmas_out else {
+        return Ok(());
+    };
+    let Some(sigmas) = mapper.pose_sigmas() else {
+        anyhow::bail!(
+            "cannot write {}: the pose graph of this run has a pose no edge ties down",
+            file.display()
+        );
+    };
+    let mut text = String::from(
+        "# timestamp sigma_position_m sigma_heading_deg (one standard deviation, relative to the start)\n",
+    );
+    for (p, s) in path.poses().iter().zip(&sigmas) {
+        text.push_str(&format!(
+            "{:.6} {:.4} {:.3}\n",
+            p.timestamp,
+            s.position_m,
+            s.heading_rad.to_degrees()
+        ));
+    }
+    crate::session::fsutil::write_atomic(file, text.as_bytes())
+        .with_context(|| format!("cannot write {}", file.display()))
 }
 
 fn progress_bar(total: u64) -> Option<indicatif::ProgressBar> {

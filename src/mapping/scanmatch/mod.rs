@@ -1070,6 +1070,13 @@ impl CorrectedMapper {
         )
     }
 
+    /// `graph` mode: how far each inserted scan's pose may be off as the pose graph believes it
+    /// (see [`slam::GraphSlam::scan_sigmas`]), in the order of [`CorrectedMapper::trajectory`].
+    /// `None` in the other modes, which keep no such account, and when the graph cannot say.
+    pub fn pose_sigmas(&self) -> Option<Vec<slam::PoseSigma>> {
+        self.graph.as_ref()?.slam.scan_sigmas()
+    }
+
     /// True when optimisations moved the poses since the belief grid was built (graph mode):
     /// [`CorrectedMapper::rebuild`] would redraw it.
     pub fn needs_rebuild(&self) -> bool {

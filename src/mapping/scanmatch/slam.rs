@@ -97,6 +97,15 @@ pub struct GraphSlam {
     field_scratch: FieldScratch,
 }
 
+/// How far a pose may be off (one standard deviation), relative to the start of the run.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct PoseSigma {
+    /// Position, along the direction it is least sure of, metres.
+    pub position_m: f64,
+    /// Heading, radians.
+    pub heading_rad: f64,
+}
+
 /// How the front end placed a scan, for the sequential edge.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct StepQuality {
@@ -258,6 +267,31 @@ impl GraphSlam {
             .fold(0.0, f64::max);
         let since = (travel - closed_at).max(0.0);
         (c.closure_angle_rad + c.closure_angle_per_m * since).min(c.closure_angle_max_rad)
+    }
+
+    /// How far each scan's pose may be off, as the optimised graph itself believes it: the
+    /// standard deviation of its position along the worst direction (metres) and of its heading
+    /// (radians), relative to the first scan (the map frame). A scan taken standing still has its
+    /// node's. `None` when the graph cannot say (a node no edge ties down).
+    pub fn scan_sigmas(&self) -> Option<Vec<PoseSigma>> {
+        let cov = self.graph.marginal_covariances()?;
+        let of_node: Vec<PoseSigma> = cov
+            .iter()
+            .map(|c| {
+                // Largest eigenvalue of the symmetric 2×2 position block.
+                let (a, b, d) = (c[0][0], c[0][1], c[1][1]);
+                let half_trace = 0.5 * (a + d);
+                let lambda = half_trace + (0.25 * (a - d) * (a - d) + b * b).sqrt();
+                PoseSigma {
+                    position_m: lambda.max(0.0).sqrt(),
+                    heading_rad: c[2][2].max(0.0).sqrt(),
+                }
+            })
+            .collect();
+        self.scans
+            .iter()
+            .map(|&(node, _)| of_node.get(node).copied())
+            .collect()
     }
 
     /// Runs one closure search for `query`, then accepts, keeps pending or rejects.
