@@ -102,6 +102,7 @@ fn sample_session(victims: usize) -> Session {
         }],
         path,
         start: Some(Pose2::new(1.0, 1.0, 0.3)),
+        position_sigmas_m: Vec::new(),
     });
     let positions = [(3.3, 5.2), (9.0, 2.0)];
     for n in 0..victims {
@@ -769,6 +770,7 @@ fn corridor_session() -> Session {
         }],
         path,
         start: Some(Pose2::new(1.125, 1.375, 0.0)),
+        position_sigmas_m: Vec::new(),
     });
     for (k, (x, y)) in [(6.125, 1.375), (10.125, 1.375)].into_iter().enumerate() {
         let id = s
@@ -935,4 +937,86 @@ fn export_prints_the_review_writes_routes_csv_and_strict_refuses() {
         .unwrap();
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("--route-clearance"));
+}
+
+/// A `graph` run's account of its own error reaches the handover: the PDF says how sure the
+/// positions are and gives a ± under each victim's distance, the map dots the stretch that may be
+/// off by more than a metre; a path with no such account is drawn and worded as before.
+#[test]
+fn the_briefing_says_how_sure_the_positions_are() {
+    let mut s = sample_session(2);
+    let n = s.robots[0].path.len();
+    // σ grows along the path: 3σ passes 1 m two thirds of the way along.
+    s.robots[0].position_sigmas_m = (0..n).map(|k| 0.5 * k as f64 / n as f64).collect();
+    let sure = ExportModel::from_session(&s, &LayerChoice::Newest, t(3600)).unwrap();
+    let plain = model(2);
+    let dir = tempfile::tempdir().unwrap();
+    let text = squeeze(&pdf_text(&write_pdf(
+        &sure,
+        Paper::A4,
+        dir.path(),
+        "sure.pdf",
+    )));
+    assert!(
+        text.contains(&squeeze("How sure the positions are")),
+        "{text}"
+    );
+    assert!(
+        text.contains(&squeeze("(worst) of where they are shown")),
+        "{text}"
+    );
+    assert!(text.contains(&squeeze("it is dotted on the map")), "{text}");
+    for v in &sure.victims {
+        let u = sure.position_uncertainty_at(v.x, v.y).unwrap();
+        assert!(
+            text.contains(&format!("±{u:.2}")),
+            "victim {}: ±{u:.2} in {text}",
+            v.number
+        );
+    }
+    let plain_text = squeeze(&pdf_text(&write_pdf(
+        &plain,
+        Paper::A4,
+        dir.path(),
+        "plain.pdf",
+    )));
+    assert!(!plain_text.contains(&squeeze("How sure")) && !plain_text.contains('±'));
+    // On the map: the first stretch is solid, the last one dotted.
+    let opts = png::PngOptions {
+        pixels_per_cell: Some(4),
+    };
+    let blue_share = |m: &ExportModel, a: (f64, f64), b: (f64, f64)| {
+        let (img, page) = png::render_png(m, &opts, &mut |_| {}).unwrap();
+        let blue = (0..100)
+            .filter(|&k| {
+                let f = f64::from(k) / 100.0;
+                let (cx, cy) = page
+                    .map
+                    .to_canvas(a.0 + (b.0 - a.0) * f, a.1 + (b.1 - a.1) * f);
+                img.get_pixel(cx.floor() as u32, cy.floor() as u32).0
+                    == rescue_station::mapping::render::PATH_BLUE
+            })
+            .count();
+        blue as f64 / 100.0
+    };
+    let first = ((2.0, 1.25), (4.6, 1.9));
+    let last = ((8.4, 5.24), (10.2, 6.32));
+    let (sure_first, sure_last) = (
+        blue_share(&sure, first.0, first.1),
+        blue_share(&sure, last.0, last.1),
+    );
+    let (plain_first, plain_last) = (
+        blue_share(&plain, first.0, first.1),
+        blue_share(&plain, last.0, last.1),
+    );
+    eprintln!(
+        "blue along the path: first {sure_first}, last {sure_last} (no account: {plain_first}, \
+         {plain_last})"
+    );
+    assert_eq!(
+        sure_first, plain_first,
+        "the sure stretch is drawn as before"
+    );
+    assert!(plain_last > 0.9, "{plain_last}");
+    assert!(sure_last < 0.7 * plain_last, "dotted: {sure_last}");
 }

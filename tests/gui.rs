@@ -1146,3 +1146,77 @@ fn the_searched_area_is_saved_with_the_session_and_comes_back() {
     assert_eq!(back.len(), squares);
     assert_eq!(back.latest_time(), Some(42.0));
 }
+
+/// A session from a `graph` run keeps its pose graph's account through the station: the map view
+/// dots the stretch of path that may be off by more than a metre, as the exports do, and saving
+/// the session keeps the account.
+#[test]
+fn the_map_view_dots_the_path_the_pose_graph_is_unsure_of() {
+    let mut state = AppState::new();
+    room_robot(&mut state);
+    let n = state.robots[0].path.len();
+    // 3σ beyond 1 m on the second half of the path only.
+    state.robots[0].position_sigmas_m = (0..n).map(|k| if 2 * k < n { 0.1 } else { 0.5 }).collect();
+    let record = state.robots[0].to_record();
+    assert_eq!(record.position_sigmas_m.len(), n, "saved with the session");
+    let size = [560.0, 380.0];
+    let viewport = ScreenRect::new([0.0, 0.0], [f64::from(size[0]), f64::from(size[1])]);
+    state.view = ViewTransform::fit(&viewport, state.map_extent().unwrap(), 24.0);
+    state.show_grid = false;
+    let view = state.view;
+    let path: Vec<Pose2> = state.robots[0]
+        .path
+        .poses()
+        .iter()
+        .map(|p| p.pose)
+        .collect();
+    let mut h = Harness::builder()
+        .with_size(size)
+        .with_render_cursor(false)
+        .wgpu()
+        .build_ui_state(
+            |ui, (state, mv): &mut (AppState, MapViewUi)| {
+                let now = chrono::DateTime::from_timestamp(1_760_000_000, 0).unwrap();
+                egui::CentralPanel::no_frame().show(ui, |ui| {
+                    map_view_ui(ui, state, mv, now);
+                });
+            },
+            (state, MapViewUi::default()),
+        );
+    h.run();
+    let img = match h.render() {
+        Ok(img) => img,
+        Err(e) => panic!("the map view must render: {e}"),
+    };
+    // Along each half of the path, how many samples are the path's blue.
+    let blue = |from: usize, to: usize| {
+        let mut hits = 0;
+        let mut samples = 0;
+        for w in path[from..to].windows(2) {
+            for k in 0..10 {
+                let f = f64::from(k) / 10.0;
+                let p = [
+                    w[0].x + (w[1].x - w[0].x) * f,
+                    w[0].y + (w[1].y - w[0].y) * f,
+                ];
+                let s = view.screen_from_map(&viewport, p);
+                let px = img.get_pixel(s[0] as u32, s[1] as u32).0;
+                samples += 1;
+                let [r, g, b] = rescue_station::mapping::render::PATH_BLUE;
+                hits += usize::from(
+                    (i32::from(px[0]) - i32::from(r)).abs() < 40
+                        && (i32::from(px[1]) - i32::from(g)).abs() < 40
+                        && (i32::from(px[2]) - i32::from(b)).abs() < 40,
+                );
+            }
+        }
+        hits as f64 / samples as f64
+    };
+    let (sure, unsure) = (blue(1, n / 2 - 1), blue(n / 2 + 1, n - 1));
+    eprintln!("path blue: {sure:.2} where sure, {unsure:.2} where unsure");
+    assert!(sure > 0.8, "solid where sure: {sure}");
+    assert!(
+        unsure < 0.7 * sure,
+        "dotted where unsure: {unsure} against {sure}"
+    );
+}

@@ -270,7 +270,8 @@ pub fn map_recording(args: &MapArgs, path: &Path) -> anyhow::Result<()> {
         tracing::info!("{}", super::map_cmd::describe_correction(&correction));
     }
     super::map_cmd::write_trajectories(&traj, args)?;
-    super::map_cmd::write_pose_sigmas(args, &traj, &mapper)?;
+    let sigmas = super::map_cmd::pose_sigmas(args, &mapper);
+    super::map_cmd::write_pose_sigmas(args, &traj, sigmas.as_deref())?;
     let mapper = mapper.into_mapper();
     let grid = mapper.grid();
     let census = grid.census();
@@ -311,5 +312,6 @@ pub fn map_recording(args: &MapArgs, path: &Path) -> anyhow::Result<()> {
         &args.outputs,
         &name,
         Some(&coverage),
+        super::map_cmd::position_sigmas(sigmas.as_deref()),
     )
 }

@@ -273,7 +273,8 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
     if let Some(optimised) = mapper.trajectory() {
         path = optimised.into_iter().collect();
     }
-    write_pose_sigmas(args, &path, &mapper)?;
+    let sigmas = pose_sigmas(args, &mapper);
+    write_pose_sigmas(args, &path, sigmas.as_deref())?;
     let malformed = reader.stats().skipped_malformed;
     if malformed > 0 {
         tracing::warn!("skipped {malformed} malformed lines in {}", log.display());
@@ -334,6 +335,7 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
         &args.outputs,
         &name,
         Some(&coverage),
+        position_sigmas(sigmas.as_deref()),
     )
 }
 
@@ -381,17 +383,36 @@ pub fn write_trajectories(path: &Trajectory, args: &MapArgs) -> anyhow::Result<(
     Ok(())
 }
 
-/// Writes `--pose-sigmas-out` (if asked): one line per pose of `path`, with its σ from the
-/// pose graph of `mapper` (a finished `graph` run).
+/// The pose graph's σ of each scan of a finished `graph` run, when something will use them
+/// (`--pose-sigmas-out`, an export, a session): they cost about one factorisation of the graph.
+pub fn pose_sigmas(
+    args: &MapArgs,
+    mapper: &crate::mapping::scanmatch::CorrectedMapper,
+) -> Option<Vec<crate::mapping::scanmatch::slam::PoseSigma>> {
+    let used = args.pose_sigmas_out.is_some() || super::outputs::exports_wanted(&args.outputs);
+    (used && args.pose_correction == PoseCorrection::Graph)
+        .then(|| mapper.pose_sigmas())
+        .flatten()
+}
+
+/// Positions only, for the exports.
+pub fn position_sigmas(
+    sigmas: Option<&[crate::mapping::scanmatch::slam::PoseSigma]>,
+) -> Option<Vec<f64>> {
+    sigmas.map(|v| v.iter().map(|s| s.position_m).collect())
+}
+
+/// Writes `--pose-sigmas-out` (if asked): one line per pose of `path`, with its σ from the pose
+/// graph (`sigmas`, from [`pose_sigmas`]).
 pub fn write_pose_sigmas(
     args: &MapArgs,
     path: &Trajectory,
-    mapper: &crate::mapping::scanmatch::CorrectedMapper,
+    sigmas: Option<&[crate::mapping::scanmatch::slam::PoseSigma]>,
 ) -> anyhow::Result<()> {
     let Some(file) = &args.pose_sigmas_out else {
         return Ok(());
     };
-    let Some(sigmas) = mapper.pose_sigmas() else {
+    let Some(sigmas) = sigmas else {
         anyhow::bail!(
             "cannot write {}: the pose graph of this run has a pose no edge ties down",
             file.display()
@@ -400,7 +421,7 @@ pub fn write_pose_sigmas(
     let mut text = String::from(
         "# timestamp sigma_position_m sigma_heading_deg (one standard deviation, relative to the start)\n",
     );
-    for (p, s) in path.poses().iter().zip(&sigmas) {
+    for (p, s) in path.poses().iter().zip(sigmas) {
         text.push_str(&format!(
             "{:.6} {:.4} {:.3}\n",
             p.timestamp,

@@ -19,11 +19,12 @@ pub fn write_outputs(
     outputs: &MapOutputs,
     name: &str,
 ) -> anyhow::Result<()> {
-    write_outputs_with_coverage(mapper, path, stats, outputs, name, None)
+    write_outputs_with_coverage(mapper, path, stats, outputs, name, None, None)
 }
 
 /// [`write_outputs`] with the coverage of the run's scans (the PDF's searched-area page, the
-/// session's last-observed times).
+/// session's last-observed times) and, for a `graph` run, the pose graph's σ of each path pose
+/// (the exports then say how sure the positions are).
 pub fn write_outputs_with_coverage(
     mapper: &Mapper,
     path: &Trajectory,
@@ -31,6 +32,7 @@ pub fn write_outputs_with_coverage(
     outputs: &MapOutputs,
     name: &str,
     coverage: Option<&Coverage>,
+    position_sigmas_m: Option<Vec<f64>>,
 ) -> anyhow::Result<()> {
     write_run(
         Run {
@@ -40,6 +42,7 @@ pub fn write_outputs_with_coverage(
             name,
             layer: None,
             coverage,
+            position_sigmas_m,
         },
         stats,
         outputs,
@@ -65,6 +68,7 @@ pub fn write_grid_outputs(
             name,
             layer,
             coverage: None,
+            position_sigmas_m: None,
         },
         stats,
         outputs,
@@ -81,6 +85,14 @@ struct Run<'a> {
     /// The layer's name when it is not the fallback mapper's.
     layer: Option<&'a str>,
     coverage: Option<&'a Coverage>,
+    /// `graph`: the pose graph's σ of each path pose.
+    position_sigmas_m: Option<Vec<f64>>,
+}
+
+/// True when a run with these outputs writes an export or a session (the pose graph's σ are then
+/// worth computing).
+pub fn exports_wanted(outputs: &MapOutputs) -> bool {
+    !outputs.targets().is_empty() || outputs.session_out.is_some()
 }
 
 fn write_run(run: Run<'_>, stats: &impl Serialize, outputs: &MapOutputs) -> anyhow::Result<()> {
@@ -89,7 +101,7 @@ fn write_run(run: Run<'_>, stats: &impl Serialize, outputs: &MapOutputs) -> anyh
     route_config
         .validate()
         .context("--route-clearance is out of range")?;
-    let wanted = !targets.is_empty() || outputs.session_out.is_some();
+    let wanted = exports_wanted(outputs);
     if wanted {
         // The same exports as `export SESSION`, from a model of this run (one robot, no markers).
         let mut model = ExportModel::from_map_run(
@@ -99,7 +111,8 @@ fn write_run(run: Run<'_>, stats: &impl Serialize, outputs: &MapOutputs) -> anyh
             run.name,
             chrono::Utc::now(),
         )
-        .with_coverage(run.coverage.cloned());
+        .with_coverage(run.coverage.cloned())
+        .with_position_sigmas(run.position_sigmas_m.clone().unwrap_or_default());
         model.north_in_map = outputs.export.north_deg.map(f64::to_radians);
         if let Some(layer) = run.layer {
             model.layer_names = vec![layer.to_string()];
@@ -164,6 +177,11 @@ fn run_session(run: &Run<'_>, model: &ExportModel) -> Session {
             }],
             path: run.path.clone(),
             start: run.path.start(),
+            position_sigmas_m: model
+                .robots
+                .first()
+                .map(|r| r.position_sigmas_m.clone())
+                .unwrap_or_default(),
         }],
         coverage: run
             .coverage

@@ -36,6 +36,43 @@ pub struct RobotTrack {
     pub start: Option<Pose2>,
     /// First and last path timestamp (seconds: log time or the robot's clock).
     pub time_range_s: Option<(f64, f64)>,
+    /// How far each pose of `path` may be off (one standard deviation of its position, metres,
+    /// relative to the start) as the pose graph of a `graph` run believes it; empty when no such
+    /// account was kept (the robot's own map, other modes).
+    pub position_sigmas_m: Vec<f64>,
+}
+
+/// A path stretch whose position is less sure than this (3σ, metres) is drawn apart: a rescue
+/// team should not trust it to the room.
+pub const UNSURE_POSITION_M: f64 = 1.0;
+
+/// How sure the map's positions are, from the pose graph's account (see
+/// [`RobotTrack::position_sigmas_m`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PositionCertainty {
+    /// Median over the path of the position's 3σ, metres.
+    pub typical_m: f64,
+    /// Largest 3σ on the path, metres.
+    pub worst_m: f64,
+    /// Share of the path's poses beyond [`UNSURE_POSITION_M`].
+    pub unsure_share: f64,
+}
+
+impl RobotTrack {
+    /// For each pose of the path, whether its 3σ is beyond [`UNSURE_POSITION_M`] (all false when
+    /// the track has no account).
+    pub fn unsure_poses(&self) -> Vec<bool> {
+        unsure_poses(&self.position_sigmas_m, self.path.len())
+    }
+}
+
+/// For each of a path's `poses`, whether its 3σ (from `sigmas`, one per pose) is beyond
+/// [`UNSURE_POSITION_M`]; all false when `sigmas` does not match the path.
+pub fn unsure_poses(sigmas: &[f64], poses: usize) -> Vec<bool> {
+    if sigmas.len() != poses {
+        return vec![false; poses];
+    }
+    sigmas.iter().map(|s| 3.0 * s > UNSURE_POSITION_M).collect()
 }
 
 /// A victim marker as exported.
@@ -294,6 +331,12 @@ impl ExportModel {
                 path: r.path.poses().iter().map(|p| p.pose).collect(),
                 start: r.start.or_else(|| r.path.start()),
                 time_range_s: path_times(&r.path),
+                // An account that does not match the path pose for pose is no account.
+                position_sigmas_m: if r.position_sigmas_m.len() == r.path.len() {
+                    r.position_sigmas_m.clone()
+                } else {
+                    Vec::new()
+                },
             })
             .collect();
         let victims = session
@@ -454,6 +497,54 @@ impl ExportModel {
         range
     }
 
+    /// The pose graph's account of the map run's path (see [`RobotTrack::position_sigmas_m`]),
+    /// one σ per path pose; ignored when the counts differ.
+    pub fn with_position_sigmas(mut self, sigmas: Vec<f64>) -> Self {
+        if let Some(r) = self.robots.first_mut()
+            && sigmas.len() == r.path.len()
+        {
+            r.position_sigmas_m = sigmas;
+        }
+        self
+    }
+
+    /// How sure the positions are over every path with an account; `None` without one.
+    pub fn position_certainty(&self) -> Option<PositionCertainty> {
+        let mut three_sigma: Vec<f64> = self
+            .robots
+            .iter()
+            .filter(|r| r.position_sigmas_m.len() == r.path.len())
+            .flat_map(|r| r.position_sigmas_m.iter().map(|s| 3.0 * s))
+            .filter(|s| s.is_finite())
+            .collect();
+        if three_sigma.is_empty() {
+            return None;
+        }
+        three_sigma.sort_by(f64::total_cmp);
+        let n = three_sigma.len();
+        Some(PositionCertainty {
+            typical_m: three_sigma.get(n / 2).copied().unwrap_or(0.0),
+            worst_m: three_sigma.last().copied().unwrap_or(0.0),
+            unsure_share: three_sigma
+                .iter()
+                .filter(|&&s| s > UNSURE_POSITION_M)
+                .count() as f64
+                / n as f64,
+        })
+    }
+
+    /// The 3σ of the position of the map at `(x, y)` (map frame): that of the path pose nearest
+    /// it, among the paths with an account. `None` without one.
+    pub fn position_uncertainty_at(&self, x: f64, y: f64) -> Option<f64> {
+        self.robots
+            .iter()
+            .filter(|r| r.position_sigmas_m.len() == r.path.len())
+            .flat_map(|r| r.path.iter().zip(&r.position_sigmas_m))
+            .map(|(p, s)| ((p.x - x).hypot(p.y - y), 3.0 * s))
+            .min_by(|a, b| a.0.total_cmp(&b.0))
+            .map(|(_, s)| s)
+    }
+
     /// The model of a headless mapping run (`rescue-station map LOG`): one robot, its path, no
     /// markers. `name` names the robot and the layer (e.g. the log file name).
     pub fn from_map_run(
@@ -479,6 +570,7 @@ impl ExportModel {
                 path: path.poses().iter().map(|p| p.pose).collect(),
                 start: path.start(),
                 time_range_s: path_times(path),
+                position_sigmas_m: Vec::new(),
             }],
             victims: Vec::new(),
             features: Vec::new(),
@@ -751,6 +843,60 @@ mod tests {
     fn the_model_can_go_to_a_worker_thread() {
         fn send_sync<T: Send + Sync + 'static>() {}
         send_sync::<ExportModel>();
+    }
+
+    #[test]
+    fn the_pose_graphs_account_says_how_sure_positions_are() {
+        let mut t = Trajectory::new();
+        for k in 0..10 {
+            t.push(f64::from(k), Pose2::new(f64::from(k), 0.0, 0.0));
+        }
+        let plain =
+            ExportModel::from_map_run(BeliefGrid::new(0.1).unwrap(), 250, &t, "r", Utc::now());
+        assert_eq!(
+            plain.position_certainty(),
+            None,
+            "no account, nothing claimed"
+        );
+        assert_eq!(plain.position_uncertainty_at(3.0, 0.0), None);
+        assert_eq!(plain.robots[0].unsure_poses(), vec![false; 10]);
+        // σ growing along the path: 3σ passes 1 m after pose 6.
+        let sigmas: Vec<f64> = (0..10).map(|k| 0.05 * f64::from(k)).collect();
+        let m = plain.clone().with_position_sigmas(sigmas);
+        let c = m.position_certainty().unwrap();
+        assert!((c.worst_m - 1.35).abs() < 1e-9);
+        assert!((c.typical_m - 0.75).abs() < 1e-9);
+        assert!((c.unsure_share - 0.3).abs() < 1e-9);
+        let unsure = m.robots[0].unsure_poses();
+        assert_eq!(unsure.iter().position(|&u| u), Some(7));
+        // Where a victim lies: the nearest pose's 3σ.
+        assert!((m.position_uncertainty_at(2.1, 0.4).unwrap() - 0.3).abs() < 1e-9);
+        // An account that does not match the path is dropped, here and from a session.
+        let wrong = plain.with_position_sigmas(vec![0.1; 3]);
+        assert_eq!(wrong.position_certainty(), None);
+        let mut s = Session::default();
+        s.robots.push(RobotRecord {
+            id: "r".into(),
+            path: t.clone(),
+            position_sigmas_m: vec![0.1; 4],
+            ..RobotRecord::default()
+        });
+        let from_session = ExportModel::from_session(&s, &LayerChoice::Newest, Utc::now()).unwrap();
+        assert!(from_session.robots[0].position_sigmas_m.is_empty());
+        s.robots[0].position_sigmas_m = vec![0.1; 10];
+        let text = serde_json::to_string(&s).unwrap();
+        let back: Session = serde_json::from_str(&text).unwrap();
+        let from_session =
+            ExportModel::from_session(&back, &LayerChoice::Newest, Utc::now()).unwrap();
+        assert_eq!(from_session.robots[0].position_sigmas_m, vec![0.1; 10]);
+        // A session without the field still reads (older files), with no account.
+        let mut old: serde_json::Value = serde_json::from_str(&text).unwrap();
+        old["robots"][0]
+            .as_object_mut()
+            .unwrap()
+            .remove("position_sigmas_m");
+        let old: Session = serde_json::from_value(old).unwrap();
+        assert!(old.robots[0].position_sigmas_m.is_empty());
     }
 
     #[test]

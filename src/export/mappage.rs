@@ -725,9 +725,19 @@ fn draw_map_area(
             .get(n % PATH_COLORS.len())
             .copied()
             .unwrap_or(render::PATH_BLUE);
-        let pts = thin_path(&robot.path, map, 0.5 * u);
-        if pts.len() > 1 {
-            c.stroke(&Shape::polyline(&pts), 1.4 * u, color);
+        // Stretches the pose graph is not sure of to the metre are dotted: the path is there,
+        // but the team should not trust where it is to the room.
+        for (unsure, pts) in thin_path_runs(&robot.path, &robot.unsure_poses(), map, 0.5 * u) {
+            if pts.len() < 2 {
+                continue;
+            }
+            if unsure {
+                for dot in dashes(&pts, 1.0 * u, 2.2 * u) {
+                    c.stroke(&Shape::polyline(&dot), 1.6 * u, color);
+                }
+            } else {
+                c.stroke(&Shape::polyline(&pts), 1.4 * u, color);
+            }
         }
     }
     progress(0.75);
@@ -823,20 +833,39 @@ fn signed_metres(v: f64) -> String {
     }
 }
 
-/// Path poses on the canvas, dropping those closer than `min_step` to the last kept one.
-fn thin_path(path: &[Pose2], map: &MapPlacement, min_step: f32) -> Vec<(f32, f32)> {
-    let mut out: Vec<(f32, f32)> = Vec::new();
+/// Path poses on the canvas, dropping those closer than `min_step` to the last kept one, in runs
+/// of poses with the same `flags` entry (a pose without one counts as false); consecutive runs
+/// share their joining point so that the drawn path has no gap.
+fn thin_path_runs(
+    path: &[Pose2],
+    flags: &[bool],
+    map: &MapPlacement,
+    min_step: f32,
+) -> Vec<(bool, Vec<(f32, f32)>)> {
+    let mut runs: Vec<(bool, Vec<(f32, f32)>)> = Vec::new();
     for (k, p) in path.iter().enumerate() {
         let q = map.to_canvas(p.x, p.y);
-        let keep = match out.last() {
-            None => true,
-            Some(&(x, y)) => (q.0 - x).hypot(q.1 - y) >= min_step || k + 1 == path.len(),
-        };
-        if keep && q.0.is_finite() && q.1.is_finite() {
-            out.push(q);
+        if !(q.0.is_finite() && q.1.is_finite()) {
+            continue;
+        }
+        let flag = flags.get(k).copied().unwrap_or(false);
+        match runs.last_mut() {
+            Some((f, pts)) if *f == flag => {
+                let far = pts
+                    .last()
+                    .is_none_or(|&(x, y)| (q.0 - x).hypot(q.1 - y) >= min_step);
+                if far || k + 1 == path.len() {
+                    pts.push(q);
+                }
+            }
+            Some((_, pts)) => {
+                let joint = pts.last().copied();
+                runs.push((flag, joint.into_iter().chain([q]).collect()));
+            }
+            None => runs.push((flag, vec![q])),
         }
     }
-    out
+    runs
 }
 
 fn draw_legend(c: &mut dyn Canvas, fonts: &Fonts, model: &ExportModel, page: &MapPage) {
@@ -1042,11 +1071,26 @@ fn draw_legend_items(
 ) {
     let size = 7.2 * u;
     let cy = |k: usize| top + k as f32 * row + swatch_h / 2.0;
-    let path_label = if model.robots.len() > 1 {
-        "Robot paths (colour per robot)"
-    } else {
-        "Robot path"
+    let unsure = model
+        .robots
+        .iter()
+        .any(|r| r.unsure_poses().contains(&true));
+    let off = format!("{} m", super::briefing::UNSURE_POSITION_M);
+    let path_labels: Vec<String> = match (model.robots.len() > 1, unsure) {
+        (true, false) => vec!["Robot paths (colour per robot)".into()],
+        (false, false) => vec!["Robot path".into()],
+        (true, true) => vec![
+            format!("Robot paths (colour per robot; dotted: may be off > {off})"),
+            format!("Robot paths (dotted: may be off > {off})"),
+            format!("Paths (dotted: off > {off})"),
+        ],
+        (false, true) => vec![
+            format!("Robot path (dotted: position may be off > {off})"),
+            format!("Robot path (dotted: may be off > {off})"),
+            format!("Path (dotted: off > {off})"),
+        ],
     };
+    let path_labels: Vec<&str> = path_labels.iter().map(String::as_str).collect();
     c.fill(
         &Shape::rect(Rect::new(x2 - 2.0 * u, top - 2.0 * u, 20.0 * u, 4.0 * row)),
         BLACK,
@@ -1076,7 +1120,7 @@ fn draw_legend_items(
     // numbers sit there). The longer wording where it fits, else a shorter one.
     let max_w = 158.0 * u - 22.0 * u - 6.0 * u;
     for (k, labels) in [
-        &[path_label][..],
+        &path_labels[..],
         &[
             "Route to victim n, its length (searched space)",
             "Route to victim n, its length",

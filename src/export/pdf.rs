@@ -331,6 +331,41 @@ fn metres(v: f64) -> String {
     format!("{v:.1}").replace('-', "−")
 }
 
+/// A 3σ position uncertainty, metres: `±0.12`, `±1.4`.
+fn plus_minus(v: f64) -> String {
+    if v < 1.0 {
+        format!("±{v:.2}")
+    } else {
+        format!("±{v:.1}")
+    }
+}
+
+/// What the briefing says of how sure the positions are (`graph` runs), a line each.
+fn certainty_lines(model: &ExportModel) -> Option<Vec<String>> {
+    let c = model.position_certainty()?;
+    let mut lines = vec![
+        format!(
+            "Every position on the map and in the tables is given relative to the entry point. The \
+             pose graph of the mapping run puts them within {} m (typical) and {} m (worst) of \
+             where they are shown (three standard deviations of its own estimate).",
+            plus_minus(c.typical_m),
+            plus_minus(c.worst_m)
+        ),
+        "Under each victim's distance: that figure where the victim is. A mistake the graph \
+         does not know of (a wall matched onto the wrong one) is not in it."
+            .to_string(),
+    ];
+    if c.unsure_share > 0.0 {
+        lines.push(format!(
+            "{:.0} % of the path may be off by more than {} m: it is dotted on the map. Do not \
+             trust those parts to the room.",
+            (100.0 * c.unsure_share).max(1.0),
+            super::briefing::UNSURE_POSITION_M
+        ));
+    }
+    Some(lines)
+}
+
 /// The display name of a robot id ("—" when none is recorded).
 fn robot_name(model: &ExportModel, id: Option<&str>) -> String {
     match id {
@@ -444,7 +479,10 @@ fn build_tables(fonts: &Fonts, model: &ExportModel, text_w: f32) -> [Table; 2] {
                         },
                         vec![metres(dx)],
                         vec![metres(dy)],
-                        vec![dist(dx, dy)],
+                        // Under the distance, how sure the map is there (3σ of the pose graph).
+                        std::iter::once(dist(dx, dy))
+                            .chain(model.position_uncertainty_at(v.x, v.y).map(plus_minus))
+                            .collect(),
                         seen(v),
                         wrap(&robot_name(model, v.robot_id.as_deref()), 52.0),
                         wrap(&note, text_w - victims_fixed),
@@ -518,7 +556,12 @@ fn build_tables(fonts: &Fonts, model: &ExportModel, text_w: f32) -> [Table; 2] {
 }
 
 /// Splits the tables into pages of blocks.
-fn plan_pages(tables: &[Table; 2], model: &ExportModel, page_h: f32) -> Vec<Vec<Block>> {
+fn plan_pages(
+    tables: &[Table; 2],
+    model: &ExportModel,
+    certainty: &[String],
+    page_h: f32,
+) -> Vec<Vec<Block>> {
     let top = MARGIN + 10.0;
     let bottom = page_h - MARGIN - 24.0;
     let header_h = LEADING + 2.0 * PAD;
@@ -527,6 +570,17 @@ fn plan_pages(tables: &[Table; 2], model: &ExportModel, page_h: f32) -> Vec<Vec<
         (((bottom - top - 26.0 - header_h - 2.0 * PAD) / LEADING).floor() as usize).max(3);
     let mut pages: Vec<Vec<Block>> = vec![Vec::new()];
     let mut y = top;
+    if !certainty.is_empty()
+        && let Some(p) = pages.last_mut()
+    {
+        p.push(Block::Heading("How sure the positions are".into()));
+        y += 26.0;
+        for line in certainty {
+            p.push(Block::Line(line.clone()));
+            y += LEADING;
+        }
+        y += 14.0;
+    }
     if !model.victims.is_empty() {
         let mut lines: Vec<String> = model
             .routes
@@ -638,7 +692,13 @@ pub fn pdf_bytes(
     let (pw, ph) = opts.paper.size_pt();
     let text_w = pw - 2.0 * MARGIN;
     let tables = build_tables(fonts, model, text_w);
-    let pages = plan_pages(&tables, model, ph);
+    // The certainty paragraphs, wrapped to the text width (a line each on the page).
+    let certainty: Vec<String> = certainty_lines(model)
+        .unwrap_or_default()
+        .iter()
+        .flat_map(|l| fonts.wrap(Weight::Regular, BODY, l, text_w))
+        .collect();
+    let pages = plan_pages(&tables, model, &certainty, ph);
     let map_pages = if opts.coverage_page { 2 } else { 1 };
     let total = pages.len() + map_pages;
     let mut doc = Document::new();

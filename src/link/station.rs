@@ -675,6 +675,8 @@ impl RobotState {
                 .collect(),
             start: path.start(),
             path,
+            // The live fallback mapper keeps no account of its poses' error yet.
+            position_sigmas_m: Vec::new(),
         }
     }
 

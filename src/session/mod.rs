@@ -128,6 +128,11 @@ pub struct RobotRecord {
     pub path: Trajectory,
     /// Start (entry) pose, if known.
     pub start: Option<Pose2>,
+    /// `graph` runs: how far each pose of `path` may be off, one standard deviation of its
+    /// position in metres relative to the start, as the pose graph believes it. Empty when no
+    /// such account was kept; ignored unless it matches the path pose for pose.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub position_sigmas_m: Vec<f64>,
 }
 
 /// A whole session.
@@ -471,6 +476,7 @@ mod tests {
             }],
             path,
             start: Some(Pose2::default()),
+            position_sigmas_m: Vec::new(),
         });
         s
     }

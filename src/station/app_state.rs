@@ -167,6 +167,10 @@ pub struct RobotView {
     pub layer_chosen: bool,
     /// The robot's path.
     pub path: Trajectory,
+    /// The pose graph's σ of each pose of `path`, when the path came from a `graph` run's
+    /// session (see [`RobotRecord::position_sigmas_m`]); kept so that a saved session and its
+    /// exports still say how sure the positions are.
+    pub position_sigmas_m: Vec<f64>,
     /// Start (entry) pose; defaults to the first path pose.
     pub start: Option<Pose2>,
     /// The latest laser scan, for the rays overlay.
@@ -196,6 +200,7 @@ impl RobotView {
             shown_layer: 0,
             layer_chosen: false,
             path: Trajectory::new(),
+            position_sigmas_m: Vec::new(),
             start: None,
             latest_scan: None,
             coverage: crate::mapping::coverage::Coverage::new(
@@ -206,6 +211,13 @@ impl RobotView {
             timeline: None,
             frame_of: None,
         }
+    }
+
+    /// For each pose of the path, whether the pose graph's 3σ of it is beyond
+    /// [`crate::export::briefing::UNSURE_POSITION_M`] (the map view dots those stretches, as the
+    /// exports do); all false without an account that matches the path.
+    pub fn unsure_poses(&self) -> Vec<bool> {
+        crate::export::briefing::unsure_poses(&self.position_sigmas_m, self.path.len())
     }
 
     /// Takes `scan` as the robot's latest (the rays overlay) and counts the squares its beams
@@ -284,6 +296,12 @@ impl RobotView {
             simulated: self.simulated,
             layers: self.layers.iter().map(LiveLayer::to_map_layer).collect(),
             path: self.path.clone(),
+            // Only while it still matches the path pose for pose.
+            position_sigmas_m: if self.position_sigmas_m.len() == self.path.len() {
+                self.position_sigmas_m.clone()
+            } else {
+                Vec::new()
+            },
             start: self.start_pose(),
         }
     }
@@ -293,6 +311,7 @@ impl RobotView {
         let mut r = RobotView::new(rec.id.clone(), rec.name.clone());
         r.simulated = rec.simulated;
         r.path = rec.path.clone();
+        r.position_sigmas_m = rec.position_sigmas_m.clone();
         r.start = rec.start;
         for (k, layer) in rec.layers.iter().enumerate() {
             match layer.grid.decode() {
@@ -970,6 +989,7 @@ impl AppState {
                     simulated: r.simulated,
                     layers: Vec::new(),
                     path: Trajectory::new(),
+                    position_sigmas_m: Vec::new(),
                     start: r.start_pose(),
                 })
                 .collect(),

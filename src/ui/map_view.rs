@@ -266,12 +266,7 @@ fn paint_map(
         {
             paint_rays(painter, &view, viewport, scan, state.scheme);
         }
-        paint_path(
-            painter,
-            &view,
-            viewport,
-            r.path.poses().iter().map(|p| p.pose),
-        );
+        paint_path(painter, &view, viewport, r.path.poses(), &r.unsure_poses());
         if let Some(s) = r.start_pose() {
             let c = pos(view.screen_from_map(viewport, [s.x, s.y]));
             painter.circle_filled(c, 8.0, Color32::WHITE);
@@ -360,23 +355,43 @@ fn paint_grid(painter: &Painter, view: &ViewTransform, viewport: &ScreenRect, sc
 }
 
 /// The path as a polyline, skipping points closer than a point to the last one drawn (a long run
-/// has many more poses than the screen has pixels along it).
+/// has many more poses than the screen has pixels along it); dotted where `unsure` (the pose
+/// graph's 3σ beyond a metre, as on the exported map).
 fn paint_path(
     painter: &Painter,
     view: &ViewTransform,
     viewport: &ScreenRect,
-    poses: impl Iterator<Item = Pose2>,
+    poses: &[crate::mapping::trajectory::TimedPose],
+    unsure: &[bool],
 ) {
+    let stroke = Stroke::new(2.5, rgb(render::PATH_BLUE));
+    let flush = |pts: &mut Vec<Pos2>, dotted: bool| {
+        if pts.len() >= 2 {
+            if dotted {
+                painter.extend(Shape::dashed_line(pts, stroke, 2.0, 4.0));
+            } else {
+                painter.add(Shape::line(pts.clone(), stroke));
+            }
+        }
+        // The next run starts where this one ended: no gap.
+        let joint = pts.last().copied();
+        pts.clear();
+        pts.extend(joint);
+    };
     let mut pts: Vec<Pos2> = Vec::new();
-    for p in poses {
-        let s = pos(view.screen_from_map(viewport, [p.x, p.y]));
+    let mut dotted = false;
+    for (k, p) in poses.iter().enumerate() {
+        let s = pos(view.screen_from_map(viewport, [p.pose.x, p.pose.y]));
+        let flag = unsure.get(k).copied().unwrap_or(false);
+        if flag != dotted {
+            flush(&mut pts, dotted);
+            dotted = flag;
+        }
         if pts.last().is_none_or(|l| l.distance_sq(s) >= 1.0) {
             pts.push(s);
         }
     }
-    if pts.len() >= 2 {
-        painter.add(Shape::line(pts, Stroke::new(2.5, rgb(render::PATH_BLUE))));
-    }
+    flush(&mut pts, dotted);
 }
 
 fn paint_robot(painter: &Painter, view: &ViewTransform, viewport: &ScreenRect, pose: Pose2) {
