@@ -390,9 +390,24 @@ pub fn pose_sigmas(
     mapper: &crate::mapping::scanmatch::CorrectedMapper,
 ) -> Option<Vec<crate::mapping::scanmatch::slam::PoseSigma>> {
     let used = args.pose_sigmas_out.is_some() || super::outputs::exports_wanted(&args.outputs);
-    (used && args.pose_correction == PoseCorrection::Graph)
+    let sigmas = (used && args.pose_correction == PoseCorrection::Graph)
         .then(|| mapper.pose_sigmas())
-        .flatten()
+        .flatten()?;
+    let mut three: Vec<f64> = sigmas.iter().map(|s| 3.0 * s.position_m).collect();
+    three.sort_by(f64::total_cmp);
+    if let (Some(typical), Some(worst)) = (three.get(three.len() / 2), three.last()) {
+        let beyond = three
+            .iter()
+            .filter(|&&t| t > crate::export::briefing::UNSURE_POSITION_M)
+            .count();
+        tracing::info!(
+            "positions as the pose graph believes them (3σ from the start): ±{typical:.2} m \
+             typical, ±{worst:.2} m at worst; {beyond} of {} poses beyond ±{} m",
+            three.len(),
+            crate::export::briefing::UNSURE_POSITION_M
+        );
+    }
+    Some(sigmas)
 }
 
 /// Positions only, for the exports.
