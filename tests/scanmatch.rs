@@ -500,6 +500,10 @@ fn graph_mode_on_csail_writes_the_optimised_trajectory_and_its_counts() {
         .arg(&poses)
         .arg("--stats-json")
         .arg(&stats)
+        .arg("--session-out")
+        .arg(tmp.path().join("run.json"))
+        .arg("--pdf")
+        .arg(tmp.path().join("run.pdf"))
         .output()
         .unwrap();
     assert!(
@@ -507,6 +511,46 @@ fn graph_mode_on_csail_writes_the_optimised_trajectory_and_its_counts() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
+    // The pose graph's account of its error goes with the map: into the session, and into the
+    // briefing made from the run and from that session later.
+    let session: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(tmp.path().join("run.json")).unwrap())
+            .unwrap();
+    let sigmas = session["robots"][0]["position_sigmas_m"]
+        .as_array()
+        .unwrap();
+    assert_eq!(sigmas.len(), 1988);
+    assert_eq!(
+        sigmas[0].as_f64(),
+        Some(0.0),
+        "the start is the map frame's origin"
+    );
+    assert!(
+        sigmas
+            .iter()
+            .all(|v| v.as_f64().is_some_and(|s| s.is_finite() && s >= 0.0))
+    );
+    let out = station()
+        .arg("export")
+        .arg(tmp.path().join("run.json"))
+        .arg("--pdf")
+        .arg(tmp.path().join("later.pdf"))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for pdf in ["run.pdf", "later.pdf"] {
+        let text = Command::new("pdftotext")
+            .arg(tmp.path().join(pdf))
+            .arg("-")
+            .output()
+            .expect("pdftotext (poppler-utils) is needed");
+        let text = String::from_utf8_lossy(&text.stdout);
+        assert!(text.contains("How sure the positions are"), "{pdf}: {text}");
+    }
     let s: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&stats).unwrap()).unwrap();
     eprintln!("{s}");
