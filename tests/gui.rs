@@ -391,7 +391,14 @@ fn map_snapshot(name: &str, scheme: ColorScheme) {
     let size = [560.0, 380.0];
     let viewport = ScreenRect::new([0.0, 0.0], [f64::from(size[0]), f64::from(size[1])]);
     state.view = ViewTransform::fit(&viewport, state.map_extent().unwrap(), 24.0);
-    let mut h = Harness::builder()
+    let mut h = map_view_harness(state, size);
+    h.run();
+    h.snapshot(name);
+}
+
+/// The map view alone, of `state`, in a window of `size`, rendered on the GPU (or its CPU stand-in).
+fn map_view_harness(state: AppState, size: [f32; 2]) -> Harness<'static, (AppState, MapViewUi)> {
+    Harness::builder()
         .with_size(size)
         .with_render_cursor(false)
         .wgpu()
@@ -403,9 +410,7 @@ fn map_snapshot(name: &str, scheme: ColorScheme) {
                 });
             },
             (state, MapViewUi::default()),
-        );
-    h.run();
-    h.snapshot(name);
+        )
 }
 
 #[test]
@@ -1170,19 +1175,7 @@ fn the_map_view_dots_the_path_the_pose_graph_is_unsure_of() {
         .iter()
         .map(|p| p.pose)
         .collect();
-    let mut h = Harness::builder()
-        .with_size(size)
-        .with_render_cursor(false)
-        .wgpu()
-        .build_ui_state(
-            |ui, (state, mv): &mut (AppState, MapViewUi)| {
-                let now = chrono::DateTime::from_timestamp(1_760_000_000, 0).unwrap();
-                egui::CentralPanel::no_frame().show(ui, |ui| {
-                    map_view_ui(ui, state, mv, now);
-                });
-            },
-            (state, MapViewUi::default()),
-        );
+    let mut h = map_view_harness(state, size);
     h.run();
     let img = match h.render() {
         Ok(img) => img,
