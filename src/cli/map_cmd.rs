@@ -390,9 +390,11 @@ pub fn pose_sigmas(
     mapper: &crate::mapping::scanmatch::CorrectedMapper,
 ) -> Option<Vec<crate::mapping::scanmatch::slam::PoseSigma>> {
     let used = args.pose_sigmas_out.is_some() || super::outputs::exports_wanted(&args.outputs);
+    let started = Instant::now();
     let sigmas = (used && args.pose_correction == PoseCorrection::Graph)
         .then(|| mapper.pose_sigmas())
         .flatten()?;
+    let took = started.elapsed().as_secs_f64();
     let mut three: Vec<f64> = sigmas.iter().map(|s| 3.0 * s.position_m).collect();
     three.sort_by(f64::total_cmp);
     if let (Some(typical), Some(worst)) = (three.get(three.len() / 2), three.last()) {
@@ -402,9 +404,10 @@ pub fn pose_sigmas(
             .count();
         tracing::info!(
             "positions as the pose graph believes them (3σ from the start): ±{typical:.2} m \
-             typical, ±{worst:.2} m at worst; {beyond} of {} poses beyond ±{} m",
+             typical, ±{worst:.2} m at worst; {beyond} of {} poses beyond ±{} m ({:.0} ms)",
             three.len(),
-            crate::export::briefing::UNSURE_POSITION_M
+            crate::export::briefing::UNSURE_POSITION_M,
+            1000.0 * took
         );
     }
     Some(sigmas)
