@@ -1115,6 +1115,14 @@ fn the_replay_closes_loops_with_the_graph_and_ends_where_map_does() {
         expected.iter().map(|p| p.pose).collect::<Vec<_>>()
     );
     assert_eq!(r.grid().first_difference(offline.grid()), None);
+    // And the pose graph's account of its error, for the map view's dotted stretches.
+    let offline_sigmas: Vec<f64> = offline
+        .pose_sigmas()
+        .unwrap()
+        .iter()
+        .map(|s| s.position_m)
+        .collect();
+    assert_eq!(r.position_sigmas(), &offline_sigmas[..]);
 }
 
 /// The simulated robot (the reference robot's sensor: 91 beams over 162°, 4 m) drives its route

@@ -215,9 +215,17 @@ impl RobotView {
 
     /// For each pose of the path, whether the pose graph's 3σ of it is beyond
     /// [`crate::export::briefing::UNSURE_POSITION_M`] (the map view dots those stretches, as the
-    /// exports do); all false without an account that matches the path.
+    /// exports do). A replay's account covers the path as of its last redraw: the poses mapped
+    /// since have none yet and count as not unsure. All false when the account is longer than
+    /// the path (it belongs to another one).
     pub fn unsure_poses(&self) -> Vec<bool> {
-        crate::export::briefing::unsure_poses(&self.position_sigmas_m, self.path.len())
+        let (n, covered) = (self.path.len(), self.position_sigmas_m.len());
+        if covered > n {
+            return vec![false; n];
+        }
+        let mut flags = crate::export::briefing::unsure_poses(&self.position_sigmas_m, covered);
+        flags.resize(n, false);
+        flags
     }
 
     /// Takes `scan` as the robot's latest (the rays overlay) and counts the squares its beams
@@ -1116,6 +1124,28 @@ mod tests {
         r.path.push(0.0, Pose2::new(1.0, 1.0, 0.0));
         r.path.push(1.0, Pose2::new(2.0, 1.5, 0.3));
         s
+    }
+
+    #[test]
+    fn a_replays_account_dots_what_it_covers_and_a_foreign_one_nothing() {
+        let mut r = RobotView::new("r", "r");
+        for k in 0..5 {
+            r.path
+                .push(f64::from(k), Pose2::new(f64::from(k), 0.0, 0.0));
+        }
+        assert_eq!(r.unsure_poses(), vec![false; 5], "no account");
+        // As of the last redraw, three poses: the last of them beyond 1 m (3σ).
+        r.position_sigmas_m = vec![0.1, 0.2, 0.4];
+        assert_eq!(r.unsure_poses(), vec![false, false, true, false, false]);
+        assert!(
+            r.to_record().position_sigmas_m.is_empty(),
+            "only a whole account is saved"
+        );
+        r.position_sigmas_m = vec![0.5; 5];
+        assert_eq!(r.to_record().position_sigmas_m.len(), 5);
+        // Longer than the path: another path's account.
+        r.position_sigmas_m = vec![0.5; 6];
+        assert_eq!(r.unsure_poses(), vec![false; 5]);
     }
 
     #[test]

@@ -257,6 +257,8 @@ pub struct Replay {
     match_config: ScanMatchConfig,
     mapper: CorrectedMapper,
     path: Trajectory,
+    /// `graph`: the pose graph's σ (m) of the first poses of `path`, as of the last redraw.
+    position_sigmas: Vec<f64>,
     next: usize,
     position_s: f64,
     playing: bool,
@@ -287,6 +289,7 @@ impl Replay {
             correction,
             match_config,
             path: Trajectory::new(),
+            position_sigmas: Vec::new(),
             next: 0,
             position_s: 0.0,
             playing: false,
@@ -338,6 +341,7 @@ impl Replay {
     fn restart_with(&mut self, mapper: CorrectedMapper) {
         self.mapper = mapper;
         self.path = Trajectory::new();
+        self.position_sigmas.clear();
         self.next = 0;
         self.run += 1;
         self.last_rebuild = None;
@@ -406,7 +410,19 @@ impl Replay {
     fn path_from_graph(&mut self) {
         if let Some(poses) = self.mapper.trajectory() {
             self.path = poses.into_iter().collect();
+            // A few milliseconds at building scale (CSAIL: 2–3 ms), once per redraw.
+            self.position_sigmas = self
+                .mapper
+                .pose_sigmas()
+                .map(|v| v.iter().map(|s| s.position_m).collect())
+                .unwrap_or_default();
         }
+    }
+
+    /// `graph`: the pose graph's σ (m) of the path's poses as of the last redraw, one per pose
+    /// of the path then (the poses mapped since have none yet); empty in the other modes.
+    pub fn position_sigmas(&self) -> &[f64] {
+        &self.position_sigmas
     }
 
     /// The grid mapped so far.

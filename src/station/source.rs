@@ -364,6 +364,7 @@ fn sync_robot(
     let poses = replay.path().poses();
     if regridded || robot.path.len() > poses.len() {
         robot.path = replay.path().clone();
+        robot.position_sigmas_m = replay.position_sigmas().to_vec();
     } else {
         for p in poses.iter().skip(robot.path.len()) {
             robot.path.push(p.timestamp, p.pose);
