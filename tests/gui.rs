@@ -1213,3 +1213,25 @@ fn the_map_view_dots_the_path_the_pose_graph_is_unsure_of() {
         "dotted where unsure: {unsure} against {sure}"
     );
 }
+
+/// The robots panel says what the dotted path means, for a session from a `graph` run.
+#[test]
+fn the_robots_panel_says_what_the_dotted_path_means() {
+    let mut state = AppState::new();
+    room_robot(&mut state);
+    let n = state.robots[0].path.len();
+    let mut session = Session::default();
+    let mut record = state.robots[0].to_record();
+    record.position_sigmas_m = (0..n).map(|k| if k < 16 { 0.1 } else { 0.5 }).collect();
+    session.robots.push(record);
+    // Through the file, as File → Open reads it.
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("graph-run.json");
+    session.save(&file).unwrap();
+    let mut a = app(None);
+    a.state
+        .open_session(Session::load(&file).unwrap(), Some(file.clone()));
+    let mut h = harness(a);
+    h.run();
+    h.get_by_label_contains("path dotted where it may be off by more than 1 m (24 % of it)");
+}

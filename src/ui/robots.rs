@@ -121,6 +121,19 @@ pub fn robots_ui(ui: &mut Ui, state: &mut AppState) {
                     ui.label(RichText::new(c).color(Color32::from_gray(170)));
                 }
             }
+            // What the dotted path means, where there is one.
+            let unsure = r.unsure_poses();
+            let dotted = unsure.iter().filter(|&&u| u).count();
+            if dotted > 0 {
+                ui.label(
+                    RichText::new(format!(
+                        "path dotted where it may be off by more than {} m ({:.0} % of it)",
+                        crate::export::briefing::UNSURE_POSITION_M,
+                        (100.0 * dotted as f64 / unsure.len() as f64).max(1.0)
+                    ))
+                    .color(Color32::from_rgb(255, 200, 120)),
+                );
+            }
         });
     }
     if let Some(k) = pick_robot {
