@@ -24,6 +24,8 @@ pub struct FallbackLayer {
     /// Where the mapper placed each scan (only kept when a correction is on: otherwise the
     /// robot's own path is the truth).
     path: Trajectory,
+    /// `graph`: the pose graph's σ (m) of the first poses of `path`, as of the last redraw.
+    position_sigmas: Vec<f64>,
     /// A redraw is out on the rebuild thread.
     rebuild_in_flight: bool,
     /// When the last redraw was handed out.
@@ -36,6 +38,7 @@ impl FallbackLayer {
         Self {
             mapper,
             path: Trajectory::new(),
+            position_sigmas: Vec::new(),
             rebuild_in_flight: false,
             last_rebuild: None,
         }
@@ -122,11 +125,24 @@ impl FallbackLayer {
         self.path_from_graph();
     }
 
-    /// `graph`: the path becomes the current optimised poses (nothing in other modes).
+    /// `graph`: the path becomes the current optimised poses, with the pose graph's account of
+    /// how sure each is (a few milliseconds at building scale, once per redraw); nothing in
+    /// other modes.
     fn path_from_graph(&mut self) {
         if let Some(poses) = self.mapper.trajectory() {
             self.path = poses.into_iter().collect();
+            self.position_sigmas = self
+                .mapper
+                .pose_sigmas()
+                .map(|v| v.iter().map(|s| s.position_m).collect())
+                .unwrap_or_default();
         }
+    }
+
+    /// `graph`: the pose graph's σ (m) of the path's poses as of the last redraw (the poses
+    /// mapped since have none yet); empty in the other modes.
+    pub fn position_sigmas(&self) -> &[f64] {
+        &self.position_sigmas
     }
 }
 

@@ -421,6 +421,15 @@ impl Layer {
         }
     }
 
+    /// `graph` fallback layers: the pose graph's σ (m) of the first poses of
+    /// [`Layer::corrected_path`], as of the last redraw; empty otherwise.
+    pub fn position_sigmas(&self) -> &[f64] {
+        match &self.grid {
+            LayerGrid::Fallback(m) => m.position_sigmas(),
+            LayerGrid::Mirror { .. } => &[],
+        }
+    }
+
     /// Bumped when the grid was replaced whole (a `graph` redraw from optimised poses): a copy
     /// made by tile versions must then be taken again whole. Always 0 for mirrors.
     pub fn grid_generation(&self) -> u64 {

@@ -366,9 +366,13 @@ fn sync_robot(
             .get(&(robot.id().to_string(), l.id()))
             .is_some_and(|&(k, _)| k == view.shown_layer)
     });
-    let (path, from) = match shown.and_then(|l| Some((l, l.corrected_path()?))) {
-        Some((l, p)) => (Some(p), Some((l.id(), l.grid_generation()))),
-        None => (robot.current_path(), None),
+    let (path, from, sigmas) = match shown.and_then(|l| Some((l, l.corrected_path()?))) {
+        Some((l, p)) => (
+            Some(p),
+            Some((l.id(), l.grid_generation())),
+            l.position_sigmas(),
+        ),
+        None => (robot.current_path(), None, &[][..]),
     };
     if let Some(path) = path {
         let before = path_from.insert(robot.id().to_string(), from);
@@ -376,6 +380,10 @@ fn sync_robot(
             view.path = path.clone();
         }
         view.sync_path(path);
+        // The account changes with a redraw (a new generation) or with the path shown.
+        if before != Some(from) {
+            view.position_sigmas_m = sigmas.to_vec();
+        }
     }
     if let Some(frame) = robot.camera()
         && view
@@ -699,6 +707,9 @@ mod tests {
                 corrected.poses(),
                 "the path follows the optimised poses"
             );
+            // With the pose graph's account of how sure those poses are, as of the redraw.
+            assert!(!r.position_sigmas_m.is_empty());
+            assert_eq!(r.position_sigmas_m, layer.position_sigmas());
             assert_ne!(
                 Some(corrected),
                 st.robot("sim").unwrap().current_path(),
