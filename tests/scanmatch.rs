@@ -556,6 +556,16 @@ fn graph_mode_on_csail_writes_the_optimised_trajectory_and_its_counts() {
     eprintln!("{s}");
     assert_eq!(s["pose_correction"], "graph");
     assert_eq!(s["scans"], 1988);
+    let c = &s["position_certainty"];
+    let (typical, worst) = (
+        c["typical_m"].as_f64().unwrap(),
+        c["worst_m"].as_f64().unwrap(),
+    );
+    assert!(0.0 < typical && typical <= worst, "{c}");
+    assert!(
+        (0.0..=1.0).contains(&c["unsure_share"].as_f64().unwrap()),
+        "{c}"
+    );
     let n = |k: &str| s[k].as_u64().unwrap_or_else(|| panic!("{k} missing: {s}"));
     assert!(n("scans_matched") > 1900, "{s}");
     assert_eq!(

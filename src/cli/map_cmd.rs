@@ -57,6 +57,10 @@ pub struct MapStats {
     /// What the pose correction did.
     #[serde(flatten)]
     pub correction: CorrectionReport,
+    /// `graph`: how sure the positions are as the pose graph believes it (3σ from the start:
+    /// `typical_m`, `worst_m`, `unsure_share` beyond 1 m); absent in the other modes.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub position_certainty: Option<crate::export::briefing::PositionCertainty>,
 }
 
 /// The pose-correction counts of `--stats-json` (docs/scan-matching.md says what each means).
@@ -311,6 +315,8 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
         grid_bytes_per_known_cell: per_cell(grid.memory_bytes(), census.free + census.occupied),
         session_map_bytes,
         session_bytes_per_known_cell: per_cell(session_map_bytes, census.free + census.occupied),
+        position_certainty: position_sigmas(sigmas.as_deref())
+            .and_then(|v| crate::export::briefing::PositionCertainty::of(&v)),
     };
     if args.pose_correction != PoseCorrection::None {
         tracing::info!("{}", describe_correction(&correction));
@@ -384,28 +390,28 @@ pub fn write_trajectories(path: &Trajectory, args: &MapArgs) -> anyhow::Result<(
 }
 
 /// The pose graph's σ of each scan of a finished `graph` run, when something will use them
-/// (`--pose-sigmas-out`, an export, a session): they cost about one factorisation of the graph.
+/// (`--pose-sigmas-out`, `--stats-json`, an export, a session): they cost about one
+/// factorisation of the graph.
 pub fn pose_sigmas(
     args: &MapArgs,
     mapper: &crate::mapping::scanmatch::CorrectedMapper,
 ) -> Option<Vec<crate::mapping::scanmatch::slam::PoseSigma>> {
-    let used = args.pose_sigmas_out.is_some() || super::outputs::exports_wanted(&args.outputs);
+    let used = args.pose_sigmas_out.is_some()
+        || args.outputs.stats_json.is_some()
+        || super::outputs::exports_wanted(&args.outputs);
     let started = Instant::now();
     let sigmas = (used && args.pose_correction == PoseCorrection::Graph)
         .then(|| mapper.pose_sigmas())
         .flatten()?;
     let took = started.elapsed().as_secs_f64();
-    let mut three: Vec<f64> = sigmas.iter().map(|s| 3.0 * s.position_m).collect();
-    three.sort_by(f64::total_cmp);
-    if let (Some(typical), Some(worst)) = (three.get(three.len() / 2), three.last()) {
-        let beyond = three
-            .iter()
-            .filter(|&&t| t > crate::export::briefing::UNSURE_POSITION_M)
-            .count();
+    let positions: Vec<f64> = sigmas.iter().map(|s| s.position_m).collect();
+    if let Some(c) = crate::export::briefing::PositionCertainty::of(&positions) {
         tracing::info!(
-            "positions as the pose graph believes them (3σ from the start): ±{typical:.2} m \
-             typical, ±{worst:.2} m at worst; {beyond} of {} poses beyond ±{} m ({:.0} ms)",
-            three.len(),
+            "positions as the pose graph believes them (3σ from the start): ±{:.2} m typical, \
+             ±{:.2} m at worst; {:.0} % of the path beyond ±{} m ({:.0} ms)",
+            c.typical_m,
+            c.worst_m,
+            100.0 * c.unsure_share,
             crate::export::briefing::UNSURE_POSITION_M,
             1000.0 * took
         );

@@ -48,7 +48,7 @@ pub const UNSURE_POSITION_M: f64 = 1.0;
 
 /// How sure the map's positions are, from the pose graph's account (see
 /// [`RobotTrack::position_sigmas_m`]).
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
 pub struct PositionCertainty {
     /// Median over the path of the position's 3σ, metres.
     pub typical_m: f64,
@@ -56,6 +56,28 @@ pub struct PositionCertainty {
     pub worst_m: f64,
     /// Share of the path's poses beyond [`UNSURE_POSITION_M`].
     pub unsure_share: f64,
+}
+
+impl PositionCertainty {
+    /// Of the position σ (m, one per pose) of one or more paths; `None` when there is none.
+    pub fn of(sigmas: &[f64]) -> Option<Self> {
+        let mut three_sigma: Vec<f64> = sigmas
+            .iter()
+            .map(|s| 3.0 * s)
+            .filter(|s| s.is_finite())
+            .collect();
+        three_sigma.sort_by(f64::total_cmp);
+        let n = three_sigma.len();
+        Some(Self {
+            typical_m: *three_sigma.get(n / 2)?,
+            worst_m: *three_sigma.last()?,
+            unsure_share: three_sigma
+                .iter()
+                .filter(|&&s| s > UNSURE_POSITION_M)
+                .count() as f64
+                / n as f64,
+        })
+    }
 }
 
 impl RobotTrack {
@@ -510,27 +532,13 @@ impl ExportModel {
 
     /// How sure the positions are over every path with an account; `None` without one.
     pub fn position_certainty(&self) -> Option<PositionCertainty> {
-        let mut three_sigma: Vec<f64> = self
+        let sigmas: Vec<f64> = self
             .robots
             .iter()
             .filter(|r| r.position_sigmas_m.len() == r.path.len())
-            .flat_map(|r| r.position_sigmas_m.iter().map(|s| 3.0 * s))
-            .filter(|s| s.is_finite())
+            .flat_map(|r| r.position_sigmas_m.iter().copied())
             .collect();
-        if three_sigma.is_empty() {
-            return None;
-        }
-        three_sigma.sort_by(f64::total_cmp);
-        let n = three_sigma.len();
-        Some(PositionCertainty {
-            typical_m: three_sigma.get(n / 2).copied().unwrap_or(0.0),
-            worst_m: three_sigma.last().copied().unwrap_or(0.0),
-            unsure_share: three_sigma
-                .iter()
-                .filter(|&&s| s > UNSURE_POSITION_M)
-                .count() as f64
-                / n as f64,
-        })
+        PositionCertainty::of(&sigmas)
     }
 
     /// The 3σ of the position of the map at `(x, y)` (map frame): that of the path pose nearest
