@@ -974,6 +974,28 @@ fn the_briefing_says_how_sure_the_positions_are() {
             v.number
         );
     }
+    assert!(
+        !text.contains(&squeeze("These figures cover the first")),
+        "{text}"
+    );
+    // A live run saved between two redraws: the account covers the first poses only, and the
+    // briefing says so.
+    let mut live = s.clone();
+    live.robots[0].position_sigmas_m.truncate(n / 2);
+    let live = ExportModel::from_session(&live, &LayerChoice::Newest, t(3600)).unwrap();
+    let live_text = squeeze(&pdf_text(&write_pdf(
+        &live,
+        Paper::A4,
+        dir.path(),
+        "live.pdf",
+    )));
+    let share = (100.0 * (n / 2) as f64 / n as f64).floor();
+    assert!(
+        live_text.contains(&squeeze(&format!(
+            "These figures cover the first {share} % of the path"
+        ))),
+        "{live_text}"
+    );
     let plain_text = squeeze(&pdf_text(&write_pdf(
         &plain,
         Paper::A4,

@@ -37,8 +37,10 @@ pub struct RobotTrack {
     /// First and last path timestamp (seconds: log time or the robot's clock).
     pub time_range_s: Option<(f64, f64)>,
     /// How far each pose of `path` may be off (one standard deviation of its position, metres,
-    /// relative to the start) as the pose graph of a `graph` run believes it; empty when no such
-    /// account was kept (the robot's own map, other modes).
+    /// relative to the start) as the pose graph of a `graph` run believes it, from the first
+    /// pose; it may cover only the first poses (a live run saved between two redraws of its
+    /// graph: the poses mapped since have none yet). Empty when no such account was kept (the
+    /// robot's own map, other modes), and never longer than `path`.
     pub position_sigmas_m: Vec<f64>,
 }
 
@@ -88,13 +90,25 @@ impl RobotTrack {
     }
 }
 
-/// For each of a path's `poses`, whether its 3σ (from `sigmas`, one per pose) is beyond
-/// [`UNSURE_POSITION_M`]; all false when `sigmas` does not match the path.
+/// For each of a path's `poses`, whether its 3σ (from `sigmas`, one per pose from the first) is
+/// beyond [`UNSURE_POSITION_M`]. Poses past the end of `sigmas` have no account and count as not
+/// unsure; a `sigmas` longer than the path belongs to another one: all false.
 pub fn unsure_poses(sigmas: &[f64], poses: usize) -> Vec<bool> {
-    if sigmas.len() != poses {
+    if sigmas.len() > poses {
         return vec![false; poses];
     }
-    sigmas.iter().map(|s| 3.0 * s > UNSURE_POSITION_M).collect()
+    let mut flags: Vec<bool> = sigmas.iter().map(|s| 3.0 * s > UNSURE_POSITION_M).collect();
+    flags.resize(poses, false);
+    flags
+}
+
+/// `sigmas` if it can be an account of a path of `poses` poses (not longer), else none.
+fn account_of(sigmas: &[f64], poses: usize) -> Vec<f64> {
+    if sigmas.len() <= poses {
+        sigmas.to_vec()
+    } else {
+        Vec::new()
+    }
 }
 
 /// A victim marker as exported.
@@ -353,12 +367,8 @@ impl ExportModel {
                 path: r.path.poses().iter().map(|p| p.pose).collect(),
                 start: r.start.or_else(|| r.path.start()),
                 time_range_s: path_times(&r.path),
-                // An account that does not match the path pose for pose is no account.
-                position_sigmas_m: if r.position_sigmas_m.len() == r.path.len() {
-                    r.position_sigmas_m.clone()
-                } else {
-                    Vec::new()
-                },
+                // An account longer than the path is another path's: none.
+                position_sigmas_m: account_of(&r.position_sigmas_m, r.path.len()),
             })
             .collect();
         let victims = session
@@ -520,14 +530,25 @@ impl ExportModel {
     }
 
     /// The pose graph's account of the map run's path (see [`RobotTrack::position_sigmas_m`]),
-    /// one σ per path pose; ignored when the counts differ.
+    /// one σ per path pose; ignored when longer than the path.
     pub fn with_position_sigmas(mut self, sigmas: Vec<f64>) -> Self {
-        if let Some(r) = self.robots.first_mut()
-            && sigmas.len() == r.path.len()
-        {
-            r.position_sigmas_m = sigmas;
+        if let Some(r) = self.robots.first_mut() {
+            r.position_sigmas_m = account_of(&sigmas, r.path.len());
         }
         self
+    }
+
+    /// Of the poses of the paths that have an account, the share it covers (1 when it covers
+    /// them all); `None` without one.
+    pub fn position_account_coverage(&self) -> Option<f64> {
+        let (covered, total) = self
+            .robots
+            .iter()
+            .filter(|r| !r.position_sigmas_m.is_empty())
+            .fold((0, 0), |(c, t), r| {
+                (c + r.position_sigmas_m.len(), t + r.path.len())
+            });
+        (total > 0).then(|| covered as f64 / total as f64)
     }
 
     /// How sure the positions are over every path with an account; `None` without one.
@@ -535,7 +556,7 @@ impl ExportModel {
         let sigmas: Vec<f64> = self
             .robots
             .iter()
-            .filter(|r| r.position_sigmas_m.len() == r.path.len())
+            .filter(|r| r.position_sigmas_m.len() <= r.path.len())
             .flat_map(|r| r.position_sigmas_m.iter().copied())
             .collect();
         PositionCertainty::of(&sigmas)
@@ -546,7 +567,7 @@ impl ExportModel {
     pub fn position_uncertainty_at(&self, x: f64, y: f64) -> Option<f64> {
         self.robots
             .iter()
-            .filter(|r| r.position_sigmas_m.len() == r.path.len())
+            .filter(|r| r.position_sigmas_m.len() <= r.path.len())
             .flat_map(|r| r.path.iter().zip(&r.position_sigmas_m))
             .map(|(p, s)| ((p.x - x).hypot(p.y - y), 3.0 * s))
             .min_by(|a, b| a.0.total_cmp(&b.0))
@@ -879,14 +900,24 @@ mod tests {
         assert_eq!(unsure.iter().position(|&u| u), Some(7));
         // Where a victim lies: the nearest pose's 3σ.
         assert!((m.position_uncertainty_at(2.1, 0.4).unwrap() - 0.3).abs() < 1e-9);
-        // An account that does not match the path is dropped, here and from a session.
-        let wrong = plain.with_position_sigmas(vec![0.1; 3]);
+        assert_eq!(m.position_account_coverage(), Some(1.0));
+        // An account of the first poses only (a live run saved between redraws) speaks for them.
+        let part = plain.clone().with_position_sigmas(vec![0.1, 0.1, 0.4]);
+        assert_eq!(part.position_account_coverage(), Some(0.3));
+        assert_eq!(
+            part.robots[0].unsure_poses().iter().filter(|&&u| u).count(),
+            1
+        );
+        assert!((part.position_certainty().unwrap().worst_m - 1.2).abs() < 1e-9);
+        // One longer than the path is another path's: dropped, here and from a session.
+        let wrong = plain.with_position_sigmas(vec![0.1; 11]);
         assert_eq!(wrong.position_certainty(), None);
+        assert_eq!(wrong.position_account_coverage(), None);
         let mut s = Session::default();
         s.robots.push(RobotRecord {
             id: "r".into(),
             path: t.clone(),
-            position_sigmas_m: vec![0.1; 4],
+            position_sigmas_m: vec![0.1; 11],
             ..RobotRecord::default()
         });
         let from_session = ExportModel::from_session(&s, &LayerChoice::Newest, Utc::now()).unwrap();

@@ -355,6 +355,13 @@ fn certainty_lines(model: &ExportModel) -> Option<Vec<String>> {
          does not know of (a wall matched onto the wrong one) is not in it."
             .to_string(),
     ];
+    if let Some(covered) = model.position_account_coverage().filter(|&c| c < 1.0) {
+        lines.push(format!(
+            "These figures cover the first {:.0} % of the path: the rest was mapped after the pose \
+             graph last redrew the map, and has no figure yet.",
+            (100.0 * covered).floor()
+        ));
+    }
     if c.unsure_share > 0.0 {
         lines.push(format!(
             "{:.0} % of the path may be off by more than {} m: it is dotted on the map. Do not \

@@ -219,13 +219,7 @@ impl RobotView {
     /// since have none yet and count as not unsure. All false when the account is longer than
     /// the path (it belongs to another one).
     pub fn unsure_poses(&self) -> Vec<bool> {
-        let (n, covered) = (self.path.len(), self.position_sigmas_m.len());
-        if covered > n {
-            return vec![false; n];
-        }
-        let mut flags = crate::export::briefing::unsure_poses(&self.position_sigmas_m, covered);
-        flags.resize(n, false);
-        flags
+        crate::export::briefing::unsure_poses(&self.position_sigmas_m, self.path.len())
     }
 
     /// Takes `scan` as the robot's latest (the rays overlay) and counts the squares its beams
@@ -304,8 +298,9 @@ impl RobotView {
             simulated: self.simulated,
             layers: self.layers.iter().map(LiveLayer::to_map_layer).collect(),
             path: self.path.clone(),
-            // Only while it still matches the path pose for pose.
-            position_sigmas_m: if self.position_sigmas_m.len() == self.path.len() {
+            // It may cover only the first poses (those of the last redraw); never more than the
+            // path has.
+            position_sigmas_m: if self.position_sigmas_m.len() <= self.path.len() {
                 self.position_sigmas_m.clone()
             } else {
                 Vec::new()
@@ -1127,7 +1122,7 @@ mod tests {
     }
 
     #[test]
-    fn a_replays_account_dots_what_it_covers_and_a_foreign_one_nothing() {
+    fn an_account_of_the_first_poses_dots_them_and_a_foreign_one_nothing() {
         let mut r = RobotView::new("r", "r");
         for k in 0..5 {
             r.path
@@ -1137,9 +1132,10 @@ mod tests {
         // As of the last redraw, three poses: the last of them beyond 1 m (3σ).
         r.position_sigmas_m = vec![0.1, 0.2, 0.4];
         assert_eq!(r.unsure_poses(), vec![false, false, true, false, false]);
-        assert!(
-            r.to_record().position_sigmas_m.is_empty(),
-            "only a whole account is saved"
+        assert_eq!(
+            r.to_record().position_sigmas_m.len(),
+            3,
+            "saved as far as it goes"
         );
         r.position_sigmas_m = vec![0.5; 5];
         assert_eq!(r.to_record().position_sigmas_m.len(), 5);
