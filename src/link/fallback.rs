@@ -131,11 +131,7 @@ impl FallbackLayer {
     fn path_from_graph(&mut self) {
         if let Some(poses) = self.mapper.trajectory() {
             self.path = poses.into_iter().collect();
-            self.position_sigmas = self
-                .mapper
-                .pose_sigmas()
-                .map(|v| v.iter().map(|s| s.position_m).collect())
-                .unwrap_or_default();
+            self.position_sigmas = self.mapper.position_sigmas_m();
         }
     }
 

@@ -411,11 +411,7 @@ impl Replay {
         if let Some(poses) = self.mapper.trajectory() {
             self.path = poses.into_iter().collect();
             // A few milliseconds at building scale (CSAIL: 2–3 ms), once per redraw.
-            self.position_sigmas = self
-                .mapper
-                .pose_sigmas()
-                .map(|v| v.iter().map(|s| s.position_m).collect())
-                .unwrap_or_default();
+            self.position_sigmas = self.mapper.position_sigmas_m();
         }
     }
 

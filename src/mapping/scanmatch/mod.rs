@@ -1077,6 +1077,14 @@ impl CorrectedMapper {
         self.graph.as_ref()?.slam.scan_sigmas()
     }
 
+    /// The positions' σ (m) of [`CorrectedMapper::pose_sigmas`], for the map views and exports;
+    /// empty when there is no account.
+    pub fn position_sigmas_m(&self) -> Vec<f64> {
+        self.pose_sigmas()
+            .map(|v| v.iter().map(|s| s.position_m).collect())
+            .unwrap_or_default()
+    }
+
     /// True when optimisations moved the poses since the belief grid was built (graph mode):
     /// [`CorrectedMapper::rebuild`] would redraw it.
     pub fn needs_rebuild(&self) -> bool {
