@@ -602,6 +602,10 @@ fn cli_sim_map_connect_record_and_remap() {
         .arg(d.join("graph.json"))
         .arg("--poses-out")
         .arg(d.join("graph.poses"))
+        .arg("--pose-sigmas-out")
+        .arg(d.join("graph.sigmas"))
+        .arg("--session-out")
+        .arg(d.join("graph-session.json"))
         .output()
         .unwrap();
     assert!(
@@ -622,6 +626,22 @@ fn cli_sim_map_connect_record_and_remap() {
         "one pose per scan mapped: {g}"
     );
     assert_eq!(g["path_poses"].as_u64().unwrap(), scans, "{g}");
+    // The station's pose graph says how sure each of those poses is: in the file, the stats and
+    // the session the rescue team's exports are made from.
+    let sigmas = std::fs::read_to_string(d.join("graph.sigmas")).unwrap();
+    assert_eq!(
+        sigmas.lines().filter(|l| !l.starts_with('#')).count() as u64,
+        scans,
+        "{sigmas}"
+    );
+    assert!(
+        g["position_certainty"]["worst_m"].as_f64().unwrap() > 0.0,
+        "{g}"
+    );
+    let session = rescue_station::session::Session::load(&d.join("graph-session.json"))
+        .unwrap()
+        .session;
+    assert_eq!(session.robots[0].position_sigmas_m.len() as u64, scans);
 
     let rec = bin()
         .args(["record", "--connect", &ep, "--seconds", "3"])
@@ -685,6 +705,10 @@ fn cli_sim_map_connect_record_and_remap() {
     );
     assert!(g["graph_nodes"].as_u64().unwrap() > 0, "{g}");
     assert!(g["cells_occupied"].as_u64().unwrap() > 20, "{g}");
+    assert!(
+        g["position_certainty"]["typical_m"].as_f64().unwrap() > 0.0,
+        "{g}"
+    );
     let tum = std::fs::read_to_string(d.join("graph.tum")).unwrap();
     let poses = tum.lines().filter(|l| !l.starts_with('#')).count() as u64;
     assert_eq!(poses, g["scans"].as_u64().unwrap(), "{tum}");

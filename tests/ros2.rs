@@ -628,6 +628,7 @@ fn headless_map_and_record_of_a_ros2_robot() {
     // With the pose graph behind the matcher: the trajectory the map was drawn at, one pose
     // per scan, and the graph's counts.
     let poses = dir.path().join("graph.poses");
+    let sigmas = dir.path().join("graph.sigmas");
     let graph_stats = dir.path().join("graph.json");
     run(&[
         "--resolution",
@@ -636,6 +637,8 @@ fn headless_map_and_record_of_a_ros2_robot() {
         "graph",
         "--poses-out",
         poses.to_str().unwrap(),
+        "--pose-sigmas-out",
+        sigmas.to_str().unwrap(),
         "--stats-json",
         graph_stats.to_str().unwrap(),
     ]);
@@ -644,12 +647,27 @@ fn headless_map_and_record_of_a_ros2_robot() {
         text.lines().filter(|l| !l.starts_with('#')).count(),
         frames.len()
     );
+    // The pose graph's account of the same poses, timestamp by timestamp.
+    let sigma_text = std::fs::read_to_string(&sigmas).unwrap();
+    let stamps = |t: &str| -> Vec<String> {
+        t.lines()
+            .filter(|l| !l.starts_with('#'))
+            .map(|l| l.split_whitespace().next().unwrap().to_string())
+            .collect()
+    };
+    assert_eq!(stamps(&sigma_text), stamps(&text));
     let g: serde_json::Value =
         serde_json::from_slice(&std::fs::read(&graph_stats).unwrap()).unwrap();
     assert_eq!(g["scans"]["inserted"], frames.len());
     assert_eq!(g["pose_correction"], "graph");
     assert!(g["graph_nodes"].as_u64().unwrap() > 0, "{g}");
     assert!(g["scans_matched"].as_u64().unwrap() > 0, "{g}");
+    let certainty = &g["position_certainty"];
+    let (typical, worst) = (
+        certainty["typical_m"].as_f64().unwrap(),
+        certainty["worst_m"].as_f64().unwrap(),
+    );
+    assert!(0.0 < typical && typical <= worst, "{g}");
 
     // The robot's own latched /map, saved as it published it.
     let robot_yaml = dir.path().join("robot.yaml");
@@ -1107,6 +1125,14 @@ fn corrected_ros2_robot_matches_the_native_mapper(
             .map(|p| p.pose)
             .collect();
         assert!(st.correction().graph_nodes > 0, "{:?}", st.correction());
+        // The same account of how sure the poses are, for the window and the exports (up to
+        // the float noise of the poses).
+        let native_sigmas = native.position_sigmas_m();
+        assert_eq!(st.position_sigmas().len(), frames.len());
+        assert_eq!(native_sigmas.len(), frames.len());
+        for (a, b) in st.position_sigmas().iter().zip(&native_sigmas) {
+            assert!((a - b).abs() <= 1e-9 + 1e-6 * b, "{a} vs {b}");
+        }
     }
     assert_eq!(st.correction().scans, frames.len() as u64);
     assert!(st.correction().matched > 100, "{:?}", st.correction());

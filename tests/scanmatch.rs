@@ -301,7 +301,7 @@ fn pose_sigmas_need_the_pose_graph() {
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
-        err.contains("--pose-sigmas-out needs --pose-correction graph on a log"),
+        err.contains("--pose-sigmas-out needs --pose-correction graph (`none` keeps no account"),
         "{err}"
     );
     assert!(!sigmas.exists());

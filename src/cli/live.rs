@@ -8,7 +8,7 @@ use serde::Serialize;
 
 use super::flags::MapArgs;
 use super::interrupt::wait_until;
-use super::outputs::{write_grid_outputs, write_outputs_with_coverage};
+use super::outputs::{Run, write_outputs, write_run};
 use crate::link::station::{FallbackPolicy, LayerKind, StationConfig};
 use crate::link::{HealthSummary, LinkConfig, StationLink};
 use crate::mapping::coverage::Coverage;
@@ -41,6 +41,9 @@ struct LiveMapStats {
     pose_correction: crate::mapping::scanmatch::PoseCorrection,
     #[serde(skip_serializing_if = "Option::is_none", flatten)]
     correction: Option<super::map_cmd::CorrectionReport>,
+    /// `graph`: how sure the positions are (as `map LOG --stats-json`); absent otherwise.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    position_certainty: Option<crate::export::briefing::PositionCertainty>,
     link: HealthSummary,
 }
 
@@ -127,6 +130,10 @@ pub fn map_live(args: &MapArgs) -> anyhow::Result<()> {
             .unwrap_or_default(),
     };
     super::map_cmd::write_trajectories(&path, args)?;
+    let account = match layer.corrected_mapper() {
+        Some(m) => super::map_cmd::PoseAccount::of_run(args, m, &path)?,
+        None => super::map_cmd::PoseAccount::default(),
+    };
     let grid = layer.grid();
     let census: GridCensus = grid.census();
     let stats = LiveMapStats {
@@ -155,6 +162,7 @@ pub fn map_live(args: &MapArgs) -> anyhow::Result<()> {
         correction: layer
             .fallback_correction()
             .map(|c| super::map_cmd::CorrectionReport::of(c, args.pose_correction)),
+        position_certainty: account.certainty,
         link: robot.health.summary(now),
     };
     if let Some(c) = layer.fallback_correction()
@@ -174,14 +182,18 @@ pub fn map_live(args: &MapArgs) -> anyhow::Result<()> {
         stats.link.decode_errors
     );
     let layer_name = format!("{} of {} over the link", layer.name(), robot.id());
-    write_grid_outputs(
-        grid,
-        layer.max_belief(),
-        &path,
+    write_run(
+        Run {
+            grid,
+            max_belief: layer.max_belief(),
+            path: &path,
+            name: robot.name(),
+            layer: Some(&layer_name),
+            coverage: None,
+            position_sigmas_m: account.positions_m,
+        },
         &stats,
         &args.outputs,
-        robot.name(),
-        Some(&layer_name),
     )
 }
 
@@ -204,6 +216,9 @@ struct RecordingMapStats {
     pose_correction: crate::mapping::scanmatch::PoseCorrection,
     #[serde(flatten)]
     correction: super::map_cmd::CorrectionReport,
+    /// `graph`: how sure the positions are (as `map LOG --stats-json`); absent otherwise.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    position_certainty: Option<crate::export::briefing::PositionCertainty>,
 }
 
 /// True for files the MCAP reader takes.
@@ -270,8 +285,7 @@ pub fn map_recording(args: &MapArgs, path: &Path) -> anyhow::Result<()> {
         tracing::info!("{}", super::map_cmd::describe_correction(&correction));
     }
     super::map_cmd::write_trajectories(&traj, args)?;
-    let sigmas = super::map_cmd::pose_sigmas(args, &mapper);
-    super::map_cmd::write_pose_sigmas(args, &traj, sigmas.as_deref())?;
+    let account = super::map_cmd::PoseAccount::of_run(args, &mapper, &traj)?;
     let mapper = mapper.into_mapper();
     let grid = mapper.grid();
     let census = grid.census();
@@ -292,6 +306,7 @@ pub fn map_recording(args: &MapArgs, path: &Path) -> anyhow::Result<()> {
         resolution: grid.resolution(),
         pose_correction: args.pose_correction,
         correction: super::map_cmd::CorrectionReport::of(&correction, args.pose_correction),
+        position_certainty: account.certainty,
     };
     tracing::info!(
         "{}: {} scans of robot {}, {} beams used, {} discarded",
@@ -305,13 +320,13 @@ pub fn map_recording(args: &MapArgs, path: &Path) -> anyhow::Result<()> {
         || path.display().to_string(),
         |n| n.to_string_lossy().into_owned(),
     );
-    write_outputs_with_coverage(
+    write_outputs(
         &mapper,
         &traj,
         &stats,
         &args.outputs,
         &name,
         Some(&coverage),
-        super::map_cmd::position_sigmas(sigmas.as_deref()),
+        account.positions_m,
     )
 }

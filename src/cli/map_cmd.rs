@@ -7,7 +7,7 @@ use anyhow::Context;
 use serde::Serialize;
 
 use super::flags::MapArgs;
-use super::outputs::write_outputs_with_coverage;
+use super::outputs::write_outputs;
 use crate::logs::{LogEvent, LogOptions, LogReader};
 use crate::mapping::coverage::Coverage;
 use crate::mapping::scanmatch::{
@@ -192,13 +192,11 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
             args.pose_correction
         );
     }
-    if args.pose_sigmas_out.is_some()
-        && (!from_file || args.pose_correction != PoseCorrection::Graph)
-    {
-        // Said before the run, not after it: only the pose graph keeps an account of its error.
+    if args.pose_sigmas_out.is_some() && args.pose_correction != PoseCorrection::Graph {
+        // Said before the run, not after it: only the pose graph keeps an account of its error
+        // (live, the station's fallback mapper's graph: the check above asks for that map).
         anyhow::bail!(
-            "--pose-sigmas-out needs --pose-correction graph on a log or recording (`{}` keeps no \
-             account of its error)",
+            "--pose-sigmas-out needs --pose-correction graph (`{}` keeps no account of its error)",
             args.pose_correction
         );
     }
@@ -277,8 +275,7 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
     if let Some(optimised) = mapper.trajectory() {
         path = optimised.into_iter().collect();
     }
-    let sigmas = pose_sigmas(args, &mapper);
-    write_pose_sigmas(args, &path, sigmas.as_deref())?;
+    let account = PoseAccount::of_run(args, &mapper, &path)?;
     let malformed = reader.stats().skipped_malformed;
     if malformed > 0 {
         tracing::warn!("skipped {malformed} malformed lines in {}", log.display());
@@ -315,8 +312,7 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
         grid_bytes_per_known_cell: per_cell(grid.memory_bytes(), census.free + census.occupied),
         session_map_bytes,
         session_bytes_per_known_cell: per_cell(session_map_bytes, census.free + census.occupied),
-        position_certainty: position_sigmas(sigmas.as_deref())
-            .and_then(|v| crate::export::briefing::PositionCertainty::of(&v)),
+        position_certainty: account.certainty,
     };
     if args.pose_correction != PoseCorrection::None {
         tracing::info!("{}", describe_correction(&correction));
@@ -334,14 +330,14 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
         || log.display().to_string(),
         |n| n.to_string_lossy().into_owned(),
     );
-    write_outputs_with_coverage(
+    write_outputs(
         &mapper,
         &path,
         &stats,
         &args.outputs,
         &name,
         Some(&coverage),
-        position_sigmas(sigmas.as_deref()),
+        account.positions_m,
     )
 }
 
@@ -389,10 +385,41 @@ pub fn write_trajectories(path: &Trajectory, args: &MapArgs) -> anyhow::Result<(
     Ok(())
 }
 
-/// The pose graph's σ of each scan of a finished `graph` run, when something will use them
-/// (`--pose-sigmas-out`, `--stats-json`, an export, a session): they cost about one
-/// factorisation of the graph.
-pub fn pose_sigmas(
+/// What a finished `graph` run says of how sure its poses are, for every output that uses it.
+#[derive(Debug, Default)]
+pub struct PoseAccount {
+    /// The σ (m) of each path pose's position, for the exports and the session.
+    pub positions_m: Option<Vec<f64>>,
+    /// Its summary, for `--stats-json`.
+    pub certainty: Option<crate::export::briefing::PositionCertainty>,
+}
+
+impl PoseAccount {
+    /// The pose graph's σ of each scan of a finished run (`mapper`, mapped along `path`), when
+    /// something will use them (`--pose-sigmas-out`, `--stats-json`, an export, a session): they
+    /// cost about one factorisation of the graph. Writes `--pose-sigmas-out` if asked. Empty
+    /// outside `graph`.
+    pub fn of_run(
+        args: &MapArgs,
+        mapper: &crate::mapping::scanmatch::CorrectedMapper,
+        path: &Trajectory,
+    ) -> anyhow::Result<Self> {
+        let sigmas = pose_sigmas(args, mapper);
+        write_pose_sigmas(args, path, sigmas.as_deref())?;
+        let positions_m: Option<Vec<f64>> =
+            sigmas.map(|v| v.iter().map(|s| s.position_m).collect());
+        let certainty = positions_m
+            .as_deref()
+            .and_then(crate::export::briefing::PositionCertainty::of);
+        Ok(Self {
+            positions_m,
+            certainty,
+        })
+    }
+}
+
+/// The pose graph's σ of each scan of a finished `graph` run, when something will use them.
+fn pose_sigmas(
     args: &MapArgs,
     mapper: &crate::mapping::scanmatch::CorrectedMapper,
 ) -> Option<Vec<crate::mapping::scanmatch::slam::PoseSigma>> {
@@ -419,16 +446,9 @@ pub fn pose_sigmas(
     Some(sigmas)
 }
 
-/// Positions only, for the exports.
-pub fn position_sigmas(
-    sigmas: Option<&[crate::mapping::scanmatch::slam::PoseSigma]>,
-) -> Option<Vec<f64>> {
-    sigmas.map(|v| v.iter().map(|s| s.position_m).collect())
-}
-
 /// Writes `--pose-sigmas-out` (if asked): one line per pose of `path`, with its σ from the pose
 /// graph (`sigmas`, from [`pose_sigmas`]).
-pub fn write_pose_sigmas(
+fn write_pose_sigmas(
     args: &MapArgs,
     path: &Trajectory,
     sigmas: Option<&[crate::mapping::scanmatch::slam::PoseSigma]>,

@@ -11,21 +11,10 @@ use crate::mapping::mapper::Mapper;
 use crate::mapping::trajectory::Trajectory;
 use crate::session::{EncodedGrid, LayerSource, MapLayer, RobotCoverage, RobotRecord, Session};
 
-/// Writes the requested outputs of a mapping run.
+/// Writes the requested outputs of a mapping run, with the coverage of the run's scans (the PDF's
+/// searched-area page, the session's last-observed times) and, for a `graph` run, the pose
+/// graph's σ of each path pose (the exports then say how sure the positions are).
 pub fn write_outputs(
-    mapper: &Mapper,
-    path: &Trajectory,
-    stats: &impl Serialize,
-    outputs: &MapOutputs,
-    name: &str,
-) -> anyhow::Result<()> {
-    write_outputs_with_coverage(mapper, path, stats, outputs, name, None, None)
-}
-
-/// [`write_outputs`] with the coverage of the run's scans (the PDF's searched-area page, the
-/// session's last-observed times) and, for a `graph` run, the pose graph's σ of each path pose
-/// (the exports then say how sure the positions are).
-pub fn write_outputs_with_coverage(
     mapper: &Mapper,
     path: &Trajectory,
     stats: &impl Serialize,
@@ -49,44 +38,23 @@ pub fn write_outputs_with_coverage(
     )
 }
 
-/// Writes the requested outputs for a grid (a mapper's, or a robot's own map from the link);
-/// `layer` names the map in the exports when it is not the fallback mapper's.
-pub fn write_grid_outputs(
-    grid: &crate::mapping::grid::BeliefGrid,
-    max_belief: i16,
-    path: &Trajectory,
-    stats: &impl Serialize,
-    outputs: &MapOutputs,
-    name: &str,
-    layer: Option<&str>,
-) -> anyhow::Result<()> {
-    write_run(
-        Run {
-            grid,
-            max_belief,
-            path,
-            name,
-            layer,
-            coverage: None,
-            position_sigmas_m: None,
-        },
-        stats,
-        outputs,
-    )
-}
-
-/// What a mapping run produced.
-struct Run<'a> {
-    grid: &'a crate::mapping::grid::BeliefGrid,
-    max_belief: i16,
-    path: &'a Trajectory,
+/// What a mapping run produced: a grid (a mapper's, or a robot's own map from the link) and the
+/// path it goes with.
+pub struct Run<'a> {
+    /// The map.
+    pub grid: &'a crate::mapping::grid::BeliefGrid,
+    /// The belief that shows at full colour.
+    pub max_belief: i16,
+    /// The robot's path on that map.
+    pub path: &'a Trajectory,
     /// The log or robot, naming the robot and the layer.
-    name: &'a str,
+    pub name: &'a str,
     /// The layer's name when it is not the fallback mapper's.
-    layer: Option<&'a str>,
-    coverage: Option<&'a Coverage>,
+    pub layer: Option<&'a str>,
+    /// Where the run's scans looked (the PDF's searched-area page, the session).
+    pub coverage: Option<&'a Coverage>,
     /// `graph`: the pose graph's σ of each path pose.
-    position_sigmas_m: Option<Vec<f64>>,
+    pub position_sigmas_m: Option<Vec<f64>>,
 }
 
 /// True when a run with these outputs writes an export or a session (the pose graph's σ are then
@@ -95,7 +63,8 @@ pub fn exports_wanted(outputs: &MapOutputs) -> bool {
     !outputs.targets().is_empty() || outputs.session_out.is_some()
 }
 
-fn write_run(run: Run<'_>, stats: &impl Serialize, outputs: &MapOutputs) -> anyhow::Result<()> {
+/// Writes the requested outputs of `run`.
+pub fn write_run(run: Run<'_>, stats: &impl Serialize, outputs: &MapOutputs) -> anyhow::Result<()> {
     let targets = outputs.targets();
     let route_config = outputs.export.route_config();
     route_config

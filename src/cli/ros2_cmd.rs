@@ -42,6 +42,9 @@ pub struct Ros2RunStats {
     /// The counts, when a correction is on.
     #[serde(skip_serializing_if = "Option::is_none", flatten)]
     pub correction: Option<super::map_cmd::CorrectionReport>,
+    /// `graph`: how sure the fallback map's positions are (as `map LOG --stats-json`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub position_certainty: Option<crate::export::briefing::PositionCertainty>,
 }
 
 /// Runs the ROS 2 source until `seconds` pass or Ctrl+C; returns its state, the messages dropped
@@ -172,6 +175,7 @@ pub fn map_live(args: &MapArgs) -> anyhow::Result<()> {
         pose_correction: args.pose_correction,
         correction: (args.pose_correction != crate::mapping::scanmatch::PoseCorrection::None)
             .then(|| super::map_cmd::CorrectionReport::of(st.correction(), args.pose_correction)),
+        position_certainty: None,
     };
     for (role, h) in st.health() {
         if h.messages > 0 || h.decode_errors > 0 {
@@ -234,7 +238,20 @@ pub fn map_live(args: &MapArgs) -> anyhow::Result<()> {
         tracing::info!("{}", super::map_cmd::describe_correction(st.correction()));
     }
     super::map_cmd::write_trajectories(st.path(), args)?;
-    super::outputs::write_outputs(st.mapper(), st.path(), &stats, outputs, &stats.robot)
+    let account = super::map_cmd::PoseAccount::of_run(args, st.corrected_mapper(), st.path())?;
+    let stats = Ros2RunStats {
+        position_certainty: account.certainty,
+        ..stats
+    };
+    super::outputs::write_outputs(
+        st.mapper(),
+        st.path(),
+        &stats,
+        outputs,
+        &stats.robot,
+        None,
+        account.positions_m,
+    )
 }
 
 /// Writes the station's fallback map (`<ns>/rescue_station/fallback_map`, OccupancyGrid) and its

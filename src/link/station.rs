@@ -412,6 +412,14 @@ impl Layer {
         }
     }
 
+    /// The fallback mapper with its pose correction, for fallback layers.
+    pub fn corrected_mapper(&self) -> Option<&crate::mapping::scanmatch::CorrectedMapper> {
+        match &self.grid {
+            LayerGrid::Fallback(m) => Some(m.mapper()),
+            LayerGrid::Mirror { .. } => None,
+        }
+    }
+
     /// For fallback layers with a pose correction: the poses the scans were mapped at (in
     /// `graph` mode the optimised ones), the path that matches this layer's map.
     pub fn corrected_path(&self) -> Option<&Trajectory> {

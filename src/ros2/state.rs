@@ -404,6 +404,17 @@ impl Ros2Robot {
         self.mapper.mapper().mapper()
     }
 
+    /// The fallback mapper with its pose correction.
+    pub fn corrected_mapper(&self) -> &crate::mapping::scanmatch::CorrectedMapper {
+        self.mapper.mapper()
+    }
+
+    /// `graph`: the pose graph's σ (m) of the first poses of [`Ros2Robot::path`], as of the last
+    /// redraw; empty in the other modes.
+    pub fn position_sigmas(&self) -> &[f64] {
+        self.mapper.position_sigmas()
+    }
+
     /// Bumped when a `graph` redraw replaced the fallback grid and the path: copies of them must
     /// be taken whole.
     pub fn grid_generation(&self) -> u64 {
