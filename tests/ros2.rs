@@ -1152,3 +1152,81 @@ fn corrected_ros2_robot_matches_the_native_mapper(
         "matching changed something (else this test shows nothing)"
     );
 }
+
+/// A ROS 2 robot mapped by the station's `graph` fallback mapper: the window's path comes with
+/// the pose graph's account of it (the map view dots where it may be off), redraw by redraw,
+/// until it covers every scan.
+#[test]
+fn the_window_shows_how_sure_a_ros2_robots_graph_path_is() {
+    use rescue_station::mapping::scanmatch::PoseCorrection;
+    use rescue_station::session::LayerSource;
+    use rescue_station::station::ros2_live::Ros2LiveConfig;
+    use rescue_station::ui::app::{AppConfig, LiveChoice, StationApp};
+
+    let frames = trajectory(120);
+    let port = free_port();
+    let peer = Peer::spawn(json!({
+        "endpoint": format!("tcp/127.0.0.1:{port}"),
+        "domain": 7,
+        "namespace": "/robot1",
+        "laser_offset": [LASER_OFFSET.0, LASER_OFFSET.1, 0.2],
+        "frames": frames_json(&frames),
+        "rate_hz": 100.0,
+    }));
+    peer.expect("peer: ready", Duration::from_secs(20));
+    let robot = Ros2Config {
+        naming: Naming {
+            format: KeyFormat::RmwZenoh,
+            domain: 7,
+        },
+        namespace: "/robot1".into(),
+        mapper: MapperConfig {
+            resolution: 0.1,
+            ..MapperConfig::default()
+        },
+        pose_correction: PoseCorrection::Graph,
+        ..Ros2Config::default()
+    };
+    let app = StationApp::new(AppConfig {
+        live: LiveChoice::Ros2(Box::new(Ros2LiveConfig {
+            endpoints: SessionEndpoints {
+                connect: vec![format!("tcp/127.0.0.1:{port}")],
+                ..SessionEndpoints::default()
+            },
+            robot,
+            markers_topic: None,
+            cmd_vel_topic: "cmd_vel".into(),
+            cmd_vel_stamped: false,
+        })),
+        ..AppConfig::default()
+    });
+    let mut h = common::station_harness(app);
+    peer.expect("peer: done", Duration::from_secs(30));
+    // The last redraw comes at most a second after the last scan (plus the redraw itself).
+    let deadline = Instant::now() + Duration::from_secs(20);
+    loop {
+        common::frames_for(&mut h, Duration::from_millis(50));
+        let r = h.state().state.robot().unwrap();
+        if r.path.len() == frames.len() && r.position_sigmas_m.len() == frames.len() {
+            break;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "the pose graph's account never covered the path: {} poses, {} sigmas",
+            r.path.len(),
+            r.position_sigmas_m.len()
+        );
+    }
+    let r = h.state().state.robot().unwrap();
+    assert!(
+        r.layers.iter().any(|l| l.source == LayerSource::Fallback),
+        "{:?}",
+        r.layers.iter().map(|l| &l.name).collect::<Vec<_>>()
+    );
+    let sigmas = &r.position_sigmas_m;
+    // Relative to the start, which fixes the map: sure there, less sure further on.
+    assert!(sigmas[0] < 1e-3, "{sigmas:?}");
+    assert!(sigmas.iter().all(|s| s.is_finite() && *s >= 0.0));
+    let last = sigmas[sigmas.len() - 1];
+    assert!(last > sigmas[0] && last < 1.0, "{sigmas:?}");
+}

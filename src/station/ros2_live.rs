@@ -275,16 +275,21 @@ impl Ros2Live {
             view.shown_layer = k;
         }
         let on_robot_map = self.map_layer.is_some() && Some(view.shown_layer) == self.map_layer;
-        let path = match robot.robot_path() {
-            Some(p) if on_robot_map => p,
+        let (path, sigmas) = match robot.robot_path() {
+            Some(p) if on_robot_map => (p, &[][..]),
             _ => {
                 if redrawn {
                     view.path = robot.path().clone();
                 }
-                robot.path()
+                (robot.path(), robot.position_sigmas())
             }
         };
         view.sync_path(path);
+        // `graph`: the pose graph's account of the fallback path (it changes with a redraw), so
+        // the map view dots where the path may be off; the robot's own path has none.
+        if view.position_sigmas_m.as_slice() != sigmas {
+            view.position_sigmas_m = sigmas.to_vec();
+        }
         if let Some(frame) = robot.camera()
             && view.camera.as_ref().is_none_or(|f| f.seq != frame.seq)
         {
