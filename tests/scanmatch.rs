@@ -607,6 +607,60 @@ fn graph_mode_on_csail_writes_the_optimised_trajectory_and_its_counts() {
     eprintln!("graph on CSAIL: {stdout}");
     assert!(mean < GRAPH_CSAIL_BOUND_M, "{stdout}");
     assert!(rot < 1.0, "{stdout}");
+
+    // A second truth, for the whole building rather than scan to scan: the corrected CSAIL log
+    // (another SLAM's poses for 406 of these scans, recognised by their ranges, since its
+    // timestamps were printed to 6 digits). Positions relative to its first scan.
+    let corrected = dir.join("csail-corrected.log.gz");
+    if !corrected.is_file() {
+        eprintln!(
+            "SKIPPED the corrected-log check: {} is absent",
+            corrected.display()
+        );
+        return;
+    }
+    let raw = scans(&dir.join("mit-csail.clf"));
+    let by_ranges: std::collections::HashMap<Vec<u32>, usize> = raw
+        .iter()
+        .enumerate()
+        .map(|(i, s)| (s.ranges.iter().map(|r| r.to_bits()).collect(), i))
+        .collect();
+    let truth: Vec<(usize, rescue_station::mapping::geometry::Pose2)> = scans(&corrected)
+        .iter()
+        .map(|s| {
+            let key: Vec<u32> = s.ranges.iter().map(|r| r.to_bits()).collect();
+            (by_ranges[&key], s.sensor_pose_in_map)
+        })
+        .collect();
+    assert_eq!(truth.len(), 406);
+    let graph = parse_poses(&text, "poses.txt").unwrap();
+    let (first, truth_first) = (graph[truth[0].0].pose, truth[0].1);
+    let errors: Vec<f64> = truth
+        .iter()
+        .map(|&(i, t)| {
+            let (ours, theirs) = (first.between(&graph[i].pose), truth_first.between(&t));
+            (ours.x - theirs.x).hypot(ours.y - theirs.y)
+        })
+        .collect();
+    let mean_error = errors.iter().sum::<f64>() / errors.len() as f64;
+    let worst_error = errors.iter().copied().fold(0.0, f64::max);
+    // How often the account's 3σ (relative to the map's origin, so less the start's own) holds.
+    let sigma = |i: usize| sigmas[i].as_f64().unwrap();
+    let s0 = sigma(truth[0].0);
+    let within = truth
+        .iter()
+        .zip(&errors)
+        .filter(|&(&(i, _), &e)| e <= 3.0 * (sigma(i).powi(2) - s0 * s0).max(0.0).sqrt())
+        .count();
+    let share = within as f64 / errors.len() as f64;
+    eprintln!(
+        "graph on CSAIL against the corrected log: mean {mean_error:.3} m, worst {worst_error:.3} m; \
+         {:.0} % within 3σ",
+        100.0 * share
+    );
+    // Measured 25 Dec 2026: mean 0.136 m, worst 0.54 m (the odometry: 9.8 / 27.6 m), 97 %.
+    assert!(mean_error < 0.25 && worst_error < 1.0, "{errors:?}");
+    assert!(share > 0.9, "{share}");
 }
 
 /// `graph` on CSAIL must not depend on luck in where the log starts. Started 10, 20 or 25 scans
