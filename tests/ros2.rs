@@ -271,6 +271,21 @@ fn station(
     (session, source)
 }
 
+/// A ready rmw_zenoh robot `/robot1` (domain 7) at `port` publishing the scans, odometry and
+/// transforms of `frames` at `rate_hz`.
+fn scan_peer(port: u16, frames: &[Frame], rate_hz: f64) -> Peer {
+    let peer = Peer::spawn(json!({
+        "endpoint": format!("tcp/127.0.0.1:{port}"),
+        "domain": 7,
+        "namespace": "/robot1",
+        "laser_offset": [LASER_OFFSET.0, LASER_OFFSET.1, 0.2],
+        "frames": frames_json(frames),
+        "rate_hz": rate_hz,
+    }));
+    peer.expect("peer: ready", Duration::from_secs(20));
+    peer
+}
+
 fn wait_until(timeout: Duration, f: impl FnMut() -> bool) -> bool {
     common::wait_for(timeout, f)
 }
@@ -946,12 +961,41 @@ fn teleop_set_points_reach_the_robot_as_twist_and_twist_stamped() {
 
 /// Driving a ROS 2 robot from the window: the held arrow key becomes `geometry_msgs/Twist` on the
 /// robot's `cmd_vel` at the teleop rate, STOP sends a zero and keeps sending only zeros.
+/// A station window connected at start-up to the rmw_zenoh robot `/robot1` (domain 7) at `port`,
+/// with the rest of its settings from `robot`.
+fn ros2_window(
+    port: u16,
+    robot: Ros2Config,
+) -> egui_kittest::Harness<'static, rescue_station::ui::app::StationApp> {
+    use rescue_station::station::ros2_live::Ros2LiveConfig;
+    use rescue_station::ui::app::{AppConfig, LiveChoice, StationApp};
+    let app = StationApp::new(AppConfig {
+        live: LiveChoice::Ros2(Box::new(Ros2LiveConfig {
+            endpoints: SessionEndpoints {
+                connect: vec![format!("tcp/127.0.0.1:{port}")],
+                ..SessionEndpoints::default()
+            },
+            robot: Ros2Config {
+                naming: Naming {
+                    format: KeyFormat::RmwZenoh,
+                    domain: 7,
+                },
+                namespace: "/robot1".into(),
+                ..robot
+            },
+            markers_topic: None,
+            cmd_vel_topic: "cmd_vel".into(),
+            cmd_vel_stamped: false,
+        })),
+        ..AppConfig::default()
+    });
+    common::station_harness(app)
+}
+
 #[test]
 fn the_window_drives_a_ros2_robot_with_twist_and_stop_sends_zero() {
     use egui::Key;
     use egui_kittest::kittest::Queryable;
-    use rescue_station::station::ros2_live::Ros2LiveConfig;
-    use rescue_station::ui::app::{AppConfig, LiveChoice, StationApp};
 
     let port = free_port();
     let peer = Peer::spawn(json!({
@@ -962,28 +1006,7 @@ fn the_window_drives_a_ros2_robot_with_twist_and_stop_sends_zero() {
         "cmd_vel_only": true,
     }));
     peer.expect("peer: ready", Duration::from_secs(20));
-    let robot = Ros2Config {
-        naming: Naming {
-            format: KeyFormat::RmwZenoh,
-            domain: 7,
-        },
-        namespace: "/robot1".into(),
-        ..Ros2Config::default()
-    };
-    let app = StationApp::new(AppConfig {
-        live: LiveChoice::Ros2(Box::new(Ros2LiveConfig {
-            endpoints: SessionEndpoints {
-                connect: vec![format!("tcp/127.0.0.1:{port}")],
-                ..SessionEndpoints::default()
-            },
-            robot,
-            markers_topic: None,
-            cmd_vel_topic: "cmd_vel".into(),
-            cmd_vel_stamped: false,
-        })),
-        ..AppConfig::default()
-    });
-    let mut h = common::station_harness(app);
+    let mut h = ros2_window(port, Ros2Config::default());
     use common::frames_for;
     // The robot's liveliness tokens make it present: driving is enabled.
     let deadline = Instant::now() + Duration::from_secs(10);
@@ -1076,15 +1099,7 @@ fn corrected_ros2_robot_matches_the_native_mapper(
         ..MapperConfig::default()
     };
     let port = free_port();
-    let peer = Peer::spawn(json!({
-        "endpoint": format!("tcp/127.0.0.1:{port}"),
-        "domain": 7,
-        "namespace": "/robot1",
-        "laser_offset": [LASER_OFFSET.0, LASER_OFFSET.1, 0.2],
-        "frames": frames_json(&frames),
-        "rate_hz": 200.0,
-    }));
-    peer.expect("peer: ready", Duration::from_secs(20));
+    let peer = scan_peer(port, &frames, 200.0);
     let session = open_session(&SessionEndpoints {
         connect: vec![format!("tcp/127.0.0.1:{port}")],
         ..SessionEndpoints::default()
@@ -1160,47 +1175,21 @@ fn corrected_ros2_robot_matches_the_native_mapper(
 fn the_window_shows_how_sure_a_ros2_robots_graph_path_is() {
     use rescue_station::mapping::scanmatch::PoseCorrection;
     use rescue_station::session::LayerSource;
-    use rescue_station::station::ros2_live::Ros2LiveConfig;
-    use rescue_station::ui::app::{AppConfig, LiveChoice, StationApp};
 
     let frames = trajectory(120);
     let port = free_port();
-    let peer = Peer::spawn(json!({
-        "endpoint": format!("tcp/127.0.0.1:{port}"),
-        "domain": 7,
-        "namespace": "/robot1",
-        "laser_offset": [LASER_OFFSET.0, LASER_OFFSET.1, 0.2],
-        "frames": frames_json(&frames),
-        "rate_hz": 100.0,
-    }));
-    peer.expect("peer: ready", Duration::from_secs(20));
-    let robot = Ros2Config {
-        naming: Naming {
-            format: KeyFormat::RmwZenoh,
-            domain: 7,
-        },
-        namespace: "/robot1".into(),
-        mapper: MapperConfig {
-            resolution: 0.1,
-            ..MapperConfig::default()
-        },
-        pose_correction: PoseCorrection::Graph,
-        ..Ros2Config::default()
-    };
-    let app = StationApp::new(AppConfig {
-        live: LiveChoice::Ros2(Box::new(Ros2LiveConfig {
-            endpoints: SessionEndpoints {
-                connect: vec![format!("tcp/127.0.0.1:{port}")],
-                ..SessionEndpoints::default()
+    let peer = scan_peer(port, &frames, 100.0);
+    let mut h = ros2_window(
+        port,
+        Ros2Config {
+            mapper: MapperConfig {
+                resolution: 0.1,
+                ..MapperConfig::default()
             },
-            robot,
-            markers_topic: None,
-            cmd_vel_topic: "cmd_vel".into(),
-            cmd_vel_stamped: false,
-        })),
-        ..AppConfig::default()
-    });
-    let mut h = common::station_harness(app);
+            pose_correction: PoseCorrection::Graph,
+            ..Ros2Config::default()
+        },
+    );
     peer.expect("peer: done", Duration::from_secs(30));
     // The last redraw comes at most a second after the last scan (plus the redraw itself).
     let deadline = Instant::now() + Duration::from_secs(20);
