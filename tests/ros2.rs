@@ -645,6 +645,7 @@ fn headless_map_and_record_of_a_ros2_robot() {
     let poses = dir.path().join("graph.poses");
     let sigmas = dir.path().join("graph.sigmas");
     let graph_stats = dir.path().join("graph.json");
+    let briefing = dir.path().join("graph.pdf");
     run(&[
         "--resolution",
         "0.1",
@@ -656,7 +657,20 @@ fn headless_map_and_record_of_a_ros2_robot() {
         sigmas.to_str().unwrap(),
         "--stats-json",
         graph_stats.to_str().unwrap(),
+        "--pdf",
+        briefing.to_str().unwrap(),
     ]);
+    // The rescue team's briefing of a ROS 2 robot's map says how sure its positions are.
+    let pdf_text = Command::new("pdftotext")
+        .arg(&briefing)
+        .arg("-")
+        .output()
+        .expect("pdftotext (poppler-utils) is needed");
+    let pdf_text = String::from_utf8_lossy(&pdf_text.stdout);
+    assert!(
+        pdf_text.contains("How sure the positions are"),
+        "{pdf_text}"
+    );
     let text = std::fs::read_to_string(&poses).unwrap();
     assert_eq!(
         text.lines().filter(|l| !l.starts_with('#')).count(),
