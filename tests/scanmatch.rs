@@ -744,14 +744,29 @@ fn columns(path: &Path) -> Vec<Vec<f64>> {
 /// the reference relations, `map --pose-correction none|graph` maps it, `eval-relations` scores
 /// both against the corrected poses, nearby and far-apart pairs.
 fn drift_and_score(intel: &Path, drift_args: &[&str]) -> DriftScores {
-    drift_and_score_from(intel, drift_args, 0)
+    drift_and_score_from(intel, drift_args, 0, 1, None)
 }
 
-/// [`drift_and_score`] with the drifted log's first `skip` scans left out, as if the robot had
-/// been switched on there.
-fn drift_and_score_from(intel: &Path, drift_args: &[&str], skip: usize) -> DriftScores {
+/// [`drift_and_score`] with drift seed `seed`, the drifted log's first `skip` scans left out (as
+/// if the robot had been switched on there), and `graph` given `config` (a
+/// `--scan-match-config` JSON) when there is one.
+fn drift_and_score_from(
+    intel: &Path,
+    drift_args: &[&str],
+    skip: usize,
+    seed: u64,
+    config: Option<&str>,
+) -> DriftScores {
     let tmp = tempfile::tempdir().unwrap();
     let p = |n: &str| tmp.path().join(n);
+    let mut graph_args = vec![
+        std::ffi::OsString::from("--pose-sigmas-out"),
+        p("sigmas.txt").into(),
+    ];
+    if let Some(config) = config {
+        std::fs::write(p("config.json"), config).unwrap();
+        graph_args.extend(["--scan-match-config".into(), p("config.json").into()]);
+    }
     let out = station()
         .arg("drift")
         .arg(intel)
@@ -761,7 +776,7 @@ fn drift_and_score_from(intel: &Path, drift_args: &[&str], skip: usize) -> Drift
         .arg(p("near.relations"))
         .arg("--far-relations")
         .arg(p("far.relations"))
-        .args(["--seed", "1"])
+        .args(["--seed", &seed.to_string()])
         .args(drift_args)
         .output()
         .unwrap();
@@ -800,12 +815,9 @@ fn drift_and_score_from(intel: &Path, drift_args: &[&str], skip: usize) -> Drift
             .arg("--stats-json")
             .arg(p(&format!("{mode}.json")))
             .args(if mode == "graph" {
-                vec![
-                    std::ffi::OsString::from("--pose-sigmas-out"),
-                    p("sigmas.txt").into(),
-                ]
+                &graph_args[..]
             } else {
-                vec![]
+                &[]
             })
             .output()
             .unwrap();
@@ -955,12 +967,32 @@ fn drift_refuses_an_absurd_recast_noise_by_name() {
 #[test]
 fn graph_mode_recovers_a_heading_lost_at_a_turn_in_place() {
     let Some(intel) = intel() else { return };
-    let s = drift_and_score_from(&intel, &[], 10);
-    // Measured: 0.0299 / 0.222 m (0.0300 / 0.544 m before).
+    let s = drift_and_score_from(&intel, &[], 10, 1, None);
+    // Measured: 0.0305 / 0.163 m on 25 Dec 2026, with either heading-window base (0.0299 / 0.222 m
+    // when the per-part window came in, 0.0300 / 0.544 m before it).
     assert!(
         s.graph_near < INTEL_NEAR_BOUND_M && s.graph_far < INTEL_FAR_BOUND_M,
         "{s:?}"
     );
+}
+
+/// Re-cast drift seed 7 turns 10° wrong over scans 256–261, where no closure is. Searching
+/// against four chains of old nodes (`closure_chains` 4) accepts closures onto the stretch mapped
+/// just after, which shares that heading, and each keeps the heading window near its base; with a
+/// base of 0.05 rad (3°) the 10° could never be found again, and the far-apart pairs came out
+/// 1.35 m. The base is now 0.2 rad.
+#[test]
+fn graph_mode_finds_a_heading_error_its_recent_closures_share() {
+    let Some(intel) = intel() else { return };
+    let s = drift_and_score_from(
+        &intel,
+        &["--recast"],
+        0,
+        7,
+        Some(r#"{"closure_chains": 4}"#),
+    );
+    // Measured: 0.0119 / 0.0725 m (0.0120 / 1.348 m with the 0.05 rad base).
+    assert!(s.graph_far < 0.2 && s.graph_near < 0.016, "{s:?}");
 }
 
 /// Runs `pose-jitter` and returns the per-pose jitter it prints for each gap: heading (degrees)

@@ -300,7 +300,9 @@ pub struct ScanMatchConfig {
     /// See `closure_window_m`.
     pub closure_window_max_m: f64,
     /// Half-width of the heading window: this base (radians) plus `closure_angle_per_m` per metre
-    /// since the last accepted closure, at most `closure_angle_max_rad`. Defaults 0.05, 0.005, 0.5.
+    /// since the last accepted closure, at most `closure_angle_max_rad`. Defaults 0.2, 0.005, 0.5.
+    /// The base is wide because closures onto a stretch that shares a heading error keep the
+    /// window from growing: at 0.05 a 10° error could never be found again (docs/scan-matching.md).
     pub closure_angle_rad: f64,
     /// See `closure_angle_rad`.
     pub closure_angle_per_m: f64,
@@ -424,7 +426,7 @@ impl Default for ScanMatchConfig {
             closure_window_m: 0.3,
             closure_window_per_m: 0.05,
             closure_window_max_m: 4.0,
-            closure_angle_rad: 0.05,
+            closure_angle_rad: 0.2,
             closure_angle_per_m: 0.005,
             closure_angle_max_rad: 0.5,
             closure_resolution: 0.05,
