@@ -256,7 +256,7 @@ impl GraphSlam {
     /// that part of the run (its anchor at or before it). A small loop closed since then, away
     /// from it, says nothing of a heading lost against it: a turn in place matched 8° off on
     /// the Intel drift check kept its error to the end of the log, as every later closure was
-    /// onto nodes after the turn and kept the heading window at its 3° base.
+    /// onto nodes after the turn and kept the heading window at its base (then 3°).
     fn angle_window(&self, travel: f64, old_travel: f64) -> f64 {
         let c = &self.config;
         let closed_at = self
@@ -310,6 +310,22 @@ impl GraphSlam {
         let Some(candidate) = candidate else {
             return;
         };
+        if tracing::enabled!(tracing::Level::TRACE)
+            && let (Some(a), Some(q)) = (
+                self.graph.pose(candidate.anchor),
+                self.graph.pose(candidate.query),
+            )
+        {
+            let d = q.between(&a.compose(&candidate.measurement));
+            tracing::trace!(
+                "closure candidate: node {} onto node {}, correction {:.3} m, {:.2}°, {} pending",
+                candidate.query,
+                candidate.anchor,
+                d.x.hypot(d.y),
+                normalize_angle(d.theta).to_degrees(),
+                self.pending.len()
+            );
+        }
         let agrees = |c: &Candidate, s: &Self| {
             let (Some(a), Some(q)) = (s.graph.pose(c.anchor), s.graph.pose(c.query)) else {
                 return false;
@@ -487,6 +503,17 @@ impl GraphSlam {
                     (pose, curvature, field.score(&q.points, &pose))
                 });
             field.recycle(scratch);
+            tracing::trace!(
+                "closure search: node {query} against nodes {}..={} ({} points), window ±{lin:.2} m, \
+                 ±{:.1}°: {}",
+                members.iter().map(|m| m.0).min().unwrap_or(0),
+                members.iter().map(|m| m.0).max().unwrap_or(0),
+                points_in_map.len(),
+                ang.to_degrees(),
+                found
+                    .as_ref()
+                    .map_or("no match".to_owned(), |f| format!("score {:.2}", f.2))
+            );
             let Some((pose, curvature, score)) = found else {
                 continue;
             };
