@@ -294,6 +294,13 @@ impl GraphSlam {
             .collect()
     }
 
+    /// The correction a candidate asks of the graph as it stands: where it puts the query,
+    /// relative to where the graph has it (for the logs).
+    fn correction(&self, c: &Candidate) -> Option<Pose2> {
+        let (a, q) = (self.graph.pose(c.anchor)?, self.graph.pose(c.query)?);
+        Some(q.between(&a.compose(&c.measurement)))
+    }
+
     /// Runs one closure search for `query`, then accepts, keeps pending or rejects.
     fn search_closure(&mut self, query: usize) {
         self.stats.closure_searches += 1;
@@ -311,12 +318,8 @@ impl GraphSlam {
             return;
         };
         if tracing::enabled!(tracing::Level::TRACE)
-            && let (Some(a), Some(q)) = (
-                self.graph.pose(candidate.anchor),
-                self.graph.pose(candidate.query),
-            )
+            && let Some(d) = self.correction(&candidate)
         {
-            let d = q.between(&a.compose(&candidate.measurement));
             tracing::trace!(
                 "closure candidate: node {} onto node {}, correction {:.3} m, {:.2}°, {} pending",
                 candidate.query,
@@ -552,9 +555,8 @@ impl GraphSlam {
             // What the closure says against the graph as it stands: the size of the correction
             // it asks for is what a reader of a bent map wants to see (RUST_LOG=debug).
             if tracing::enabled!(tracing::Level::DEBUG)
-                && let (Some(a), Some(q)) = (self.graph.pose(c.anchor), self.graph.pose(c.query))
+                && let Some(d) = self.correction(c)
             {
-                let d = q.between(&a.compose(&c.measurement));
                 tracing::debug!(
                     "loop closure: node {} onto node {} (batch of {}), correction {:.3} m, {:.2}°",
                     c.query,
