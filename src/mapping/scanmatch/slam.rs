@@ -295,7 +295,7 @@ impl GraphSlam {
     }
 
     /// The correction a candidate asks of the graph as it stands: where it puts the query,
-    /// relative to where the graph has it (for the logs).
+    /// relative to where the graph has it.
     fn correction(&self, c: &Candidate) -> Option<Pose2> {
         let (a, q) = (self.graph.pose(c.anchor)?, self.graph.pose(c.query)?);
         Some(q.between(&a.compose(&c.measurement)))
@@ -329,14 +329,10 @@ impl GraphSlam {
                 self.pending.len()
             );
         }
-        let agrees = |c: &Candidate, s: &Self| {
-            let (Some(a), Some(q)) = (s.graph.pose(c.anchor), s.graph.pose(c.query)) else {
-                return false;
-            };
-            let predicted = a.compose(&c.measurement);
-            s.small(&q.between(&predicted), c.query, c.query)
-        };
-        if agrees(&candidate, self) {
+        let agrees = self
+            .correction(&candidate)
+            .is_some_and(|d| self.small(&d, candidate.query, candidate.query));
+        if agrees {
             // A revisit that confirms the map as it is: take it, and the pending ones it agrees with.
             let confirmed: Vec<Candidate> = std::mem::take(&mut self.pending)
                 .into_iter()
