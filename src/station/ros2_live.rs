@@ -71,6 +71,9 @@ pub struct Ros2Live {
     fallback_layer: Option<usize>,
     /// The fallback grid's generation last copied (see [`Ros2Robot::grid_generation`]).
     grid_generation: u64,
+    /// The path whose account the view holds: the robot's own (true) or the fallback's, and the
+    /// fallback's generation then (its account changes only with a redraw).
+    account_of: Option<(bool, u64)>,
     /// Frames in a row the copy was skipped because the source's worker held the state.
     busy_frames: u32,
     map_layer: Option<usize>,
@@ -113,6 +116,7 @@ impl Ros2Live {
             security: config.endpoints.security(),
             fallback_layer: None,
             grid_generation: 0,
+            account_of: None,
             busy_frames: 0,
             map_layer: None,
             revision: None,
@@ -275,19 +279,21 @@ impl Ros2Live {
             view.shown_layer = k;
         }
         let on_robot_map = self.map_layer.is_some() && Some(view.shown_layer) == self.map_layer;
-        let (path, sigmas) = match robot.robot_path() {
-            Some(p) if on_robot_map => (p, &[][..]),
+        let (path, sigmas, own) = match robot.robot_path() {
+            Some(p) if on_robot_map => (p, &[][..], true),
             _ => {
                 if redrawn {
                     view.path = robot.path().clone();
                 }
-                (robot.path(), robot.position_sigmas())
+                (robot.path(), robot.position_sigmas(), false)
             }
         };
         view.sync_path(path);
-        // `graph`: the pose graph's account of the fallback path (it changes with a redraw), so
-        // the map view dots where the path may be off; the robot's own path has none.
-        if view.position_sigmas_m.as_slice() != sigmas {
+        // `graph`: the pose graph's account of the fallback path, so the map view dots where the
+        // path may be off; the robot's own path has none. Copied when it can have changed.
+        let account_of = Some((own, self.grid_generation));
+        if self.account_of != account_of {
+            self.account_of = account_of;
             view.position_sigmas_m = sigmas.to_vec();
         }
         if let Some(frame) = robot.camera()
