@@ -661,12 +661,7 @@ fn headless_map_and_record_of_a_ros2_robot() {
         briefing.to_str().unwrap(),
     ]);
     // The rescue team's briefing of a ROS 2 robot's map says how sure its positions are.
-    let pdf_text = Command::new("pdftotext")
-        .arg(&briefing)
-        .arg("-")
-        .output()
-        .expect("pdftotext (poppler-utils) is needed");
-    let pdf_text = String::from_utf8_lossy(&pdf_text.stdout);
+    let pdf_text = common::pdf_text(&briefing);
     assert!(
         pdf_text.contains("How sure the positions are"),
         "{pdf_text}"
@@ -973,8 +968,6 @@ fn teleop_set_points_reach_the_robot_as_twist_and_twist_stamped() {
     }
 }
 
-/// Driving a ROS 2 robot from the window: the held arrow key becomes `geometry_msgs/Twist` on the
-/// robot's `cmd_vel` at the teleop rate, STOP sends a zero and keeps sending only zeros.
 /// A station window connected at start-up to the rmw_zenoh robot `/robot1` (domain 7) at `port`,
 /// with the rest of its settings from `robot`.
 fn ros2_window(
@@ -1006,6 +999,8 @@ fn ros2_window(
     common::station_harness(app)
 }
 
+/// Driving a ROS 2 robot from the window: the held arrow key becomes `geometry_msgs/Twist` on the
+/// robot's `cmd_vel` at the teleop rate, STOP sends a zero and keeps sending only zeros.
 #[test]
 fn the_window_drives_a_ros2_robot_with_twist_and_stop_sends_zero() {
     use egui::Key;

@@ -543,12 +543,7 @@ fn graph_mode_on_csail_writes_the_optimised_trajectory_and_its_counts() {
         String::from_utf8_lossy(&out.stderr)
     );
     for pdf in ["run.pdf", "later.pdf"] {
-        let text = Command::new("pdftotext")
-            .arg(tmp.path().join(pdf))
-            .arg("-")
-            .output()
-            .expect("pdftotext (poppler-utils) is needed");
-        let text = String::from_utf8_lossy(&text.stdout);
+        let text = common::pdf_text(&tmp.path().join(pdf));
         assert!(text.contains("How sure the positions are"), "{pdf}: {text}");
     }
     let s: serde_json::Value =

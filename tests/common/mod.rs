@@ -43,6 +43,22 @@ pub fn station_harness_rendering(app: StationApp) -> Harness<'static, StationApp
         .build_ui_state(|ui, app: &mut StationApp| app.show(ui), app)
 }
 
+/// The text of a PDF, read back by `pdftotext` (poppler-utils, which `.ci/run` installs).
+pub fn pdf_text(pdf: &std::path::Path) -> String {
+    let out = std::process::Command::new("pdftotext")
+        .arg(pdf)
+        .arg("-")
+        .output()
+        .expect("pdftotext (poppler-utils) is needed");
+    assert!(
+        out.status.success(),
+        "pdftotext {}: {}",
+        pdf.display(),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
 /// Frames for `d` of wall time, as a window repainting on request would run.
 pub fn frames_for(h: &mut Harness<'_, StationApp>, d: Duration) {
     let until = Instant::now() + d;
