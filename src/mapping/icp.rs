@@ -9,8 +9,6 @@
 //! Tried as a refinement of `graph`'s grid matches (against the 10 previous scans) and not kept:
 //! chaining scan to scan drifts more than matching a local map (docs/scan-matching.md).
 
-use std::collections::HashMap;
-
 use crate::mapping::geometry::{Pose2, normalize_angle};
 use crate::mapping::scanmatch::matcher::solve3;
 
@@ -34,16 +32,24 @@ pub struct IcpSettings {
     pub max_turn_rad: f64,
 }
 
-/// A reference scan's end points with normals, and a hash of them for nearest-neighbour lookups.
+/// A reference scan's end points with normals, binned on a grid of `CELL` metres over their
+/// bounding box for nearest-neighbour lookups.
 #[derive(Clone, Debug, Default)]
 pub struct ReferenceScan {
-    /// Cell (of `CELL` metres) → indices into `flat`.
-    index: HashMap<(i32, i32), Vec<u32>>,
+    /// The surfels, ordered by cell (row-major over the box).
     flat: Vec<Surfel>,
+    /// Cell `k`'s surfels are `flat[starts[k]..starts[k + 1]]`.
+    starts: Vec<u32>,
+    /// Cell of the box's lower corner.
+    origin: (i32, i32),
+    /// Cells across and down the box.
+    size: (usize, usize),
 }
 
-/// Hash cell size, metres: at least `max_distance`, so a 3×3 block holds every candidate.
+/// Bin size, metres: at least `max_distance`, so a 3×3 block holds every candidate.
 const CELL: f64 = 0.25;
+/// End points farther than this from the sensor (metres) are left out of a reference.
+const MAX_REACH_M: f64 = 200.0;
 /// Neighbours (either side, in scan order) used to fit a point's line.
 const NEIGHBOURS: usize = 3;
 /// A neighbour farther than this from the point is on another surface.
@@ -58,10 +64,13 @@ pub struct IcpResult {
     pub matched: usize,
     /// Robust RMS point-to-line distance at the last iteration, metres.
     pub rms: f64,
+    /// `JᵀWJ` of the last iteration over (x, y, θ), map frame, θ about the sensor: how well the
+    /// walls pin each direction (a corridor hardly pins the translation along it).
+    pub curvature: [[f64; 3]; 3],
 }
 
 fn cell_of(p: (f64, f64)) -> (i32, i32) {
-    // Points are within the grid's addressable range, far inside i32 at 0.25 m.
+    // Saturating casts: a non-finite or absurd point lands in a cell no box holds.
     ((p.0 / CELL).floor() as i32, (p.1 / CELL).floor() as i32)
 }
 
@@ -114,30 +123,81 @@ impl ReferenceScan {
     /// The reference made of a scan's sensor-frame end points (in scan order) seen from `pose`
     /// (map frame).
     pub fn new(points_in_sensor: &[(f64, f64)], pose: &Pose2) -> Self {
+        // Beyond `MAX_REACH_M` end points are too sparse to fit a wall, and the box stays bounded
+        // (at most 1600 × 1600 bins) whatever the ranges.
         let in_map: Vec<(f64, f64)> = points_in_sensor
             .iter()
+            .filter(|&&(x, y)| x.hypot(y) <= MAX_REACH_M)
             .map(|&(x, y)| pose.transform_point(x, y))
             .collect();
-        let flat = surfels(&in_map);
-        let mut index: HashMap<(i32, i32), Vec<u32>> = HashMap::new();
-        for (k, s) in flat.iter().enumerate() {
-            index.entry(cell_of(s.point)).or_default().push(k as u32);
+        let surfels = surfels(&in_map);
+        let cells: Vec<(i32, i32)> = surfels.iter().map(|s| cell_of(s.point)).collect();
+        let (Some(lo_i), Some(lo_j), Some(hi_i), Some(hi_j)) = (
+            cells.iter().map(|c| c.0).min(),
+            cells.iter().map(|c| c.1).min(),
+            cells.iter().map(|c| c.0).max(),
+            cells.iter().map(|c| c.1).max(),
+        ) else {
+            return Self::default();
+        };
+        let size = (
+            (i64::from(hi_i) - i64::from(lo_i) + 1) as usize,
+            (i64::from(hi_j) - i64::from(lo_j) + 1) as usize,
+        );
+        let slot = |c: (i32, i32)| (c.1 - lo_j) as usize * size.0 + (c.0 - lo_i) as usize;
+        // Counting sort of the surfels by cell.
+        let mut starts = vec![0u32; size.0 * size.1 + 1];
+        for &c in &cells {
+            if let Some(n) = starts.get_mut(slot(c) + 1) {
+                *n += 1;
+            }
         }
-        Self { index, flat }
+        for k in 1..starts.len() {
+            let before = starts.get(k - 1).copied().unwrap_or(0);
+            if let Some(n) = starts.get_mut(k) {
+                *n += before;
+            }
+        }
+        let mut next = starts.clone();
+        let mut flat = surfels.clone();
+        for (s, &c) in surfels.iter().zip(&cells) {
+            if let Some(n) = next.get_mut(slot(c))
+                && let Some(place) = flat.get_mut(*n as usize)
+            {
+                *place = *s;
+                *n += 1;
+            }
+        }
+        Self {
+            flat,
+            starts,
+            origin: (lo_i, lo_j),
+            size,
+        }
+    }
+
+    /// The surfels of cell `c`, none outside the box.
+    fn cell(&self, c: (i32, i32)) -> &[Surfel] {
+        let (i, j) = (
+            i64::from(c.0) - i64::from(self.origin.0),
+            i64::from(c.1) - i64::from(self.origin.1),
+        );
+        if i < 0 || j < 0 || i as usize >= self.size.0 || j as usize >= self.size.1 {
+            return &[];
+        }
+        let k = j as usize * self.size.0 + i as usize;
+        match (self.starts.get(k), self.starts.get(k + 1)) {
+            (Some(&a), Some(&b)) => self.flat.get(a as usize..b as usize).unwrap_or(&[]),
+            _ => &[],
+        }
     }
 
     fn nearest(&self, p: (f64, f64), max_d2: f64) -> Option<&Surfel> {
         let (ci, cj) = cell_of(p);
         let mut best: Option<(f64, &Surfel)> = None;
-        for di in -1..=1 {
-            for dj in -1..=1 {
-                let Some(ids) = self.index.get(&(ci + di, cj + dj)) else {
-                    continue;
-                };
-                for &k in ids {
-                    let Some(s) = self.flat.get(k as usize) else {
-                        continue;
-                    };
+        for dj in -1..=1 {
+            for di in -1..=1 {
+                for s in self.cell((ci.saturating_add(di), cj.saturating_add(dj))) {
                     let d2 = (s.point.0 - p.0).powi(2) + (s.point.1 - p.1).powi(2);
                     if d2 < max_d2 && best.is_none_or(|(b, _)| d2 < b) {
                         best = Some((d2, s));
@@ -165,6 +225,7 @@ impl ReferenceScan {
         let mut pose = *guess;
         let mut matched = 0;
         let mut rms = f64::INFINITY;
+        let mut curvature = [[0.0f64; 3]; 3];
         for _ in 0..20 {
             let (sn, cs) = pose.theta.sin_cos();
             // Normal equations of (dx, dy, dθ), θ applied about the sensor.
@@ -195,6 +256,7 @@ impl ReferenceScan {
                 return None;
             }
             rms = (w_r2 / wsum.max(f64::MIN_POSITIVE)).sqrt();
+            curvature = h;
             let d = solve3(&h, &g)?;
             pose = Pose2::new(
                 pose.x - d[0],
@@ -212,7 +274,12 @@ impl ReferenceScan {
         {
             return None;
         }
-        Some(IcpResult { pose, matched, rms })
+        Some(IcpResult {
+            pose,
+            matched,
+            rms,
+            curvature,
+        })
     }
 }
 
@@ -272,7 +339,7 @@ pub(crate) mod tests {
     }
 
     /// A 10 m × 6 m room with a box in it.
-    fn room() -> Vec<Wall> {
+    pub(crate) fn room() -> Vec<Wall> {
         let mut w = vec![
             ((-2.0, -3.0), (8.0, -3.0)),
             ((8.0, -3.0), (8.0, 3.0)),
