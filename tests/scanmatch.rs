@@ -866,8 +866,9 @@ fn graph_mode_removes_drift_added_to_the_corrected_intel_log() {
 
 /// The same check on scans re-cast from the corrected poses (`drift --recast`), whose truth is
 /// exact: the nearby pairs come out well below the 0.021–0.026 m that the reference's own jitter
-/// costs a trajectory on the real scans (docs/scan-matching.md; seed 1: 0.012 m against 0.027 m,
-/// far-apart pairs 0.16 m; before the fusion learnt the matcher's error, 0.018 m).
+/// costs a trajectory on the real scans, and the far-apart pairs within the issue's 0.10 m
+/// (docs/scan-matching.md; seed 1: 0.0089 / 0.068 m; 0.012 / 0.16 m before the end-of-run
+/// alignment, 0.018 m near before the fusion learnt the matcher's error).
 #[test]
 fn graph_mode_on_recast_intel_scans_is_scored_against_an_exact_truth() {
     let Some(intel) = intel() else { return };
@@ -883,15 +884,21 @@ fn graph_mode_on_recast_intel_scans_is_scored_against_an_exact_truth() {
         "{scale}"
     );
     assert!(
-        s.graph_far < 0.2 && s.graph_far * 20.0 < s.odometry_far,
+        s.graph_far < 0.10 && s.graph_far * 20.0 < s.odometry_far,
         "far-apart pairs: {s:?}"
     );
+    assert!(
+        s.graph_stats["alignment_edges"].as_u64().unwrap_or(0) > 1000,
+        "the end-of-run alignment ran: {s:?}"
+    );
     // The pose graph's own σ against the exact truth (the corrected poses, and the drifted log
-    // starts where they do): larger where the error is larger, and 3σ holds most poses. It is the
-    // graph's belief, so a mistake the graph does not know of escapes it: seed 1 has one (its
-    // poses near the start are 0.12 m off with σ under 3 cm), 66 % within 3σ and the least sure
-    // third 1.4× the error of the surest. Seeds 2–13: 89–100 % within 3σ in 10 of 11 runs
-    // (docs/scan-matching.md).
+    // starts where they do). It is the graph's belief without the end-of-run alignment (whose
+    // edges measure the same scans again), so it is cautious: seed 1 97.8 % within 3σ, seeds
+    // 5–16 98–100 % (before the alignment: 66 % and 84–100 %). It used to be larger where the
+    // error was larger too (the least sure third of seed 1's poses 1.4× the error of the surest);
+    // the alignment takes out most of the error away from the closures, and what is left on
+    // seed 1 is a mistake the closures confirmed near the start (0.12 m off, σ under 3 cm): the
+    // surest third is now 0.077 m off and the least sure 0.049 m (9 of seeds 5–16 keep the order).
     let tmp = tempfile::tempdir().unwrap();
     let truth_file = tmp.path().join("truth.txt");
     let out = station()
@@ -911,11 +918,6 @@ fn graph_mode_on_recast_intel_scans_is_scored_against_an_exact_truth() {
         .map(|((t, g), &sigma)| (sigma, (g.0 - t[1]).hypot(g.1 - t[2])))
         .collect();
     let within = rows.iter().filter(|(sigma, e)| *e <= 3.0 * sigma).count();
-    assert!(
-        within as f64 >= 0.6 * rows.len() as f64,
-        "{within} of {} poses within 3σ",
-        rows.len()
-    );
     rows.sort_by(|a, b| a.0.total_cmp(&b.0));
     let third = rows.len() / 3;
     let mean = |r: &[(f64, f64)]| r.iter().map(|x| x.1).sum::<f64>() / r.len() as f64;
@@ -924,7 +926,11 @@ fn graph_mode_on_recast_intel_scans_is_scored_against_an_exact_truth() {
         "re-cast: {within} of {} within 3σ; true error {surest:.3} m where surest, {least:.3} m where least sure",
         rows.len()
     );
-    assert!(least > 1.2 * surest, "{surest} against {least}");
+    assert!(
+        within as f64 >= 0.9 * rows.len() as f64,
+        "{within} of {} poses within 3σ",
+        rows.len()
+    );
 }
 
 /// An absurd `--recast-noise` is refused by its flag's name, before anything is read or written.
@@ -986,7 +992,8 @@ fn graph_mode_finds_a_heading_error_its_recent_closures_share() {
         7,
         Some(r#"{"closure_chains": 4}"#),
     );
-    // Measured: 0.0119 / 0.0725 m (0.0120 / 1.348 m with the 0.05 rad base).
+    // Measured: 0.0088 / 0.0574 m (0.0119 / 0.0725 m without the end-of-run alignment, 0.0120 /
+    // 1.348 m with the 0.05 rad base).
     assert!(s.graph_far < 0.2 && s.graph_near < 0.016, "{s:?}");
 }
 

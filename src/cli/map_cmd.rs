@@ -95,6 +95,9 @@ pub struct CorrectionReport {
     pub optimizations: u64,
     /// `graph`: nodes of the pose graph.
     pub graph_nodes: u64,
+    /// `graph`: edges of the end-of-run alignment (each node's scan aligned onto its older
+    /// neighbours' scans by ICP; 0 until the run ends).
+    pub alignment_edges: u64,
     /// `graph`: times the belief grid was redrawn from optimised poses.
     pub grid_rebuilds: u64,
     /// `graph`: matched scans fused with the odometry, weighted by its error as learnt from the
@@ -133,6 +136,7 @@ impl CorrectionReport {
             closures_rejected: c.closures_rejected,
             optimizations: c.optimizations,
             graph_nodes: c.graph_nodes,
+            alignment_edges: c.alignment_edges,
             grid_rebuilds: c.grid_rebuilds,
             scans_fused_with_odometry: c.fused_with_odometry,
             odometry_glitches: c.odometry_glitches,
@@ -167,6 +171,9 @@ pub fn describe_correction(c: &CorrectionStats) -> String {
             c.closures_rejected,
             c.optimizations
         );
+        if c.alignment_edges > 0 {
+            s += &format!(", {} alignment edges", c.alignment_edges);
+        }
     }
     if let Some([t, h]) = c.fusion_matcher_scale {
         s += &format!(

@@ -35,6 +35,8 @@ pub enum EdgeKind {
     Odometry,
     /// A verified loop closure between a node and an older part of the map.
     Loop,
+    /// The end-of-run alignment of two nearby nodes' scans (point-to-line ICP).
+    Aligned,
 }
 
 /// How an edge's squared error `s = eᵀ Ω e` enters the cost.

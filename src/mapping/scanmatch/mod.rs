@@ -158,7 +158,7 @@ pub struct ScanMatchConfig {
     /// basin more reliably than a sharp one.
     pub search_level: u32,
     /// Largest number of end points the search scores (an even subsample; Gauss–Newton uses all).
-    /// Default 400.
+    /// Default 200.
     pub search_points: u32,
     /// While the odometry repeats itself (frozen), a constant-velocity guess is also tried for up
     /// to this many consecutive scans (see [`predict`]). Default 8.
@@ -363,6 +363,25 @@ pub struct ScanMatchConfig {
     /// never). Default 0.8: Intel with 0.1 % or 1 % drift added gives 0.98, with 10 % 0.1, CSAIL
     /// 0.02.
     pub warm_up_replay_odometry_weight: f64,
+    /// The end-of-run alignment ([`slam::GraphSlam::refine`]): each graph node's scan is aligned
+    /// by point-to-line ICP onto the scans of up to this many older nodes near it (the nearest
+    /// first), each alignment an edge, and the graph optimised again; 0 turns it off. Default 8
+    /// (re-cast Intel drift seeds 5–16, far-apart pairs: 0.064 m; 4: 0.072 m; off: 0.100 m).
+    pub refine_partners: u32,
+    /// Partners lie within this distance of the node, metres. Default 5.
+    pub refine_radius_m: f64,
+    /// Partners are at least this many nodes before the node (1: any older node). Default 1.
+    pub refine_min_gap: u32,
+    /// Standard deviation of an alignment edge's translation, metres (along the directions the
+    /// walls pin; weaker along a corridor). Default 0.02 (0.04: far-apart pairs 0.069 m).
+    pub refine_sigma_m: f64,
+    /// Standard deviation of its heading, radians. Default 0.003 (0.006 with 0.04 m above).
+    pub refine_sigma_rad: f64,
+    /// Rounds of alignment and optimisation. Default 1 (2 gave the same to 0.2 mm).
+    pub refine_rounds: u32,
+    /// End points of a node the alignment uses (an even subsample of its loop-closing points).
+    /// Default 200 (400: the same on CSAIL and Intel, 1.5 times the time).
+    pub refine_points: u32,
 }
 
 impl Default for ScanMatchConfig {
@@ -448,6 +467,13 @@ impl Default for ScanMatchConfig {
             closure_outlier_chi2: 100.0,
             optimize_iterations: 20,
             warm_up_replay_odometry_weight: 0.8,
+            refine_partners: 8,
+            refine_radius_m: 5.0,
+            refine_min_gap: 1,
+            refine_sigma_m: 0.02,
+            refine_sigma_rad: 0.003,
+            refine_rounds: 1,
+            refine_points: 200,
         }
     }
 }
@@ -727,6 +753,44 @@ impl ScanMatchConfig {
             mr > 0.0 && mr <= 200.0,
             "above 0, at most 200 m",
         )?;
+        let rr = self.refine_radius_m;
+        check(
+            "refine_radius_m",
+            rr,
+            rr > 0.0 && rr <= 100.0,
+            "above 0, at most 100 m",
+        )?;
+        let rs = self.refine_sigma_m;
+        check(
+            "refine_sigma_m",
+            rs,
+            rs > 0.0 && rs <= 10.0,
+            "above 0, at most 10 m",
+        )?;
+        let ra = self.refine_sigma_rad;
+        check(
+            "refine_sigma_rad",
+            ra,
+            ra > 0.0 && ra <= std::f64::consts::PI,
+            "above 0, at most π",
+        )?;
+        for (field, v, lo) in [
+            ("refine_partners", self.refine_partners, 0),
+            ("refine_min_gap", self.refine_min_gap, 1),
+            ("refine_rounds", self.refine_rounds, 0),
+            ("refine_points", self.refine_points, 1),
+        ] {
+            check(
+                field,
+                f64::from(v),
+                (lo..=100_000).contains(&v),
+                if lo == 0 {
+                    "0 to 100 000"
+                } else {
+                    "1 to 100 000"
+                },
+            )?;
+        }
         for (field, v) in [
             ("closure_points", self.closure_points),
             ("closure_nodes", self.closure_nodes),
@@ -841,6 +905,10 @@ pub struct CorrectionStats {
     /// `graph`: nodes of the pose graph.
     #[serde(default)]
     pub graph_nodes: u64,
+    /// `graph`: edges of the end-of-run alignment (each node's scan aligned onto its older
+    /// neighbours'; 0 before the end of the run, or with `refine_partners` 0).
+    #[serde(default)]
+    pub alignment_edges: u64,
     /// `graph`: times the belief grid was rebuilt from optimised poses.
     #[serde(default)]
     pub grid_rebuilds: u64,
@@ -1161,13 +1229,15 @@ impl CorrectedMapper {
         true
     }
 
-    /// Ends a run: in graph mode a last optimisation and, if poses moved, the rebuild. The map,
+    /// Ends a run: in graph mode a last optimisation, the end-of-run alignment
+    /// ([`slam::GraphSlam::refine`]) and, if poses moved, the rebuild. The map,
     /// [`CorrectedMapper::trajectory`] and the stats are then final.
     pub fn finish(&mut self) {
         if let Some(g) = self.graph.as_mut() {
             if g.slam.stats().closures_accepted > 0 {
                 g.slam.optimize();
             }
+            self.stats.alignment_edges = g.slam.refine();
             self.sync_graph_stats();
         }
         if self.needs_rebuild() {

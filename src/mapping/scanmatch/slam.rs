@@ -24,9 +24,11 @@
 //!   the optimisation is disowned by the rest of the graph: it is removed (rejected) and the graph
 //!   re-optimised.
 
+use std::collections::HashMap;
 use std::sync::Arc;
 
 use crate::mapping::geometry::{Pose2, normalize_angle};
+use crate::mapping::icp::{IcpSettings, ReferenceScan};
 
 use super::ScanMatchConfig;
 use super::closure::{FieldScratch, LikelihoodField};
@@ -274,7 +276,22 @@ impl GraphSlam {
     /// (radians), relative to the first scan (the map frame). A scan taken standing still has its
     /// node's. `None` when the graph cannot say (a node no edge ties down).
     pub fn scan_sigmas(&self) -> Option<Vec<PoseSigma>> {
-        let cov = self.graph.marginal_covariances()?;
+        // The end-of-run alignment measures again what the chain and the closures measured, from
+        // the same scans: counted as new evidence its edges would make the graph several times
+        // surer than its errors allow (on the re-cast Intel check, 69–100 % of poses within 3σ
+        // instead of 84–100 %). They move the poses; the account is the rest's (98–100 % there).
+        let cov = if self
+            .graph
+            .edges()
+            .iter()
+            .any(|e| e.kind == EdgeKind::Aligned)
+        {
+            let mut evidence = self.graph.clone();
+            evidence.retain_edges(|e| e.kind != EdgeKind::Aligned);
+            evidence.marginal_covariances()?
+        } else {
+            self.graph.marginal_covariances()?
+        };
         let of_node: Vec<PoseSigma> = cov
             .iter()
             .map(|c| {
@@ -638,6 +655,123 @@ impl GraphSlam {
     }
 }
 
+impl GraphSlam {
+    /// The end-of-run alignment (`refine_*`): every node's scan is aligned by point-to-line ICP
+    /// ([`crate::mapping::icp`]) onto the scans of up to `refine_partners` older nodes near it,
+    /// from where the optimised graph puts them; each alignment becomes an edge (robust kernel,
+    /// weaker along a corridor) and the graph is optimised again. Any such edges of an earlier
+    /// call are replaced. Returns the edges added.
+    ///
+    /// Why: between closures a node's heading is the chain's, and the chain's steps err by about
+    /// 0.3° at turns; a relation 15 m long is turned by that. The closures tie a node to the old
+    /// map every few nodes; the alignment ties every node to every scan around it, at ICP's
+    /// precision (docs/scan-matching.md, "The end-of-run alignment").
+    pub fn refine(&mut self) -> u64 {
+        let c = self.config;
+        let mut added = 0;
+        if c.refine_partners == 0 || self.nodes.len() < 2 {
+            return added;
+        }
+        for _ in 0..c.refine_rounds {
+            self.graph.retain_edges(|e| e.kind != EdgeKind::Aligned);
+            let edges = self.alignment_edges(&c);
+            added = edges.len() as u64;
+            for e in edges {
+                self.graph.add_edge(e);
+            }
+            self.optimize();
+        }
+        tracing::debug!("end-of-run alignment: {added} edges");
+        added
+    }
+
+    /// The alignment edges at the graph's current poses (see [`GraphSlam::refine`]).
+    fn alignment_edges(&self, c: &ScanMatchConfig) -> Vec<Edge> {
+        let poses = self.graph.poses();
+        // Nodes by square of `radius`, for the partner search.
+        let radius = c.refine_radius_m;
+        let square = |p: &Pose2| ((p.x / radius).floor() as i64, (p.y / radius).floor() as i64);
+        let mut by_square: HashMap<(i64, i64), Vec<usize>> = HashMap::new();
+        for (k, p) in poses.iter().enumerate() {
+            by_square.entry(square(p)).or_default().push(k);
+        }
+        let gap = c.refine_min_gap.max(1) as usize;
+        // (partner, node): each node's nearest older nodes.
+        let mut pairs: Vec<(usize, usize)> = Vec::new();
+        let mut near: Vec<(f64, usize)> = Vec::new();
+        for (i, pose) in poses.iter().enumerate() {
+            let (si, sj) = square(pose);
+            near.clear();
+            for di in -1..=1 {
+                for dj in -1..=1 {
+                    for &j in by_square.get(&(si + di, sj + dj)).into_iter().flatten() {
+                        let Some(q) = poses.get(j) else { continue };
+                        let d = (q.x - pose.x).hypot(q.y - pose.y);
+                        if j + gap <= i && d <= radius {
+                            near.push((d, j));
+                        }
+                    }
+                }
+            }
+            near.sort_by(|a, b| a.0.total_cmp(&b.0));
+            pairs.extend(
+                near.iter()
+                    .take(c.refine_partners as usize)
+                    .map(|&(_, j)| (j, i)),
+            );
+        }
+        // One partner's reference at a time, for all the nodes that align onto it: memory stays
+        // that of one scan, whatever the length of the run.
+        pairs.sort_unstable();
+        let mut edges = Vec::new();
+        let mut reference: Option<(usize, ReferenceScan)> = None;
+        for (j, i) in pairs {
+            let (Some(anchor), Some(pose), Some(partner), Some(node)) = (
+                poses.get(j),
+                poses.get(i),
+                self.nodes.get(j),
+                self.nodes.get(i),
+            ) else {
+                continue;
+            };
+            if reference.as_ref().is_none_or(|(k, _)| *k != j) {
+                reference = Some((j, ReferenceScan::new(&partner.points, anchor)));
+            }
+            let Some((_, scan)) = &reference else {
+                continue;
+            };
+            let query = subsample(&node.points, c.refine_points as usize);
+            let Some(r) = scan.refine(&query, pose, &ALIGNMENT) else {
+                continue;
+            };
+            edges.push(Edge {
+                from: j,
+                to: i,
+                measurement: anchor.between(&r.pose),
+                information: edge_information(
+                    &r.curvature,
+                    &r.pose,
+                    c.refine_sigma_m,
+                    c.refine_sigma_rad,
+                ),
+                kernel: Kernel::Cauchy(c.closure_kernel),
+                kind: EdgeKind::Aligned,
+            });
+        }
+        edges
+    }
+}
+
+/// What ICP may do in the end-of-run alignment: correspondences within 0.2 m, a 2 cm robust
+/// kernel, and no more than 0.3 m or 6° from where the graph has the node (beyond that it found
+/// another wall).
+const ALIGNMENT: IcpSettings = IcpSettings {
+    max_distance: 0.2,
+    kernel: 0.02,
+    max_shift_m: 0.3,
+    max_turn_rad: 0.1,
+};
+
 /// The information of a closure: `closure_sigma_*` in the directions the field pins, weaker along
 /// directions it hardly pins (a corridor), from the curvature's translation block.
 fn closure_information(
@@ -645,8 +779,19 @@ fn closure_information(
     pose: &Pose2,
     c: &ScanMatchConfig,
 ) -> [[f64; 3]; 3] {
-    let it = 1.0 / (c.closure_sigma_m * c.closure_sigma_m);
-    let ir = 1.0 / (c.closure_sigma_rad * c.closure_sigma_rad);
+    edge_information(curvature, pose, c.closure_sigma_m, c.closure_sigma_rad)
+}
+
+/// An edge's information: `sigma_m` in the directions the curvature pins, weaker along directions it
+/// hardly pins, `sigma_rad` in heading.
+fn edge_information(
+    curvature: &[[f64; 3]; 3],
+    pose: &Pose2,
+    sigma_m: f64,
+    sigma_rad: f64,
+) -> [[f64; 3]; 3] {
+    let it = 1.0 / (sigma_m * sigma_m);
+    let ir = 1.0 / (sigma_rad * sigma_rad);
     // Translation block of the curvature (map frame), normalised by its largest eigenvalue.
     let (a, b, d) = (curvature[0][0], curvature[0][1], curvature[1][1]);
     let tr = a + d;
@@ -747,5 +892,79 @@ mod tests {
         assert!(slam.independent(&candidate(40), &candidate(10)));
         // A node that does not exist confirms nothing.
         assert!(!slam.independent(&candidate(10), &candidate(1000)));
+    }
+
+    /// A room's scans (exact, 361 beams) from a drive along it, placed by a chain whose steps
+    /// each turn 0.3° too far (as the Intel check's steps err at turns): the heading error grows
+    /// along the chain, and no closure is there to stop it. The end-of-run alignment ties every
+    /// scan to the ones around it and takes most of it out; the graph's account of its error is
+    /// the chain's, not made surer by measuring the same scans twice.
+    #[test]
+    fn the_end_of_run_alignment_takes_out_a_heading_error_the_chain_gathered() {
+        use crate::mapping::icp::tests::{cast, room};
+        let walls = room();
+        let truth: Vec<Pose2> = (0..30)
+            .map(|k| {
+                Pose2::new(
+                    -1.0 + 0.25 * f64::from(k),
+                    -1.5 + 0.05 * f64::from(k),
+                    0.02 * f64::from(k),
+                )
+            })
+            .collect();
+        let scan_of = |p: &Pose2| -> Vec<(f64, f64)> {
+            (0..361)
+                .filter_map(|k| {
+                    let a =
+                        -std::f64::consts::FRAC_PI_2 + std::f64::consts::PI * f64::from(k) / 360.0;
+                    let r = cast((p.x, p.y), p.theta + a, &walls)?;
+                    Some((r * a.cos(), r * a.sin()))
+                })
+                .collect()
+        };
+        let step = StepQuality {
+            sigma_m: 0.02,
+            sigma_rad: 0.005,
+            odometry: false,
+        };
+        let run = |config: ScanMatchConfig| {
+            let mut slam = GraphSlam::new(config);
+            let mut local = truth[0];
+            for (k, p) in truth.iter().enumerate() {
+                if k > 0 {
+                    let d = truth[k - 1].between(p);
+                    local = local.compose(&Pose2::new(d.x, d.y, d.theta + 0.3f64.to_radians()));
+                }
+                slam.add_scan(local, step, scan_of(p));
+            }
+            let edges = slam.refine();
+            let worst = slam
+                .scan_poses()
+                .iter()
+                .zip(&truth)
+                .map(|(p, t)| normalize_angle(p.theta - t.theta).abs().to_degrees())
+                .fold(0.0, f64::max);
+            (edges, worst, slam.scan_sigmas().unwrap())
+        };
+        let config = ScanMatchConfig {
+            closure_every: 0,
+            ..ScanMatchConfig::default()
+        };
+        let (none, drifted, chain_sigmas) = run(ScanMatchConfig {
+            refine_partners: 0,
+            ..config
+        });
+        assert_eq!(none, 0);
+        assert!(drifted > 8.0, "the chain drifts: {drifted}°");
+        let (edges, aligned, sigmas) = run(config);
+        assert!(edges > 100, "{edges} alignment edges");
+        assert!(aligned < 0.2 * drifted, "{aligned}° against {drifted}°");
+        // The account: the chain's (the same to a few per cent: the poses it is taken at moved).
+        for (a, b) in sigmas.iter().zip(&chain_sigmas) {
+            assert!(
+                (a.heading_rad - b.heading_rad).abs() <= 0.05 * b.heading_rad + 1e-9,
+                "{a:?} against {b:?}"
+            );
+        }
     }
 }
