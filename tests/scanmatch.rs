@@ -1202,8 +1202,15 @@ fn the_replay_closes_loops_with_the_graph_and_ends_where_map_does() {
     }
     // The redraws run on their own thread and land while the log plays.
     assert!(redrawn_while_playing > 0, "no redraw while playing");
-    // One more frame after the end: the final optimisation and redraw.
+    // The frames after the end: the final optimisation, alignment and redraw run on a thread of
+    // their own, and the first frame after they are done installs them.
     r.advance(0.0, Duration::from_millis(8));
+    while r.finishing() {
+        std::thread::sleep(Duration::from_millis(10));
+        r.advance(0.0, Duration::from_millis(8));
+        frames += 1;
+        assert!(frames < 400_000, "the replay's end never finishes");
+    }
     let stats = r.correction_stats();
     assert!(stats.closures_accepted > 0, "{stats:?}");
     assert!(r.grid_generation() > generation, "the map was redrawn");

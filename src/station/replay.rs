@@ -266,8 +266,11 @@ pub struct Replay {
     run: u64,
     /// `graph`: when the grid was last redrawn from optimised poses (redraws are paced).
     last_rebuild: Option<Instant>,
-    /// `graph`: the last scan's final optimisation is done.
+    /// `graph`: the last scan's final optimisation is done (or under way in `finishing`).
     finished: bool,
+    /// `graph`: the final optimisation, alignment and redraw of run `.0`, on a thread of its own
+    /// (about a second for a building the size of CSAIL's); the finished mapper comes back here.
+    finishing: Option<(u64, std::sync::mpsc::Receiver<CorrectedMapper>)>,
     /// `graph`: the thread the redraws run on (started with the first one), tickets are runs.
     rebuilds: Option<crate::link::fallback::Rebuilder<u64>>,
 }
@@ -297,6 +300,7 @@ impl Replay {
             run: 0,
             last_rebuild: None,
             finished: false,
+            finishing: None,
             rebuilds: None,
         })
     }
@@ -346,6 +350,7 @@ impl Replay {
         self.run += 1;
         self.last_rebuild = None;
         self.finished = false;
+        self.finishing = None;
     }
 
     /// Bumped each time `graph` redrew the grid from optimised poses (the path moved too): a
@@ -378,11 +383,11 @@ impl Replay {
                 self.path_from_graph();
             }
         }
+        self.take_finished();
         let at_end = self.next >= self.log.scans.len();
         if at_end && !self.finished {
             self.finished = true;
-            self.mapper.finish();
-            self.path_from_graph();
+            self.start_finishing();
             return;
         }
         let out = self.rebuilds.as_ref().is_some_and(|r| r.pending() > 0);
@@ -405,6 +410,61 @@ impl Replay {
         {
             self.path_from_graph();
         }
+    }
+
+    /// Hands the end of the run (see [`CorrectedMapper::finish`]) to a thread of its own, working
+    /// on a copy: the GUI goes on drawing the map as it is until the finished one is back. Without
+    /// a thread, it is done here.
+    fn start_finishing(&mut self) {
+        let (tx, rx) = std::sync::mpsc::channel();
+        let mut mapper = self.mapper.clone();
+        let spawned = std::thread::Builder::new()
+            .name("replay-finish".into())
+            .spawn(move || {
+                mapper.finish();
+                // The replay may be gone (closed or restarted): then nobody wants it.
+                let _ = tx.send(mapper);
+            });
+        match spawned {
+            Ok(_) => self.finishing = Some((self.run, rx)),
+            Err(e) => {
+                tracing::warn!("cannot start the replay's finishing thread ({e}): finished here");
+                self.mapper.finish();
+                self.path_from_graph();
+            }
+        }
+    }
+
+    /// Installs the finished mapper once its thread is done (only for the run it was made for).
+    fn take_finished(&mut self) {
+        let Some((run, rx)) = &self.finishing else {
+            return;
+        };
+        let run = *run;
+        match rx.try_recv() {
+            Ok(mapper) => {
+                self.finishing = None;
+                if run == self.run {
+                    self.mapper = mapper;
+                    self.path_from_graph();
+                }
+            }
+            Err(std::sync::mpsc::TryRecvError::Empty) => {}
+            Err(std::sync::mpsc::TryRecvError::Disconnected) => {
+                // The thread died (it panicked): finish here rather than never.
+                self.finishing = None;
+                tracing::error!("the replay's finishing thread stopped: finished here");
+                if run == self.run {
+                    self.mapper.finish();
+                    self.path_from_graph();
+                }
+            }
+        }
+    }
+
+    /// `graph`: the end of the log was reached and its final optimisation is still under way.
+    pub fn finishing(&self) -> bool {
+        self.finishing.is_some()
     }
 
     fn path_from_graph(&mut self) {

@@ -266,7 +266,8 @@ impl ReplaySource {
             // Opened to show a moment (a marker's), the view stays on it.
             state.follow = !self.showing_moment;
         }
-        replay.is_playing() || report.behind || report.inserted > 0
+        // The end of a `graph` run is finished on its own thread: look again until it is back.
+        replay.is_playing() || report.behind || report.inserted > 0 || replay.finishing()
     }
 }
 
