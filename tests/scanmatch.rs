@@ -969,8 +969,10 @@ fn drift_refuses_an_absurd_recast_noise_by_name() {
 fn graph_mode_recovers_a_heading_lost_at_a_turn_in_place() {
     let Some(intel) = intel() else { return };
     let s = drift_and_score_from(&intel, &[], 10, 1, None);
-    // Measured: 0.0305 / 0.163 m on 25 Dec 2026, with either heading-window base (0.0299 / 0.222 m
-    // when the per-part window came in, 0.0300 / 0.544 m before it).
+    // Measured: 0.0286 / 0.188 m with the end-of-run alignment (against the reference, which
+    // disagrees with its scans: docs/scan-matching.md); 0.0305 / 0.163 m without it, with either
+    // heading-window base (0.0299 / 0.222 m when the per-part window came in, 0.0300 / 0.544 m
+    // before it).
     assert!(
         s.graph_near < INTEL_NEAR_BOUND_M && s.graph_far < INTEL_FAR_BOUND_M,
         "{s:?}"
@@ -1144,9 +1146,10 @@ fn graph_mode_is_not_worse_than_good_odometry() {
             "0",
         ],
     );
-    // Measured: odometry 0.0004 / 0.108 m, graph 0.0008 / 0.029 m (0.0020 / 0.036 m before the
-    // warm-up was mapped again on the odometry and refused steps kept its learnt error, 0.0043 /
-    // 0.046 m before the search's motion prior).
+    // Measured: odometry 0.0004 / 0.108 m, graph 0.0006 / 0.042 m (0.0008 / 0.029 m before the
+    // end-of-run alignment, which follows the scans where this odometry follows the reference;
+    // 0.0020 / 0.036 m before the warm-up was mapped again on the odometry and refused steps kept
+    // its learnt error, 0.0043 / 0.046 m before the search's motion prior).
     assert!(
         s.graph_far <= s.odometry_far,
         "far-apart pairs no worse than the odometry: {s:?}"
