@@ -158,7 +158,7 @@ pub struct ScanMatchConfig {
     /// basin more reliably than a sharp one.
     pub search_level: u32,
     /// Largest number of end points the search scores (an even subsample; Gauss–Newton uses all).
-    /// Default 200.
+    /// Default 400.
     pub search_points: u32,
     /// While the odometry repeats itself (frozen), a constant-velocity guess is also tried for up
     /// to this many consecutive scans (see [`predict`]). Default 8.
