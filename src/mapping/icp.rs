@@ -32,6 +32,17 @@ pub struct IcpSettings {
     pub max_turn_rad: f64,
 }
 
+/// Aligning one scan onto another started where a trajectory puts them (`pose-jitter`, `graph`'s
+/// end-of-run alignment): correspondences within 0.2 m, a robust kernel of 2 cm, and no more than
+/// 0.3 m or 6° of correction (beyond that the pair is refused: ICP found another wall, or the
+/// trajectory is broken there).
+pub const SCAN_TO_SCAN: IcpSettings = IcpSettings {
+    max_distance: 0.2,
+    kernel: 0.02,
+    max_shift_m: 0.3,
+    max_turn_rad: 0.1,
+};
+
 /// A reference scan's end points with normals, binned on a grid of `CELL` metres over their
 /// bounding box for nearest-neighbour lookups.
 #[derive(Clone, Debug, Default)]

@@ -21,17 +21,7 @@
 //! 0.067–0.086 m on its far-apart pairs (docs/scan-matching.md).
 
 use crate::mapping::geometry::{Pose2, normalize_angle};
-use crate::mapping::icp::{IcpSettings, ReferenceScan};
-
-/// What ICP is allowed to do to a pair: a robust kernel of 2 cm, and no more than 0.3 m or 6° of
-/// correction (beyond that the pair is refused: ICP found another wall, or the trajectory is
-/// broken there).
-pub const ICP_SETTINGS: IcpSettings = IcpSettings {
-    max_distance: 0.2,
-    kernel: 0.02,
-    max_shift_m: 0.3,
-    max_turn_rad: 0.1,
-};
+use crate::mapping::icp::{ReferenceScan, SCAN_TO_SCAN};
 
 /// A scan's end points (sensor frame, scan order) and the pose a trajectory gives it.
 #[derive(Clone, Debug, PartialEq)]
@@ -49,7 +39,7 @@ pub struct PoseJitter {
     pub gap: usize,
     /// Pairs ICP aligned.
     pub pairs: usize,
-    /// Pairs ICP could not align within [`ICP_SETTINGS`] (too little overlap, a corridor along its
+    /// Pairs ICP could not align within [`SCAN_TO_SCAN`] (too little overlap, a corridor along its
     /// length, or a correction beyond its limits).
     pub refused: usize,
     /// Root mean square of the heading corrections, radians.
@@ -139,7 +129,7 @@ fn correction(earlier: &PosedScan, later: &PosedScan) -> Option<Correction> {
     let r = ReferenceScan::new(&earlier.points_in_sensor, &earlier.pose).refine(
         &later.points_in_sensor,
         &later.pose,
-        &ICP_SETTINGS,
+        &SCAN_TO_SCAN,
     )?;
     Some([
         r.pose.x - later.pose.x,

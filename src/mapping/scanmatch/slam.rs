@@ -28,7 +28,7 @@ use std::collections::HashMap;
 use std::sync::Arc;
 
 use crate::mapping::geometry::{Pose2, normalize_angle};
-use crate::mapping::icp::{IcpSettings, ReferenceScan};
+use crate::mapping::icp::{ReferenceScan, SCAN_TO_SCAN};
 
 use super::ScanMatchConfig;
 use super::closure::{FieldScratch, LikelihoodField};
@@ -741,7 +741,7 @@ impl GraphSlam {
                 continue;
             };
             let query = subsample(&node.points, c.refine_points as usize);
-            let Some(r) = scan.refine(&query, pose, &ALIGNMENT) else {
+            let Some(r) = scan.refine(&query, pose, &SCAN_TO_SCAN) else {
                 continue;
             };
             edges.push(Edge {
@@ -761,16 +761,6 @@ impl GraphSlam {
         edges
     }
 }
-
-/// What ICP may do in the end-of-run alignment: correspondences within 0.2 m, a 2 cm robust
-/// kernel, and no more than 0.3 m or 6° from where the graph has the node (beyond that it found
-/// another wall).
-const ALIGNMENT: IcpSettings = IcpSettings {
-    max_distance: 0.2,
-    kernel: 0.02,
-    max_shift_m: 0.3,
-    max_turn_rad: 0.1,
-};
 
 /// The information of a closure: `closure_sigma_*` in the directions the field pins, weaker along
 /// directions it hardly pins (a corridor), from the curvature's translation block.
