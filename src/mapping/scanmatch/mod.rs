@@ -774,24 +774,16 @@ impl ScanMatchConfig {
             ra > 0.0 && ra <= std::f64::consts::PI,
             "above 0, at most π",
         )?;
-        for (field, v, lo) in [
-            ("refine_partners", self.refine_partners, 0),
-            ("refine_min_gap", self.refine_min_gap, 1),
-            ("refine_rounds", self.refine_rounds, 0),
-            ("refine_points", self.refine_points, 1),
+        // 0 turns the alignment off.
+        for (field, v) in [
+            ("refine_partners", self.refine_partners),
+            ("refine_rounds", self.refine_rounds),
         ] {
-            check(
-                field,
-                f64::from(v),
-                (lo..=100_000).contains(&v),
-                if lo == 0 {
-                    "0 to 100 000"
-                } else {
-                    "1 to 100 000"
-                },
-            )?;
+            check(field, f64::from(v), v <= 100_000, "0 to 100 000")?;
         }
         for (field, v) in [
+            ("refine_min_gap", self.refine_min_gap),
+            ("refine_points", self.refine_points),
             ("closure_points", self.closure_points),
             ("closure_nodes", self.closure_nodes),
             ("closure_chains", self.closure_chains),

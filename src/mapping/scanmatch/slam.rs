@@ -280,18 +280,10 @@ impl GraphSlam {
         // the same scans: counted as new evidence its edges would make the graph several times
         // surer than its errors allow (on the re-cast Intel check, 69–100 % of poses within 3σ
         // instead of 84–100 %). They move the poses; the account is the rest's (98–100 % there).
-        let cov = if self
-            .graph
-            .edges()
-            .iter()
-            .any(|e| e.kind == EdgeKind::Aligned)
-        {
-            let mut evidence = self.graph.clone();
-            evidence.retain_edges(|e| e.kind != EdgeKind::Aligned);
-            evidence.marginal_covariances()?
-        } else {
-            self.graph.marginal_covariances()?
-        };
+        // The copy costs little beside the factorisation (CSAIL: 1863 nodes, about 2200 edges).
+        let mut evidence = self.graph.clone();
+        evidence.retain_edges(|e| e.kind != EdgeKind::Aligned);
+        let cov = evidence.marginal_covariances()?;
         let of_node: Vec<PoseSigma> = cov
             .iter()
             .map(|c| {
